@@ -1,0 +1,6 @@
+//! One module per subcommand family. Each owns its argument types and a `run`.
+
+pub mod evo;
+pub mod rotor;
+pub mod sim;
+pub mod vehicle;

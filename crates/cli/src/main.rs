@@ -1,0 +1,68 @@
+//! `flyby`: the one user-facing binary. Each subcommand lives in `cmd/`; this
+//! file only parses arguments, sets up logging and dispatches.
+
+mod cmd;
+mod plot;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "flyby",
+    version,
+    about = "Co-design of multirotor drones: rotor aerodynamics, simulation, RL and evolution"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Rotor aerodynamics: BEM solve, lookup tables, validation against measured data
+    #[command(subcommand)]
+    Rotor(cmd::rotor::RotorCommand),
+    /// Multi-objective evolution (NSGA-II) and its benchmarks
+    #[command(subcommand)]
+    Evo(cmd::evo::EvoCommand),
+    /// Vehicle morphology: derived quantities
+    #[command(subcommand)]
+    Vehicle(cmd::vehicle::VehicleCommand),
+    /// Simulator utilities (single-env rollouts for independent checks)
+    #[command(subcommand)]
+    Sim(cmd::sim::SimCommand),
+    /// Throughput benchmarks
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Environment steps per second of the batched simulator
+    Sim(cmd::sim::BenchSimArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("FLYBY_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Rotor(c) => cmd::rotor::run(c),
+        Command::Evo(c) => cmd::evo::run(c),
+        Command::Vehicle(c) => cmd::vehicle::run(c),
+        Command::Sim(c) => cmd::sim::run(c),
+        Command::Bench(BenchCommand::Sim(a)) => cmd::sim::bench(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! flyby-evo (under construction).

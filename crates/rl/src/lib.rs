@@ -1,0 +1,1 @@
+//! flyby-rl (under construction).

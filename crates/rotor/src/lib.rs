@@ -1,0 +1,1 @@
+//! flyby-rotor (under construction).

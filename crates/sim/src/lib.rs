@@ -1,0 +1,1 @@
+//! flyby-sim (under construction).
