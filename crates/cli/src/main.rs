@@ -31,6 +31,12 @@ enum Command {
     /// Simulator utilities (single-env rollouts for independent checks)
     #[command(subcommand)]
     Sim(cmd::sim::SimCommand),
+    /// Train a PPO policy for a task
+    Train(cmd::rl::TrainArgs),
+    /// Evaluate a trained policy
+    Eval(cmd::rl::EvalArgs),
+    /// Reproduce one of the paper's training studies, with plots
+    Experiment(cmd::rl::ExperimentArgs),
     /// Throughput benchmarks
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -40,6 +46,8 @@ enum Command {
 enum BenchCommand {
     /// Environment steps per second of the batched simulator
     Sim(cmd::sim::BenchSimArgs),
+    /// PPO training samples per second (rollout and update)
+    Train(cmd::rl::BenchTrainArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -56,7 +64,11 @@ fn main() -> std::process::ExitCode {
         Command::Evo(c) => cmd::evo::run(c),
         Command::Vehicle(c) => cmd::vehicle::run(c),
         Command::Sim(c) => cmd::sim::run(c),
+        Command::Train(a) => cmd::rl::train(a),
+        Command::Eval(a) => cmd::rl::eval(a),
+        Command::Experiment(a) => cmd::rl::experiment(a),
         Command::Bench(BenchCommand::Sim(a)) => cmd::sim::bench(a),
+        Command::Bench(BenchCommand::Train(a)) => cmd::rl::bench(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
