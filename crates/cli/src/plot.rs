@@ -226,3 +226,49 @@ fn draw_panel<DB: DrawingBackend>(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> Vec<Panel> {
+        let mut p = Panel::new("CT vs RPM", "RPM", "CT");
+        p.push(Series::markers(
+            "measured",
+            vec![(3000.0, 0.10), (4000.0, 0.11)],
+            0,
+        ));
+        p.push(
+            Series::line("predicted", vec![(3000.0, 0.098), (4000.0, 0.108)], 0)
+                .with_band(vec![(3000.0, 0.09, 0.10), (4000.0, 0.10, 0.11)]),
+        );
+        vec![p.clone(), p]
+    }
+
+    #[test]
+    fn svg_has_labels_and_series() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sub/plot.svg");
+        draw(&path, &sample(), 2).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        assert!(svg.starts_with("<svg"));
+        assert_eq!(svg.matches("CT vs RPM").count(), 2, "one caption per panel");
+        assert!(svg.contains("predicted") && svg.contains("measured"));
+        assert!(svg.contains("<polyline") && svg.contains("<circle"));
+    }
+
+    #[test]
+    fn png_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("plot.png");
+        draw(&path, &sample(), 1).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
+    }
+
+    #[test]
+    fn empty_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(draw(&dir.path().join("x.svg"), &[], 1).is_err());
+    }
+}
