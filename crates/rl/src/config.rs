@@ -1,0 +1,269 @@
+//! Training configuration: the paper's Table III / DESIGN-NOTES section 5 as
+//! defaults, overridable from a TOML file (unknown keys rejected) and from flags.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, RlError};
+
+/// PPO hyperparameters and training budget.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Adam learning rate at the start (Table III: 8e-4).
+    pub learning_rate: f64,
+    /// Anneal the learning rate linearly to zero over the run.
+    pub anneal_lr: bool,
+    /// Parallel environments (Table III: up to 160).
+    pub num_envs: usize,
+    /// Steps per environment per rollout.
+    pub rollout_steps: usize,
+    /// Optimisation epochs per rollout (4).
+    pub epochs: usize,
+    /// Minibatches per epoch (4).
+    pub minibatches: usize,
+    /// PPO clip range epsilon (0.2).
+    pub clip: f64,
+    /// Discount (0.99).
+    pub gamma: f64,
+    /// GAE lambda (0.95).
+    pub gae_lambda: f64,
+    /// Value-loss coefficient c1 (0.5).
+    pub vf_coef: f64,
+    /// Entropy coefficient c2 (0.01).
+    pub ent_coef: f64,
+    /// Global gradient-norm clip (0.5).
+    pub max_grad_norm: f64,
+    /// Adam epsilon (1e-5).
+    pub adam_eps: f64,
+    /// Total environment steps (samples) of the run.
+    pub total_steps: u64,
+    /// Normalise observations with running mean and variance.
+    pub normalize_obs: bool,
+    /// Hidden width of the trunk (160).
+    pub hidden: usize,
+    /// Trunk layers (4).
+    pub layers: usize,
+    /// Initial log standard deviation of the policy.
+    pub log_std_init: f64,
+    /// Advance through the task's curriculum levels.
+    pub curriculum: bool,
+    /// Level the run starts at (the "no curriculum at level 3" ablation sets 3).
+    pub start_level: usize,
+    /// Episodes in the curriculum's success-rate window.
+    pub curriculum_window: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            learning_rate: 8e-4,
+            anneal_lr: true,
+            num_envs: 160,
+            rollout_steps: 128,
+            epochs: 4,
+            minibatches: 4,
+            clip: 0.2,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            vf_coef: 0.5,
+            ent_coef: 0.01,
+            max_grad_norm: 0.5,
+            adam_eps: 1e-5,
+            total_steps: 2_000_000,
+            normalize_obs: false,
+            hidden: 160,
+            layers: 4,
+            log_std_init: 0.0,
+            curriculum: false,
+            start_level: 0,
+            curriculum_window: 100,
+        }
+    }
+}
+
+fn err(source: &str, field: &'static str, value: impl ToString, rule: &'static str) -> RlError {
+    RlError::Config {
+        source_name: source.to_string(),
+        field,
+        value: value.to_string(),
+        rule,
+    }
+}
+
+impl TrainConfig {
+    /// Parse TOML text (missing keys take defaults) and validate it.
+    pub fn from_toml_str(text: &str, source_name: &str) -> Result<TrainConfig> {
+        let cfg: TrainConfig = toml::from_str(text).map_err(|e| RlError::ConfigParse {
+            path: source_name.to_string(),
+            message: e.to_string(),
+        })?;
+        cfg.validate(source_name)?;
+        Ok(cfg)
+    }
+
+    /// Read, parse and validate a TOML file.
+    pub fn load(path: &Path) -> Result<TrainConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| RlError::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Samples per rollout.
+    pub fn batch_size(&self) -> usize {
+        self.num_envs * self.rollout_steps
+    }
+
+    /// Samples per minibatch.
+    pub fn minibatch_size(&self) -> usize {
+        self.batch_size() / self.minibatches
+    }
+
+    /// Number of rollout/update iterations the budget allows (at least one).
+    pub fn num_updates(&self) -> usize {
+        (self.total_steps.div_ceil(self.batch_size() as u64)).max(1) as usize
+    }
+
+    /// Check every field's range; the error names the field, its value and the rule.
+    pub fn validate(&self, src: &str) -> Result<()> {
+        let finite_pos = |v: f64| v.is_finite() && v > 0.0;
+        if !(finite_pos(self.learning_rate) && self.learning_rate <= 1.0) {
+            return Err(err(src, "learning_rate", self.learning_rate, "must be in (0, 1]"));
+        }
+        if self.num_envs == 0 || self.num_envs > 1 << 16 {
+            return Err(err(src, "num_envs", self.num_envs, "must be in 1..=65536"));
+        }
+        if self.rollout_steps == 0 || self.rollout_steps > 1 << 16 {
+            return Err(err(
+                src,
+                "rollout_steps",
+                self.rollout_steps,
+                "must be in 1..=65536",
+            ));
+        }
+        if self.epochs == 0 || self.epochs > 1000 {
+            return Err(err(src, "epochs", self.epochs, "must be in 1..=1000"));
+        }
+        if self.minibatches == 0 {
+            return Err(err(src, "minibatches", self.minibatches, "must be at least 1"));
+        }
+        if self.minibatches > self.batch_size() {
+            return Err(err(
+                src,
+                "minibatches",
+                self.minibatches,
+                "must not exceed num_envs * rollout_steps",
+            ));
+        }
+        if !(finite_pos(self.clip) && self.clip < 1.0) {
+            return Err(err(src, "clip", self.clip, "must be in (0, 1)"));
+        }
+        if !(finite_pos(self.gamma) && self.gamma <= 1.0) {
+            return Err(err(src, "gamma", self.gamma, "must be in (0, 1]"));
+        }
+        if !(self.gae_lambda.is_finite() && (0.0..=1.0).contains(&self.gae_lambda)) {
+            return Err(err(src, "gae_lambda", self.gae_lambda, "must be in [0, 1]"));
+        }
+        if !(self.vf_coef.is_finite() && self.vf_coef >= 0.0) {
+            return Err(err(src, "vf_coef", self.vf_coef, "must be finite and >= 0"));
+        }
+        if !(self.ent_coef.is_finite() && self.ent_coef >= 0.0) {
+            return Err(err(src, "ent_coef", self.ent_coef, "must be finite and >= 0"));
+        }
+        if !finite_pos(self.max_grad_norm) {
+            return Err(err(
+                src,
+                "max_grad_norm",
+                self.max_grad_norm,
+                "must be finite and > 0",
+            ));
+        }
+        if !(finite_pos(self.adam_eps) && self.adam_eps < 1.0) {
+            return Err(err(src, "adam_eps", self.adam_eps, "must be in (0, 1)"));
+        }
+        if self.total_steps == 0 {
+            return Err(err(src, "total_steps", self.total_steps, "must be at least 1"));
+        }
+        if self.hidden == 0 || self.hidden > 4096 {
+            return Err(err(src, "hidden", self.hidden, "must be in 1..=4096"));
+        }
+        if self.layers == 0 || self.layers > 16 {
+            return Err(err(src, "layers", self.layers, "must be in 1..=16"));
+        }
+        if !(self.log_std_init.is_finite() && (-10.0..=2.0).contains(&self.log_std_init)) {
+            return Err(err(src, "log_std_init", self.log_std_init, "must be in [-10, 2]"));
+        }
+        if self.curriculum_window == 0 {
+            return Err(err(
+                src,
+                "curriculum_window",
+                self.curriculum_window,
+                "must be at least 1",
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_paper_and_valid() {
+        let c = TrainConfig::default();
+        c.validate("default").unwrap();
+        assert_eq!(
+            (c.learning_rate, c.epochs, c.minibatches, c.clip),
+            (8e-4, 4, 4, 0.2)
+        );
+        assert_eq!(
+            (c.gamma, c.gae_lambda, c.vf_coef, c.ent_coef, c.max_grad_norm),
+            (0.99, 0.95, 0.5, 0.01, 0.5)
+        );
+        assert_eq!((c.num_envs, c.adam_eps, c.hidden, c.layers), (160, 1e-5, 160, 4));
+    }
+
+    #[test]
+    fn bad_values_name_the_field() {
+        for (text, field) in [
+            ("learning_rate = -1e-3", "learning_rate"),
+            ("minibatches = 0", "minibatches"),
+            ("clip = 0.0", "clip"),
+            ("clip = -0.2", "clip"),
+            ("gamma = 1.5", "gamma"),
+            ("num_envs = 0", "num_envs"),
+            ("max_grad_norm = nan", "max_grad_norm"),
+        ] {
+            let e = TrainConfig::from_toml_str(text, "x.toml").unwrap_err();
+            let msg = e.to_string();
+            assert!(
+                msg.contains(&format!("`{field}`")) && msg.starts_with("x.toml"),
+                "{text}: {msg}"
+            );
+        }
+    }
+
+    #[test]
+    fn unknown_and_mistyped_keys_are_rejected() {
+        let e = TrainConfig::from_toml_str("learning_rat = 1e-3", "a.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("learning_rat") && e.contains("unknown field"), "{e}");
+        let e = TrainConfig::from_toml_str("\nepochs = \"four\"", "b.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("epochs") && e.contains("line 2"), "{e}");
+    }
+
+    #[test]
+    fn partial_file_keeps_defaults() {
+        let c = TrainConfig::from_toml_str("ent_coef = 0.006\nnormalize_obs = true", "c").unwrap();
+        assert_eq!(c.ent_coef, 0.006);
+        assert!(c.normalize_obs);
+        assert_eq!(c.learning_rate, 8e-4);
+    }
+}

@@ -1,0 +1,70 @@
+//! Curriculum manager (paper Algorithm 2, lines 15-19): the success rate over a
+//! window of the most recent episodes played at the current level; when the
+//! window is full and the rate exceeds the level's threshold (Table II, from the
+//! environment) the level advances and the window restarts.
+
+use std::collections::VecDeque;
+
+use crate::env::{Episode, VecEnv};
+
+#[derive(Clone, Debug)]
+pub struct Curriculum {
+    pub enabled: bool,
+    pub window: usize,
+    recent: VecDeque<bool>,
+    level: usize,
+}
+
+impl Curriculum {
+    pub fn new(enabled: bool, window: usize, start_level: usize) -> Curriculum {
+        Curriculum {
+            enabled,
+            window: window.max(1),
+            recent: VecDeque::with_capacity(window),
+            level: start_level,
+        }
+    }
+
+    pub fn level(&self) -> usize {
+        self.level
+    }
+
+    /// Record finished episodes (those played at another level are ignored).
+    pub fn record(&mut self, episodes: &[Episode]) {
+        for ep in episodes.iter().filter(|e| e.level == self.level) {
+            if self.recent.len() == self.window {
+                self.recent.pop_front();
+            }
+            self.recent.push_back(ep.success);
+        }
+    }
+
+    /// Success rate over the current window (0 when empty).
+    pub fn success_rate(&self) -> f64 {
+        if self.recent.is_empty() {
+            0.0
+        } else {
+            self.recent.iter().filter(|&&s| s).count() as f64 / self.recent.len() as f64
+        }
+    }
+
+    pub fn window_full(&self) -> bool {
+        self.recent.len() >= self.window
+    }
+
+    /// Advance the environment's level if the criterion holds; returns the new level if it changed.
+    pub fn maybe_advance(&mut self, env: &mut dyn VecEnv) -> Option<usize> {
+        if !self.enabled || self.level + 1 >= env.num_levels() || !self.window_full() {
+            return None;
+        }
+        if self.success_rate() > env.level_success_threshold(self.level) as f64 {
+            self.level += 1;
+            env.set_level(self.level);
+            self.recent.clear();
+            tracing::info!(level = self.level, "curriculum advanced");
+            Some(self.level)
+        } else {
+            None
+        }
+    }
+}

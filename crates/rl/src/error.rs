@@ -1,0 +1,46 @@
+//! Errors of the learner.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong while configuring, training, saving or loading.
+#[derive(Debug, thiserror::Error)]
+pub enum RlError {
+    /// A configuration value outside its allowed range.
+    #[error("{source_name}: field `{field}` = {value}: {rule}")]
+    Config {
+        source_name: String,
+        field: &'static str,
+        value: String,
+        rule: &'static str,
+    },
+    /// A configuration file that is not valid TOML or has unknown / mistyped keys.
+    #[error("{path}: {message}")]
+    ConfigParse { path: String, message: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A policy file that cannot be read as a FlyBy policy.
+    #[error("policy file {path}: {reason}")]
+    PolicyFormat { path: PathBuf, reason: String },
+    /// A policy for another observation or action size than the environment.
+    #[error("policy file {path}: {what} is {found} but the environment needs {expected}")]
+    ShapeMismatch {
+        path: PathBuf,
+        what: &'static str,
+        found: usize,
+        expected: usize,
+    },
+    /// The environment does not match the training configuration.
+    #[error("environment: {0}")]
+    Env(String),
+    /// Training diverged; the parameters are those after the last good update.
+    #[error(
+        "training diverged at update {update}: {what} is not finite; kept the policy of the last good update"
+    )]
+    NonFinite { update: usize, what: String },
+}
+
+pub type Result<T, E = RlError> = std::result::Result<T, E>;

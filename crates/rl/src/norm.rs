@@ -1,0 +1,119 @@
+//! Running observation normalisation (mean and variance over every observation
+//! seen in training, merged batch by batch in a fixed order; f64 statistics).
+
+use serde::{Deserialize, Serialize};
+
+/// Running mean / variance per observation component.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObsNorm {
+    pub mean: Vec<f64>,
+    pub var: Vec<f64>,
+    pub count: f64,
+    /// Normalised values are clipped to `[-clip, clip]`.
+    pub clip: f64,
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+}
+
+impl ObsNorm {
+    pub fn new(dim: usize) -> ObsNorm {
+        let mut n = ObsNorm {
+            mean: vec![0.0; dim],
+            var: vec![1.0; dim],
+            count: 1e-4,
+            clip: 10.0,
+            scale: vec![1.0; dim],
+            shift: vec![0.0; dim],
+        };
+        n.refresh();
+        n
+    }
+
+    /// Rebuild from stored statistics (a policy file).
+    pub fn from_stats(mean: Vec<f64>, var: Vec<f64>, count: f64, clip: f64) -> ObsNorm {
+        let dim = mean.len();
+        let mut n = ObsNorm {
+            mean,
+            var,
+            count,
+            clip,
+            scale: vec![1.0; dim],
+            shift: vec![0.0; dim],
+        };
+        n.refresh();
+        n
+    }
+
+    pub fn dim(&self) -> usize {
+        self.mean.len()
+    }
+
+    fn refresh(&mut self) {
+        for j in 0..self.mean.len() {
+            let s = 1.0 / (self.var[j] + 1e-8).sqrt();
+            self.scale[j] = s as f32;
+            self.shift[j] = (-self.mean[j] * s) as f32;
+        }
+    }
+
+    /// Merge a batch of `rows` observations (Chan et al.'s parallel update).
+    pub fn update(&mut self, obs: &[f32], rows: usize) {
+        let d = self.dim();
+        if rows == 0 {
+            return;
+        }
+        let n = rows as f64;
+        for j in 0..d {
+            let m = (0..rows).map(|r| obs[r * d + j] as f64).sum::<f64>() / n;
+            let v = (0..rows)
+                .map(|r| (obs[r * d + j] as f64 - m).powi(2))
+                .sum::<f64>()
+                / n;
+            let tot = self.count + n;
+            let delta = m - self.mean[j];
+            self.mean[j] += delta * n / tot;
+            let m2 = self.var[j] * self.count + v * n + delta * delta * self.count * n / tot;
+            self.var[j] = m2 / tot;
+        }
+        self.count += n;
+        self.refresh();
+    }
+
+    /// `out = clip((obs - mean) / sqrt(var + 1e-8))`, row by row.
+    pub fn normalize(&self, obs: &[f32], out: &mut [f32]) {
+        let d = self.dim();
+        let c = self.clip as f32;
+        for (orow, irow) in out.chunks_exact_mut(d).zip(obs.chunks_exact(d)) {
+            for j in 0..d {
+                orow[j] = irow[j].mul_add(self.scale[j], self.shift[j]).clamp(-c, c);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn running_stats_match_two_pass() {
+        let data: Vec<f32> = (0..300)
+            .map(|i| ((i * 7919) % 101) as f32 * 0.1 - 3.0 + (i % 3) as f32)
+            .collect();
+        let mut n = ObsNorm::new(3);
+        for chunk in data.chunks(3 * 17) {
+            n.update(chunk, chunk.len() / 3);
+        }
+        for j in 0..3 {
+            let xs: Vec<f64> = data.iter().skip(j).step_by(3).map(|&v| v as f64).collect();
+            let m = xs.iter().sum::<f64>() / xs.len() as f64;
+            let v = xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64;
+            // the prior (count 1e-4, var 1) perturbs the result by ~1e-6 relative
+            assert!((n.mean[j] - m).abs() < 1e-5, "{} {}", n.mean[j], m);
+            assert!((n.var[j] - v).abs() < 1e-5 * v.max(1.0), "{} {}", n.var[j], v);
+        }
+        let mut out = vec![0.0; 3];
+        n.normalize(&[n.mean[0] as f32, 1e9, -1e9], &mut out);
+        assert!(out[0].abs() < 1e-5 && out[1] == 10.0 && out[2] == -10.0);
+    }
+}

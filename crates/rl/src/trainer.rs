@@ -1,0 +1,504 @@
+//! The PPO training loop (paper Algorithm 2): rollout with the current policy,
+//! GAE, `epochs x minibatches` clipped-surrogate updates with Adam, curriculum.
+//!
+//! Determinism: every random draw (initial weights, action noise, minibatch
+//! shuffles) comes from one ChaCha8 stream seeded by the run's seed; parallel work
+//! is split into chunks whose size depends only on the configuration, and chunk
+//! results are combined in chunk order. The result is bit-identical whatever the
+//! number of rayon threads.
+
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::config::TrainConfig;
+use crate::curriculum::Curriculum;
+use crate::env::{Episode, VecEnv, VecStep};
+use crate::error::{Result, RlError};
+use crate::net::{ActorCritic, Arch};
+use crate::norm::ObsNorm;
+use crate::ppo::{self, Adam, CHUNK_ROWS, Chunk, HALF_LN_2PI, LossCoefs, LossStats, Samples};
+
+/// What one update reports (one JSON line of the metrics file).
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct UpdateMetrics {
+    pub update: usize,
+    pub steps: u64,
+    pub wall_s: f64,
+    pub steps_per_s: f64,
+    pub lr: f64,
+    /// Episodes finished during this rollout.
+    pub episodes: usize,
+    pub mean_return: Option<f64>,
+    pub mean_length: Option<f64>,
+    /// Fraction of this rollout's finished episodes that succeeded.
+    pub episode_success: Option<f64>,
+    /// Success rate over the curriculum window at the current level.
+    pub success_rate: f64,
+    /// Level the episodes of this rollout were played at.
+    pub level: usize,
+    /// Level after the curriculum check (differs from `level` when it advanced).
+    pub next_level: usize,
+    pub loss: f64,
+    pub pg_loss: f64,
+    pub v_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_frac: f64,
+    pub grad_norm: f64,
+}
+
+/// Rows per rollout forward chunk: half the envs (two chunks for the two
+/// cores), at least 32, at most [`CHUNK_ROWS`]. Depends only on `n`.
+fn rollout_chunk_rows(n: usize) -> usize {
+    n.div_ceil(2).clamp(32, CHUNK_ROWS).min(n.max(1))
+}
+
+struct Rollout {
+    obs: Vec<f32>,
+    act: Vec<f32>,
+    logp: Vec<f32>,
+    val: Vec<f32>,
+    rew: Vec<f32>,
+    term: Vec<bool>,
+    trunc: Vec<bool>,
+    trunc_val: Vec<f32>,
+    last_val: Vec<f32>,
+    adv: Vec<f32>,
+    ret: Vec<f32>,
+}
+
+/// A PPO learner bound to one batch of environments.
+pub struct Trainer<E: VecEnv> {
+    cfg: TrainConfig,
+    seed: u64,
+    env: E,
+    net: ActorCritic<f32>,
+    adam: Adam,
+    backup: (Vec<f32>, Adam),
+    grad: Vec<f32>,
+    chunks: Vec<Chunk<f32>>,
+    obs_norm: Option<ObsNorm>,
+    curriculum: Curriculum,
+    rng: ChaCha8Rng,
+    buf: Rollout,
+    step_out: VecStep,
+    raw_obs: Vec<f32>,
+    perm: Vec<usize>,
+    finished: Vec<Episode>,
+    update: usize,
+    steps: u64,
+    started: Instant,
+}
+
+impl<E: VecEnv> Trainer<E> {
+    /// Validate `cfg` against `env` and initialise the network from `seed`.
+    pub fn new(mut env: E, cfg: TrainConfig, seed: u64) -> Result<Trainer<E>> {
+        cfg.validate("training config")?;
+        let n = env.num_envs();
+        if n != cfg.num_envs {
+            return Err(RlError::Env(format!(
+                "has {n} envs but the config asks for num_envs = {}",
+                cfg.num_envs
+            )));
+        }
+        let (od, ad) = (env.obs_dim(), env.act_dim());
+        if od == 0 || ad == 0 || ad > 16 {
+            return Err(RlError::Env(format!(
+                "obs_dim {od} / act_dim {ad} unsupported (act_dim must be 1..=16)"
+            )));
+        }
+        if cfg.start_level >= env.num_levels() {
+            return Err(RlError::Config {
+                source_name: "training config".into(),
+                field: "start_level",
+                value: cfg.start_level.to_string(),
+                rule: "must be below the task's number of curriculum levels",
+            });
+        }
+        env.set_level(cfg.start_level);
+        let arch = Arch {
+            obs_dim: od,
+            act_dim: ad,
+            hidden: cfg.hidden,
+            layers: cfg.layers,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let net = ActorCritic::<f32>::init(arch, &mut rng, cfg.log_std_init);
+        let np = arch.num_params();
+        let t = cfg.rollout_steps;
+        let bs = n * t;
+        let mb = cfg.minibatch_size();
+        let rc = rollout_chunk_rows(n);
+        let nchunks = ppo::num_chunks(mb + cfg.batch_size() % cfg.minibatches).max(n.div_ceil(rc));
+        let cap = CHUNK_ROWS.max(rc);
+        let chunks = (0..nchunks).map(|_| Chunk::new(&net, cap)).collect();
+        let mut step_out = VecStep::default();
+        step_out.resize(n, od);
+        let mut raw_obs = vec![0.0; n * od];
+        env.observe(&mut raw_obs);
+        let adam = Adam::new(np, cfg.adam_eps);
+        Ok(Trainer {
+            backup: (net.params.clone(), adam.clone()),
+            adam,
+            grad: vec![0.0; np],
+            chunks,
+            obs_norm: cfg.normalize_obs.then(|| ObsNorm::new(od)),
+            curriculum: Curriculum::new(cfg.curriculum, cfg.curriculum_window, cfg.start_level),
+            rng,
+            buf: Rollout {
+                obs: vec![0.0; bs * od],
+                act: vec![0.0; bs * ad],
+                logp: vec![0.0; bs],
+                val: vec![0.0; bs],
+                rew: vec![0.0; bs],
+                term: vec![false; bs],
+                trunc: vec![false; bs],
+                trunc_val: vec![0.0; bs],
+                last_val: vec![0.0; n],
+                adv: vec![0.0; bs],
+                ret: vec![0.0; bs],
+            },
+            step_out,
+            raw_obs,
+            perm: (0..bs).collect(),
+            finished: Vec::new(),
+            update: 0,
+            steps: 0,
+            started: Instant::now(),
+            net,
+            cfg,
+            seed,
+            env,
+        })
+    }
+
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    pub fn net(&self) -> &ActorCritic<f32> {
+        &self.net
+    }
+    pub fn obs_norm(&self) -> Option<&ObsNorm> {
+        self.obs_norm.as_ref()
+    }
+    pub fn env(&self) -> &E {
+        &self.env
+    }
+    pub fn env_mut(&mut self) -> &mut E {
+        &mut self.env
+    }
+    pub fn level(&self) -> usize {
+        self.curriculum.level()
+    }
+    pub fn updates_done(&self) -> usize {
+        self.update
+    }
+    pub fn steps_done(&self) -> u64 {
+        self.steps
+    }
+    pub fn num_updates(&self) -> usize {
+        self.cfg.num_updates()
+    }
+    pub fn is_done(&self) -> bool {
+        self.update >= self.num_updates()
+    }
+
+    /// Normalise (and, in training, first update the statistics with) `raw` into `out`.
+    fn normalize_into(norm: &mut Option<ObsNorm>, raw: &[f32], rows: usize, out: &mut [f32], learn: bool) {
+        match norm {
+            Some(n) => {
+                if learn {
+                    n.update(raw, rows);
+                }
+                n.normalize(raw, out);
+            }
+            None => out.copy_from_slice(raw),
+        }
+    }
+
+    /// Forward the rows of `obs` (normalised) and write the head outputs to `out`
+    /// (`rows x (act+1)`), in fixed chunks processed in parallel.
+    fn forward_rows(
+        net: &ActorCritic<f32>,
+        chunks: &mut [Chunk<f32>],
+        obs: &[f32],
+        rows: usize,
+        out: &mut [f32],
+    ) {
+        let (od, ho) = (net.arch.obs_dim, net.arch.head_out());
+        let rc = rollout_chunk_rows(rows.max(1));
+        let nch = rows.div_ceil(rc);
+        // Process in waves of at most chunks.len() chunks.
+        let mut done = 0;
+        while done < nch {
+            let wave = (nch - done).min(chunks.len());
+            chunks[..wave].par_iter_mut().enumerate().for_each(|(k, ch)| {
+                let lo = (done + k) * rc;
+                let hi = (lo + rc).min(rows);
+                net.forward(Some(&obs[lo * od..hi * od]), hi - lo, &mut ch.ws);
+            });
+            for (k, ch) in chunks[..wave].iter().enumerate() {
+                let lo = (done + k) * rc;
+                let hi = (lo + rc).min(rows);
+                out[lo * ho..hi * ho].copy_from_slice(&ch.ws.out[..(hi - lo) * ho]);
+            }
+            done += wave;
+        }
+    }
+
+    /// Collect one rollout of `rollout_steps` x `num_envs` samples.
+    fn rollout(&mut self) -> Result<()> {
+        let n = self.env.num_envs();
+        let (od, ad) = (self.net.arch.obs_dim, self.net.arch.act_dim);
+        let ho = ad + 1;
+        let t_len = self.cfg.rollout_steps;
+        let mut head = vec![0.0f32; n * ho];
+        let mut actions = vec![0.0f32; n * ad];
+        let mut tmp_obs = vec![0.0f32; n * od];
+        let log_std: Vec<f32> = self.net.log_std().to_vec();
+        let sigma: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        let logp_const = log_std.iter().sum::<f32>() + (ad as f64 * HALF_LN_2PI) as f32;
+        self.finished.clear();
+        for t in 0..t_len {
+            let base = t * n;
+            let obs_t = &mut self.buf.obs[base * od..(base + n) * od];
+            Self::normalize_into(&mut self.obs_norm, &self.raw_obs, n, obs_t, true);
+            Self::forward_rows(&self.net, &mut self.chunks, obs_t, n, &mut head);
+            for e in 0..n {
+                let k = base + e;
+                let mut q = 0.0f32;
+                for j in 0..ad {
+                    let z: f32 = StandardNormal.sample(&mut self.rng);
+                    actions[e * ad + j] = head[e * ho + j] + sigma[j] * z;
+                    q += z * z;
+                }
+                self.buf.logp[k] = -0.5 * q - logp_const;
+                self.buf.val[k] = head[e * ho + ad];
+            }
+            self.buf.act[base * ad..(base + n) * ad].copy_from_slice(&actions);
+            self.step_out.resize(n, od);
+            self.env.step(&actions, &mut self.step_out);
+            self.steps += n as u64;
+            let so = &self.step_out;
+            for e in 0..n {
+                let r = so.reward[e];
+                if !r.is_finite() {
+                    return Err(RlError::NonFinite {
+                        update: self.update,
+                        what: format!("reward of env {e} at rollout step {t} ({r})"),
+                    });
+                }
+                self.buf.rew[base + e] = r;
+                self.buf.term[base + e] = so.terminated[e];
+                self.buf.trunc[base + e] = so.truncated[e] && !so.terminated[e];
+            }
+            if let Some(bad) = so.obs.iter().position(|v| !v.is_finite()) {
+                return Err(RlError::NonFinite {
+                    update: self.update,
+                    what: format!("observation {} of env {} at rollout step {t}", bad % od, bad / od),
+                });
+            }
+            // Values of the final observations of time-limit truncated episodes.
+            let trunc_envs: Vec<usize> = (0..n).filter(|&e| self.buf.trunc[base + e]).collect();
+            if !trunc_envs.is_empty() {
+                let m = trunc_envs.len();
+                for (r, &e) in trunc_envs.iter().enumerate() {
+                    tmp_obs[r * od..(r + 1) * od].copy_from_slice(&so.final_obs[e * od..(e + 1) * od]);
+                }
+                let raw: Vec<f32> = tmp_obs[..m * od].to_vec();
+                Self::normalize_into(&mut self.obs_norm, &raw, m, &mut tmp_obs[..m * od], false);
+                Self::forward_rows(
+                    &self.net,
+                    &mut self.chunks,
+                    &tmp_obs[..m * od],
+                    m,
+                    &mut head[..m * ho],
+                );
+                for (r, &e) in trunc_envs.iter().enumerate() {
+                    self.buf.trunc_val[base + e] = head[r * ho + ad];
+                }
+            }
+            self.finished.extend_from_slice(&self.step_out.finished);
+            self.curriculum.record(&self.step_out.finished);
+            std::mem::swap(&mut self.raw_obs, &mut self.step_out.obs);
+        }
+        Self::normalize_into(&mut self.obs_norm, &self.raw_obs, n, &mut tmp_obs, false);
+        Self::forward_rows(&self.net, &mut self.chunks, &tmp_obs, n, &mut head);
+        for e in 0..n {
+            self.buf.last_val[e] = head[e * ho + ad];
+        }
+        Ok(())
+    }
+
+    fn restore_backup(&mut self) {
+        self.net.params.copy_from_slice(&self.backup.0);
+        self.adam.clone_from(&self.backup.1);
+    }
+
+    /// One rollout and one PPO update. After an error the parameters are those of
+    /// the last good update.
+    pub fn iterate(&mut self) -> Result<UpdateMetrics> {
+        let level = self.curriculum.level();
+        let frac = if self.cfg.anneal_lr {
+            1.0 - self.update as f64 / self.num_updates() as f64
+        } else {
+            1.0
+        };
+        let lr = self.cfg.learning_rate * frac;
+        self.rollout()?;
+        let n = self.env.num_envs();
+        let t_len = self.cfg.rollout_steps;
+        ppo::gae(
+            t_len,
+            n,
+            &self.buf.rew,
+            &self.buf.val,
+            &self.buf.last_val,
+            &self.buf.term,
+            &self.buf.trunc,
+            &self.buf.trunc_val,
+            self.cfg.gamma as f32,
+            self.cfg.gae_lambda as f32,
+            &mut self.buf.adv,
+            &mut self.buf.ret,
+        );
+        self.backup.0.copy_from_slice(&self.net.params);
+        self.backup.1.clone_from(&self.adam);
+        let coefs = LossCoefs {
+            clip: self.cfg.clip,
+            vf_coef: self.cfg.vf_coef,
+            ent_coef: self.cfg.ent_coef,
+        };
+        let bs = self.buf.adv.len();
+        let mbs = self.cfg.minibatches;
+        let mut acc = LossStats::default();
+        let mut grad_norm = 0.0;
+        let mut count = 0.0;
+        for epoch in 0..self.cfg.epochs {
+            self.perm.shuffle(&mut self.rng);
+            for m in 0..mbs {
+                // The last minibatch takes the remainder when the batch does not divide evenly.
+                let lo = m * (bs / mbs);
+                let hi = if m + 1 == mbs { bs } else { lo + bs / mbs };
+                let samples = Samples {
+                    obs: &self.buf.obs,
+                    act: &self.buf.act,
+                    logp_old: &self.buf.logp,
+                    adv: &self.buf.adv,
+                    ret: &self.buf.ret,
+                };
+                let st = ppo::minibatch_loss_grad(
+                    &self.net,
+                    &samples,
+                    &self.perm[lo..hi],
+                    coefs,
+                    &mut self.chunks,
+                    &mut self.grad,
+                );
+                let gn = ppo::clip_grad_norm(&mut self.grad, self.cfg.max_grad_norm);
+                if !st.total.is_finite() || !gn.is_finite() {
+                    self.restore_backup();
+                    let what = if st.total.is_finite() {
+                        "gradient norm"
+                    } else {
+                        "loss"
+                    };
+                    return Err(RlError::NonFinite {
+                        update: self.update,
+                        what: format!("{what} (epoch {epoch}, minibatch {m})"),
+                    });
+                }
+                self.adam.step(&mut self.net.params, &self.grad, lr);
+                acc.total += st.total;
+                acc.pg_loss += st.pg_loss;
+                acc.v_loss += st.v_loss;
+                acc.entropy += st.entropy;
+                acc.approx_kl += st.approx_kl;
+                acc.clip_frac += st.clip_frac;
+                grad_norm += gn;
+                count += 1.0;
+            }
+        }
+        if self.net.params.iter().any(|p| !p.is_finite()) {
+            self.restore_backup();
+            return Err(RlError::NonFinite {
+                update: self.update,
+                what: "parameters after the update".into(),
+            });
+        }
+        self.update += 1;
+        let success_rate = self.curriculum.success_rate();
+        let next_level = self.curriculum.maybe_advance(&mut self.env).unwrap_or(level);
+        let eps = &self.finished;
+        let ne = eps.len();
+        let mean = |f: &dyn Fn(&Episode) -> f64| (ne > 0).then(|| eps.iter().map(f).sum::<f64>() / ne as f64);
+        let wall_s = self.started.elapsed().as_secs_f64();
+        Ok(UpdateMetrics {
+            update: self.update,
+            steps: self.steps,
+            wall_s,
+            steps_per_s: self.steps as f64 / wall_s.max(1e-9),
+            lr,
+            episodes: ne,
+            mean_return: mean(&|e| e.episode_return as f64),
+            mean_length: mean(&|e| e.length as f64),
+            episode_success: mean(&|e| e.success as u8 as f64),
+            success_rate,
+            level,
+            next_level,
+            loss: acc.total / count,
+            pg_loss: acc.pg_loss / count,
+            v_loss: acc.v_loss / count,
+            entropy: acc.entropy / count,
+            approx_kl: acc.approx_kl / count,
+            clip_frac: acc.clip_frac / count,
+            grad_norm: grad_norm / count,
+        })
+    }
+
+    /// Run every remaining update, calling `on_update` after each.
+    pub fn run(&mut self, mut on_update: impl FnMut(&UpdateMetrics)) -> Result<Vec<UpdateMetrics>> {
+        let mut all = Vec::new();
+        while !self.is_done() {
+            let m = self.iterate()?;
+            on_update(&m);
+            all.push(m);
+        }
+        Ok(all)
+    }
+}
+
+/// One agent of a batch: its own environment, configuration and seed.
+pub struct AgentJob<E: VecEnv> {
+    pub env: E,
+    pub cfg: TrainConfig,
+    pub seed: u64,
+}
+
+/// A finished agent: the trainer (network, normalisation, env) and its metrics.
+pub struct AgentResult<E: VecEnv> {
+    pub trainer: Trainer<E>,
+    pub metrics: Vec<UpdateMetrics>,
+}
+
+/// Train a batch of agents (e.g. one generation of a co-design study), spread
+/// over the rayon pool. Each agent's result is bit-identical to training it
+/// alone with [`Trainer::run`].
+pub fn train_many<E: VecEnv>(jobs: Vec<AgentJob<E>>) -> Vec<Result<AgentResult<E>>> {
+    jobs.into_par_iter()
+        .map(|job| {
+            let mut trainer = Trainer::new(job.env, job.cfg, job.seed)?;
+            let metrics = trainer.run(|_| {})?;
+            Ok(AgentResult { trainer, metrics })
+        })
+        .collect()
+}
