@@ -1,1 +1,395 @@
-//! flyby-rotor (under construction).
+//! `flyby-rotor`: rotor aerodynamics for FlyBy.
+//!
+//! - [`geometry`]: blade stations (UIUC format), the parametric co-design blade;
+//! - [`airfoil`]: polars (XFOIL / airfoiltools, CCBlade.jl `.dat`), extension to
+//!   +-180 deg, interpolation in alpha and Re, the analytic airfoil;
+//! - [`Rotor::solve`]: a blade-element momentum solve with Prandtl tip and hub
+//!   losses that always converges (bracketed residual in the inflow angle,
+//!   Ning 2014) or returns an error;
+//! - [`table`]: thrust/torque lookup tables over (axial inflow, rotor speed) with
+//!   O(1) bilinear lookup, saved as versioned files;
+//! - [`measured`]: UIUC measurement files and validation against them.
+//!
+//! Units are SI throughout: m, m/s, rad/s, N, N m, W, kg/m^3. Sign conventions:
+//! `v_axial` is the inflow along the rotor axis, positive in climb (air arriving
+//! from the front), negative in descent; `omega >= 0`.
+
+pub mod airfoil;
+mod bem;
+pub mod error;
+pub mod geometry;
+pub mod measured;
+pub mod table;
+mod text;
+
+use serde::{Deserialize, Serialize};
+use sha2::Digest;
+
+pub use airfoil::{Airfoil, AnalyticAirfoil, Extension, Polar};
+pub use bem::FlowState;
+pub use error::RotorError;
+pub use geometry::{BladeGeometry, ParametricBlade, Station};
+pub use table::{AccuracyReport, RotorTable, TableSpec};
+
+/// Sea-level standard air density, kg/m^3.
+pub const RHO_SEA_LEVEL: f64 = 1.225;
+/// Dynamic viscosity of air at 15-20 C, Pa s.
+pub const MU_AIR: f64 = 1.81e-5;
+
+/// The UIUC geometry of the APC 10x4.7 Slow Flyer (see `data/SOURCES.md`).
+pub const APC_10X4_7_GEOMETRY: &str = include_str!("../data/apcsf_10x4.7_geom.txt");
+
+/// Model settings of the solver. The defaults are the one set used for every
+/// propeller in validation (ARCHITECTURE.md says why).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SolverOptions {
+    /// Number of blade elements between hub and tip (midpoints of a
+    /// sine-spaced division, finer towards the tip).
+    pub elements: usize,
+    /// Prandtl tip loss.
+    pub tip_loss: bool,
+    /// Prandtl hub loss.
+    pub hub_loss: bool,
+    /// Air dynamic viscosity for the Reynolds number, Pa s.
+    pub mu: f64,
+}
+
+impl Default for SolverOptions {
+    fn default() -> Self {
+        Self {
+            elements: 40,
+            tip_loss: true,
+            hub_loss: true,
+            mu: MU_AIR,
+        }
+    }
+}
+
+/// The default airfoil: bundled XFOIL polars of the Eppler E63 (see ARCHITECTURE.md).
+pub const DEFAULT_AIRFOIL: &str = "e63";
+
+#[derive(Clone, Debug)]
+struct Element {
+    sec: bem::Section,
+    dr: f64,
+}
+
+/// Blade geometry + airfoil model + solver settings, ready to solve.
+#[derive(Clone, Debug)]
+pub struct Rotor {
+    geometry: BladeGeometry,
+    airfoil: Airfoil,
+    options: SolverOptions,
+    elements: Vec<Element>,
+    rot: bem::Rotor1,
+    hash: String,
+}
+
+/// Integrated performance at one operating point.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Performance {
+    /// Axial inflow, m/s.
+    pub v_axial: f64,
+    /// Rotor speed, rad/s.
+    pub omega: f64,
+    /// Air density, kg/m^3.
+    pub rho: f64,
+    /// Thrust along the axis (positive = propulsive, against the inflow), N.
+    pub thrust_n: f64,
+    /// Aerodynamic (drag) torque resisting the rotation, N m.
+    pub torque_nm: f64,
+    /// Shaft power torque * omega, W.
+    pub power_w: f64,
+    /// Thrust coefficient T / (rho n^2 D^4), n in rev/s (UIUC convention); 0 when omega = 0.
+    pub ct: f64,
+    /// Power coefficient P / (rho n^3 D^5); 0 when omega = 0.
+    pub cp: f64,
+    /// Advance ratio J = V / (n D); 0 when omega = 0.
+    pub j: f64,
+    /// Propulsive efficiency T V / P when V > 0 and P > 0, otherwise 0.
+    pub efficiency: f64,
+}
+
+/// Loads on one blade element (per unit span, all blades together).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ElementLoad {
+    /// Element radius, m, and its width, m.
+    pub r_m: f64,
+    pub dr_m: f64,
+    pub chord_m: f64,
+    /// Inflow angle and angle of attack, deg.
+    pub phi_deg: f64,
+    pub alpha_deg: f64,
+    /// Relative speed, m/s, and chord Reynolds number.
+    pub w_ms: f64,
+    pub reynolds: f64,
+    pub cl: f64,
+    pub cd: f64,
+    /// Prandtl tip x hub loss factor.
+    pub loss_factor: f64,
+    /// Induced axial velocity (along the slipstream) and swirl at the disk, m/s.
+    pub v_induced_ms: f64,
+    pub v_swirl_ms: f64,
+    /// Thrust per unit span, N/m, and torque per unit span, N m / m.
+    pub thrust_per_m: f64,
+    pub torque_per_m: f64,
+    pub state: FlowState,
+}
+
+impl Rotor {
+    /// Builds a rotor from a geometry, an airfoil model and solver settings.
+    pub fn new(
+        geometry: BladeGeometry,
+        airfoil: Airfoil,
+        options: SolverOptions,
+    ) -> Result<Rotor, RotorError> {
+        if !(4..=400).contains(&options.elements) {
+            return Err(RotorError::invalid(
+                "elements",
+                options.elements,
+                "must lie in 4..=400",
+            ));
+        }
+        if !(options.mu.is_finite() && options.mu > 0.0) {
+            return Err(RotorError::invalid(
+                "mu",
+                options.mu,
+                "viscosity must be positive",
+            ));
+        }
+        geometry::check_radius(geometry.radius_m)?;
+        geometry::check_blades(geometry.blades)?;
+        let r_tip = geometry.radius_m;
+        let r_hub = geometry.hub_radius_m;
+        let last = geometry.stations[geometry.stations.len() - 1].r_over_r * r_tip;
+        let n = options.elements;
+        // Sine spacing: edges r_i = r_hub + (r_last - r_hub) sin(pi/2 i/n).
+        let edge =
+            |i: usize| r_hub + (last - r_hub) * (std::f64::consts::FRAC_PI_2 * i as f64 / n as f64).sin();
+        let mut elements = Vec::with_capacity(n);
+        for i in 0..n {
+            let (r0, r1) = (edge(i), edge(i + 1));
+            let r = 0.5 * (r0 + r1);
+            let (c_over_r, beta_deg) = geometry.at(r / r_tip);
+            let chord = c_over_r * r_tip;
+            elements.push(Element {
+                sec: bem::Section {
+                    r,
+                    chord,
+                    beta: beta_deg.to_radians(),
+                    sigma_p: geometry.blades as f64 * chord / (2.0 * std::f64::consts::PI * r),
+                },
+                dr: r1 - r0,
+            });
+        }
+        let rot = bem::Rotor1 {
+            blades: geometry.blades as f64,
+            r_tip,
+            r_hub,
+            tip_loss: options.tip_loss,
+            hub_loss: options.hub_loss,
+            mu: options.mu,
+        };
+        let mut h = sha2::Sha256::new();
+        h.update(b"flyby-rotor/1");
+        h.update(serde_json::to_vec(&geometry).unwrap_or_default());
+        h.update(serde_json::to_vec(&options).unwrap_or_default());
+        airfoil.hash_into(&mut h);
+        let hash = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
+        Ok(Rotor {
+            geometry,
+            airfoil,
+            options,
+            elements,
+            rot,
+            hash,
+        })
+    }
+
+    /// The bundled default: UIUC APC 10x4.7 SF geometry (radius 0.127 m, 2 blades)
+    /// with the default airfoil and solver settings. Needs no files.
+    pub fn apc_10x4_7() -> Rotor {
+        Self::parametric(&ParametricBlade::default()).expect("the bundled APC 10x4.7 SF data are valid")
+    }
+
+    /// The bundled base blade (APC 10x4.7 SF shape) scaled for co-design.
+    pub fn parametric(p: &ParametricBlade) -> Result<Rotor, RotorError> {
+        let base = geometry::parse_uiuc_geometry(APC_10X4_7_GEOMETRY, "<built-in>/apcsf_10x4.7_geom.txt")?;
+        let geom = p.apply(&base)?;
+        Rotor::new(geom, Airfoil::builtin(DEFAULT_AIRFOIL)?, SolverOptions::default())
+    }
+
+    /// Tip radius, m.
+    pub fn radius(&self) -> f64 {
+        self.geometry.radius_m
+    }
+
+    /// Number of blades.
+    pub fn blades(&self) -> u32 {
+        self.geometry.blades
+    }
+
+    /// The blade geometry.
+    pub fn geometry(&self) -> &BladeGeometry {
+        &self.geometry
+    }
+
+    /// The airfoil model.
+    pub fn airfoil(&self) -> &Airfoil {
+        &self.airfoil
+    }
+
+    /// The solver settings.
+    pub fn options(&self) -> &SolverOptions {
+        &self.options
+    }
+
+    /// Rotor speed at tip Mach 0.7 (the top of a default table), rad/s.
+    pub fn omega_max(&self) -> f64 {
+        self.geometry.omega_at_tip_mach(0.7)
+    }
+
+    /// SHA-256 (hex) over the geometry, airfoil data and solver settings: a
+    /// table built from this rotor carries it.
+    pub fn geometry_hash(&self) -> &str {
+        &self.hash
+    }
+
+    /// Disk area, m^2.
+    pub fn disk_area(&self) -> f64 {
+        std::f64::consts::PI * self.geometry.radius_m.powi(2)
+    }
+
+    /// Thrust, torque, power and coefficients at axial inflow `v_axial` (m/s),
+    /// rotor speed `omega` (rad/s, >= 0) and air density `rho` (kg/m^3).
+    pub fn solve(&self, v_axial: f64, omega: f64, rho: f64) -> Result<Performance, RotorError> {
+        self.solve_inner(v_axial, omega, rho, None)
+    }
+
+    /// Like [`Rotor::solve`], also returning the loads on every element.
+    pub fn solve_with_elements(
+        &self,
+        v_axial: f64,
+        omega: f64,
+        rho: f64,
+    ) -> Result<(Performance, Vec<ElementLoad>), RotorError> {
+        let mut loads = Vec::with_capacity(self.elements.len());
+        let perf = self.solve_inner(v_axial, omega, rho, Some(&mut loads))?;
+        Ok((perf, loads))
+    }
+
+    fn solve_inner(
+        &self,
+        v: f64,
+        omega: f64,
+        rho: f64,
+        mut loads: Option<&mut Vec<ElementLoad>>,
+    ) -> Result<Performance, RotorError> {
+        if !v.is_finite() || v.abs() > 300.0 {
+            return Err(RotorError::invalid(
+                "v_axial",
+                v,
+                "must be finite, |V| <= 300 m/s",
+            ));
+        }
+        if !(omega.is_finite() && omega >= 0.0) {
+            return Err(RotorError::invalid(
+                "omega",
+                omega,
+                "must be finite and >= 0 rad/s",
+            ));
+        }
+        if !(rho.is_finite() && rho > 0.0 && rho < 10.0) {
+            return Err(RotorError::invalid(
+                "rho",
+                rho,
+                "air density must lie in (0, 10) kg/m^3",
+            ));
+        }
+        let b = self.rot.blades;
+        let (lo, hi) = self.airfoil.valid_range_deg();
+        let (mut thrust, mut torque) = (0.0, 0.0);
+        for el in &self.elements {
+            let s =
+                bem::solve_element(&el.sec, &self.rot, &self.airfoil, v, omega, rho).ok_or_else(|| {
+                    RotorError::NoConvergence {
+                        r_m: el.sec.r,
+                        v_axial: v,
+                        omega,
+                        reason: "the residual has no valid root in any inflow-angle quadrant".into(),
+                    }
+                })?;
+            let alpha_deg = s.alpha.to_degrees();
+            if s.state != Some(FlowState::Still) && !(lo - 1e-9..=hi + 1e-9).contains(&alpha_deg) {
+                return Err(RotorError::PolarCoverage {
+                    file: self.airfoil.name().to_string(),
+                    min_deg: lo,
+                    max_deg: hi,
+                    rule: format!(
+                        "the solve needs alpha = {alpha_deg:.2} deg at r = {:.4} m (V = {v}, omega = {omega}); \
+                         enable the extension or supply wider polars",
+                        el.sec.r
+                    ),
+                });
+            }
+            if !(s.np.is_finite() && s.tp.is_finite()) {
+                return Err(RotorError::NoConvergence {
+                    r_m: el.sec.r,
+                    v_axial: v,
+                    omega,
+                    reason: "non-finite element load".into(),
+                });
+            }
+            thrust += b * s.np * el.dr;
+            torque += b * s.tp * el.sec.r * el.dr;
+            if let Some(l) = loads.as_deref_mut() {
+                l.push(ElementLoad {
+                    r_m: el.sec.r,
+                    dr_m: el.dr,
+                    chord_m: el.sec.chord,
+                    phi_deg: s.phi.to_degrees(),
+                    alpha_deg,
+                    w_ms: s.w,
+                    reynolds: s.re,
+                    cl: s.cl,
+                    cd: s.cd,
+                    loss_factor: s.f,
+                    v_induced_ms: s.v_induced,
+                    v_swirl_ms: s.v_swirl,
+                    thrust_per_m: b * s.np,
+                    torque_per_m: b * s.tp * el.sec.r,
+                    state: s.state.unwrap_or(FlowState::Momentum),
+                });
+            }
+        }
+        let power = torque * omega;
+        let n = omega / (2.0 * std::f64::consts::PI);
+        let d = 2.0 * self.geometry.radius_m;
+        let (ct, cp, j) = if n > 0.0 {
+            (
+                thrust / (rho * n * n * d.powi(4)),
+                power / (rho * n.powi(3) * d.powi(5)),
+                v / (n * d),
+            )
+        } else {
+            (0.0, 0.0, 0.0)
+        };
+        let efficiency = if v > 0.0 && power > 0.0 {
+            thrust * v / power
+        } else {
+            0.0
+        };
+        Ok(Performance {
+            v_axial: v,
+            omega,
+            rho,
+            thrust_n: thrust,
+            torque_nm: torque,
+            power_w: power,
+            ct,
+            cp,
+            j,
+            efficiency,
+        })
+    }
+}

@@ -1,0 +1,324 @@
+//! The blade-element momentum solve of one element, in the propeller convention.
+//!
+//! Notation: V is the axial inflow (positive = climb, air arriving from the
+//! front), U_r = omega r the blade speed, U_a = V + v_i the axial velocity through
+//! the disk, U_t = U_r (1 - a') the tangential one, phi = atan2(U_a, U_t) the
+//! inflow angle, alpha = beta - phi. Normal and tangential force coefficients:
+//! Cn = cl cos phi - cd sin phi (thrust), Ct = cl sin phi + cd cos phi (torque).
+//!
+//! Momentum with the mass flux's magnitude (so every flow state is covered):
+//! dT = 4 pi r rho |U_a| v_i F dr and dQ = 4 pi r^3 rho |U_a| a' omega F dr.
+//! With k = sigma' Cn / (4 F sin^2 phi), k' = sigma' Ct / (4 F |sin phi| cos phi),
+//! sigma' = B c / (2 pi r), equating with the blade element gives
+//! v_i = k |U_a| and a'/(1 - a') = k'. Writing s = sign(phi) and
+//! k_t = -s k (the loading in the turbine sense: positive when the rotor slows
+//! the flow down), U_a = V / (1 + k_t):
+//! - k_t <= 2/3: momentum theory. This covers the propeller states: normal
+//!   working state (climb, hover as its limit), windmill brake, and the
+//!   vortex-ring region where the flow through the disk opposes the descent
+//!   (k_t < -1);
+//! - k_t > 2/3 (the rotor slows the oncoming flow by more than 40 %: the
+//!   turbulent-wake state, which a thrusting propeller meets only in steep
+//!   descent): Buhl's empirical relation replaces momentum, U_a = V (1 - a_t).
+//!
+//! The residual (Ning 2014, "A simple solution method for the blade element
+//! momentum equations with guaranteed convergence") in the inflow angle is
+//! R(phi) = sin(phi) / G - (V / U_r) cos(phi) (1 + k'), G = U_a / V, bracketed
+//! and solved with Brent's method. Special cases are exact, not limits:
+//! - V = 0: v_i = k |U_a| with U_a = v_i gives R = s sin^2 phi - sigma' Cn / (4 F);
+//! - omega = 0: the angular balance alone, R = 4 F |sin phi| cos phi + sigma' Ct;
+//! - V = 0 and omega = 0: no load.
+
+use crate::airfoil::Airfoil;
+
+/// Flow state of an element at its solution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum FlowState {
+    /// No relative flow (V = 0, omega = 0).
+    Still,
+    /// Static (V = 0) or momentum-theory state (normal working, windmill brake,
+    /// vortex-ring region treated by momentum).
+    Momentum,
+    /// Turbulent-wake state: Buhl's empirical relation.
+    TurbulentWake,
+}
+
+/// Inputs of one element.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Section {
+    pub r: f64,
+    pub chord: f64,
+    /// Twist, radians.
+    pub beta: f64,
+    pub sigma_p: f64,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Rotor1 {
+    pub blades: f64,
+    pub r_tip: f64,
+    pub r_hub: f64,
+    pub tip_loss: bool,
+    pub hub_loss: bool,
+    pub mu: f64,
+}
+
+/// Solution of one element (per unit span, for all blades together, is left to
+/// the caller: these are per blade).
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct ElementSolution {
+    pub phi: f64,
+    pub alpha: f64,
+    pub w: f64,
+    pub re: f64,
+    pub cl: f64,
+    pub cd: f64,
+    pub f: f64,
+    /// Normal (thrust) force per unit span per blade, N/m.
+    pub np: f64,
+    /// Tangential force per unit span per blade, N/m.
+    pub tp: f64,
+    /// Induced axial velocity v_i (positive along the slipstream), m/s.
+    pub v_induced: f64,
+    /// Induced tangential (swirl) velocity at the disk, m/s.
+    pub v_swirl: f64,
+    pub state: Option<FlowState>,
+}
+
+struct Eval {
+    r: f64,
+    valid: bool,
+    sol: ElementSolution,
+}
+
+#[inline]
+fn prandtl(rot: &Rotor1, r: f64, sphi_abs: f64) -> f64 {
+    let s = sphi_abs.max(1e-12);
+    let mut f = 1.0;
+    if rot.tip_loss {
+        let x = rot.blades / 2.0 * (rot.r_tip - r) / (r * s);
+        f *= std::f64::consts::FRAC_2_PI * (-x).exp().clamp(0.0, 1.0).acos();
+    }
+    if rot.hub_loss && rot.r_hub > 0.0 {
+        let x = rot.blades / 2.0 * (r - rot.r_hub) / (rot.r_hub * s);
+        f *= std::f64::consts::FRAC_2_PI * (-x).exp().clamp(0.0, 1.0).acos();
+    }
+    f.max(1e-6)
+}
+
+/// Buhl's (2005) empirical axial induction for the turbulent-wake state, in the
+/// turbine sense (a_t in (0.4, 1)), given k_t > 2/3 and the loss factor F.
+#[inline]
+fn buhl(k_t: f64, f: f64) -> f64 {
+    let g1 = 2.0 * f * k_t - (10.0 / 9.0 - f);
+    let g2 = (2.0 * f * k_t - f * (4.0 / 3.0 - f)).max(0.0);
+    let g3 = 2.0 * f * k_t - (25.0 / 9.0 - 2.0 * f);
+    if g3.abs() < 1e-6 {
+        1.0 - 1.0 / (2.0 * g2.sqrt())
+    } else {
+        (g1 - g2.sqrt()) / g3
+    }
+}
+
+#[inline]
+fn residual(phi: f64, sec: &Section, rot: &Rotor1, af: &Airfoil, v: f64, ur: f64, rho: f64) -> Eval {
+    let (sphi, cphi) = phi.sin_cos();
+    let s = if phi >= 0.0 { 1.0 } else { -1.0 };
+    let alpha = sec.beta - phi;
+    let w0 = (v * v + ur * ur).sqrt();
+    let re = rho * w0 * sec.chord / rot.mu;
+    let (cl, cd) = af.eval(alpha, re);
+    let cn = cl * cphi - cd * sphi;
+    let ct = cl * sphi + cd * cphi;
+    let f = prandtl(rot, sec.r, sphi.abs());
+    let mut sol = ElementSolution {
+        phi,
+        alpha,
+        re,
+        cl,
+        cd,
+        f,
+        ..Default::default()
+    };
+    if ur == 0.0 {
+        // omega = 0: angular balance only; U_a from the axial relation.
+        let r = 4.0 * f * sphi.abs() * cphi + sec.sigma_p * ct;
+        let k = sec.sigma_p * cn / (4.0 * f * sphi * sphi);
+        let (g, state) = axial_g(-s * k, f);
+        let ua = v * g;
+        let w = (ua / sphi).abs();
+        sol.w = w;
+        sol.v_induced = ua - v;
+        sol.v_swirl = -w * cphi;
+        sol.state = Some(state);
+        let valid = ua * s > 0.0 && w.is_finite();
+        return finish(r, valid, sol, sec, rho);
+    }
+    let kp = sec.sigma_p * ct / (4.0 * f * sphi.abs() * cphi);
+    let ut = ur / (1.0 + kp);
+    let w = ut / cphi;
+    sol.w = w;
+    sol.v_swirl = ur - ut;
+    let valid_t = w > 0.0 && w.is_finite();
+    if v == 0.0 {
+        let r = s * sphi * sphi - sec.sigma_p * cn / (4.0 * f);
+        sol.v_induced = ut * sphi / cphi;
+        sol.state = Some(FlowState::Momentum);
+        return finish(r, valid_t, sol, sec, rho);
+    }
+    let k = sec.sigma_p * cn / (4.0 * f * sphi * sphi);
+    let k_t = -s * k;
+    let (inv_g, state) = if k_t > 2.0 / 3.0 {
+        (1.0 / (1.0 - buhl(k_t, f)), FlowState::TurbulentWake)
+    } else {
+        (1.0 + k_t, FlowState::Momentum)
+    };
+    let r = sphi * inv_g - (v / ur) * cphi * (1.0 + kp);
+    let ua = v / inv_g;
+    sol.v_induced = ua - v;
+    sol.state = Some(state);
+    let valid = valid_t && ua * s > 0.0 && ua.is_finite();
+    finish(r, valid, sol, sec, rho)
+}
+
+/// Axial closure with the turbine-sense loading k_t: returns G = U_a / V.
+#[inline]
+fn axial_g(k_t: f64, f: f64) -> (f64, FlowState) {
+    if k_t > 2.0 / 3.0 {
+        (1.0 - buhl(k_t, f), FlowState::TurbulentWake)
+    } else {
+        (1.0 / (1.0 + k_t), FlowState::Momentum)
+    }
+}
+
+#[inline]
+fn finish(r: f64, valid: bool, mut sol: ElementSolution, sec: &Section, rho: f64) -> Eval {
+    let q = 0.5 * rho * sol.w * sol.w * sec.chord;
+    let (sphi, cphi) = sol.phi.sin_cos();
+    sol.np = (sol.cl * cphi - sol.cd * sphi) * q;
+    sol.tp = (sol.cl * sphi + sol.cd * cphi) * q;
+    Eval {
+        r,
+        valid: valid && r.is_finite(),
+        sol,
+    }
+}
+
+/// Brent's method on [a, b] with f(a), f(b) of opposite sign.
+fn brent(mut fx: impl FnMut(f64) -> f64, mut a: f64, mut b: f64, mut fa: f64, mut fb: f64) -> f64 {
+    const TOL: f64 = 1e-12;
+    if fa.abs() < fb.abs() {
+        std::mem::swap(&mut a, &mut b);
+        std::mem::swap(&mut fa, &mut fb);
+    }
+    let mut c = a;
+    let mut fc = fa;
+    let mut d = b - a;
+    let mut mflag = true;
+    for _ in 0..100 {
+        if fb == 0.0 || (b - a).abs() < TOL {
+            return b;
+        }
+        let mut s = if fa != fc && fb != fc {
+            a * fb * fc / ((fa - fb) * (fa - fc))
+                + b * fa * fc / ((fb - fa) * (fb - fc))
+                + c * fa * fb / ((fc - fa) * (fc - fb))
+        } else {
+            b - fb * (b - a) / (fb - fa)
+        };
+        let lo = (3.0 * a + b) / 4.0;
+        let cond1 = !((s > lo.min(b)) && (s < lo.max(b)));
+        let cond2 = mflag && (s - b).abs() >= (b - c).abs() / 2.0;
+        let cond3 = !mflag && (s - b).abs() >= (c - d).abs() / 2.0;
+        let cond4 = mflag && (b - c).abs() < TOL;
+        let cond5 = !mflag && (c - d).abs() < TOL;
+        if cond1 || cond2 || cond3 || cond4 || cond5 {
+            s = 0.5 * (a + b);
+            mflag = true;
+        } else {
+            mflag = false;
+        }
+        let fs = fx(s);
+        d = c;
+        c = b;
+        fc = fb;
+        if fa * fs < 0.0 {
+            b = s;
+            fb = fs;
+        } else {
+            a = s;
+            fa = fs;
+        }
+        if fa.abs() < fb.abs() {
+            std::mem::swap(&mut a, &mut b);
+            std::mem::swap(&mut fa, &mut fb);
+        }
+    }
+    b
+}
+
+/// Number of samples per quadrant when searching a bracket.
+const NPTS: usize = 24;
+const EPS: f64 = 1e-7;
+
+/// Solves one element. `None` when no valid root exists in any quadrant.
+pub(crate) fn solve_element(
+    sec: &Section,
+    rot: &Rotor1,
+    af: &Airfoil,
+    v: f64,
+    omega: f64,
+    rho: f64,
+) -> Option<ElementSolution> {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let ur = omega * sec.r;
+    if v == 0.0 && ur == 0.0 {
+        return Some(ElementSolution {
+            state: Some(FlowState::Still),
+            ..Default::default()
+        });
+    }
+    // Quadrants in search order, each given from its start to its end.
+    let q1 = (EPS, FRAC_PI_2 - EPS);
+    let q2 = (-EPS, -FRAC_PI_2 + EPS);
+    let q3 = (FRAC_PI_2 + EPS, PI - EPS);
+    let q4 = (-FRAC_PI_2 - EPS, -PI + EPS);
+    let order: [(f64, f64); 4] = if ur == 0.0 {
+        // Stationary blade: the flow goes the freestream's way, phi near +-90 deg.
+        if v > 0.0 {
+            [(FRAC_PI_2, EPS), (FRAC_PI_2, PI - EPS), q2, q4]
+        } else {
+            [(-FRAC_PI_2, -EPS), (-FRAC_PI_2, -PI + EPS), q1, q3]
+        }
+    } else if v > 0.0 || (v == 0.0 && sec.beta >= 0.0) {
+        [q1, q2, q3, q4]
+    } else {
+        [q2, q1, q4, q3]
+    };
+    let eval = |phi: f64| residual(phi, sec, rot, af, v, ur, rho);
+    for (start, end) in order {
+        let mut prev_phi = start;
+        let mut prev = eval(start);
+        for i in 1..=NPTS {
+            let phi = start + (end - start) * i as f64 / NPTS as f64;
+            let cur = eval(phi);
+            if prev.r.is_finite() && cur.r.is_finite() && prev.r * cur.r <= 0.0 {
+                let root = if cur.r == 0.0 {
+                    phi
+                } else if prev.r == 0.0 {
+                    prev_phi
+                } else {
+                    brent(|x| eval(x).r, prev_phi, phi, prev.r, cur.r)
+                };
+                let e = eval(root);
+                // A sign change across a jump of the closure is not a root.
+                if e.valid && e.r.abs() < 1e-7 {
+                    return Some(e.sol);
+                }
+            }
+            prev_phi = phi;
+            prev = cur;
+        }
+    }
+    None
+}

@@ -1,0 +1,1 @@
+//! UIUC measurement files and validation against them (placeholder, filled next).
