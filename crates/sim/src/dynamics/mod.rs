@@ -1,0 +1,381 @@
+//! Quadrotor dynamics: the paper's eqs. 1-5 integrated by semi-implicit Euler, driven either by
+//! the per-rotor model (allocation -> inverted static thrust curve -> first-order motor lag ->
+//! BEM table lookup with each rotor's axial inflow) or by the paper's direct "ideal" model.
+//!
+//! Frames: world z up (gravity -z), body FLU (x forward, y left, z up, thrust along +z).
+//! Euler angles ZYX: `R = Rz(psi) Ry(theta) Rx(phi)` (eq. 3). The kernel is scalar f32 and
+//! branch-light; the batched environment runs it lane by lane over structure-of-arrays chunks.
+
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::rotor_api::RotorTable;
+use crate::vehicle::{GRAVITY, Vehicle, inverse_lookup, layout::SPIN};
+
+/// Which force model turns actions into forces and moments.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Model {
+    /// Per-rotor model with BEM tables and motor lag (the default).
+    #[default]
+    Bem,
+    /// The paper's direct model: T = a0 * 2 m g and tau = a * tau_max applied to the body.
+    Ideal,
+}
+
+impl std::str::FromStr for Model {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Model, String> {
+        match s {
+            "bem" => Ok(Model::Bem),
+            "ideal" => Ok(Model::Ideal),
+            _ => Err(format!("unknown model `{s}` (expected bem or ideal)")),
+        }
+    }
+}
+
+/// |theta| is kept below this (pi/2 - 0.01) so that W(Phi) (eq. 4) stays finite.
+pub const THETA_LIMIT: f32 = std::f32::consts::FRAC_PI_2 - 0.01;
+
+/// Vehicle constants in the form the kernel uses.
+#[derive(Clone)]
+pub(crate) struct Consts {
+    pub alloc: [[f32; 4]; 4],
+    pub xy: [[f32; 2]; 4],
+    pub spin: [f32; 4],
+    pub t_max_total: f32,
+    pub tau_xy_max: f32,
+    pub tau_z_max: f32,
+    pub f_max: f32,
+    pub inv_f_max: f32,
+    pub hover_omega: f32,
+    pub g: f32,
+    pub table: Arc<RotorTable>,
+    pub inv: Arc<[f32]>,
+}
+
+impl Consts {
+    pub fn new(v: &Vehicle) -> Consts {
+        let d = &v.derived;
+        Consts {
+            alloc: v.allocation.map(|r| r.map(|x| x as f32)),
+            xy: v.rotor_xy.map(|r| r.map(|x| x as f32)),
+            spin: SPIN.map(|s| s as f32),
+            t_max_total: (4.0 * d.max_thrust_per_rotor_n) as f32,
+            tau_xy_max: d.torque_max_xy_nm as f32,
+            tau_z_max: d.torque_max_z_nm as f32,
+            f_max: d.max_thrust_per_rotor_n as f32,
+            inv_f_max: (1.0 / d.max_thrust_per_rotor_n) as f32,
+            hover_omega: d.hover_omega_rad_s as f32,
+            g: GRAVITY as f32,
+            table: v.table_arc(),
+            inv: v.inverse_omega.clone(),
+        }
+    }
+}
+
+/// Per-environment physical parameters (differ only under domain randomisation).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Params {
+    pub mass_inv: f32,
+    /// Ideal model: acceleration at full thrust, 2 g m_nominal / m.
+    pub ideal_acc_max: f32,
+    pub inertia: [f32; 3],
+    pub inertia_inv: [f32; 3],
+    /// 1 - exp(-dt / tau_motor): exact discretisation of eq. 6 over one step.
+    pub motor_alpha: f32,
+    pub thrust_scale: f32,
+}
+
+/// Nominal physical quantities from which per-episode parameters are drawn.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Nominal {
+    pub mass_kg: f64,
+    pub inertia: [f64; 3],
+    pub motor_tau_s: f64,
+    pub dt: f64,
+}
+
+impl Nominal {
+    pub fn new(v: &Vehicle, dt: f64) -> Nominal {
+        Nominal {
+            mass_kg: v.mass.total_kg,
+            inertia: v.mass.inertia_kg_m2,
+            motor_tau_s: v.spec.motor.time_constant_s,
+            dt,
+        }
+    }
+
+    /// Parameters with the given multipliers (all 1 = nominal).
+    pub fn params(&self, mass_scale: f64, inertia_scale: f64, tau_scale: f64, thrust_scale: f64) -> Params {
+        let m = self.mass_kg * mass_scale;
+        let i = self.inertia.map(|x| x * inertia_scale);
+        Params {
+            mass_inv: (1.0 / m) as f32,
+            ideal_acc_max: (2.0 * GRAVITY * self.mass_kg / m) as f32,
+            inertia: i.map(|x| x as f32),
+            inertia_inv: i.map(|x| (1.0 / x) as f32),
+            motor_alpha: (1.0 - (-self.dt / (self.motor_tau_s * tau_scale)).exp()) as f32,
+            thrust_scale: thrust_scale as f32,
+        }
+    }
+}
+
+/// The 12-dim rigid-body state of eq. 1 plus the four rotor speeds.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RigidState {
+    /// World position, m.
+    pub pos: [f32; 3],
+    /// World velocity, m/s.
+    pub vel: [f32; 3],
+    /// Roll, pitch, yaw (ZYX), rad.
+    pub euler: [f32; 3],
+    /// Body rates p, q, r, rad/s.
+    pub rates: [f32; 3],
+    /// Rotor speeds, rad/s (unused by the ideal model).
+    pub motors: [f32; 4],
+}
+
+impl RigidState {
+    /// From `[x, y, z, vx, vy, vz, phi, theta, psi, p, q, r]`.
+    pub fn from_state12(s: [f32; 12], motors: [f32; 4]) -> RigidState {
+        RigidState {
+            pos: [s[0], s[1], s[2]],
+            vel: [s[3], s[4], s[5]],
+            euler: [s[6], s[7], s[8]],
+            rates: [s[9], s[10], s[11]],
+            motors,
+        }
+    }
+
+    pub fn state12(&self) -> [f32; 12] {
+        let (p, v, e, w) = (self.pos, self.vel, self.euler, self.rates);
+        [
+            p[0], p[1], p[2], v[0], v[1], v[2], e[0], e[1], e[2], w[0], w[1], w[2],
+        ]
+    }
+}
+
+/// sin and cos of the three Euler angles.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Trig {
+    pub sf: f32,
+    pub cf: f32,
+    pub st: f32,
+    pub ct: f32,
+    pub sp: f32,
+    pub cp: f32,
+}
+
+impl Trig {
+    #[inline(always)]
+    pub fn of(e: [f32; 3]) -> Trig {
+        let (sf, cf) = e[0].sin_cos();
+        let (st, ct) = e[1].sin_cos();
+        let (sp, cp) = e[2].sin_cos();
+        Trig {
+            sf,
+            cf,
+            st,
+            ct,
+            sp,
+            cp,
+        }
+    }
+}
+
+/// Rotation matrix body -> world of eq. 3.
+pub fn rotation_matrix(euler: [f32; 3]) -> [[f32; 3]; 3] {
+    let t = Trig::of(euler);
+    rot(&t)
+}
+
+#[inline(always)]
+fn rot(t: &Trig) -> [[f32; 3]; 3] {
+    let Trig {
+        sf,
+        cf,
+        st,
+        ct,
+        sp,
+        cp,
+    } = *t;
+    [
+        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+        [-st, ct * sf, ct * cf],
+    ]
+}
+
+/// Third column of R: the body z axis in world coordinates.
+#[inline(always)]
+fn body_z(t: &Trig) -> (f32, f32, f32) {
+    (
+        t.cp * t.st * t.cf + t.sp * t.sf,
+        t.sp * t.st * t.cf - t.cp * t.sf,
+        t.ct * t.cf,
+    )
+}
+
+/// Clips an action to T in [0, 1], torques in [-1, 1]; NaN becomes the lower bound
+/// (`max` ignores NaN where `clamp` would propagate it).
+#[inline(always)]
+#[allow(clippy::manual_clamp)]
+pub fn clip_action(a: [f32; 4]) -> [f32; 4] {
+    [
+        a[0].max(0.0).min(1.0),
+        a[1].max(-1.0).min(1.0),
+        a[2].max(-1.0).min(1.0),
+        a[3].max(-1.0).min(1.0),
+    ]
+}
+
+/// Total body-z force and body moments produced this step; advances the rotor speeds.
+#[inline(always)]
+fn forces<const BEM: bool>(
+    s: &mut RigidState,
+    a: [f32; 4],
+    c: &Consts,
+    prm: &Params,
+    t: &Trig,
+) -> (f32, [f32; 3]) {
+    if BEM {
+        let u = [
+            a[0] * c.t_max_total,
+            a[1] * c.tau_xy_max,
+            a[2] * c.tau_xy_max,
+            a[3] * c.tau_z_max,
+        ];
+        // inflow along the rotor axis (body z): body velocity + omega x r
+        let (r13, r23, r33) = body_z(t);
+        let vbz = r13 * s.vel[0] + r23 * s.vel[1] + r33 * s.vel[2];
+        let [p, q, _] = s.rates;
+        let mut fz = 0.0;
+        let mut tau = [0.0f32; 3];
+        for i in 0..4 {
+            let al = c.alloc[i];
+            let f = (al[0] * u[0] + al[1] * u[1] + al[2] * u[2] + al[3] * u[3])
+                .max(0.0)
+                .min(c.f_max);
+            let w_cmd = inverse_lookup(&c.inv, f * c.inv_f_max);
+            let w = s.motors[i] + prm.motor_alpha * (w_cmd - s.motors[i]);
+            s.motors[i] = w;
+            let [x, y] = c.xy[i];
+            let v_ax = vbz + p * y - q * x;
+            let (ti, qi) = c.table.lookup(v_ax, w);
+            let (ti, qi) = (ti * prm.thrust_scale, qi * prm.thrust_scale);
+            fz += ti;
+            tau[0] += y * ti;
+            tau[1] -= x * ti;
+            tau[2] += c.spin[i] * qi;
+        }
+        (fz * prm.mass_inv, tau)
+    } else {
+        let acc = a[0] * prm.ideal_acc_max * prm.thrust_scale;
+        let k = prm.thrust_scale;
+        (
+            acc,
+            [
+                a[1] * c.tau_xy_max * k,
+                a[2] * c.tau_xy_max * k,
+                a[3] * c.tau_z_max * k,
+            ],
+        )
+    }
+}
+
+/// One semi-implicit Euler step of eqs. 2-5 with the given trig of the current angles.
+#[inline(always)]
+pub(crate) fn step_kernel<const BEM: bool>(
+    s: &mut RigidState,
+    action: [f32; 4],
+    c: &Consts,
+    prm: &Params,
+    t: &Trig,
+    dt: f32,
+) {
+    let a = clip_action(action);
+    let (acc, tau) = forces::<BEM>(s, a, c, prm, t);
+    // translational: v' = g + R [0 0 T]/m ; semi-implicit: velocity first, then position
+    let (r13, r23, r33) = body_z(t);
+    s.vel[0] += r13 * acc * dt;
+    s.vel[1] += r23 * acc * dt;
+    s.vel[2] += (r33 * acc - c.g) * dt;
+    for k in 0..3 {
+        s.pos[k] += s.vel[k] * dt;
+    }
+    // rotational: w' = I^-1 (tau - w x I w), I diagonal
+    let [p, q, r] = s.rates;
+    let [ix, iy, iz] = prm.inertia;
+    let [jx, jy, jz] = prm.inertia_inv;
+    let p1 = p + (tau[0] - (iz - iy) * q * r) * jx * dt;
+    let q1 = q + (tau[1] - (ix - iz) * r * p) * jy * dt;
+    let r1 = r + (tau[2] - (iy - ix) * p * q) * jz * dt;
+    s.rates = [p1, q1, r1];
+    // attitude: Phi' = W(Phi) w (eq. 4) with the updated rates; cos(theta) >= sin(0.01)
+    let ct = t.ct.max(0.009_999_833);
+    let tt = t.st / ct;
+    let dphi = p1 + t.sf * tt * q1 + t.cf * tt * r1;
+    let dth = t.cf * q1 - t.sf * r1;
+    let dpsi = (t.sf * q1 + t.cf * r1) / ct;
+    s.euler[0] = wrap_pi(s.euler[0] + dphi * dt);
+    s.euler[1] = (s.euler[1] + dth * dt).clamp(-THETA_LIMIT, THETA_LIMIT);
+    s.euler[2] = wrap_pi(s.euler[2] + dpsi * dt);
+}
+
+#[inline(always)]
+fn wrap_pi(x: f32) -> f32 {
+    use std::f32::consts::{PI, TAU};
+    if x > PI {
+        x - TAU
+    } else if x < -PI {
+        x + TAU
+    } else {
+        x
+    }
+}
+
+/// One vehicle stepped on its own: what `flyby sim rollout` and the physics tests use. It runs
+/// exactly the kernel of the batched environment.
+#[derive(Clone)]
+pub struct Dynamics {
+    consts: Consts,
+    params: Params,
+    model: Model,
+    dt: f32,
+}
+
+impl Dynamics {
+    /// Nominal parameters (no randomisation), step `dt` seconds.
+    pub fn new(vehicle: &Vehicle, model: Model, dt: f64) -> Dynamics {
+        Dynamics {
+            consts: Consts::new(vehicle),
+            params: Nominal::new(vehicle, dt).params(1.0, 1.0, 1.0, 1.0),
+            model,
+            dt: dt as f32,
+        }
+    }
+
+    /// Rotor speeds at hover trim, rad/s.
+    pub fn hover_motors(&self) -> [f32; 4] {
+        [self.consts.hover_omega; 4]
+    }
+
+    /// Normalised collective that asks for m g of thrust (the hover throttle).
+    pub fn hover_throttle(&self) -> f32 {
+        match self.model {
+            Model::Bem => self.consts.g / (self.params.mass_inv * self.consts.t_max_total),
+            Model::Ideal => 0.5,
+        }
+    }
+
+    /// Advances one step of `dt` with a raw action `[T, tx, ty, tz]` (clipped).
+    pub fn step(&self, s: &mut RigidState, action: [f32; 4]) {
+        let t = Trig::of(s.euler);
+        match self.model {
+            Model::Bem => step_kernel::<true>(s, action, &self.consts, &self.params, &t, self.dt),
+            Model::Ideal => step_kernel::<false>(s, action, &self.consts, &self.params, &t, self.dt),
+        }
+    }
+}

@@ -1,0 +1,828 @@
+//! The batched environment: N vehicles stepped together.
+//!
+//! State is structure-of-arrays, split into fixed chunks of [`CHUNK`] environments; rayon runs
+//! chunks in parallel and each chunk runs the scalar kernel lane by lane. Every environment owns
+//! its random stream (ChaCha8, seed + stream = env index) and touches nothing shared, so results
+//! are bit-identical for any thread count and for an environment alone or inside a larger batch.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::dynamics::{Consts, Model, Nominal, Params, RigidState, Trig, step_kernel};
+use crate::error::SimError;
+use crate::reward;
+use crate::task::{Task, TaskKind};
+use crate::vehicle::Vehicle;
+use crate::{ACT_DIM, OBS_DIM};
+
+/// Environments per chunk (the unit of parallel work).
+pub const CHUNK: usize = 64;
+
+/// Domain randomisation, drawn per episode per environment; everything off by default.
+/// Fractions are half-widths: a value is scaled by U(1 - f, 1 + f).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DomainRandomization {
+    pub mass_frac: f64,
+    pub inertia_frac: f64,
+    pub motor_tau_frac: f64,
+    /// Scales rotor thrust and torque (BEM) or the applied thrust and torques (ideal).
+    pub thrust_frac: f64,
+    /// Multiplies the task's spawn ranges (position, velocity, tilt, yaw, rates); 1 = as the task says.
+    pub init_scale: f64,
+}
+
+impl Default for DomainRandomization {
+    fn default() -> Self {
+        DomainRandomization {
+            mass_frac: 0.0,
+            inertia_frac: 0.0,
+            motor_tau_frac: 0.0,
+            thrust_frac: 0.0,
+            init_scale: 1.0,
+        }
+    }
+}
+
+/// Environment configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    pub model: Model,
+    /// Integration step, s (the paper: 0.02).
+    pub dt: f64,
+    /// Overrides the task's episode length (T_max, steps).
+    pub episode_steps: Option<u32>,
+    pub randomization: DomainRandomization,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            model: Model::Bem,
+            dt: 0.02,
+            episode_steps: None,
+            randomization: DomainRandomization::default(),
+        }
+    }
+}
+
+/// What one `step` produced; reuse one across steps to avoid allocation.
+#[derive(Default, Debug, Clone)]
+pub struct StepOutput {
+    /// Observations AFTER auto-reset of finished envs, num_envs * OBS_DIM.
+    pub obs: Vec<f32>,
+    pub reward: Vec<f32>,
+    /// Crash or success end (no bootstrap).
+    pub terminated: Vec<bool>,
+    /// Time limit (bootstrap).
+    pub truncated: Vec<bool>,
+    /// Episodes that ended during this step, in env order.
+    pub finished: Vec<EpisodeSummary>,
+}
+
+/// One finished episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeSummary {
+    pub env: usize,
+    pub episode_return: f32,
+    pub length: u32,
+    pub success: bool,
+    pub level: usize,
+    /// Whether the episode ended in a crash (ground, tilt, rate, bounds).
+    pub crashed: bool,
+    /// The last observation of the episode (before the reset), for bootstrapping truncations.
+    pub final_obs: [f32; OBS_DIM],
+}
+
+#[derive(Clone, Debug)]
+struct GateRt {
+    c: [f32; 3],
+    n: [f32; 3],
+    ey: [f32; 3],
+    ez: [f32; 3],
+    half_w: f32,
+    half_h: f32,
+}
+
+#[derive(Clone, Debug)]
+struct LevelRt {
+    targets: Vec<[f32; 3]>,
+    gates: Vec<GateRt>,
+    threshold: f32,
+    w_base: f32,
+    alpha: f32,
+    special: bool,
+    success: f32,
+}
+
+#[derive(Clone, Debug)]
+struct TaskRt {
+    kind: TaskKind,
+    levels: Vec<LevelRt>,
+    t_max: u32,
+    v_opt: f32,
+    b_final: f32,
+    h_target: f32,
+    crash_penalty: f32,
+    bmin: [f32; 3],
+    bmax: [f32; 3],
+    cos_tilt_max: f32,
+    max_rate2: f32,
+    reach_d: f32,
+    hold_r: f32,
+    hold_v: f32,
+    hold_steps: u32,
+    spawn_c: [f32; 3],
+    spawn_pos: f32,
+    spawn_vel: f32,
+    spawn_tilt: f32,
+    spawn_yaw: f32,
+    spawn_rate: f32,
+}
+
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+impl TaskRt {
+    fn new(task: &Task, cfg: &EnvConfig) -> TaskRt {
+        let s = &task.spec;
+        let f3 = |a: [f64; 3]| a.map(|x| x as f32);
+        let levels = s
+            .level
+            .iter()
+            .map(|l| {
+                let gates = match l.gates {
+                    Some(n) => s.gate[..n]
+                        .iter()
+                        .map(|g| {
+                            let (sy, cy) = g.yaw_deg.to_radians().sin_cos();
+                            let (sp, cp) = g.pitch_deg.to_radians().sin_cos();
+                            let n = [cy * cp, sy * cp, sp];
+                            let ey = [-sy, cy, 0.0];
+                            // ez = n x ey
+                            let ez = [
+                                n[1] * ey[2] - n[2] * ey[1],
+                                n[2] * ey[0] - n[0] * ey[2],
+                                n[0] * ey[1] - n[1] * ey[0],
+                            ];
+                            let k = l.opening_scale.unwrap_or(1.0);
+                            GateRt {
+                                c: f3(g.center_m),
+                                n: f3(n),
+                                ey: f3(ey),
+                                ez: f3(ez),
+                                half_w: (0.5 * g.width_m * k) as f32,
+                                half_h: (0.5 * g.height_m * k) as f32,
+                            }
+                        })
+                        .collect(),
+                    None => Vec::new(),
+                };
+                let targets = if gates.is_empty() {
+                    l.waypoints.iter().map(|w| f3(*w)).collect()
+                } else {
+                    gates.iter().map(|g: &GateRt| g.c).collect()
+                };
+                LevelRt {
+                    targets,
+                    gates,
+                    threshold: l.waypoint_threshold_m as f32,
+                    w_base: l.waypoint_reward as f32,
+                    alpha: l.progress_scale as f32,
+                    special: l.special,
+                    success: l.success_threshold as f32,
+                }
+            })
+            .collect();
+        let hold = s.hold.clone();
+        let k = cfg.randomization.init_scale;
+        TaskRt {
+            kind: s.kind,
+            levels,
+            t_max: cfg.episode_steps.unwrap_or(s.episode_steps),
+            v_opt: s.v_opt_m_s as f32,
+            b_final: s.final_bonus as f32,
+            h_target: s.height_target_m as f32,
+            crash_penalty: s.crash_penalty as f32,
+            bmin: f3(s.bounds_min_m),
+            bmax: f3(s.bounds_max_m),
+            cos_tilt_max: s.max_tilt_deg.to_radians().cos() as f32,
+            max_rate2: (s.max_rate_rad_s * s.max_rate_rad_s) as f32,
+            reach_d: s.reach_distance_m.unwrap_or(0.0) as f32,
+            hold_r: hold.as_ref().map_or(0.0, |h| h.radius_m as f32),
+            hold_v: hold.as_ref().map_or(0.0, |h| h.speed_m_s as f32),
+            hold_steps: hold.as_ref().map_or(1, |h| h.steps),
+            spawn_c: f3(s.spawn.center_m),
+            spawn_pos: (s.spawn.pos_radius_m * k) as f32,
+            spawn_vel: (s.spawn.vel_radius_m_s * k) as f32,
+            spawn_tilt: (s.spawn.tilt_max_deg.to_radians() * k).min(s.max_tilt_deg.to_radians() * 0.99)
+                as f32,
+            spawn_yaw: (s.spawn.yaw_max_deg.to_radians() * k).min(std::f64::consts::PI) as f32,
+            spawn_rate: (s.spawn.rate_max_rad_s * k) as f32,
+        }
+    }
+}
+
+/// Shared read-only context of one step.
+struct Ctx<'a> {
+    c: &'a Consts,
+    task: &'a TaskRt,
+    nominal: &'a Nominal,
+    dr: &'a DomainRandomization,
+    dr_on: bool,
+    level: usize,
+    dt: f32,
+}
+
+/// Structure-of-arrays state of up to CHUNK environments.
+#[derive(Clone)]
+struct Chunk {
+    base: usize,
+    len: usize,
+    px: Vec<f32>,
+    py: Vec<f32>,
+    pz: Vec<f32>,
+    vx: Vec<f32>,
+    vy: Vec<f32>,
+    vz: Vec<f32>,
+    phi: Vec<f32>,
+    theta: Vec<f32>,
+    psi: Vec<f32>,
+    wp: Vec<f32>,
+    wq: Vec<f32>,
+    wr: Vec<f32>,
+    m0: Vec<f32>,
+    m1: Vec<f32>,
+    m2: Vec<f32>,
+    m3: Vec<f32>,
+    trig: Vec<Trig>,
+    tgx: Vec<f32>,
+    tgy: Vec<f32>,
+    tgz: Vec<f32>,
+    ret: Vec<f32>,
+    t: Vec<u32>,
+    wpi: Vec<u32>,
+    level: Vec<u32>,
+    hold: Vec<u32>,
+    params: Vec<Params>,
+    rng: Vec<ChaCha8Rng>,
+    finished: Vec<EpisodeSummary>,
+}
+
+impl Chunk {
+    fn new(base: usize, len: usize, seed: u64, ctx: &Ctx<'_>) -> Chunk {
+        let z = vec![0.0f32; len];
+        let zu = vec![0u32; len];
+        let rng = (0..len)
+            .map(|i| {
+                let mut r = ChaCha8Rng::seed_from_u64(seed);
+                r.set_stream((base + i) as u64);
+                r
+            })
+            .collect();
+        let mut ch = Chunk {
+            base,
+            len,
+            px: z.clone(),
+            py: z.clone(),
+            pz: z.clone(),
+            vx: z.clone(),
+            vy: z.clone(),
+            vz: z.clone(),
+            phi: z.clone(),
+            theta: z.clone(),
+            psi: z.clone(),
+            wp: z.clone(),
+            wq: z.clone(),
+            wr: z.clone(),
+            m0: z.clone(),
+            m1: z.clone(),
+            m2: z.clone(),
+            m3: z.clone(),
+            trig: vec![Trig::default(); len],
+            tgx: z.clone(),
+            tgy: z.clone(),
+            tgz: z.clone(),
+            ret: z,
+            t: zu.clone(),
+            wpi: zu.clone(),
+            level: zu.clone(),
+            hold: zu,
+            params: vec![ctx.nominal.params(1.0, 1.0, 1.0, 1.0); len],
+            rng,
+            finished: Vec::new(),
+        };
+        for i in 0..len {
+            ch.reset_lane(i, ctx);
+        }
+        ch
+    }
+
+    #[inline(always)]
+    fn load(&self, i: usize) -> RigidState {
+        RigidState {
+            pos: [self.px[i], self.py[i], self.pz[i]],
+            vel: [self.vx[i], self.vy[i], self.vz[i]],
+            euler: [self.phi[i], self.theta[i], self.psi[i]],
+            rates: [self.wp[i], self.wq[i], self.wr[i]],
+            motors: [self.m0[i], self.m1[i], self.m2[i], self.m3[i]],
+        }
+    }
+
+    #[inline(always)]
+    fn store(&mut self, i: usize, s: &RigidState) {
+        [self.px[i], self.py[i], self.pz[i]] = s.pos;
+        [self.vx[i], self.vy[i], self.vz[i]] = s.vel;
+        [self.phi[i], self.theta[i], self.psi[i]] = s.euler;
+        [self.wp[i], self.wq[i], self.wr[i]] = s.rates;
+        [self.m0[i], self.m1[i], self.m2[i], self.m3[i]] = s.motors;
+    }
+
+    /// Starts a new episode in lane i: level, parameters, initial state, first target.
+    fn reset_lane(&mut self, i: usize, ctx: &Ctx<'_>) {
+        let task = ctx.task;
+        let rng = &mut self.rng[i];
+        let mut u = |lo: f32, hi: f32| lo + (hi - lo) * rng.random::<f32>();
+        let level = ctx.level.min(task.levels.len() - 1);
+        if ctx.dr_on {
+            let d = ctx.dr;
+            let mut s = |f: f64| 1.0 + f64::from(u(-1.0, 1.0)) * f;
+            let (ms, is, ts, th) = (
+                s(d.mass_frac),
+                s(d.inertia_frac),
+                s(d.motor_tau_frac),
+                s(d.thrust_frac),
+            );
+            self.params[i] = ctx.nominal.params(ms, is, ts, th);
+        }
+        let mut ball = |r: f32| -> [f32; 3] {
+            if r <= 0.0 {
+                return [0.0; 3];
+            }
+            loop {
+                let x = [u(-1.0, 1.0), u(-1.0, 1.0), u(-1.0, 1.0)];
+                if dot(x, x) <= 1.0 {
+                    return x.map(|c| c * r);
+                }
+            }
+        };
+        let dp = ball(task.spawn_pos);
+        let dv = ball(task.spawn_vel);
+        let dw = ball(task.spawn_rate);
+        let tilt = u(0.0, task.spawn_tilt);
+        let az = u(0.0, std::f32::consts::TAU);
+        let yaw = u(-task.spawn_yaw, task.spawn_yaw);
+        let heading = u(0.0, std::f32::consts::TAU);
+        let (st, ct) = tilt.sin_cos();
+        let (sa, ca) = az.sin_cos();
+        let phi = (-st * sa).clamp(-1.0, 1.0).asin();
+        let theta = (st * ca).atan2(ct);
+        let c = task.spawn_c;
+        let w = ctx.c.hover_omega;
+        let s = RigidState {
+            pos: [c[0] + dp[0], c[1] + dp[1], c[2] + dp[2]],
+            vel: dv,
+            euler: [phi, theta, yaw],
+            rates: dw,
+            motors: [w; 4],
+        };
+        self.store(i, &s);
+        self.trig[i] = Trig::of(s.euler);
+        let target = match task.kind {
+            TaskKind::Reach => {
+                let (sh, chh) = heading.sin_cos();
+                [c[0] + task.reach_d * chh, c[1] + task.reach_d * sh, c[2]]
+            }
+            _ => task.levels[level].targets[0],
+        };
+        [self.tgx[i], self.tgy[i], self.tgz[i]] = target;
+        self.t[i] = 0;
+        self.wpi[i] = 0;
+        self.hold[i] = 0;
+        self.level[i] = level as u32;
+        self.ret[i] = 0.0;
+    }
+
+    #[inline(always)]
+    fn write_obs(&self, i: usize, o: &mut [f32]) {
+        let p = [self.px[i], self.py[i], self.pz[i]];
+        let d = sub([self.tgx[i], self.tgy[i], self.tgz[i]], p);
+        let inv = 1.0 / (dot(d, d).sqrt() + reward::EPS);
+        o[0] = p[0];
+        o[1] = p[1];
+        o[2] = p[2];
+        o[3] = self.vx[i];
+        o[4] = self.vy[i];
+        o[5] = self.vz[i];
+        o[6] = self.phi[i];
+        o[7] = self.theta[i];
+        o[8] = self.psi[i];
+        o[9] = self.wp[i];
+        o[10] = self.wq[i];
+        o[11] = self.wr[i];
+        o[12] = d[0] * inv;
+        o[13] = d[1] * inv;
+        o[14] = d[2] * inv;
+        o[15] = self.wpi[i] as f32;
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn step<const BEM: bool>(
+        &mut self,
+        ctx: &Ctx<'_>,
+        actions: &[f32],
+        obs: &mut [f32],
+        rew: &mut [f32],
+        term: &mut [bool],
+        trunc: &mut [bool],
+    ) {
+        self.finished.clear();
+        let task = ctx.task;
+        for i in 0..self.len {
+            let a = &actions[i * ACT_DIM..i * ACT_DIM + ACT_DIM];
+            let mut s = self.load(i);
+            let p0 = s.pos;
+            step_kernel::<BEM>(
+                &mut s,
+                [a[0], a[1], a[2], a[3]],
+                ctx.c,
+                &self.params[i],
+                &self.trig[i],
+                ctx.dt,
+            );
+            self.store(i, &s);
+            let tr = Trig::of(s.euler);
+            self.trig[i] = tr;
+
+            let t = self.t[i] + 1;
+            self.t[i] = t;
+            let lvl = &task.levels[self.level[i] as usize];
+            let target = [self.tgx[i], self.tgy[i], self.tgz[i]];
+            let d_prev = {
+                let d = sub(target, p0);
+                dot(d, d).sqrt()
+            };
+            let dvec = sub(target, s.pos);
+            let d_curr = dot(dvec, dvec).sqrt();
+            let dir = dvec.map(|x| x / (d_curr + reward::EPS));
+            let speed = dot(s.vel, s.vel).sqrt();
+            let mut r = reward::r_time()
+                + reward::r_progress(lvl.alpha, d_prev, d_curr)
+                + reward::r_smoothness(s.vel, dir)
+                + reward::r_speed(speed, task.v_opt);
+            if lvl.special {
+                r += reward::r_height(s.pos[2], task.h_target) + reward::r_alignment(s.vel, dir);
+            }
+            let tf = t as f32;
+            let tmax = task.t_max as f32;
+            let mut success = false;
+            let wpi = self.wpi[i] as usize;
+            let reached = match task.kind {
+                TaskKind::Hover => {
+                    if d_curr < task.hold_r && speed < task.hold_v {
+                        self.hold[i] += 1;
+                        r += lvl.w_base / task.hold_steps as f32;
+                    } else {
+                        self.hold[i] = 0;
+                    }
+                    false
+                }
+                TaskKind::Waypoints | TaskKind::Reach => d_curr < lvl.threshold,
+                TaskKind::Gates => gate_passed(&lvl.gates[wpi], p0, s.pos),
+            };
+            if reached {
+                let n = if task.kind == TaskKind::Reach {
+                    1
+                } else {
+                    lvl.targets.len()
+                };
+                let is_final = wpi + 1 >= n;
+                let w_r = reward::waypoint_weight(lvl.w_base, task.b_final, is_final);
+                r += reward::r_waypoint(w_r, reward::time_factor(tf, tmax));
+                if is_final {
+                    r += reward::r_completion(tf, tmax);
+                    success = true;
+                } else {
+                    self.wpi[i] = (wpi + 1) as u32;
+                    [self.tgx[i], self.tgy[i], self.tgz[i]] = lvl.targets[wpi + 1];
+                }
+            }
+            // crash: ground / bounds, tilt, spin-out, or any non-finite value
+            let p = s.pos;
+            let out_of_bounds = !(p[0] > task.bmin[0]
+                && p[0] < task.bmax[0]
+                && p[1] > task.bmin[1]
+                && p[1] < task.bmax[1]
+                && p[2] > task.bmin[2]
+                && p[2] < task.bmax[2]);
+            let w2 = dot(s.rates, s.rates);
+            let crashed = out_of_bounds
+                || tr.ct * tr.cf < task.cos_tilt_max
+                || w2.is_nan()
+                || w2 > task.max_rate2
+                || !speed.is_finite();
+            if crashed {
+                r -= task.crash_penalty;
+                success = false;
+            }
+            let terminated = crashed || success;
+            let truncated = !terminated && t >= task.t_max;
+            if truncated && task.kind == TaskKind::Hover {
+                success = self.hold[i] >= task.hold_steps;
+            }
+            self.ret[i] += r;
+            rew[i] = r;
+            term[i] = terminated;
+            trunc[i] = truncated;
+            let o = &mut obs[i * OBS_DIM..(i + 1) * OBS_DIM];
+            if terminated || truncated {
+                let mut final_obs = [0.0; OBS_DIM];
+                self.write_obs(i, &mut final_obs);
+                self.finished.push(EpisodeSummary {
+                    env: self.base + i,
+                    episode_return: self.ret[i],
+                    length: t,
+                    success,
+                    level: self.level[i] as usize,
+                    crashed,
+                    final_obs,
+                });
+                self.reset_lane(i, ctx);
+            }
+            self.write_obs(i, o);
+        }
+    }
+}
+
+/// Did the segment p0 -> p1 cross the gate plane along its normal inside the opening?
+#[inline(always)]
+fn gate_passed(g: &GateRt, p0: [f32; 3], p1: [f32; 3]) -> bool {
+    let s0 = dot(g.n, sub(p0, g.c));
+    let s1 = dot(g.n, sub(p1, g.c));
+    if !(s0 < 0.0 && s1 >= 0.0) {
+        return false;
+    }
+    let lam = s0 / (s0 - s1);
+    let x = [
+        p0[0] + lam * (p1[0] - p0[0]),
+        p0[1] + lam * (p1[1] - p0[1]),
+        p0[2] + lam * (p1[2] - p0[2]),
+    ];
+    let rel = sub(x, g.c);
+    dot(rel, g.ey).abs() <= g.half_w && dot(rel, g.ez).abs() <= g.half_h
+}
+
+/// One chunk with its slices of the actions and of every output buffer.
+type ChunkWork<'a> = (
+    (
+        (((&'a mut Chunk, &'a [f32]), &'a mut [f32]), &'a mut [f32]),
+        &'a mut [bool],
+    ),
+    &'a mut [bool],
+);
+
+/// N environments of one vehicle on one task.
+pub struct BatchEnv {
+    num_envs: usize,
+    chunks: Vec<Chunk>,
+    consts: Consts,
+    task: TaskRt,
+    nominal: Nominal,
+    cfg: EnvConfig,
+    dr_on: bool,
+    level: usize,
+    seed: u64,
+}
+
+impl BatchEnv {
+    pub fn new(
+        vehicle: &Vehicle,
+        task: &Task,
+        cfg: &EnvConfig,
+        num_envs: usize,
+        seed: u64,
+    ) -> Result<BatchEnv, SimError> {
+        if num_envs == 0 {
+            return Err(SimError::Config("num_envs must be >= 1".into()));
+        }
+        if !(cfg.dt.is_finite() && cfg.dt > 0.0 && cfg.dt <= 0.1) {
+            return Err(SimError::Config(format!(
+                "dt must lie in (0, 0.1] s (got {})",
+                cfg.dt
+            )));
+        }
+        if cfg.episode_steps == Some(0) {
+            return Err(SimError::Config("episode_steps must be >= 1".into()));
+        }
+        let d = &cfg.randomization;
+        for (name, f) in [
+            ("mass_frac", d.mass_frac),
+            ("inertia_frac", d.inertia_frac),
+            ("motor_tau_frac", d.motor_tau_frac),
+            ("thrust_frac", d.thrust_frac),
+        ] {
+            if !(0.0..0.9).contains(&f) {
+                return Err(SimError::Config(format!(
+                    "randomization.{name} must lie in [0, 0.9) (got {f})"
+                )));
+            }
+        }
+        if !(d.init_scale.is_finite() && d.init_scale >= 0.0) {
+            return Err(SimError::Config(format!(
+                "randomization.init_scale must be >= 0 (got {})",
+                d.init_scale
+            )));
+        }
+        let dr_on =
+            d.mass_frac > 0.0 || d.inertia_frac > 0.0 || d.motor_tau_frac > 0.0 || d.thrust_frac > 0.0;
+        let mut env = BatchEnv {
+            num_envs,
+            chunks: Vec::new(),
+            consts: Consts::new(vehicle),
+            task: TaskRt::new(task, cfg),
+            nominal: Nominal::new(vehicle, cfg.dt),
+            cfg: cfg.clone(),
+            dr_on,
+            level: 0,
+            seed,
+        };
+        env.chunks = (0..num_envs.div_ceil(CHUNK))
+            .map(|k| {
+                let base = k * CHUNK;
+                (base, CHUNK.min(num_envs - base))
+            })
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|(base, len)| Chunk::new(base, len, seed, &env.ctx()))
+            .collect();
+        Ok(env)
+    }
+
+    fn ctx(&self) -> Ctx<'_> {
+        Ctx {
+            c: &self.consts,
+            task: &self.task,
+            nominal: &self.nominal,
+            dr: &self.cfg.randomization,
+            dr_on: self.dr_on,
+            level: self.level,
+            dt: self.cfg.dt as f32,
+        }
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+
+    pub fn config(&self) -> &EnvConfig {
+        &self.cfg
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// Episode length T_max in steps.
+    pub fn episode_steps(&self) -> u32 {
+        self.task.t_max
+    }
+
+    /// Current observations, num_envs * OBS_DIM.
+    pub fn observe(&self, obs: &mut [f32]) {
+        assert_eq!(
+            obs.len(),
+            self.num_envs * OBS_DIM,
+            "observe: buffer must hold num_envs * OBS_DIM"
+        );
+        for (ch, o) in self.chunks.iter().zip(obs.chunks_mut(CHUNK * OBS_DIM)) {
+            for i in 0..ch.len {
+                ch.write_obs(i, &mut o[i * OBS_DIM..(i + 1) * OBS_DIM]);
+            }
+        }
+    }
+
+    /// Advances every environment by one step; finished episodes restart automatically.
+    /// `actions` holds num_envs * ACT_DIM values `[T, tx, ty, tz]`, clipped to the action box.
+    pub fn step(&mut self, actions: &[f32], out: &mut StepOutput) {
+        let n = self.num_envs;
+        assert_eq!(
+            actions.len(),
+            n * ACT_DIM,
+            "step: actions must hold num_envs * ACT_DIM values"
+        );
+        out.obs.resize(n * OBS_DIM, 0.0);
+        out.reward.resize(n, 0.0);
+        out.terminated.resize(n, false);
+        out.truncated.resize(n, false);
+        out.finished.clear();
+        let bem = self.cfg.model == Model::Bem;
+        let ctx = Ctx {
+            c: &self.consts,
+            task: &self.task,
+            nominal: &self.nominal,
+            dr: &self.cfg.randomization,
+            dr_on: self.dr_on,
+            level: self.level,
+            dt: self.cfg.dt as f32,
+        };
+        let run = |(((((ch, a), o), r), te), tr): ChunkWork<'_>| {
+            if bem {
+                ch.step::<true>(&ctx, a, o, r, te, tr)
+            } else {
+                ch.step::<false>(&ctx, a, o, r, te, tr)
+            }
+        };
+        if self.chunks.len() == 1 {
+            let ch = &mut self.chunks[0];
+            run((
+                (
+                    (((ch, actions), &mut out.obs[..]), &mut out.reward[..]),
+                    &mut out.terminated[..],
+                ),
+                &mut out.truncated[..],
+            ));
+        } else {
+            self.chunks
+                .par_iter_mut()
+                .zip(actions.par_chunks(CHUNK * ACT_DIM))
+                .zip(out.obs.par_chunks_mut(CHUNK * OBS_DIM))
+                .zip(out.reward.par_chunks_mut(CHUNK))
+                .zip(out.terminated.par_chunks_mut(CHUNK))
+                .zip(out.truncated.par_chunks_mut(CHUNK))
+                .for_each(run);
+        }
+        for ch in &mut self.chunks {
+            out.finished.append(&mut ch.finished);
+        }
+    }
+
+    /// Number of curriculum levels (1 for tasks without a curriculum).
+    pub fn num_levels(&self) -> usize {
+        self.task.levels.len()
+    }
+
+    /// Level that new episodes start at.
+    pub fn level(&self) -> usize {
+        self.level
+    }
+
+    /// Sets the level for episodes started after the call (clamped to the last level).
+    pub fn set_level(&mut self, level: usize) {
+        self.level = level.min(self.task.levels.len() - 1);
+    }
+
+    /// Success-rate threshold for advancing past `level` (the paper's Table II).
+    pub fn level_success_threshold(&self, level: usize) -> f32 {
+        self.task.levels[level.min(self.task.levels.len() - 1)].success
+    }
+
+    /// Restarts every environment (at the current level) from its own random stream.
+    pub fn reset_all(&mut self) {
+        let ctx = Ctx {
+            c: &self.consts,
+            task: &self.task,
+            nominal: &self.nominal,
+            dr: &self.cfg.randomization,
+            dr_on: self.dr_on,
+            level: self.level,
+            dt: self.cfg.dt as f32,
+        };
+        self.chunks.par_iter_mut().for_each(|ch| {
+            for i in 0..ch.len {
+                ch.reset_lane(i, &ctx);
+            }
+        });
+    }
+
+    /// Rigid-body state and rotor speeds of one environment.
+    pub fn env_state(&self, env: usize) -> RigidState {
+        self.chunks[env / CHUNK].load(env % CHUNK)
+    }
+
+    /// Overwrites the rigid-body state of one environment (episode bookkeeping unchanged).
+    pub fn set_env_state(&mut self, env: usize, s: &RigidState) {
+        let ch = &mut self.chunks[env / CHUNK];
+        ch.store(env % CHUNK, s);
+        ch.trig[env % CHUNK] = Trig::of(s.euler);
+    }
+
+    /// Current target (waypoint or gate centre) of one environment, m.
+    pub fn env_target(&self, env: usize) -> [f32; 3] {
+        let (ch, i) = (&self.chunks[env / CHUNK], env % CHUNK);
+        [ch.tgx[i], ch.tgy[i], ch.tgz[i]]
+    }
+
+    /// Waypoints (or gate centres) of a level, m.
+    pub fn level_targets(&self, level: usize) -> Vec<[f32; 3]> {
+        self.task.levels[level.min(self.task.levels.len() - 1)]
+            .targets
+            .clone()
+    }
+}
