@@ -32,7 +32,7 @@ pub enum SimError {
     Rotor {
         origin: String,
         #[source]
-        source: crate::rotor_api::RotorError,
+        source: flyby_rotor::RotorError,
     },
     /// `Task::from_name` with a name that is not built in.
     #[error("unknown task `{name}` (known: {known})")]

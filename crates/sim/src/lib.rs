@@ -11,13 +11,17 @@
 //! env.step(&actions, &mut out);
 //! ```
 
+pub mod bench;
 pub mod dynamics;
 pub mod env;
 pub mod error;
 pub mod reward;
-mod rotor_api;
 pub mod task;
 pub mod vehicle;
+
+/// The rotor crate, re-exported (blades, BEM solve, lookup tables).
+pub use flyby_rotor as rotor;
+pub(crate) use flyby_rotor as rotor_api;
 
 pub use dynamics::{Dynamics, Model, RigidState, rotation_matrix};
 pub use env::{BatchEnv, DomainRandomization, EnvConfig, EpisodeSummary, StepOutput};

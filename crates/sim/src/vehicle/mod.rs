@@ -270,8 +270,8 @@ impl Vehicle {
                         format!("must lie in [-30, 30] (got {pitch_delta_deg})"),
                     ));
                 }
-                if !(2..=6).contains(&blades) {
-                    return Err(bad("rotor.blades", format!("must lie in 2..=6 (got {blades})")));
+                if !(2..=4).contains(&blades) {
+                    return Err(bad("rotor.blades", format!("must lie in 2..=4 (got {blades})")));
                 }
                 Rotor::parametric(&ParametricBlade {
                     radius_m,

@@ -1,0 +1,81 @@
+//! Throughput measurement of the full batched step, used by `flyby bench sim`.
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+
+use crate::{ACT_DIM, BatchEnv, EnvConfig, SimError, StepOutput, Task, Vehicle};
+
+/// One measured configuration.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchResult {
+    pub envs: usize,
+    pub threads: usize,
+    /// Environment steps per second (num_envs * batched steps / wall time).
+    pub steps_per_s: f64,
+    /// Wall time per environment step, ns.
+    pub ns_per_env_step: f64,
+    /// Batched steps timed.
+    pub batch_steps: u64,
+    /// Episodes that ended (and were reset) per second.
+    pub resets_per_s: f64,
+}
+
+/// Steps `envs` environments on a private rayon pool of `threads` threads for at least
+/// `seconds` (after a warm-up), with random policy-like actions (collective around hover,
+/// small torques, so that episodes crash, succeed and reset as in training).
+pub fn measure(
+    vehicle: &Vehicle,
+    task: &Task,
+    cfg: &EnvConfig,
+    envs: usize,
+    threads: usize,
+    seconds: f64,
+) -> Result<BenchResult, SimError> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| SimError::Config(format!("thread pool: {e}")))?;
+    pool.install(|| {
+        let mut env = BatchEnv::new(vehicle, task, cfg, envs, 1)?;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12345);
+        let buffers: Vec<Vec<f32>> = (0..8)
+            .map(|_| {
+                (0..envs * ACT_DIM)
+                    .map(|k| {
+                        if k % ACT_DIM == 0 {
+                            rng.random_range(0.2..0.8)
+                        } else {
+                            rng.random_range(-0.3..0.3)
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut out = StepOutput::default();
+        for b in buffers.iter().take(3) {
+            env.step(b, &mut out);
+        }
+        let start = Instant::now();
+        let (mut steps, mut resets) = (0u64, 0usize);
+        loop {
+            env.step(&buffers[steps as usize % buffers.len()], &mut out);
+            resets += out.finished.len();
+            steps += 1;
+            if steps >= 10 && start.elapsed().as_secs_f64() >= seconds {
+                break;
+            }
+        }
+        let dt = start.elapsed().as_secs_f64();
+        let total = steps as f64 * envs as f64;
+        Ok(BenchResult {
+            envs,
+            threads,
+            steps_per_s: total / dt,
+            ns_per_env_step: dt * 1e9 / total,
+            batch_steps: steps,
+            resets_per_s: resets as f64 / dt,
+        })
+    })
+}
