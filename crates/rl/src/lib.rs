@@ -14,6 +14,7 @@
 // Index loops over several parallel arrays read better than zipped iterators here.
 #![allow(clippy::needless_range_loop)]
 
+pub mod bench;
 pub mod config;
 pub mod curriculum;
 pub mod env;
@@ -23,11 +24,13 @@ pub mod norm;
 pub mod policy;
 pub mod ppo;
 pub mod real;
+pub mod sim_env;
 pub mod trainer;
 
 pub use config::TrainConfig;
 pub use env::{Episode, PointMass, VecEnv, VecStep};
 pub use error::{Result, RlError};
 pub use net::{ActorCritic, Arch};
+pub use sim_env::SimVecEnv;
 pub use policy::{EvalReport, Policy, PolicyInfo, evaluate};
 pub use trainer::{AgentJob, AgentResult, Trainer, UpdateMetrics, train_many};

@@ -85,7 +85,7 @@ impl ObsNorm {
         let c = self.clip as f32;
         for (orow, irow) in out.chunks_exact_mut(d).zip(obs.chunks_exact(d)) {
             for j in 0..d {
-                orow[j] = irow[j].mul_add(self.scale[j], self.shift[j]).clamp(-c, c);
+                orow[j] = (irow[j] * self.scale[j] + self.shift[j]).clamp(-c, c);
             }
         }
     }

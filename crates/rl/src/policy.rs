@@ -38,6 +38,9 @@ pub struct PolicyInfo {
     pub vehicle: String,
     /// The task name or description.
     pub task: String,
+    /// The environment settings (dynamics model, dt, episode length...), as the
+    /// environment crate serialises them (JSON); empty when not applicable.
+    pub env_config: String,
     pub train_config: Option<TrainConfig>,
     pub seed: u64,
     pub steps: u64,
@@ -78,6 +81,7 @@ impl Policy {
             info: PolicyInfo {
                 vehicle: vehicle.to_string(),
                 task: task.to_string(),
+                env_config: String::new(),
                 train_config: Some(t.config().clone()),
                 seed: t.seed(),
                 steps: t.steps_done(),
@@ -142,6 +146,7 @@ impl Policy {
         );
         meta.insert("vehicle".to_string(), self.info.vehicle.clone());
         meta.insert("task".to_string(), self.info.task.clone());
+        meta.insert("env_config".to_string(), self.info.env_config.clone());
         meta.insert("train_config".to_string(), json(&self.info.train_config));
         meta.insert("seed".to_string(), self.info.seed.to_string());
         meta.insert("steps".to_string(), self.info.steps.to_string());
@@ -306,6 +311,7 @@ impl Policy {
             info: PolicyInfo {
                 vehicle: get("vehicle")?.clone(),
                 task: get("task")?.clone(),
+                env_config: get("env_config")?.clone(),
                 train_config,
                 seed: num("seed")?,
                 steps: num("steps")?,

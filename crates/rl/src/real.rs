@@ -73,7 +73,8 @@ macro_rules! check_gemm {
 
 /// Rational minimax approximation of tanh on [-7.9, 7.9] (the coefficients of
 /// Eigen's `ptanh_float`); max abs error ~1e-7, saturates exactly to +-1 outside.
-/// Written as a plain loop so LLVM vectorises it (division included).
+/// Written as a plain loop so LLVM vectorises it (division included); no `mul_add`,
+/// which without compile-time FMA becomes a libm call.
 #[inline]
 #[allow(clippy::excessive_precision)]
 fn tanh_f32_fast(x: f32) -> f32 {
@@ -92,17 +93,17 @@ fn tanh_f32_fast(x: f32) -> f32 {
     let x = x.clamp(-CLAMP, CLAMP);
     let x2 = x * x;
     let mut p = A13;
-    p = p.mul_add(x2, A11);
-    p = p.mul_add(x2, A9);
-    p = p.mul_add(x2, A7);
-    p = p.mul_add(x2, A5);
-    p = p.mul_add(x2, A3);
-    p = p.mul_add(x2, A1);
+    p = p * x2 + A11;
+    p = p * x2 + A9;
+    p = p * x2 + A7;
+    p = p * x2 + A5;
+    p = p * x2 + A3;
+    p = p * x2 + A1;
     p *= x;
     let mut q = B6;
-    q = q.mul_add(x2, B4);
-    q = q.mul_add(x2, B2);
-    q = q.mul_add(x2, B0);
+    q = q * x2 + B4;
+    q = q * x2 + B2;
+    q = q * x2 + B0;
     p / q
 }
 

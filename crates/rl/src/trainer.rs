@@ -51,6 +51,10 @@ pub struct UpdateMetrics {
     pub approx_kl: f64,
     pub clip_frac: f64,
     pub grad_norm: f64,
+    /// Seconds spent collecting this rollout (policy forward + env step).
+    pub rollout_s: f64,
+    /// Seconds spent in GAE and the PPO epochs.
+    pub update_s: f64,
 }
 
 /// Rows per rollout forward chunk: half the envs (two chunks for the two
@@ -354,7 +358,10 @@ impl<E: VecEnv> Trainer<E> {
             1.0
         };
         let lr = self.cfg.learning_rate * frac;
+        let t0 = Instant::now();
         self.rollout()?;
+        let rollout_s = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
         let n = self.env.num_envs();
         let t_len = self.cfg.rollout_steps;
         ppo::gae(
@@ -435,6 +442,7 @@ impl<E: VecEnv> Trainer<E> {
                 what: "parameters after the update".into(),
             });
         }
+        let update_s = t1.elapsed().as_secs_f64();
         self.update += 1;
         let success_rate = self.curriculum.success_rate();
         let next_level = self.curriculum.maybe_advance(&mut self.env).unwrap_or(level);
@@ -462,6 +470,8 @@ impl<E: VecEnv> Trainer<E> {
             approx_kl: acc.approx_kl / count,
             clip_frac: acc.clip_frac / count,
             grad_norm: grad_norm / count,
+            rollout_s,
+            update_s,
         })
     }
 
