@@ -144,14 +144,14 @@ fn residual(phi: f64, sec: &Section, rot: &Rotor1, af: &Airfoil, v: f64, ur: f64
         // omega = 0: angular balance only; U_a from the axial relation.
         let r = 4.0 * f * sphi.abs() * cphi + sec.sigma_p * ct;
         let k = sec.sigma_p * cn / (4.0 * f * sphi * sphi);
-        let (g, state) = axial_g(-s * k, f);
-        let ua = v * g;
+        let (inv_g, state, ok) = axial_inv_g(-s * k, s * v > 0.0);
+        let ua = v / inv_g;
         let w = (ua / sphi).abs();
         sol.w = w;
         sol.v_induced = ua - v;
         sol.v_swirl = -w * cphi;
         sol.state = Some(state);
-        let valid = ua * s > 0.0 && w.is_finite();
+        let valid = ok && ua * s > 0.0 && w.is_finite();
         return finish(r, valid, sol, sec, rho);
     }
     let kp = sec.sigma_p * ct / (4.0 * f * sphi.abs() * cphi);
@@ -167,28 +167,67 @@ fn residual(phi: f64, sec: &Section, rot: &Rotor1, af: &Airfoil, v: f64, ur: f64
         return finish(r, valid_t, sol, sec, rho);
     }
     let k = sec.sigma_p * cn / (4.0 * f * sphi * sphi);
-    let k_t = -s * k;
-    let (inv_g, state) = if k_t > 2.0 / 3.0 {
-        (1.0 / (1.0 - buhl(k_t, f)), FlowState::TurbulentWake)
-    } else {
-        (1.0 + k_t, FlowState::Momentum)
-    };
+    let (inv_g, state, ok) = axial_inv_g(-s * k, s * v > 0.0);
     let r = sphi * inv_g - (v / ur) * cphi * (1.0 + kp);
     let ua = v / inv_g;
     sol.v_induced = ua - v;
     sol.state = Some(state);
-    let valid = valid_t && ua * s > 0.0 && ua.is_finite();
+    let valid = ok && valid_t && ua * s > 0.0 && ua.is_finite();
     finish(r, valid, sol, sec, rho)
 }
 
-/// Axial closure with the turbine-sense loading k_t: returns G = U_a / V.
+/// Where C1 meets momentum theory 4 a (a - 1) against the stream:
+/// 22 a^2 - 32 a - 8 = 0, with C1(a) = 8/9 - 4/9 a + 14/9 a^2 (Buhl's curve at F = 1).
+const A_CROSS: f64 = 1.672_027_713_219_387_7;
+
+/// Axial closure. `k_t` is the element loading in the turbine sense (positive
+/// when the rotor slows the oncoming flow), `with_stream` whether the flow
+/// crosses the disk in the freestream's direction. Returns 1/G = V / U_a, the
+/// flow state, and whether the closure has a solution at this loading.
+///
+/// The local thrust coefficient C = dT / (q_inf dA) is F times a curve C1(a_t)
+/// (F multiplies the empirical curve as it multiplies momentum theory, so
+/// a_t(k_t) does not depend on F):
+/// - with the stream (a_t < 1): momentum 4 a (1 - a) for a_t <= 0.4, the
+///   empirical curve beyond (turbulent-wake state);
+/// - against the stream (a_t > 1: the flow through the disk opposes a descent,
+///   the vortex-ring region next to hover): the empirical curve from
+///   C1(1) = 2 until it meets momentum theory 4 a (a - 1) at a_t = 1.672,
+///   momentum beyond (on towards hover, a_t -> infinity).
+///
+/// Momentum alone would jump from C = 2 to C = 0 at a_t = 1, so thrust would
+/// jump where an element passes from one state to the next as the descent
+/// rate changes; with this closure C(a_t) is continuous and increasing over
+/// every state.
 #[inline]
-fn axial_g(k_t: f64, f: f64) -> (f64, FlowState) {
-    if k_t > 2.0 / 3.0 {
-        (1.0 - buhl(k_t, f), FlowState::TurbulentWake)
-    } else {
-        (1.0 / (1.0 + k_t), FlowState::Momentum)
+fn axial_inv_g(k_t: f64, with_stream: bool) -> (f64, FlowState, bool) {
+    if with_stream {
+        if k_t > 2.0 / 3.0 {
+            return (1.0 / (1.0 - buhl(k_t, 1.0)), FlowState::TurbulentWake, true);
+        }
+        return (1.0 + k_t, FlowState::Momentum, 1.0 + k_t > 0.0);
     }
+    // Against the stream: K = -k_t satisfies 4 K (a - 1)^2 = C1(a), a > 1.
+    let kk = -k_t;
+    // K runs from infinity (a_t -> 1+) down to 1 (hover, a_t -> infinity).
+    let k_cross = A_CROSS / (A_CROSS - 1.0);
+    if kk > 1.0 && kk <= k_cross {
+        let a_m = kk / (kk - 1.0);
+        return (1.0 / (1.0 - a_m), FlowState::Momentum, true);
+    }
+    if kk > k_cross {
+        // (4K - 14/9) a^2 - (8K - 4/9) a + (4K - 8/9) = 0, root in (1, A_CROSS].
+        let qa = 4.0 * kk - 14.0 / 9.0;
+        let qb = -(8.0 * kk - 4.0 / 9.0);
+        let qc = 4.0 * kk - 8.0 / 9.0;
+        let sq = (qb * qb - 4.0 * qa * qc).max(0.0).sqrt();
+        for a_b in [(-qb - sq) / (2.0 * qa), (-qb + sq) / (2.0 * qa)] {
+            if a_b > 1.0 && a_b <= A_CROSS + 1e-9 {
+                return (1.0 / (1.0 - a_b), FlowState::TurbulentWake, true);
+            }
+        }
+    }
+    (1.0 + k_t, FlowState::Momentum, false)
 }
 
 #[inline]
@@ -278,11 +317,15 @@ pub(crate) fn solve_element(
             ..Default::default()
         });
     }
-    // Quadrants in search order, each given from its start to its end.
-    let q1 = (EPS, FRAC_PI_2 - EPS);
-    let q2 = (-EPS, -FRAC_PI_2 + EPS);
-    let q3 = (FRAC_PI_2 + EPS, PI - EPS);
-    let q4 = (-FRAC_PI_2 - EPS, -PI + EPS);
+    // Quadrants in search order, each scanned from its outer edge (+-90 deg, or
+    // +-180 deg) towards phi = 0. Near phi = 0 the swirl equation has a
+    // degenerate root (a' -> 1, the swirl cancelling the blade speed, which
+    // BEM admits when the flow through the disk stalls); scanning from outside
+    // finds the physical root first.
+    let q1 = (FRAC_PI_2 - EPS, EPS);
+    let q2 = (-FRAC_PI_2 + EPS, -EPS);
+    let q3 = (PI - EPS, FRAC_PI_2 + EPS);
+    let q4 = (-PI + EPS, -FRAC_PI_2 - EPS);
     let order: [(f64, f64); 4] = if ur == 0.0 {
         // Stationary blade: the flow goes the freestream's way, phi near +-90 deg.
         if v > 0.0 {
@@ -290,10 +333,12 @@ pub(crate) fn solve_element(
         } else {
             [(-FRAC_PI_2, -EPS), (-FRAC_PI_2, -PI + EPS), q1, q3]
         }
-    } else if v > 0.0 || (v == 0.0 && sec.beta >= 0.0) {
-        [q1, q2, q3, q4]
-    } else {
+    } else if v == 0.0 && sec.beta < 0.0 {
         [q2, q1, q4, q3]
+    } else {
+        // Climb, hover, and descent (flow through the disk in hover's direction
+        // first; with the continuous closure the physical root is unique).
+        [q1, q2, q3, q4]
     };
     let eval = |phi: f64| residual(phi, sec, rot, af, v, ur, rho);
     for (start, end) in order {
@@ -321,4 +366,18 @@ pub(crate) fn solve_element(
         }
     }
     None
+}
+
+#[doc(hidden)]
+pub(crate) fn debug_eval(
+    sec: &Section,
+    rot: &Rotor1,
+    af: &Airfoil,
+    v: f64,
+    ur: f64,
+    rho: f64,
+    phi: f64,
+) -> (f64, bool, f64, f64) {
+    let e = residual(phi, sec, rot, af, v, ur, rho);
+    (e.r, e.valid, e.sol.np, e.sol.v_induced)
 }

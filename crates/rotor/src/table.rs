@@ -415,6 +415,7 @@ impl RotorTable {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let (v_lo, v_hi) = (self.spec.v_min, self.spec.v_max);
         let threshold = 0.05 * self.max_abs_thrust() as f64;
+        let q_threshold = 0.05 * self.data.iter().map(|d| d[1].abs()).fold(0.0, f32::max) as f64;
         let mut samples = Vec::with_capacity(points);
         for _ in 0..points {
             let v = rng.random_range(v_lo..v_hi);
@@ -445,27 +446,30 @@ impl RotorTable {
             torque_r2: r2(3, 5),
             worst_v: 0.0,
             worst_omega: 0.0,
+            torque_counted: 0,
         };
+        let mut q_counted = 0usize;
         for &(v, w, t, q, tl, ql) in &samples {
-            if t.abs() <= threshold {
-                continue;
+            if t.abs() > threshold {
+                rep.counted += 1;
+                let et = ((tl - t) / t).abs();
+                if et > rep.thrust_max_rel_err {
+                    rep.thrust_max_rel_err = et;
+                    rep.worst_v = v;
+                    rep.worst_omega = w;
+                }
+                rep.thrust_mean_rel_err += et;
             }
-            rep.counted += 1;
-            let et = ((tl - t) / t).abs();
-            let eq = if q.abs() > 0.0 { ((ql - q) / q).abs() } else { 0.0 };
-            if et > rep.thrust_max_rel_err {
-                rep.thrust_max_rel_err = et;
-                rep.worst_v = v;
-                rep.worst_omega = w;
+            if q.abs() > q_threshold {
+                q_counted += 1;
+                let eq = ((ql - q) / q).abs();
+                rep.torque_max_rel_err = rep.torque_max_rel_err.max(eq);
+                rep.torque_mean_rel_err += eq;
             }
-            rep.torque_max_rel_err = rep.torque_max_rel_err.max(eq);
-            rep.thrust_mean_rel_err += et;
-            rep.torque_mean_rel_err += eq;
         }
-        if rep.counted > 0 {
-            rep.thrust_mean_rel_err /= rep.counted as f64;
-            rep.torque_mean_rel_err /= rep.counted as f64;
-        }
+        rep.thrust_mean_rel_err /= rep.counted.max(1) as f64;
+        rep.torque_mean_rel_err /= q_counted.max(1) as f64;
+        rep.torque_counted = q_counted;
         Ok(rep)
     }
 }
@@ -478,6 +482,10 @@ pub struct AccuracyReport {
     pub counted: usize,
     /// 5 % of the table's largest |thrust|, N.
     pub thrust_threshold_n: f64,
+    /// Points with |Q| above 5 % of the table's largest |torque| (torque
+    /// errors are measured there: torque passes through zero while thrust is
+    /// large when the rotor windmills, where a relative error means nothing).
+    pub torque_counted: usize,
     /// Relative errors over the counted points.
     pub thrust_max_rel_err: f64,
     pub thrust_mean_rel_err: f64,
