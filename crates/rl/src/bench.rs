@@ -21,14 +21,20 @@ pub fn flops_per_sample(arch: &Arch, epochs: usize) -> f64 {
 /// (`rows x hidden` times `hidden x hidden`), running `parallel` independent
 /// multiplies at once on the current rayon pool, for about `seconds`.
 pub fn sgemm_gflops(rows: usize, hidden: usize, parallel: usize, seconds: f64) -> f64 {
-    let a: Vec<f32> = (0..rows * hidden).map(|i| ((i % 13) as f32 - 6.0) * 0.01).collect();
-    let b: Vec<f32> = (0..hidden * hidden).map(|i| ((i % 7) as f32 - 3.0) * 0.01).collect();
+    let a: Vec<f32> = (0..rows * hidden)
+        .map(|i| ((i % 13) as f32 - 6.0) * 0.01)
+        .collect();
+    let b: Vec<f32> = (0..hidden * hidden)
+        .map(|i| ((i % 7) as f32 - 3.0) * 0.01)
+        .collect();
     let mut cs: Vec<Vec<f32>> = (0..parallel).map(|_| vec![0.0; rows * hidden]).collect();
     let flop = 2.0 * (rows * hidden * hidden) as f64 * parallel as f64;
     let run = |cs: &mut Vec<Vec<f32>>, reps: usize| {
         cs.par_iter_mut().for_each(|c| {
             for _ in 0..reps {
-                f32::gemm(rows, hidden, hidden, 1.0, &a, hidden, 1, &b, hidden, 1, 0.0, c, hidden, 1);
+                f32::gemm(
+                    rows, hidden, hidden, 1.0, &a, hidden, 1, &b, hidden, 1, 0.0, c, hidden, 1,
+                );
             }
         })
     };

@@ -31,6 +31,6 @@ pub use config::TrainConfig;
 pub use env::{Episode, PointMass, VecEnv, VecStep};
 pub use error::{Result, RlError};
 pub use net::{ActorCritic, Arch};
-pub use sim_env::SimVecEnv;
 pub use policy::{EvalReport, Policy, PolicyInfo, evaluate};
+pub use sim_env::SimVecEnv;
 pub use trainer::{AgentJob, AgentResult, Trainer, UpdateMetrics, train_many};

@@ -11,12 +11,23 @@ pub struct SimVecEnv {
 }
 
 impl SimVecEnv {
-    pub fn new(vehicle: &Vehicle, task: &Task, cfg: &EnvConfig, num_envs: usize, seed: u64) -> Result<SimVecEnv, SimError> {
-        Ok(SimVecEnv::from_env(BatchEnv::new(vehicle, task, cfg, num_envs, seed)?))
+    pub fn new(
+        vehicle: &Vehicle,
+        task: &Task,
+        cfg: &EnvConfig,
+        num_envs: usize,
+        seed: u64,
+    ) -> Result<SimVecEnv, SimError> {
+        Ok(SimVecEnv::from_env(BatchEnv::new(
+            vehicle, task, cfg, num_envs, seed,
+        )?))
     }
 
     pub fn from_env(env: BatchEnv) -> SimVecEnv {
-        SimVecEnv { env, out: StepOutput::default() }
+        SimVecEnv {
+            env,
+            out: StepOutput::default(),
+        }
     }
 
     pub fn inner(&self) -> &BatchEnv {

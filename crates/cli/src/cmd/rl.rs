@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use flyby_rl::{Policy, PointMass, SimVecEnv, TrainConfig, Trainer, UpdateMetrics, VecEnv, evaluate};
+use flyby_rl::{PointMass, Policy, SimVecEnv, TrainConfig, Trainer, UpdateMetrics, VecEnv, evaluate};
 use flyby_sim::{EnvConfig, Model, Task, Vehicle, VehicleSpec};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -144,8 +144,8 @@ fn vehicle_from(args: &EnvArgs, stored: Option<&str>) -> anyhow::Result<Vehicle>
     match (&args.vehicle, stored) {
         (Some(v), _) => load_vehicle(v),
         (None, Some(json)) if !json.is_empty() => {
-            let spec: VehicleSpec =
-                serde_json::from_str(json).context("the policy file's vehicle metadata is not a vehicle spec")?;
+            let spec: VehicleSpec = serde_json::from_str(json)
+                .context("the policy file's vehicle metadata is not a vehicle spec")?;
             Vehicle::from_spec(spec, "policy file").context("rebuilding the policy's vehicle")
         }
         _ => Ok(Vehicle::default_450()),
@@ -160,7 +160,10 @@ fn env_config_from(args: &EnvArgs, stored: Option<&str>) -> anyhow::Result<EnvCo
         _ => EnvConfig::default(),
     };
     if let Some(m) = &args.model {
-        cfg.model = m.parse::<Model>().map_err(|e| anyhow::anyhow!(e)).context("--model")?;
+        cfg.model = m
+            .parse::<Model>()
+            .map_err(|e| anyhow::anyhow!(e))
+            .context("--model")?;
     }
     if let Some(s) = args.episode_steps {
         cfg.episode_steps = Some(s);
@@ -242,7 +245,8 @@ fn eval_policy(
     seed: u64,
     level: usize,
 ) -> anyhow::Result<flyby_rl::EvalReport> {
-    let mut env = SimVecEnv::new(vehicle, task, env_cfg, episodes, seed).context("building the evaluation env")?;
+    let mut env =
+        SimVecEnv::new(vehicle, task, env_cfg, episodes, seed).context("building the evaluation env")?;
     if level > 0 {
         env.set_level(level);
         env.inner_mut().reset_all();
@@ -258,7 +262,11 @@ fn run_training(spec: &RunSpec<'_>) -> anyhow::Result<RunResult> {
         .context("building the training environment")?;
     let mut t = Trainer::new(env, spec.cfg.clone(), spec.seed)?;
     let total = spec.cfg.num_updates() as u64 * spec.cfg.batch_size() as u64;
-    let bar = if spec.progress { ProgressBar::new(total) } else { ProgressBar::hidden() };
+    let bar = if spec.progress {
+        ProgressBar::new(total)
+    } else {
+        ProgressBar::hidden()
+    };
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {human_pos}/{human_len} steps {msg}")
             .expect("valid template")
@@ -285,13 +293,14 @@ fn run_training(spec: &RunSpec<'_>) -> anyhow::Result<RunResult> {
                     make_policy(&t, spec)?.save(spec.out)?;
                 }
                 return Err(e).with_context(|| {
-                    format!("training stopped; the last good policy is in {}", spec.out.display())
+                    format!(
+                        "training stopped; the last good policy is in {}",
+                        spec.out.display()
+                    )
                 });
             }
         };
         last_ret = m.mean_return.or(last_ret);
-        serde_json::to_writer(&mut mfile, &m)?;
-        mfile.write_all(b"\n")?;
         bar.set_position(m.steps);
         bar.set_message(format!(
             "{:.0} steps/s | return {} | success {:.2} | level {}",
@@ -301,36 +310,73 @@ fn run_training(spec: &RunSpec<'_>) -> anyhow::Result<RunResult> {
             m.next_level
         ));
         let upd = m.update;
-        metrics.push(m);
-        if spec.checkpoint_every > 0 && upd % spec.checkpoint_every == 0 {
-            make_policy(&t, spec)?.save(spec.out)?;
-        }
+        let mut line = serde_json::to_value(&m)?;
+        let mut stop = false;
         if let Some(k) = spec.eval_every
             && k > 0
             && upd % k == 0
         {
             let p = make_policy(&t, spec)?;
-            let r = eval_policy(&p, spec.vehicle, spec.task, spec.env_cfg, spec.eval_episodes, spec.seed ^ 0xE7A1, t.level())?;
-            tracing::info!(update = upd, success = r.success_rate, "periodic evaluation");
-            bar.println(format!("update {upd}: eval success {:.2}, return {:.1}", r.success_rate, r.mean_return));
-            eval = Some(r);
-            if r.success_rate >= spec.stop_at {
-                stopped_early = true;
-                break;
+            let r = eval_policy(
+                &p,
+                spec.vehicle,
+                spec.task,
+                spec.env_cfg,
+                spec.eval_episodes,
+                spec.seed ^ 0xE7A1,
+                t.level(),
+            )?;
+            let msg = format!(
+                "update {upd} ({} steps, {:.1} s): eval success {:.2}, return {:.1}",
+                m.steps,
+                started.elapsed().as_secs_f64(),
+                r.success_rate,
+                r.mean_return
+            );
+            if bar.is_hidden() && spec.progress {
+                eprintln!("{msg}");
+            } else {
+                bar.println(msg);
             }
+            line["eval_success_rate"] = r.success_rate.into();
+            line["eval_mean_return"] = r.mean_return.into();
+            line["eval_wall_s"] = started.elapsed().as_secs_f64().into();
+            eval = Some(r);
+            stop = r.success_rate >= spec.stop_at;
+        }
+        serde_json::to_writer(&mut mfile, &line)?;
+        mfile.write_all(b"\n")?;
+        metrics.push(m);
+        if spec.checkpoint_every > 0 && upd % spec.checkpoint_every == 0 {
+            make_policy(&t, spec)?.save(spec.out)?;
+        }
+        if stop {
+            stopped_early = true;
+            break;
         }
     }
     mfile.flush()?;
     make_policy(&t, spec)?.save(spec.out)?;
     let wall_s = started.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    Ok(RunResult { metrics, wall_s, eval, stopped_early })
+    Ok(RunResult {
+        metrics,
+        wall_s,
+        eval,
+        stopped_early,
+    })
 }
 
 fn curves(metrics: &[UpdateMetrics]) -> (Vec<(f64, f64)>, Vec<(f64, f64)>, Vec<(f64, f64)>) {
-    let ret = metrics.iter().filter_map(|m| m.mean_return.map(|r| (m.steps as f64, r))).collect();
+    let ret = metrics
+        .iter()
+        .filter_map(|m| m.mean_return.map(|r| (m.steps as f64, r)))
+        .collect();
     let succ = metrics.iter().map(|m| (m.steps as f64, m.success_rate)).collect();
-    let lvl = metrics.iter().map(|m| (m.steps as f64, m.next_level as f64)).collect();
+    let lvl = metrics
+        .iter()
+        .map(|m| (m.steps as f64, m.next_level as f64))
+        .collect();
     (ret, succ, lvl)
 }
 
@@ -359,9 +405,17 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     let last = r.metrics.last();
     if let Some(path) = &args.plot {
         let (ret, succ, lvl) = curves(&r.metrics);
-        let mut p1 = Panel::new(format!("{}: episode return", args.task), "environment steps", "mean return");
+        let mut p1 = Panel::new(
+            format!("{}: episode return", args.task),
+            "environment steps",
+            "mean return",
+        );
         p1.push(Series::line("return", ret, 0));
-        let mut p2 = Panel::new("success rate and level", "environment steps", "success rate / level");
+        let mut p2 = Panel::new(
+            "success rate and level",
+            "environment steps",
+            "success rate / level",
+        );
         p2.push(Series::line("success rate (window)", succ, 1));
         p2.push(Series::line("curriculum level", lvl, 2));
         plot::draw(path, &[p1, p2], 2)?;
@@ -388,7 +442,8 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             args.out.display(),
             last.map_or(0, |m| m.next_level),
             last.map_or(0.0, |m| m.success_rate),
-            r.eval.map_or(String::new(), |e| format!(", eval success {:.2}", e.success_rate)),
+            r.eval
+                .map_or(String::new(), |e| format!(", eval success {:.2}", e.success_rate)),
         );
     }
     Ok(())
@@ -408,9 +463,21 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let level = args.level.unwrap_or(policy.info.level);
     let probe = SimVecEnv::new(&vehicle, &task, &env_cfg, 1, 0)?;
     if level >= probe.num_levels() {
-        bail!("--level {level}: task `{}` has {} levels", args.task, probe.num_levels());
+        bail!(
+            "--level {level}: task `{}` has {} levels",
+            args.task,
+            probe.num_levels()
+        );
     }
-    let r = eval_policy(&policy, &vehicle, &task, &env_cfg, args.episodes, args.seed, level)?;
+    let r = eval_policy(
+        &policy,
+        &vehicle,
+        &task,
+        &env_cfg,
+        args.episodes,
+        args.seed,
+        level,
+    )?;
     if args.json {
         println!(
             "{}",
@@ -444,7 +511,10 @@ struct Variant {
     episode_steps: Option<u32>,
 }
 
-fn band(runs: &[Vec<UpdateMetrics>], f: impl Fn(&UpdateMetrics) -> Option<f64>) -> (Vec<(f64, f64)>, Vec<(f64, f64, f64)>) {
+fn band(
+    runs: &[Vec<UpdateMetrics>],
+    f: impl Fn(&UpdateMetrics) -> Option<f64>,
+) -> (Vec<(f64, f64)>, Vec<(f64, f64, f64)>) {
     let len = runs.iter().map(|r| r.len()).min().unwrap_or(0);
     let (mut mean, mut bandv) = (Vec::new(), Vec::new());
     let mut last: Vec<Option<f64>> = vec![None; runs.len()];
@@ -480,17 +550,34 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<()> {
         "lr-schedule" => {
             let s = steps(1_000_000);
             vec![
-                v("linear anneal from 8e-4", "reach-5", TrainConfig { total_steps: s, ..base.clone() }, None),
+                v(
+                    "linear anneal from 8e-4",
+                    "reach-5",
+                    TrainConfig {
+                        total_steps: s,
+                        ..base.clone()
+                    },
+                    None,
+                ),
                 v(
                     "constant 1e-4",
                     "reach-5",
-                    TrainConfig { total_steps: s, learning_rate: 1e-4, anneal_lr: false, ..base.clone() },
+                    TrainConfig {
+                        total_steps: s,
+                        learning_rate: 1e-4,
+                        anneal_lr: false,
+                        ..base.clone()
+                    },
                     None,
                 ),
                 v(
                     "constant 8e-4",
                     "reach-5",
-                    TrainConfig { total_steps: s, anneal_lr: false, ..base.clone() },
+                    TrainConfig {
+                        total_steps: s,
+                        anneal_lr: false,
+                        ..base.clone()
+                    },
                     None,
                 ),
             ]
@@ -499,28 +586,77 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<()> {
             let s = steps(1_000_000);
             [200u32, 500, 700]
                 .iter()
-                .map(|&e| v(&format!("{e} steps"), "reach-5", TrainConfig { total_steps: s, ..base.clone() }, Some(e)))
+                .map(|&e| {
+                    v(
+                        &format!("{e} steps"),
+                        "reach-5",
+                        TrainConfig {
+                            total_steps: s,
+                            ..base.clone()
+                        },
+                        Some(e),
+                    )
+                })
                 .collect()
         }
         "target-distance" => {
             let s = steps(1_000_000);
             ["reach-2", "reach-5", "reach-10"]
                 .iter()
-                .map(|t| v(t, t, TrainConfig { total_steps: s, ..base.clone() }, None))
+                .map(|t| {
+                    v(
+                        t,
+                        t,
+                        TrainConfig {
+                            total_steps: s,
+                            ..base.clone()
+                        },
+                        None,
+                    )
+                })
                 .collect()
         }
         "entropy" => {
             let s = steps(1_000_000);
             [0.001, 0.006, 0.01, 0.1]
                 .iter()
-                .map(|&c| v(&format!("ent {c}"), "reach-5", TrainConfig { total_steps: s, ent_coef: c, ..base.clone() }, None))
+                .map(|&c| {
+                    v(
+                        &format!("ent {c}"),
+                        "reach-5",
+                        TrainConfig {
+                            total_steps: s,
+                            ent_coef: c,
+                            ..base.clone()
+                        },
+                        None,
+                    )
+                })
                 .collect()
         }
         "curriculum" => {
             let s = steps(20_000_000);
             vec![
-                v("with curriculum", "figure8", TrainConfig { total_steps: s, curriculum: true, ..base.clone() }, None),
-                v("without (level 3)", "figure8", TrainConfig { total_steps: s, start_level: 3, ..base.clone() }, None),
+                v(
+                    "with curriculum",
+                    "figure8",
+                    TrainConfig {
+                        total_steps: s,
+                        curriculum: true,
+                        ..base.clone()
+                    },
+                    None,
+                ),
+                v(
+                    "without (level 3)",
+                    "figure8",
+                    TrainConfig {
+                        total_steps: s,
+                        start_level: 3,
+                        ..base.clone()
+                    },
+                    None,
+                ),
             ]
         }
         other => bail!(
@@ -532,7 +668,10 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<()> {
     let mut results: Vec<(String, Vec<Vec<UpdateMetrics>>)> = Vec::new();
     let total_runs = variants.len() as u64 * args.seeds;
     let bar = ProgressBar::new(total_runs);
-    bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs {msg}").expect("template"));
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs {msg}")
+            .expect("template"),
+    );
     for var in &variants {
         let task = Task::from_name(&var.task).with_context(|| format!("task `{}`", var.task))?;
         let mut env_cfg = env_config_from(&args.env, None)?;
@@ -542,7 +681,11 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<()> {
         let mut runs = Vec::new();
         for seed in 0..args.seeds {
             bar.set_message(format!("{} seed {seed}", var.label));
-            let slug: String = var.label.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '-' }).collect();
+            let slug: String = var
+                .label
+                .chars()
+                .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+                .collect();
             let out = args.out.join(format!("{}-{slug}-s{seed}.safetensors", args.name));
             let spec = RunSpec {
                 task_name: &var.task,
@@ -564,7 +707,11 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<()> {
         results.push((var.label.clone(), runs));
     }
     bar.finish_and_clear();
-    let mut p_ret = Panel::new(format!("{}: episode return", args.name), "environment steps", "mean return");
+    let mut p_ret = Panel::new(
+        format!("{}: episode return", args.name),
+        "environment steps",
+        "mean return",
+    );
     let mut p_second = if args.name == "curriculum" {
         Panel::new("success rate (window)", "environment steps", "success rate")
     } else if args.name == "episode-length" {
@@ -597,7 +744,10 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<()> {
     }
     let plot_path = args.out.join(format!("{}.svg", args.name));
     plot::draw(&plot_path, &panels, panels.len())?;
-    println!("{}", serde_json::json!({ "experiment": args.name, "plot": plot_path, "variants": summary }));
+    println!(
+        "{}",
+        serde_json::json!({ "experiment": args.name, "plot": plot_path, "variants": summary })
+    );
     Ok(())
 }
 
@@ -618,7 +768,13 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
         Box::new(PointMass::new(args.envs, 1))
     } else {
         let task = Task::from_name(&args.env).with_context(|| format!("task `{}`", args.env))?;
-        Box::new(SimVecEnv::new(&Vehicle::default_450(), &task, &EnvConfig::default(), args.envs, 1)?)
+        Box::new(SimVecEnv::new(
+            &Vehicle::default_450(),
+            &task,
+            &EnvConfig::default(),
+            args.envs,
+            1,
+        )?)
     };
     let mut t = Trainer::new(env, cfg.clone(), 1)?;
     let arch = t.net().arch;

@@ -1,0 +1,187 @@
+//! `flyby train`, `flyby eval` and `flyby bench train` end to end, with tiny budgets.
+
+use std::process::Command;
+
+fn flyby(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_flyby"))
+        .args(args)
+        .output()
+        .expect("run flyby")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+#[test]
+fn train_then_eval_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let pol = dir.path().join("hover.safetensors");
+    let pol_s = pol.to_str().unwrap();
+    let plot = dir.path().join("curves.svg");
+    let out = flyby(&[
+        "train",
+        "--task",
+        "hover",
+        "--steps",
+        "2048",
+        "--envs",
+        "16",
+        "--seed",
+        "3",
+        "--out",
+        pol_s,
+        "--plot",
+        plot.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(out.status.success(), "train failed: {}", text(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["steps"], 2048);
+    assert!(pol.exists() && plot.exists());
+    let metrics = std::fs::read_to_string(dir.path().join("hover.safetensors.metrics.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 1); // 16 envs x 128 steps = one update
+    assert_eq!(lines[0]["level"], 0);
+    assert!(lines[0]["loss"].as_f64().unwrap().is_finite());
+
+    let ev = flyby(&[
+        "eval",
+        "--policy",
+        pol_s,
+        "--task",
+        "hover",
+        "--episodes",
+        "8",
+        "--json",
+    ]);
+    assert!(ev.status.success(), "eval failed: {}", text(&ev.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
+    let mut keys: Vec<&str> = j.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    keys.sort();
+    assert_eq!(keys, ["episodes", "mean_length", "mean_return", "success_rate"]);
+    assert_eq!(j["episodes"], 8);
+    let len = j["mean_length"].as_f64().unwrap();
+    assert!((1.0..=500.0).contains(&len), "{len}");
+    // deterministic evaluation
+    let ev2 = flyby(&[
+        "eval",
+        "--policy",
+        pol_s,
+        "--task",
+        "hover",
+        "--episodes",
+        "8",
+        "--json",
+    ]);
+    assert_eq!(ev.stdout, ev2.stdout);
+    // a policy for 16 observations evaluated on a task: fine; a corrupt file: clear error
+    let bad = dir.path().join("bad.safetensors");
+    let mut bytes = std::fs::read(&pol).unwrap();
+    let k = bytes.len() - 5;
+    bytes[k] ^= 0x11;
+    std::fs::write(&bad, &bytes).unwrap();
+    let ev = flyby(&["eval", "--policy", bad.to_str().unwrap(), "--task", "hover"]);
+    assert!(!ev.status.success());
+    assert!(text(&ev.stderr).contains("corrupt"), "{}", text(&ev.stderr));
+}
+
+#[test]
+fn bad_input_gives_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let pol = dir.path().join("p.safetensors");
+    let pol_s = pol.to_str().unwrap();
+    let out = flyby(&["train", "--task", "no-such-task", "--steps", "10", "--out", pol_s]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains("no-such-task"),
+        "{}",
+        text(&out.stderr)
+    );
+
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(&cfg, "learning_rate = 1e-3\nminibatchez = 4\n").unwrap();
+    let out = flyby(&[
+        "train",
+        "--task",
+        "hover",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        pol_s,
+    ]);
+    assert!(!out.status.success());
+    let e = text(&out.stderr);
+    assert!(e.contains("minibatchez") && e.contains("bad.toml"), "{e}");
+
+    std::fs::write(&cfg, "clip = 0.0\n").unwrap();
+    let out = flyby(&[
+        "train",
+        "--task",
+        "hover",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        pol_s,
+    ]);
+    assert!(text(&out.stderr).contains("`clip`"), "{}", text(&out.stderr));
+
+    let out = flyby(&["train", "--task", "hover", "--lr=-1", "--out", pol_s]);
+    assert!(
+        text(&out.stderr).contains("`learning_rate`"),
+        "{}",
+        text(&out.stderr)
+    );
+
+    let out = flyby(&[
+        "eval",
+        "--policy",
+        dir.path().join("missing.safetensors").to_str().unwrap(),
+        "--task",
+        "hover",
+    ]);
+    assert!(!out.status.success() && text(&out.stderr).contains("missing.safetensors"));
+}
+
+#[test]
+fn shipped_training_configs_are_valid() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/train");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            flyby_rl::TrainConfig::load(&p).unwrap_or_else(|e| panic!("{e}"));
+            n += 1;
+        }
+    }
+    assert!(n >= 1);
+}
+
+#[test]
+fn bench_train_reports_json() {
+    let out = flyby(&[
+        "bench",
+        "train",
+        "--env",
+        "point-mass",
+        "--envs",
+        "16",
+        "--rollout-steps",
+        "16",
+        "--updates",
+        "1",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(j["samples_per_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(
+        j["flop_per_sample"].as_f64().unwrap(),
+        2.0 * (6.0 * 160.0 + 3.0 * 25600.0 + 160.0 * 4.0)
+            + 4.0 * 2.0 * 3.0 * (6.0 * 160.0 + 3.0 * 25600.0 + 160.0 * 4.0)
+            - 4.0 * 2.0 * 6.0 * 160.0
+    );
+}
