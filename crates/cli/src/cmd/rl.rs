@@ -140,6 +140,9 @@ pub struct BenchTrainArgs {
 
 // ----------------------------------------------------------------------------- helpers
 
+type Curve = Vec<(f64, f64)>;
+type Band = Vec<(f64, f64, f64)>;
+
 fn vehicle_from(args: &EnvArgs, stored: Option<&str>) -> anyhow::Result<Vehicle> {
     match (&args.vehicle, stored) {
         (Some(v), _) => load_vehicle(v),
@@ -367,7 +370,7 @@ fn run_training(spec: &RunSpec<'_>) -> anyhow::Result<RunResult> {
     })
 }
 
-fn curves(metrics: &[UpdateMetrics]) -> (Vec<(f64, f64)>, Vec<(f64, f64)>, Vec<(f64, f64)>) {
+fn curves(metrics: &[UpdateMetrics]) -> (Curve, Curve, Curve) {
     let ret = metrics
         .iter()
         .filter_map(|m| m.mean_return.map(|r| (m.steps as f64, r)))
@@ -511,10 +514,7 @@ struct Variant {
     episode_steps: Option<u32>,
 }
 
-fn band(
-    runs: &[Vec<UpdateMetrics>],
-    f: impl Fn(&UpdateMetrics) -> Option<f64>,
-) -> (Vec<(f64, f64)>, Vec<(f64, f64, f64)>) {
+fn band(runs: &[Vec<UpdateMetrics>], f: impl Fn(&UpdateMetrics) -> Option<f64>) -> (Curve, Band) {
     let len = runs.iter().map(|r| r.len()).min().unwrap_or(0);
     let (mut mean, mut bandv) = (Vec::new(), Vec::new());
     let mut last: Vec<Option<f64>> = vec![None; runs.len()];
