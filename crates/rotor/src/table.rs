@@ -50,7 +50,7 @@ pub struct TableSpec {
 
 impl TableSpec {
     /// The default grid for a rotor: V from -10 to +30 m/s (fine, 0.125 m/s,
-    /// within +-2 m/s; 0.5 m/s outside), omega from 0 to tip Mach 0.7 in 64
+    /// within +-2 m/s; 0.5 m/s outside), omega from 0 to tip Mach 0.7 in 128
     /// cells, sea-level density.
     pub fn for_rotor(rotor: &Rotor) -> TableSpec {
         TableSpec {
@@ -61,7 +61,7 @@ impl TableSpec {
             dv_fine: 0.125,
             dv_coarse: 0.5,
             omega_max: rotor.omega_max(),
-            omega_cells: 64,
+            omega_cells: 128,
             rho: crate::RHO_SEA_LEVEL,
         }
     }
@@ -409,11 +409,31 @@ impl RotorTable {
         points: usize,
         seed: u64,
     ) -> Result<AccuracyReport, RotorError> {
+        self.check_accuracy_in(rotor, points, seed, (self.spec.v_min, self.spec.v_max))
+    }
+
+    /// [`RotorTable::check_accuracy`] restricted to inflows in `v_range` (m/s);
+    /// the 5 % thresholds still refer to the whole table.
+    pub fn check_accuracy_in(
+        &self,
+        rotor: &Rotor,
+        points: usize,
+        seed: u64,
+        v_range: (f64, f64),
+    ) -> Result<AccuracyReport, RotorError> {
         if points == 0 {
             return Err(RotorError::invalid("points", 0, "need at least one point"));
         }
+        let v_lo = v_range.0.max(self.spec.v_min);
+        let v_hi = v_range.1.min(self.spec.v_max);
+        if v_lo >= v_hi || v_lo.is_nan() || v_hi.is_nan() {
+            return Err(RotorError::invalid(
+                "v_range",
+                format!("{v_range:?}"),
+                "must overlap the table's V range",
+            ));
+        }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let (v_lo, v_hi) = (self.spec.v_min, self.spec.v_max);
         let threshold = 0.05 * self.max_abs_thrust() as f64;
         let q_threshold = 0.05 * self.data.iter().map(|d| d[1].abs()).fold(0.0, f32::max) as f64;
         let mut samples = Vec::with_capacity(points);

@@ -66,7 +66,10 @@ impl RotorArgs {
             (Some(d), _) => d,
             (None, None) => 10.0,
             (None, Some(p)) => measured::diameter_in_from_file_name(p).with_context(|| {
-                format!("{}: no diameter in the file name (like 10x4.7); give --diameter-in", p.display())
+                format!(
+                    "{}: no diameter in the file name (like 10x4.7); give --diameter-in",
+                    p.display()
+                )
             })?,
         };
         let geometry = BladeGeometry::new(stations, d_in * 0.0254 / 2.0, blades)?;
@@ -146,6 +149,12 @@ pub struct TableArgs {
     /// Seed of the random points
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Restrict --check to inflows from this V (m/s)
+    #[arg(long, allow_negative_numbers = true)]
+    pub check_v_min: Option<f64>,
+    /// Restrict --check to inflows up to this V (m/s)
+    #[arg(long, allow_negative_numbers = true)]
+    pub check_v_max: Option<f64>,
     /// Print one JSON object
     #[arg(long)]
     pub json: bool,
@@ -238,13 +247,22 @@ fn table(a: TableArgs) -> anyhow::Result<()> {
     };
     let build_s = t0.elapsed().as_secs_f64();
     if let Some(out) = &a.out {
-        table.save(out).with_context(|| format!("saving {}", out.display()))?;
+        table
+            .save(out)
+            .with_context(|| format!("saving {}", out.display()))?;
     }
     let report = if a.check {
         let pb = indicatif::ProgressBar::new_spinner();
         pb.set_message(format!("checking {} random points against full solves", a.points));
         pb.enable_steady_tick(std::time::Duration::from_millis(200));
-        let r = table.check_accuracy(&rotor, a.points, a.seed).context("checking the table")?;
+        let (lo, hi) = table.v_range();
+        let range = (
+            a.check_v_min.unwrap_or(lo as f64),
+            a.check_v_max.unwrap_or(hi as f64),
+        );
+        let r = table
+            .check_accuracy_in(&rotor, a.points, a.seed, range)
+            .context("checking the table")?;
         pb.finish_and_clear();
         Some(r)
     } else {
@@ -304,10 +322,16 @@ fn table(a: TableArgs) -> anyhow::Result<()> {
 }
 
 fn prop_name(p: &Path) -> String {
-    let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = p
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     // `apcsf_10x4.7__uiuc-geometry__...` or `apcsf_10x4.7_geom.txt`
     let first = name.split("__").next().unwrap_or(&name);
-    first.trim_end_matches(".txt").trim_end_matches("_geom").to_string()
+    first
+        .trim_end_matches(".txt")
+        .trim_end_matches("_geom")
+        .to_string()
 }
 
 fn validate(a: ValidateArgs) -> anyhow::Result<()> {
@@ -319,7 +343,11 @@ fn validate(a: ValidateArgs) -> anyhow::Result<()> {
     let rotor = rotor_args.build()?;
     let geometry = rotor_args.geometry.clone().unwrap_or_default();
     let stat = measured::read_static(&a.static_file)?;
-    let sweeps: Vec<Sweep> = a.sweeps.iter().map(|p| measured::read_sweep(p)).collect::<Result<_, _>>()?;
+    let sweeps: Vec<Sweep> = a
+        .sweeps
+        .iter()
+        .map(|p| measured::read_sweep(p))
+        .collect::<Result<_, _>>()?;
     let prop = prop_name(&geometry);
     let report = measured::validate(&rotor, &prop, &stat, &sweeps).context("running the model")?;
     if let Some(path) = &a.plot {
@@ -377,7 +405,10 @@ fn validate(a: ValidateArgs) -> anyhow::Result<()> {
         let jm = measured::measured_zero_thrust_j(&data.points);
         let jp = measured::predicted_zero_thrust_j(&rotor, sw.rpm)?;
         match (jm, jp) {
-            (Some(m), Some(p)) => println!("zero-thrust J: measured {m:.3}, predicted {p:.3} (diff {:+.3})", p - m),
+            (Some(m), Some(p)) => println!(
+                "zero-thrust J: measured {m:.3}, predicted {p:.3} (diff {:+.3})",
+                p - m
+            ),
             (None, Some(p)) => println!("zero-thrust J: predicted {p:.3} (not reached in the measurement)"),
             (Some(m), None) => println!("zero-thrust J: measured {m:.3}, predicted none in J <= 2"),
             (None, None) => {}
@@ -400,10 +431,26 @@ fn draw(path: &Path, r: &measured::ValidationReport) -> anyhow::Result<()> {
         let mut cp_j = Panel::new(format!("{}: CP vs J", r.prop), "J", "CP");
         for (i, s) in r.sweeps.iter().enumerate() {
             let m = |f: &dyn Fn(&measured::SweepComparison) -> (f64, f64)| s.points.iter().map(f).collect();
-            ct_j.push(Series::markers(format!("{:.0} RPM meas.", s.rpm), m(&|p| (p.j, p.ct_measured)), i));
-            ct_j.push(Series::line(format!("{:.0} RPM BEM", s.rpm), m(&|p| (p.j, p.ct_predicted)), i));
-            cp_j.push(Series::markers(format!("{:.0} RPM meas.", s.rpm), m(&|p| (p.j, p.cp_measured)), i));
-            cp_j.push(Series::line(format!("{:.0} RPM BEM", s.rpm), m(&|p| (p.j, p.cp_predicted)), i));
+            ct_j.push(Series::markers(
+                format!("{:.0} RPM meas.", s.rpm),
+                m(&|p| (p.j, p.ct_measured)),
+                i,
+            ));
+            ct_j.push(Series::line(
+                format!("{:.0} RPM BEM", s.rpm),
+                m(&|p| (p.j, p.ct_predicted)),
+                i,
+            ));
+            cp_j.push(Series::markers(
+                format!("{:.0} RPM meas.", s.rpm),
+                m(&|p| (p.j, p.cp_measured)),
+                i,
+            ));
+            cp_j.push(Series::line(
+                format!("{:.0} RPM BEM", s.rpm),
+                m(&|p| (p.j, p.cp_predicted)),
+                i,
+            ));
         }
         panels.push(ct_j);
         panels.push(cp_j);

@@ -1,0 +1,134 @@
+//! Lookup table against the full solver, and its file format.
+
+use flyby_rotor::{ParametricBlade, Rotor, RotorTable, TableSpec};
+
+fn small_spec(rotor: &Rotor) -> TableSpec {
+    TableSpec {
+        omega_cells: 32,
+        ..TableSpec::for_rotor(rotor)
+    }
+}
+
+#[test]
+fn default_table_matches_the_solver_off_grid() {
+    let rotor = Rotor::apc_10x4_7();
+    let table = RotorTable::build(&rotor, &TableSpec::for_rotor(&rotor)).unwrap();
+    // Climb and hover (where the BEM solution is unique): the target.
+    let climb = table.check_accuracy_in(&rotor, 600, 7, (0.0, 30.0)).unwrap();
+    assert!(climb.counted > 200);
+    assert!(climb.thrust_max_rel_err <= 0.01, "{climb:?}");
+    assert!(climb.torque_max_rel_err <= 0.01, "{climb:?}");
+    assert!(climb.thrust_r2 >= 0.999 && climb.torque_r2 >= 0.999, "{climb:?}");
+    // Whole grid, descent included (see BENCHMARKS.md for the max there).
+    let all = table.check_accuracy(&rotor, 600, 8).unwrap();
+    assert!(
+        all.thrust_mean_rel_err <= 0.005 && all.torque_mean_rel_err <= 0.005,
+        "{all:?}"
+    );
+    assert!(all.thrust_r2 >= 0.999 && all.torque_r2 >= 0.999, "{all:?}");
+    assert!(all.thrust_max_rel_err <= 0.06, "{all:?}");
+}
+
+#[test]
+fn zero_inflow_row_is_exact_and_lookup_clamps() {
+    let rotor = Rotor::apc_10x4_7();
+    let spec = small_spec(&rotor);
+    let table = RotorTable::build(&rotor, &spec).unwrap();
+    let vs = spec.v_nodes().unwrap();
+    let zero = vs.iter().position(|&v| v == 0.0).expect("V = 0 is a node");
+    for (j, &w) in spec.omega_nodes().iter().enumerate().step_by(5) {
+        let exact = rotor.solve(0.0, w, spec.rho).unwrap();
+        let node = table.node(zero, j).unwrap();
+        assert_eq!(node, [exact.thrust_n as f32, exact.torque_nm as f32], "node {j}");
+        let (t, q) = table.lookup(0.0, w as f32);
+        assert!(
+            (t - node[0]).abs() <= 1e-4 * node[0].abs().max(1e-3),
+            "node {j}: {t} vs {}",
+            node[0]
+        );
+        assert!(
+            (q - node[1]).abs() <= 1e-4 * node[1].abs().max(1e-5),
+            "node {j}: {q} vs {}",
+            node[1]
+        );
+    }
+    let (vmin, vmax) = table.v_range();
+    assert_eq!(table.lookup(vmin - 50.0, 300.0), table.lookup(vmin, 300.0));
+    assert_eq!(table.lookup(vmax + 50.0, 300.0), table.lookup(vmax, 300.0));
+    let top = table.omega_max();
+    assert_eq!(table.lookup(1.0, top * 2.0), table.lookup(1.0, top));
+    assert_eq!(table.lookup(1.0, -5.0), table.lookup(1.0, 0.0));
+    // Hover row is steepest near V = 0: the fine segment resolves it.
+    let (t0, _) = table.lookup(0.0, 1000.0);
+    let (t1, _) = table.lookup(0.5, 1000.0);
+    assert!(t1 < t0);
+}
+
+#[test]
+fn save_load_roundtrip_and_rejections() {
+    let rotor = Rotor::apc_10x4_7();
+    let table = RotorTable::build(&rotor, &small_spec(&rotor)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.json");
+    table.save(&path).unwrap();
+    let back = RotorTable::load(&path, Some(&rotor)).unwrap();
+    for (v, w) in [(-3.3f32, 123.0f32), (0.0, 900.0), (12.7, 1500.0)] {
+        assert_eq!(back.lookup(v, w), table.lookup(v, w));
+    }
+    // Another rotor: hash mismatch.
+    let other = Rotor::parametric(&ParametricBlade {
+        blades: 3,
+        ..ParametricBlade::default()
+    })
+    .unwrap();
+    let e = RotorTable::load(&path, Some(&other)).unwrap_err().to_string();
+    assert!(e.contains("geometry hash") && e.contains("t.json"), "{e}");
+    // Wrong version.
+    let text = std::fs::read_to_string(&path).unwrap();
+    let bad = dir.path().join("v2.json");
+    std::fs::write(&bad, text.replace("\"version\":1", "\"version\":2")).unwrap();
+    let e = RotorTable::load(&bad, None).unwrap_err().to_string();
+    assert!(e.contains("version 2"), "{e}");
+    // Not a table.
+    let junk = dir.path().join("junk.json");
+    std::fs::write(&junk, "{\"format\":\"x\"}").unwrap();
+    assert!(RotorTable::load(&junk, None).is_err());
+    // Missing file.
+    let e = RotorTable::load(&dir.path().join("none.json"), None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("none.json"), "{e}");
+    // Saving into a missing directory fails and leaves nothing.
+    assert!(table.save(&dir.path().join("no/such/dir/t.json")).is_err());
+}
+
+#[test]
+fn bad_specs_are_rejected() {
+    let rotor = Rotor::apc_10x4_7();
+    let good = TableSpec::for_rotor(&rotor);
+    let bad = [
+        TableSpec {
+            dv_fine: 0.3,
+            ..good.clone()
+        }, // V = 0 not a node
+        TableSpec {
+            v_fine_lo: 0.5,
+            ..good.clone()
+        }, // fine segment must straddle 0
+        TableSpec {
+            omega_cells: 1,
+            ..good.clone()
+        },
+        TableSpec {
+            omega_max: f64::NAN,
+            ..good.clone()
+        },
+        TableSpec {
+            dv_coarse: 0.05,
+            ..good.clone()
+        }, // coarse finer than fine
+    ];
+    for s in bad {
+        assert!(RotorTable::build(&rotor, &s).is_err(), "{s:?}");
+    }
+}
