@@ -1,0 +1,201 @@
+//! Pareto dominance, fast non-dominated sorting (Deb et al. 2002) and crowding distance.
+//! Everything here is in minimisation form.
+
+use std::cmp::Ordering;
+
+/// Dominance relation of `a` to `b` (minimisation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dominance {
+    /// `a` is no worse in every objective and better in one.
+    Dominates,
+    /// `b` dominates `a`.
+    Dominated,
+    /// Neither (including equal vectors).
+    Neither,
+}
+
+/// Dominance of `a` over `b`.
+pub fn dominance(a: &[f64], b: &[f64]) -> Dominance {
+    let mut a_better = false;
+    let mut b_better = false;
+    for (x, y) in a.iter().zip(b) {
+        if x < y {
+            a_better = true;
+        } else if y < x {
+            b_better = true;
+        }
+        if a_better && b_better {
+            return Dominance::Neither;
+        }
+    }
+    match (a_better, b_better) {
+        (true, false) => Dominance::Dominates,
+        (false, true) => Dominance::Dominated,
+        _ => Dominance::Neither,
+    }
+}
+
+/// Fast non-dominated sort of `points` (each a slice of one length). Returns the fronts as index
+/// lists, best first; stops once at least `stop_after` points are ranked (use `usize::MAX` for all).
+pub fn non_dominated_sort(points: &[&[f64]], stop_after: usize) -> Vec<Vec<usize>> {
+    let n = points.len();
+    let mut dominated_by_count = vec![0usize; n];
+    let mut dominates: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for i in 0..n {
+        for j in i + 1..n {
+            match dominance(points[i], points[j]) {
+                Dominance::Dominates => {
+                    dominates[i].push(j);
+                    dominated_by_count[j] += 1;
+                }
+                Dominance::Dominated => {
+                    dominates[j].push(i);
+                    dominated_by_count[i] += 1;
+                }
+                Dominance::Neither => {}
+            }
+        }
+    }
+    let mut fronts = Vec::new();
+    let mut current: Vec<usize> = (0..n).filter(|&i| dominated_by_count[i] == 0).collect();
+    let mut ranked = 0;
+    while !current.is_empty() {
+        ranked += current.len();
+        let mut next = Vec::new();
+        for &i in &current {
+            for &j in &dominates[i] {
+                dominated_by_count[j] -= 1;
+                if dominated_by_count[j] == 0 {
+                    next.push(j);
+                }
+            }
+        }
+        next.sort_unstable();
+        fronts.push(current);
+        if ranked >= stop_after {
+            break;
+        }
+        current = next;
+    }
+    fronts
+}
+
+/// Crowding distance of each point of one front, in pymoo's convention: points that repeat an
+/// earlier point's objective vector get 0; on the remaining unique points, the sum over objectives
+/// of the normalised gap between the two neighbours, divided by the number of objectives; the
+/// extremes of each objective get `+inf`; an objective with zero range contributes nothing; a front
+/// of at most two points is all `+inf`.
+pub fn crowding_distance(front: &[&[f64]]) -> Vec<f64> {
+    let n = front.len();
+    if n <= 2 {
+        return vec![f64::INFINITY; n];
+    }
+    let m = front[0].len();
+    // Unique points (first occurrence kept), found by sorting.
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| lex_cmp(front[a], front[b]).then(a.cmp(&b)));
+    let mut unique = vec![true; n];
+    for w in order.windows(2) {
+        if front[w[0]] == front[w[1]] {
+            unique[w[1]] = false;
+        }
+    }
+    let idx: Vec<usize> = (0..n).filter(|&i| unique[i]).collect();
+    let k = idx.len();
+    let mut cd = vec![0.0; k];
+    let mut sorted: Vec<usize> = (0..k).collect();
+    // `obj` indexes a column across many rows, not one slice.
+    #[allow(clippy::needless_range_loop)]
+    for obj in 0..m {
+        // Stable sort by this objective (pymoo uses a mergesort).
+        sorted.sort_by(|&a, &b| front[idx[a]][obj].total_cmp(&front[idx[b]][obj]));
+        let lo = front[idx[sorted[0]]][obj];
+        let hi = front[idx[sorted[k - 1]]][obj];
+        let norm = hi - lo;
+        if norm == 0.0 {
+            continue;
+        }
+        for r in 0..k {
+            let prev = if r == 0 {
+                f64::NEG_INFINITY
+            } else {
+                front[idx[sorted[r - 1]]][obj]
+            };
+            let next = if r + 1 == k {
+                f64::INFINITY
+            } else {
+                front[idx[sorted[r + 1]]][obj]
+            };
+            let cur = front[idx[sorted[r]]][obj];
+            cd[sorted[r]] += (cur - prev) / norm + (next - cur) / norm;
+        }
+    }
+    let mut out = vec![0.0; n];
+    for (j, &i) in idx.iter().enumerate() {
+        out[i] = cd[j] / m as f64;
+    }
+    out
+}
+
+fn lex_cmp(a: &[f64], b: &[f64]) -> Ordering {
+    for (x, y) in a.iter().zip(b) {
+        match x.total_cmp(y) {
+            Ordering::Equal => continue,
+            o => return o,
+        }
+    }
+    Ordering::Equal
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sort_matches_a_brute_force_ranking() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..50 {
+            let pts: Vec<Vec<f64>> = (0..40)
+                .map(|_| (0..3).map(|_| (rng.random::<f64>() * 5.0).floor()).collect())
+                .collect();
+            let refs: Vec<&[f64]> = pts.iter().map(|p| p.as_slice()).collect();
+            let fronts = non_dominated_sort(&refs, usize::MAX);
+            // Brute force: peel off non-dominated points repeatedly.
+            let mut left: Vec<usize> = (0..pts.len()).collect();
+            for front in &fronts {
+                let mut nd: Vec<usize> = left
+                    .iter()
+                    .copied()
+                    .filter(|&i| {
+                        !left
+                            .iter()
+                            .any(|&j| dominance(&pts[j], &pts[i]) == Dominance::Dominates)
+                    })
+                    .collect();
+                nd.sort_unstable();
+                let mut f = front.clone();
+                f.sort_unstable();
+                assert_eq!(f, nd);
+                left.retain(|i| !nd.contains(i));
+            }
+            assert!(left.is_empty());
+        }
+    }
+
+    #[test]
+    fn crowding_of_a_uniform_line() {
+        let pts: Vec<Vec<f64>> = (0..5).map(|i| vec![i as f64, 4.0 - i as f64]).collect();
+        let refs: Vec<&[f64]> = pts.iter().map(|p| p.as_slice()).collect();
+        let cd = crowding_distance(&refs);
+        assert!(cd[0].is_infinite() && cd[4].is_infinite());
+        for c in &cd[1..4] {
+            // Each objective: gap 2 over range 4 -> 0.5; two objectives averaged -> 0.5.
+            assert!((c - 0.5).abs() < 1e-15);
+        }
+        let dup: Vec<&[f64]> = vec![&pts[0], &pts[1], &pts[1], &pts[2]];
+        let cd = crowding_distance(&dup);
+        assert_eq!(cd[2], 0.0);
+        assert!(cd[1] > 0.0);
+    }
+}
