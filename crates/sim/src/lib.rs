@@ -15,6 +15,8 @@ pub mod bench;
 pub mod dynamics;
 pub mod env;
 pub mod error;
+mod fastmath;
+mod lanes;
 pub mod reward;
 pub mod task;
 pub mod vehicle;

@@ -36,7 +36,7 @@ pub fn r_smoothness(v: [f32; 3], d: [f32; 3]) -> f32 {
 #[inline(always)]
 pub fn r_speed(speed: f32, v_opt: f32) -> f32 {
     let x = speed - v_opt;
-    0.3 * (-0.5 * x * x).exp()
+    0.3 * crate::fastmath::exp(-0.5 * x * x)
 }
 
 /// Time bonus factor `t_f = clip(1 - t / T_max, 0.5, 1)`, t and T_max in steps.
@@ -66,7 +66,7 @@ pub fn r_completion(t: f32, t_max: f32) -> f32 {
 /// Eq. 22: `0.2 exp(-2 |h - h_target|)`.
 #[inline(always)]
 pub fn r_height(h: f32, h_target: f32) -> f32 {
-    0.2 * (-2.0 * (h - h_target).abs()).exp()
+    0.2 * crate::fastmath::exp(-2.0 * (h - h_target).abs())
 }
 
 /// Eq. 23: `0.3 (v . d) / |v|` (0 at rest).

@@ -10,7 +10,11 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::rotor_api::RotorTable;
+pub(crate) mod table;
+
+use crate::fastmath;
+use crate::lanes::Real;
+use table::SimTable;
 use crate::vehicle::{GRAVITY, Vehicle, inverse_lookup, layout::SPIN};
 
 /// Which force model turns actions into forces and moments.
@@ -51,7 +55,7 @@ pub(crate) struct Consts {
     pub inv_f_max: f32,
     pub hover_omega: f32,
     pub g: f32,
-    pub table: Arc<RotorTable>,
+    pub table: Arc<SimTable>,
     pub inv: Arc<[f32]>,
 }
 
@@ -69,7 +73,7 @@ impl Consts {
             inv_f_max: (1.0 / d.max_thrust_per_rotor_n) as f32,
             hover_omega: d.hover_omega_rad_s as f32,
             g: GRAVITY as f32,
-            table: v.table_arc(),
+            table: v.sim_table.clone(),
             inv: v.inverse_omega.clone(),
         }
     }
@@ -159,48 +163,28 @@ impl RigidState {
 
 /// sin and cos of the three Euler angles.
 #[derive(Clone, Copy, Debug, Default)]
-pub(crate) struct Trig {
-    pub sf: f32,
-    pub cf: f32,
-    pub st: f32,
-    pub ct: f32,
-    pub sp: f32,
-    pub cp: f32,
+pub(crate) struct Trig<R = f32> {
+    pub sf: R,
+    pub cf: R,
+    pub st: R,
+    pub ct: R,
+    pub sp: R,
+    pub cp: R,
 }
 
-impl Trig {
+impl<R: Real> Trig<R> {
     #[inline(always)]
-    pub fn of(e: [f32; 3]) -> Trig {
-        let (sf, cf) = e[0].sin_cos();
-        let (st, ct) = e[1].sin_cos();
-        let (sp, cp) = e[2].sin_cos();
-        Trig {
-            sf,
-            cf,
-            st,
-            ct,
-            sp,
-            cp,
-        }
+    pub fn of(e: [R; 3]) -> Trig<R> {
+        let (sf, cf) = fastmath::sin_cos(e[0]);
+        let (st, ct) = fastmath::sin_cos(e[1]);
+        let (sp, cp) = fastmath::sin_cos(e[2]);
+        Trig { sf, cf, st, ct, sp, cp }
     }
 }
 
 /// Rotation matrix body -> world of eq. 3.
 pub fn rotation_matrix(euler: [f32; 3]) -> [[f32; 3]; 3] {
-    let t = Trig::of(euler);
-    rot(&t)
-}
-
-#[inline(always)]
-fn rot(t: &Trig) -> [[f32; 3]; 3] {
-    let Trig {
-        sf,
-        cf,
-        st,
-        ct,
-        sp,
-        cp,
-    } = *t;
+    let Trig { sf, cf, st, ct, sp, cp } = Trig::of(euler);
     [
         [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
         [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
@@ -210,82 +194,126 @@ fn rot(t: &Trig) -> [[f32; 3]; 3] {
 
 /// Third column of R: the body z axis in world coordinates.
 #[inline(always)]
-fn body_z(t: &Trig) -> (f32, f32, f32) {
-    (
-        t.cp * t.st * t.cf + t.sp * t.sf,
-        t.sp * t.st * t.cf - t.cp * t.sf,
-        t.ct * t.cf,
-    )
+pub(crate) fn body_z<R: Real>(t: &Trig<R>) -> (R, R, R) {
+    (t.cp * t.st * t.cf + t.sp * t.sf, t.sp * t.st * t.cf - t.cp * t.sf, t.ct * t.cf)
 }
 
 /// Clips an action to T in [0, 1], torques in [-1, 1]; NaN becomes the lower bound
 /// (`max` ignores NaN where `clamp` would propagate it).
-#[inline(always)]
-#[allow(clippy::manual_clamp)]
 pub fn clip_action(a: [f32; 4]) -> [f32; 4] {
-    [
-        a[0].max(0.0).min(1.0),
-        a[1].max(-1.0).min(1.0),
-        a[2].max(-1.0).min(1.0),
-        a[3].max(-1.0).min(1.0),
-    ]
+    clip::<f32>(a)
 }
 
-/// Total body-z force and body moments produced this step; advances the rotor speeds.
 #[inline(always)]
-fn forces<const BEM: bool>(
-    s: &mut RigidState,
-    a: [f32; 4],
-    c: &Consts,
-    prm: &Params,
-    t: &Trig,
-) -> (f32, [f32; 3]) {
-    if BEM {
-        let u = [
-            a[0] * c.t_max_total,
-            a[1] * c.tau_xy_max,
-            a[2] * c.tau_xy_max,
-            a[3] * c.tau_z_max,
-        ];
-        // inflow along the rotor axis (body z): body velocity + omega x r
-        let (r13, r23, r33) = body_z(t);
-        let vbz = r13 * s.vel[0] + r23 * s.vel[1] + r33 * s.vel[2];
-        let [p, q, _] = s.rates;
-        let mut fz = 0.0;
-        let mut tau = [0.0f32; 3];
-        for i in 0..4 {
-            let al = c.alloc[i];
-            let f = (al[0] * u[0] + al[1] * u[1] + al[2] * u[2] + al[3] * u[3])
-                .max(0.0)
-                .min(c.f_max);
-            let w_cmd = inverse_lookup(&c.inv, f * c.inv_f_max);
-            let w = s.motors[i] + prm.motor_alpha * (w_cmd - s.motors[i]);
-            s.motors[i] = w;
-            let [x, y] = c.xy[i];
-            let v_ax = vbz + p * y - q * x;
-            let (ti, qi) = c.table.lookup(v_ax, w);
-            let (ti, qi) = (ti * prm.thrust_scale, qi * prm.thrust_scale);
-            fz += ti;
-            tau[0] += y * ti;
-            tau[1] -= x * ti;
-            tau[2] += c.spin[i] * qi;
-        }
-        (fz * prm.mass_inv, tau)
-    } else {
-        let acc = a[0] * prm.ideal_acc_max * prm.thrust_scale;
-        let k = prm.thrust_scale;
-        (
-            acc,
-            [
-                a[1] * c.tau_xy_max * k,
-                a[2] * c.tau_xy_max * k,
-                a[3] * c.tau_z_max * k,
-            ],
-        )
+pub(crate) fn clip<R: Real>(a: [R; 4]) -> [R; 4] {
+    let (z, o, m) = (R::splat(0.0), R::splat(1.0), R::splat(-1.0));
+    [a[0].max(z).min(o), a[1].max(m).min(o), a[2].max(m).min(o), a[3].max(m).min(o)]
+}
+
+/// Per-rotor model, actuator half: clipped action -> allocation -> rotor thrust demands
+/// (clipped to [0, T_max]) -> speed commands from the inverted static thrust curve ->
+/// first-order lag (exact over one step).
+#[inline(always)]
+pub(crate) fn motor_step<R: Real>(a: [R; 4], motors: &mut [R; 4], c: &Consts, alpha: R) {
+    let sp = R::splat;
+    let u = [a[0] * sp(c.t_max_total), a[1] * sp(c.tau_xy_max), a[2] * sp(c.tau_xy_max), a[3] * sp(c.tau_z_max)];
+    for (i, m) in motors.iter_mut().enumerate() {
+        let al = c.alloc[i];
+        let f = (sp(al[0]) * u[0] + sp(al[1]) * u[1] + sp(al[2]) * u[2] + sp(al[3]) * u[3]).max(sp(0.0)).min(sp(c.f_max));
+        let w_cmd = inverse_lookup(&c.inv, f * sp(c.inv_f_max));
+        *m = *m + alpha * (w_cmd - *m);
     }
 }
 
-/// One semi-implicit Euler step of eqs. 2-5 with the given trig of the current angles.
+/// Per-rotor model, aerodynamic half: each rotor's axial inflow (body velocity plus
+/// omega x r, along body z) -> table thrust and drag torque -> specific force along body z
+/// (N/kg) and body moments (N m).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn rotor_forces<R: Real>(
+    vel: [R; 3],
+    p: R,
+    q: R,
+    t: &Trig<R>,
+    motors: &[R; 4],
+    c: &Consts,
+    thrust_scale: R,
+    mass_inv: R,
+) -> (R, [R; 3]) {
+    let sp = R::splat;
+    let (r13, r23, r33) = body_z(t);
+    let vbz = r13 * vel[0] + r23 * vel[1] + r33 * vel[2];
+    let mut fz = sp(0.0);
+    let mut tau = [sp(0.0); 3];
+    for i in 0..4 {
+        let [x, y] = c.xy[i];
+        let v_ax = vbz + p * sp(y) - q * sp(x);
+        let (ti, qi) = c.table.lookup(v_ax, motors[i]);
+        let (ti, qi) = (ti * thrust_scale, qi * thrust_scale);
+        fz = fz + ti;
+        tau[0] = tau[0] + sp(y) * ti;
+        tau[1] = tau[1] - sp(x) * ti;
+        tau[2] = tau[2] + sp(c.spin[i]) * qi;
+    }
+    (fz * mass_inv, tau)
+}
+
+/// The paper's direct model: T = a0 T_max with T_max = 2 m g, tau = a tau_max.
+#[inline(always)]
+pub(crate) fn ideal_forces<R: Real>(a: [R; 4], c: &Consts, ideal_acc_max: R, thrust_scale: R) -> (R, [R; 3]) {
+    let (k, sp) = (thrust_scale, R::splat);
+    (
+        a[0] * ideal_acc_max * k,
+        [a[1] * sp(c.tau_xy_max) * k, a[2] * sp(c.tau_xy_max) * k, a[3] * sp(c.tau_z_max) * k],
+    )
+}
+
+/// One semi-implicit Euler step of eqs. 2-4: velocity from the specific thrust `acc` (N/kg,
+/// along body z) and gravity, then position from the new velocity; body rates from the
+/// moments (diagonal inertia, gyroscopic term included), then Euler angles from the new rates
+/// through W(Phi) of the current angles, with |theta| kept below THETA_LIMIT.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn integrate<R: Real>(
+    pos: &mut [R; 3],
+    vel: &mut [R; 3],
+    euler: &mut [R; 3],
+    rates: &mut [R; 3],
+    acc: R,
+    tau: [R; 3],
+    inertia: [R; 3],
+    inertia_inv: [R; 3],
+    t: &Trig<R>,
+    g: f32,
+    dt: f32,
+) {
+    let sp = R::splat;
+    let dt = sp(dt);
+    let (r13, r23, r33) = body_z(t);
+    vel[0] = vel[0] + r13 * acc * dt;
+    vel[1] = vel[1] + r23 * acc * dt;
+    vel[2] = vel[2] + (r33 * acc - sp(g)) * dt;
+    for k in 0..3 {
+        pos[k] = pos[k] + vel[k] * dt;
+    }
+    let [p, q, r] = *rates;
+    let [ix, iy, iz] = inertia;
+    let [jx, jy, jz] = inertia_inv;
+    let p1 = p + (tau[0] - (iz - iy) * q * r) * jx * dt;
+    let q1 = q + (tau[1] - (ix - iz) * r * p) * jy * dt;
+    let r1 = r + (tau[2] - (iy - ix) * p * q) * jz * dt;
+    *rates = [p1, q1, r1];
+    let ct = t.ct.max(sp(0.009_999_833));
+    let tt = t.st / ct;
+    let dphi = p1 + t.sf * tt * q1 + t.cf * tt * r1;
+    let dth = t.cf * q1 - t.sf * r1;
+    let dpsi = (t.sf * q1 + t.cf * r1) / ct;
+    euler[0] = wrap_pi(euler[0] + dphi * dt);
+    euler[1] = (euler[1] + dth * dt).max(sp(-THETA_LIMIT)).min(sp(THETA_LIMIT));
+    euler[2] = wrap_pi(euler[2] + dpsi * dt);
+}
+
+/// One full step of one vehicle (the same functions the batched environment runs).
 #[inline(always)]
 pub(crate) fn step_kernel<const BEM: bool>(
     s: &mut RigidState,
@@ -295,45 +323,22 @@ pub(crate) fn step_kernel<const BEM: bool>(
     t: &Trig,
     dt: f32,
 ) {
-    let a = clip_action(action);
-    let (acc, tau) = forces::<BEM>(s, a, c, prm, t);
-    // translational: v' = g + R [0 0 T]/m ; semi-implicit: velocity first, then position
-    let (r13, r23, r33) = body_z(t);
-    s.vel[0] += r13 * acc * dt;
-    s.vel[1] += r23 * acc * dt;
-    s.vel[2] += (r33 * acc - c.g) * dt;
-    for k in 0..3 {
-        s.pos[k] += s.vel[k] * dt;
-    }
-    // rotational: w' = I^-1 (tau - w x I w), I diagonal
-    let [p, q, r] = s.rates;
-    let [ix, iy, iz] = prm.inertia;
-    let [jx, jy, jz] = prm.inertia_inv;
-    let p1 = p + (tau[0] - (iz - iy) * q * r) * jx * dt;
-    let q1 = q + (tau[1] - (ix - iz) * r * p) * jy * dt;
-    let r1 = r + (tau[2] - (iy - ix) * p * q) * jz * dt;
-    s.rates = [p1, q1, r1];
-    // attitude: Phi' = W(Phi) w (eq. 4) with the updated rates; cos(theta) >= sin(0.01)
-    let ct = t.ct.max(0.009_999_833);
-    let tt = t.st / ct;
-    let dphi = p1 + t.sf * tt * q1 + t.cf * tt * r1;
-    let dth = t.cf * q1 - t.sf * r1;
-    let dpsi = (t.sf * q1 + t.cf * r1) / ct;
-    s.euler[0] = wrap_pi(s.euler[0] + dphi * dt);
-    s.euler[1] = (s.euler[1] + dth * dt).clamp(-THETA_LIMIT, THETA_LIMIT);
-    s.euler[2] = wrap_pi(s.euler[2] + dpsi * dt);
+    let a = clip::<f32>(action);
+    let (acc, tau) = if BEM {
+        motor_step(a, &mut s.motors, c, prm.motor_alpha);
+        rotor_forces(s.vel, s.rates[0], s.rates[1], t, &s.motors, c, prm.thrust_scale, prm.mass_inv)
+    } else {
+        ideal_forces(a, c, prm.ideal_acc_max, prm.thrust_scale)
+    };
+    integrate(&mut s.pos, &mut s.vel, &mut s.euler, &mut s.rates, acc, tau, prm.inertia, prm.inertia_inv, t, c.g, dt);
 }
 
 #[inline(always)]
-fn wrap_pi(x: f32) -> f32 {
+fn wrap_pi<R: Real>(x: R) -> R {
     use std::f32::consts::{PI, TAU};
-    if x > PI {
-        x - TAU
-    } else if x < -PI {
-        x + TAU
-    } else {
-        x
-    }
+    let sp = R::splat;
+    let y = R::select(sp(PI).lt(x), x - sp(TAU), x);
+    R::select(y.lt(sp(-PI)), y + sp(TAU), y)
 }
 
 /// One vehicle stepped on its own: what `flyby sim rollout` and the physics tests use. It runs

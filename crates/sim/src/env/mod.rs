@@ -10,7 +10,8 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::dynamics::{Consts, Model, Nominal, Params, RigidState, Trig, step_kernel};
+use crate::dynamics::{Consts, Model, Nominal, Params, RigidState, Trig, clip, ideal_forces, integrate, motor_step, rotor_forces};
+use crate::lanes::{F8, Real, W};
 use crate::error::SimError;
 use crate::reward;
 use crate::task::{Task, TaskKind};
@@ -241,45 +242,65 @@ struct Ctx<'a> {
     dt: f32,
 }
 
-/// Structure-of-arrays state of up to CHUNK environments.
-#[derive(Clone)]
-struct Chunk {
-    base: usize,
-    len: usize,
-    px: Vec<f32>,
-    py: Vec<f32>,
-    pz: Vec<f32>,
-    vx: Vec<f32>,
-    vy: Vec<f32>,
-    vz: Vec<f32>,
-    phi: Vec<f32>,
-    theta: Vec<f32>,
-    psi: Vec<f32>,
-    wp: Vec<f32>,
-    wq: Vec<f32>,
-    wr: Vec<f32>,
-    m0: Vec<f32>,
-    m1: Vec<f32>,
-    m2: Vec<f32>,
-    m3: Vec<f32>,
-    trig: Vec<Trig>,
-    tgx: Vec<f32>,
-    tgy: Vec<f32>,
-    tgz: Vec<f32>,
-    ret: Vec<f32>,
-    t: Vec<u32>,
-    wpi: Vec<u32>,
-    level: Vec<u32>,
-    hold: Vec<u32>,
-    params: Vec<Params>,
-    rng: Vec<ChaCha8Rng>,
-    finished: Vec<EpisodeSummary>,
+macro_rules! chunk_struct {
+    ($($f:ident),* $(,)?) => {
+        /// Structure-of-arrays state of up to CHUNK environments.
+        #[derive(Clone)]
+        struct Chunk {
+            base: usize,
+            len: usize,
+            $($f: Vec<f32>,)*
+            t: Vec<u32>,
+            wpi: Vec<u32>,
+            level: Vec<u32>,
+            hold: Vec<u32>,
+            flags: Vec<u8>,
+            rng: Vec<ChaCha8Rng>,
+            finished: Vec<EpisodeSummary>,
+        }
+
+        impl Chunk {
+            fn zeroed(base: usize, len: usize, rng: Vec<ChaCha8Rng>) -> Chunk {
+                Chunk {
+                    base,
+                    len,
+                    $($f: vec![0.0; len],)*
+                    t: vec![0; len],
+                    wpi: vec![0; len],
+                    level: vec![0; len],
+                    hold: vec![0; len],
+                    flags: vec![0; len],
+                    rng,
+                    finished: Vec::new(),
+                }
+            }
+        }
+    };
 }
+
+chunk_struct!(
+    // rigid body (eq. 1) and rotor speeds
+    px, py, pz, vx, vy, vz, phi, theta, psi, wp, wq, wr, m0, m1, m2, m3,
+    // sin / cos of the current Euler angles
+    sf, cf, st, ct, sp, cp,
+    // per-episode physical parameters (domain randomisation)
+    mass_inv, acc_max, ix, iy, iz, jx, jy, jz, alpha, tscale,
+    // per-episode level parameters (Table II) and the special-term switch (0 or 1)
+    l_alpha, l_thr, l_wbase, l_special,
+    // current target, episode return
+    tgx, tgy, tgz, ret,
+    // scratch of one step: previous position, base reward
+    ox, oy, oz, rew,
+);
+
+/// Flag bits written by the vectorised reward pass.
+const F_REACHED: u8 = 1;
+const F_CRASH: u8 = 2;
+const F_HOLD: u8 = 4;
+const F_TIMEOUT: u8 = 8;
 
 impl Chunk {
     fn new(base: usize, len: usize, seed: u64, ctx: &Ctx<'_>) -> Chunk {
-        let z = vec![0.0f32; len];
-        let zu = vec![0u32; len];
         let rng = (0..len)
             .map(|i| {
                 let mut r = ChaCha8Rng::seed_from_u64(seed);
@@ -287,45 +308,13 @@ impl Chunk {
                 r
             })
             .collect();
-        let mut ch = Chunk {
-            base,
-            len,
-            px: z.clone(),
-            py: z.clone(),
-            pz: z.clone(),
-            vx: z.clone(),
-            vy: z.clone(),
-            vz: z.clone(),
-            phi: z.clone(),
-            theta: z.clone(),
-            psi: z.clone(),
-            wp: z.clone(),
-            wq: z.clone(),
-            wr: z.clone(),
-            m0: z.clone(),
-            m1: z.clone(),
-            m2: z.clone(),
-            m3: z.clone(),
-            trig: vec![Trig::default(); len],
-            tgx: z.clone(),
-            tgy: z.clone(),
-            tgz: z.clone(),
-            ret: z,
-            t: zu.clone(),
-            wpi: zu.clone(),
-            level: zu.clone(),
-            hold: zu,
-            params: vec![ctx.nominal.params(1.0, 1.0, 1.0, 1.0); len],
-            rng,
-            finished: Vec::new(),
-        };
+        let mut ch = Chunk::zeroed(base, len, rng);
         for i in 0..len {
             ch.reset_lane(i, ctx);
         }
         ch
     }
 
-    #[inline(always)]
     fn load(&self, i: usize) -> RigidState {
         RigidState {
             pos: [self.px[i], self.py[i], self.pz[i]],
@@ -336,13 +325,23 @@ impl Chunk {
         }
     }
 
-    #[inline(always)]
     fn store(&mut self, i: usize, s: &RigidState) {
         [self.px[i], self.py[i], self.pz[i]] = s.pos;
         [self.vx[i], self.vy[i], self.vz[i]] = s.vel;
         [self.phi[i], self.theta[i], self.psi[i]] = s.euler;
         [self.wp[i], self.wq[i], self.wr[i]] = s.rates;
         [self.m0[i], self.m1[i], self.m2[i], self.m3[i]] = s.motors;
+        let t = Trig::of(s.euler);
+        (self.sf[i], self.cf[i], self.st[i], self.ct[i], self.sp[i], self.cp[i]) = (t.sf, t.cf, t.st, t.ct, t.sp, t.cp);
+    }
+
+    fn set_params(&mut self, i: usize, p: &Params) {
+        self.mass_inv[i] = p.mass_inv;
+        self.acc_max[i] = p.ideal_acc_max;
+        [self.ix[i], self.iy[i], self.iz[i]] = p.inertia;
+        [self.jx[i], self.jy[i], self.jz[i]] = p.inertia_inv;
+        self.alpha[i] = p.motor_alpha;
+        self.tscale[i] = p.thrust_scale;
     }
 
     /// Starts a new episode in lane i: level, parameters, initial state, first target.
@@ -351,17 +350,14 @@ impl Chunk {
         let rng = &mut self.rng[i];
         let mut u = |lo: f32, hi: f32| lo + (hi - lo) * rng.random::<f32>();
         let level = ctx.level.min(task.levels.len() - 1);
-        if ctx.dr_on {
+        let params = if ctx.dr_on {
             let d = ctx.dr;
             let mut s = |f: f64| 1.0 + f64::from(u(-1.0, 1.0)) * f;
-            let (ms, is, ts, th) = (
-                s(d.mass_frac),
-                s(d.inertia_frac),
-                s(d.motor_tau_frac),
-                s(d.thrust_frac),
-            );
-            self.params[i] = ctx.nominal.params(ms, is, ts, th);
-        }
+            let (ms, is, ts, th) = (s(d.mass_frac), s(d.inertia_frac), s(d.motor_tau_frac), s(d.thrust_frac));
+            ctx.nominal.params(ms, is, ts, th)
+        } else {
+            ctx.nominal.params(1.0, 1.0, 1.0, 1.0)
+        };
         let mut ball = |r: f32| -> [f32; 3] {
             if r <= 0.0 {
                 return [0.0; 3];
@@ -394,13 +390,18 @@ impl Chunk {
             motors: [w; 4],
         };
         self.store(i, &s);
-        self.trig[i] = Trig::of(s.euler);
+        self.set_params(i, &params);
+        let lv = &task.levels[level];
+        self.l_alpha[i] = lv.alpha;
+        self.l_thr[i] = lv.threshold;
+        self.l_wbase[i] = lv.w_base;
+        self.l_special[i] = if lv.special { 1.0 } else { 0.0 };
         let target = match task.kind {
             TaskKind::Reach => {
                 let (sh, chh) = heading.sin_cos();
                 [c[0] + task.reach_d * chh, c[1] + task.reach_d * sh, c[2]]
             }
-            _ => task.levels[level].targets[0],
+            _ => lv.targets[0],
         };
         [self.tgx[i], self.tgy[i], self.tgz[i]] = target;
         self.t[i] = 0;
@@ -410,83 +411,120 @@ impl Chunk {
         self.ret[i] = 0.0;
     }
 
-    #[inline(always)]
     fn write_obs(&self, i: usize, o: &mut [f32]) {
         let p = [self.px[i], self.py[i], self.pz[i]];
         let d = sub([self.tgx[i], self.tgy[i], self.tgz[i]], p);
         let inv = 1.0 / (dot(d, d).sqrt() + reward::EPS);
-        o[0] = p[0];
-        o[1] = p[1];
-        o[2] = p[2];
-        o[3] = self.vx[i];
-        o[4] = self.vy[i];
-        o[5] = self.vz[i];
-        o[6] = self.phi[i];
-        o[7] = self.theta[i];
-        o[8] = self.psi[i];
-        o[9] = self.wp[i];
-        o[10] = self.wq[i];
-        o[11] = self.wr[i];
-        o[12] = d[0] * inv;
-        o[13] = d[1] * inv;
-        o[14] = d[2] * inv;
-        o[15] = self.wpi[i] as f32;
+        o[..OBS_DIM].copy_from_slice(&[
+            p[0],
+            p[1],
+            p[2],
+            self.vx[i],
+            self.vy[i],
+            self.vz[i],
+            self.phi[i],
+            self.theta[i],
+            self.psi[i],
+            self.wp[i],
+            self.wq[i],
+            self.wr[i],
+            d[0] * inv,
+            d[1] * inv,
+            d[2] * inv,
+            self.wpi[i] as f32,
+        ]);
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn step<const BEM: bool>(
-        &mut self,
-        ctx: &Ctx<'_>,
-        actions: &[f32],
-        obs: &mut [f32],
-        rew: &mut [f32],
-        term: &mut [bool],
-        trunc: &mut [bool],
-    ) {
-        self.finished.clear();
+    /// Dynamics and attitude trig of every lane: groups of 8 lanes through the wide kernel,
+    /// the remainder through the scalar one (same operations, same bits).
+    #[inline(always)]
+    fn physics<const BEM: bool>(&mut self, ctx: &Ctx<'_>, actions: &[f32]) {
+        let n = self.len;
+        let Chunk {
+            px, py, pz, vx, vy, vz, phi, theta, psi, wp, wq, wr, m0, m1, m2, m3, sf, cf, st, ct, sp, cp,
+            mass_inv, acc_max, ix, iy, iz, jx, jy, jz, alpha, tscale, ox, oy, oz, ..
+        } = self;
+        let mut sl = PhysSlices {
+            px, py, pz, vx, vy, vz, phi, theta, psi, wp, wq, wr, m0, m1, m2, m3, sf, cf, st, ct, sp, cp,
+            mass_inv, acc_max, ix, iy, iz, jx, jy, jz, alpha, tscale, ox, oy, oz,
+        };
+        let act = &actions[..n * ACT_DIM];
+        let mut i = 0;
+        while i + W <= n {
+            sl.lane::<F8, BEM>(i, ctx.c, act, ctx.dt);
+            i += W;
+        }
+        while i < n {
+            sl.lane::<f32, BEM>(i, ctx.c, act, ctx.dt);
+            i += 1;
+        }
+    }
+
+    /// Eqs. 14-18 and 21-23 for every lane, plus reach / hold / crash / timeout flags
+    /// (vectorisable); the rare events are handled afterwards lane by lane.
+    #[inline(always)]
+    fn rewards(&mut self, ctx: &Ctx<'_>) {
+        let n = self.len;
+        let task = ctx.task;
+        let Chunk {
+            px, py, pz, vx, vy, vz, wp, wq, wr, cf, ct, l_alpha, l_thr, l_special, tgx, tgy, tgz, ox, oy, oz, rew, t,
+            flags, ..
+        } = self;
+        let (px, py, pz, vx, vy, vz) = (&px[..n], &py[..n], &pz[..n], &vx[..n], &vy[..n], &vz[..n]);
+        let (wp, wq, wr, cf, ct) = (&wp[..n], &wq[..n], &wr[..n], &cf[..n], &ct[..n]);
+        let (l_alpha, l_thr, l_special) = (&l_alpha[..n], &l_thr[..n], &l_special[..n]);
+        let (tgx, tgy, tgz, ox, oy, oz) = (&tgx[..n], &tgy[..n], &tgz[..n], &ox[..n], &oy[..n], &oz[..n]);
+        let (rew, t, flags) = (&mut rew[..n], &mut t[..n], &mut flags[..n]);
+        let (bmin, bmax) = (task.bmin, task.bmax);
+        for i in 0..n {
+            let p = [px[i], py[i], pz[i]];
+            let v = [vx[i], vy[i], vz[i]];
+            let target = [tgx[i], tgy[i], tgz[i]];
+            let d0 = sub(target, [ox[i], oy[i], oz[i]]);
+            let d_prev = dot(d0, d0).sqrt();
+            let dvec = sub(target, p);
+            let d_curr = dot(dvec, dvec).sqrt();
+            let inv = 1.0 / (d_curr + reward::EPS);
+            let dir = [dvec[0] * inv, dvec[1] * inv, dvec[2] * inv];
+            let speed = dot(v, v).sqrt();
+            let special = reward::r_height(p[2], task.h_target) + reward::r_alignment(v, dir);
+            rew[i] = reward::r_time()
+                + reward::r_progress(l_alpha[i], d_prev, d_curr)
+                + reward::r_smoothness(v, dir)
+                + reward::r_speed(speed, task.v_opt)
+                + l_special[i] * special;
+            let ti = t[i] + 1;
+            t[i] = ti;
+            let inside = p[0] > bmin[0]
+                && p[0] < bmax[0]
+                && p[1] > bmin[1]
+                && p[1] < bmax[1]
+                && p[2] > bmin[2]
+                && p[2] < bmax[2];
+            let w2 = wp[i] * wp[i] + wq[i] * wq[i] + wr[i] * wr[i];
+            // NaN anywhere fails `inside` or the rate / tilt comparisons below and counts as a crash
+            let sane = inside && w2 <= task.max_rate2 && ct[i] * cf[i] >= task.cos_tilt_max && speed < f32::INFINITY;
+            let reached = d_curr < l_thr[i];
+            let hold = d_curr < task.hold_r && speed < task.hold_v;
+            flags[i] = (reached as u8) * F_REACHED
+                | (!sane as u8) * F_CRASH
+                | (hold as u8) * F_HOLD
+                | ((ti >= task.t_max) as u8) * F_TIMEOUT;
+        }
+    }
+
+    /// Waypoint and gate progress, bonuses, success, termination, summaries and resets.
+    fn events(&mut self, ctx: &Ctx<'_>, rew: &mut [f32], term: &mut [bool], trunc: &mut [bool]) {
         let task = ctx.task;
         for i in 0..self.len {
-            let a = &actions[i * ACT_DIM..i * ACT_DIM + ACT_DIM];
-            let mut s = self.load(i);
-            let p0 = s.pos;
-            step_kernel::<BEM>(
-                &mut s,
-                [a[0], a[1], a[2], a[3]],
-                ctx.c,
-                &self.params[i],
-                &self.trig[i],
-                ctx.dt,
-            );
-            self.store(i, &s);
-            let tr = Trig::of(s.euler);
-            self.trig[i] = tr;
-
-            let t = self.t[i] + 1;
-            self.t[i] = t;
+            let f = self.flags[i];
+            let mut r = self.rew[i];
+            let t = self.t[i];
             let lvl = &task.levels[self.level[i] as usize];
-            let target = [self.tgx[i], self.tgy[i], self.tgz[i]];
-            let d_prev = {
-                let d = sub(target, p0);
-                dot(d, d).sqrt()
-            };
-            let dvec = sub(target, s.pos);
-            let d_curr = dot(dvec, dvec).sqrt();
-            let dir = dvec.map(|x| x / (d_curr + reward::EPS));
-            let speed = dot(s.vel, s.vel).sqrt();
-            let mut r = reward::r_time()
-                + reward::r_progress(lvl.alpha, d_prev, d_curr)
-                + reward::r_smoothness(s.vel, dir)
-                + reward::r_speed(speed, task.v_opt);
-            if lvl.special {
-                r += reward::r_height(s.pos[2], task.h_target) + reward::r_alignment(s.vel, dir);
-            }
-            let tf = t as f32;
-            let tmax = task.t_max as f32;
-            let mut success = false;
             let wpi = self.wpi[i] as usize;
             let reached = match task.kind {
                 TaskKind::Hover => {
-                    if d_curr < task.hold_r && speed < task.hold_v {
+                    if f & F_HOLD != 0 {
                         self.hold[i] += 1;
                         r += lvl.w_base / task.hold_steps as f32;
                     } else {
@@ -494,16 +532,18 @@ impl Chunk {
                     }
                     false
                 }
-                TaskKind::Waypoints | TaskKind::Reach => d_curr < lvl.threshold,
-                TaskKind::Gates => gate_passed(&lvl.gates[wpi], p0, s.pos),
+                TaskKind::Waypoints | TaskKind::Reach => f & F_REACHED != 0,
+                TaskKind::Gates => gate_passed(
+                    &lvl.gates[wpi],
+                    [self.ox[i], self.oy[i], self.oz[i]],
+                    [self.px[i], self.py[i], self.pz[i]],
+                ),
             };
+            let mut success = false;
             if reached {
-                let n = if task.kind == TaskKind::Reach {
-                    1
-                } else {
-                    lvl.targets.len()
-                };
+                let n = if task.kind == TaskKind::Reach { 1 } else { lvl.targets.len() };
                 let is_final = wpi + 1 >= n;
+                let (tf, tmax) = (t as f32, task.t_max as f32);
                 let w_r = reward::waypoint_weight(lvl.w_base, task.b_final, is_final);
                 r += reward::r_waypoint(w_r, reward::time_factor(tf, tmax));
                 if is_final {
@@ -514,26 +554,13 @@ impl Chunk {
                     [self.tgx[i], self.tgy[i], self.tgz[i]] = lvl.targets[wpi + 1];
                 }
             }
-            // crash: ground / bounds, tilt, spin-out, or any non-finite value
-            let p = s.pos;
-            let out_of_bounds = !(p[0] > task.bmin[0]
-                && p[0] < task.bmax[0]
-                && p[1] > task.bmin[1]
-                && p[1] < task.bmax[1]
-                && p[2] > task.bmin[2]
-                && p[2] < task.bmax[2]);
-            let w2 = dot(s.rates, s.rates);
-            let crashed = out_of_bounds
-                || tr.ct * tr.cf < task.cos_tilt_max
-                || w2.is_nan()
-                || w2 > task.max_rate2
-                || !speed.is_finite();
+            let crashed = f & F_CRASH != 0;
             if crashed {
                 r -= task.crash_penalty;
                 success = false;
             }
             let terminated = crashed || success;
-            let truncated = !terminated && t >= task.t_max;
+            let truncated = !terminated && f & F_TIMEOUT != 0;
             if truncated && task.kind == TaskKind::Hover {
                 success = self.hold[i] >= task.hold_steps;
             }
@@ -541,7 +568,6 @@ impl Chunk {
             rew[i] = r;
             term[i] = terminated;
             trunc[i] = truncated;
-            let o = &mut obs[i * OBS_DIM..(i + 1) * OBS_DIM];
             if terminated || truncated {
                 let mut final_obs = [0.0; OBS_DIM];
                 self.write_obs(i, &mut final_obs);
@@ -556,8 +582,154 @@ impl Chunk {
                 });
                 self.reset_lane(i, ctx);
             }
+        }
+    }
+
+    #[inline(always)]
+    fn step_impl<const BEM: bool>(
+        &mut self,
+        ctx: &Ctx<'_>,
+        actions: &[f32],
+        obs: &mut [f32],
+        rew: &mut [f32],
+        term: &mut [bool],
+        trunc: &mut [bool],
+    ) {
+        self.finished.clear();
+        self.physics::<BEM>(ctx, actions);
+        self.rewards(ctx);
+        self.events(ctx, rew, term, trunc);
+        for (i, o) in obs.chunks_exact_mut(OBS_DIM).take(self.len).enumerate() {
             self.write_obs(i, o);
         }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn step_avx2<const BEM: bool>(
+        &mut self,
+        ctx: &Ctx<'_>,
+        actions: &[f32],
+        obs: &mut [f32],
+        rew: &mut [f32],
+        term: &mut [bool],
+        trunc: &mut [bool],
+    ) {
+        self.step_impl::<BEM>(ctx, actions, obs, rew, term, trunc)
+    }
+
+    /// One step of every lane. Uses AVX2 code when the CPU has it: the same IEEE operations
+    /// in the same order, so the results are the same bits either way.
+    fn step<const BEM: bool>(
+        &mut self,
+        ctx: &Ctx<'_>,
+        actions: &[f32],
+        obs: &mut [f32],
+        rew: &mut [f32],
+        term: &mut [bool],
+        trunc: &mut [bool],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 support was just detected at run time.
+            unsafe { self.step_avx2::<BEM>(ctx, actions, obs, rew, term, trunc) };
+            return;
+        }
+        self.step_impl::<BEM>(ctx, actions, obs, rew, term, trunc)
+    }
+}
+
+/// The chunk fields the physics pass reads and writes.
+struct PhysSlices<'a> {
+    px: &'a mut [f32],
+    py: &'a mut [f32],
+    pz: &'a mut [f32],
+    vx: &'a mut [f32],
+    vy: &'a mut [f32],
+    vz: &'a mut [f32],
+    phi: &'a mut [f32],
+    theta: &'a mut [f32],
+    psi: &'a mut [f32],
+    wp: &'a mut [f32],
+    wq: &'a mut [f32],
+    wr: &'a mut [f32],
+    m0: &'a mut [f32],
+    m1: &'a mut [f32],
+    m2: &'a mut [f32],
+    m3: &'a mut [f32],
+    sf: &'a mut [f32],
+    cf: &'a mut [f32],
+    st: &'a mut [f32],
+    ct: &'a mut [f32],
+    sp: &'a mut [f32],
+    cp: &'a mut [f32],
+    mass_inv: &'a [f32],
+    acc_max: &'a [f32],
+    ix: &'a [f32],
+    iy: &'a [f32],
+    iz: &'a [f32],
+    jx: &'a [f32],
+    jy: &'a [f32],
+    jz: &'a [f32],
+    alpha: &'a [f32],
+    tscale: &'a [f32],
+    ox: &'a mut [f32],
+    oy: &'a mut [f32],
+    oz: &'a mut [f32],
+}
+
+impl PhysSlices<'_> {
+    /// Steps the lane(s) starting at `i` (one lane for `f32`, eight for `F8`).
+    #[inline(always)]
+    fn lane<R: Real, const BEM: bool>(&mut self, i: usize, c: &Consts, act: &[f32], dt: f32) {
+        let ld = |s: &[f32]| R::load(s, i);
+        let a = clip([
+            R::load_strided(act, i, ACT_DIM, 0),
+            R::load_strided(act, i, ACT_DIM, 1),
+            R::load_strided(act, i, ACT_DIM, 2),
+            R::load_strided(act, i, ACT_DIM, 3),
+        ]);
+        let t = Trig { sf: ld(self.sf), cf: ld(self.cf), st: ld(self.st), ct: ld(self.ct), sp: ld(self.sp), cp: ld(self.cp) };
+        let mut vel = [ld(self.vx), ld(self.vy), ld(self.vz)];
+        let mut w = [ld(self.wp), ld(self.wq), ld(self.wr)];
+        let (acc, tau) = if BEM {
+            let mut m = [ld(self.m0), ld(self.m1), ld(self.m2), ld(self.m3)];
+            motor_step(a, &mut m, c, ld(self.alpha));
+            m[0].store(self.m0, i);
+            m[1].store(self.m1, i);
+            m[2].store(self.m2, i);
+            m[3].store(self.m3, i);
+            rotor_forces(vel, w[0], w[1], &t, &m, c, ld(self.tscale), ld(self.mass_inv))
+        } else {
+            ideal_forces(a, c, ld(self.acc_max), ld(self.tscale))
+        };
+        let mut pos = [ld(self.px), ld(self.py), ld(self.pz)];
+        pos[0].store(self.ox, i);
+        pos[1].store(self.oy, i);
+        pos[2].store(self.oz, i);
+        let mut e = [ld(self.phi), ld(self.theta), ld(self.psi)];
+        let inertia = [ld(self.ix), ld(self.iy), ld(self.iz)];
+        let inertia_inv = [ld(self.jx), ld(self.jy), ld(self.jz)];
+        integrate(&mut pos, &mut vel, &mut e, &mut w, acc, tau, inertia, inertia_inv, &t, c.g, dt);
+        pos[0].store(self.px, i);
+        pos[1].store(self.py, i);
+        pos[2].store(self.pz, i);
+        vel[0].store(self.vx, i);
+        vel[1].store(self.vy, i);
+        vel[2].store(self.vz, i);
+        e[0].store(self.phi, i);
+        e[1].store(self.theta, i);
+        e[2].store(self.psi, i);
+        w[0].store(self.wp, i);
+        w[1].store(self.wq, i);
+        w[2].store(self.wr, i);
+        let tn = Trig::of(e);
+        tn.sf.store(self.sf, i);
+        tn.cf.store(self.cf, i);
+        tn.st.store(self.st, i);
+        tn.ct.store(self.ct, i);
+        tn.sp.store(self.sp, i);
+        tn.cp.store(self.cp, i);
     }
 }
 
@@ -808,9 +980,7 @@ impl BatchEnv {
 
     /// Overwrites the rigid-body state of one environment (episode bookkeeping unchanged).
     pub fn set_env_state(&mut self, env: usize, s: &RigidState) {
-        let ch = &mut self.chunks[env / CHUNK];
-        ch.store(env % CHUNK, s);
-        ch.trig[env % CHUNK] = Trig::of(s.euler);
+        self.chunks[env / CHUNK].store(env % CHUNK, s);
     }
 
     /// Current target (waypoint or gate centre) of one environment, m.

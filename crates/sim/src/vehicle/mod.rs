@@ -151,6 +151,7 @@ pub struct Vehicle {
     pub allocation: [[f64; 4]; 4],
     rotor: Arc<Rotor>,
     table: Arc<RotorTable>,
+    pub(crate) sim_table: Arc<crate::dynamics::table::SimTable>,
     /// omega at u = sqrt(T / T_max) = j / INV_SEGMENTS on the static (V = 0) curve.
     pub(crate) inverse_omega: Arc<[f32]>,
 }
@@ -325,6 +326,8 @@ impl Vehicle {
                 origin: origin.to_string(),
                 source,
             })?;
+        let sim_table = crate::dynamics::table::SimTable::new(&table)
+            .ok_or_else(|| bad("rotor", "the rotor table's grid is inconsistent".into()))?;
         let table_wmax = f64::from(table.omega_max());
         if mo.max_speed_rad_s > table_wmax * (1.0 + 1e-6) {
             return Err(bad(
@@ -402,6 +405,7 @@ impl Vehicle {
             effectiveness,
             allocation,
             rotor: Arc::new(rotor),
+            sim_table: Arc::new(sim_table),
             table: Arc::new(table),
             inverse_omega: inverse_omega.into(),
         })
@@ -417,10 +421,6 @@ impl Vehicle {
         &self.table
     }
 
-    pub(crate) fn table_arc(&self) -> Arc<RotorTable> {
-        self.table.clone()
-    }
-
     /// Rotor speed command for a thrust demand (inverse of the static thrust curve), rad/s.
     pub fn omega_for_thrust(&self, thrust_n: f32) -> f32 {
         inverse_lookup(
@@ -432,12 +432,15 @@ impl Vehicle {
 
 /// omega(u) with u = sqrt(T / T_max), linear in u between grid points.
 #[inline(always)]
-pub(crate) fn inverse_lookup(inv: &[f32], t_over_tmax: f32) -> f32 {
-    let u = t_over_tmax.max(0.0).sqrt().min(1.0);
-    let x = u * INV_SEGMENTS as f32;
-    let k = (x as usize).min(INV_SEGMENTS - 1);
-    let fr = x - k as f32;
-    let (a, b) = (inv[k], inv[k + 1]);
+pub(crate) fn inverse_lookup<R: crate::lanes::Real>(inv: &[f32], t_over_tmax: R) -> R {
+    let u = t_over_tmax.max(R::splat(0.0)).sqrt().min(R::splat(1.0));
+    let x = u * R::splat(INV_SEGMENTS as f32);
+    let k = R::i_clamp(x.to_i(), 0, INV_SEGMENTS as i32 - 1);
+    let fr = x - R::i_to_f(k);
+    debug_assert!(inv.len() == INV_SEGMENTS + 1);
+    // SAFETY: 0 <= k <= INV_SEGMENTS - 1 by the clamp and `inv` always holds INV_SEGMENTS + 1
+    // values (built in `Vehicle::from_spec`); unchecked loads let the batched step vectorise.
+    let (a, b) = unsafe { (R::gather(inv, k, 0), R::gather(inv, k, 1)) };
     a + fr * (b - a)
 }
 
