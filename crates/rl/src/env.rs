@@ -55,6 +55,11 @@ pub trait VecEnv: Send {
     /// Apply `actions` (`num_envs * act_dim`) and fill `out` (sized by the caller
     /// with [`VecStep::resize`]).
     fn step(&mut self, actions: &[f32], out: &mut VecStep);
+    /// Centre of the action box; the policy's mean head starts there (its bias is
+    /// initialised to it). Default: zero.
+    fn action_center(&self) -> Vec<f32> {
+        vec![0.0; self.act_dim()]
+    }
     /// Curriculum levels (1 when the task has none).
     fn num_levels(&self) -> usize {
         1
@@ -85,6 +90,9 @@ impl<E: VecEnv + ?Sized> VecEnv for Box<E> {
     }
     fn step(&mut self, actions: &[f32], out: &mut VecStep) {
         (**self).step(actions, out)
+    }
+    fn action_center(&self) -> Vec<f32> {
+        (**self).action_center()
     }
     fn num_levels(&self) -> usize {
         (**self).num_levels()

@@ -77,6 +77,11 @@ impl VecEnv for SimVecEnv {
             });
         }
     }
+    /// `[T, tx, ty, tz]` with T in [0, 1] and torques in [-1, 1]: the centre is
+    /// half thrust, zero torque.
+    fn action_center(&self) -> Vec<f32> {
+        vec![0.5, 0.0, 0.0, 0.0]
+    }
     fn num_levels(&self) -> usize {
         self.env.num_levels()
     }

@@ -133,7 +133,13 @@ impl<E: VecEnv> Trainer<E> {
             layers: cfg.layers,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let net = ActorCritic::<f32>::init(arch, &mut rng, cfg.log_std_init);
+        let mut net = ActorCritic::<f32>::init(arch, &mut rng, cfg.log_std_init);
+        let center = env.action_center();
+        if center.len() != ad || center.iter().any(|c| !c.is_finite()) {
+            return Err(RlError::Env(format!("action_center has {} values, act_dim is {ad}", center.len())));
+        }
+        let hb = arch.head_b_off();
+        net.params[hb..hb + ad].copy_from_slice(&center);
         let np = arch.num_params();
         let t = cfg.rollout_steps;
         let bs = n * t;
