@@ -211,15 +211,21 @@ impl RotorTable {
     /// Solves the rotor at every grid node. Any node that cannot be solved is an
     /// error (naming the point), so a table never holds a NaN.
     pub fn build(rotor: &Rotor, spec: &TableSpec) -> Result<RotorTable, RotorError> {
+        use rayon::prelude::*;
         let vs = spec.v_nodes()?;
         let ws = spec.omega_nodes();
-        let mut data = Vec::with_capacity(vs.len() * ws.len());
-        for &v in &vs {
-            for &w in &ws {
-                let p = rotor.solve(v, w, spec.rho)?;
-                data.push([p.thrust_n as f32, p.torque_nm as f32]);
-            }
-        }
+        // Rows in parallel; every node is an independent solve, so the result
+        // does not depend on the thread count.
+        let rows: Vec<Vec<[f32; 2]>> = vs
+            .par_iter()
+            .map(|&v| {
+                ws.iter()
+                    .map(|&w| rotor.solve(v, w, spec.rho).map(|p| [p.thrust_n as f32, p.torque_nm as f32]))
+                    .collect::<Result<Vec<_>, _>>()
+            })
+            .collect::<Result<_, _>>()?;
+        let data: Vec<[f32; 2]> = rows.into_iter().flatten().collect();
+        tracing::debug!(nodes = data.len(), "rotor table built");
         Self::from_parts(spec.clone(), rotor.geometry_hash().to_string(), data)
     }
 
