@@ -185,3 +185,49 @@ fn bench_train_reports_json() {
             - 4.0 * 2.0 * 6.0 * 160.0
     );
 }
+
+#[test]
+fn experiment_runs_every_variant_and_plots() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        "num_envs = 16\nrollout_steps = 16\nhidden = 32\nlayers = 2\n",
+    )
+    .unwrap();
+    let out = flyby(&[
+        "experiment",
+        "entropy",
+        "--seeds",
+        "2",
+        "--steps",
+        "512",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let labels: Vec<&str> = j["variants"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v["variant"].as_str().unwrap())
+        .collect();
+    assert_eq!(labels, ["ent 0.001", "ent 0.006", "ent 0.01", "ent 0.1"]);
+    assert!(dir.path().join("entropy.svg").exists());
+    let runs = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .to_string_lossy()
+                .ends_with(".metrics.jsonl")
+        })
+        .count();
+    assert_eq!(runs, 8);
+    let out = flyby(&["experiment", "nope"]);
+    assert!(!out.status.success() && text(&out.stderr).contains("unknown experiment"));
+}

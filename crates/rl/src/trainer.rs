@@ -136,7 +136,10 @@ impl<E: VecEnv> Trainer<E> {
         let mut net = ActorCritic::<f32>::init(arch, &mut rng, cfg.log_std_init);
         let center = env.action_center();
         if center.len() != ad || center.iter().any(|c| !c.is_finite()) {
-            return Err(RlError::Env(format!("action_center has {} values, act_dim is {ad}", center.len())));
+            return Err(RlError::Env(format!(
+                "action_center has {} values, act_dim is {ad}",
+                center.len()
+            )));
         }
         let hb = arch.head_b_off();
         net.params[hb..hb + ad].copy_from_slice(&center);

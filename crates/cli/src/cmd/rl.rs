@@ -116,6 +116,9 @@ pub struct ExperimentArgs {
     /// Output directory for metrics, policies and the plot
     #[arg(long, default_value = "out/experiments")]
     pub out: PathBuf,
+    /// Base training configuration the study varies (default: the paper's, configs/train/paper.toml)
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     #[command(flatten)]
     pub env: EnvArgs,
 }
@@ -538,7 +541,10 @@ fn band(runs: &[Vec<UpdateMetrics>], f: impl Fn(&UpdateMetrics) -> Option<f64>) 
 }
 
 pub fn experiment(args: ExperimentArgs) -> anyhow::Result<()> {
-    let base = TrainConfig::default();
+    let base = match &args.config {
+        Some(p) => TrainConfig::load(p)?,
+        None => TrainConfig::default(),
+    };
     let steps = |d: u64| args.steps.unwrap_or(d);
     let v = |label: &str, task: &str, cfg: TrainConfig, ep: Option<u32>| Variant {
         label: label.into(),
