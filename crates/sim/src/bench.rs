@@ -20,6 +20,18 @@ pub struct BenchResult {
     pub batch_steps: u64,
     /// Episodes that ended (and were reset) per second.
     pub resets_per_s: f64,
+    /// CPU time (all threads, user + system) per environment step, ns; unlike the wall-clock
+    /// figures it does not depend on what else the machine is running. `None` off Linux.
+    pub cpu_ns_per_env_step: Option<f64>,
+}
+
+/// User + system CPU time of this process, s (Linux `/proc/self/stat`, 100 ticks/s).
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
 
 /// Steps `envs` environments on a private rayon pool of `threads` threads for at least
@@ -57,6 +69,7 @@ pub fn measure(
         for b in buffers.iter().take(3) {
             env.step(b, &mut out);
         }
+        let cpu0 = cpu_seconds();
         let start = Instant::now();
         let (mut steps, mut resets) = (0u64, 0usize);
         loop {
@@ -69,6 +82,7 @@ pub fn measure(
         }
         let dt = start.elapsed().as_secs_f64();
         let total = steps as f64 * envs as f64;
+        let cpu = cpu0.zip(cpu_seconds()).map(|(a, b)| (b - a) * 1e9 / total);
         Ok(BenchResult {
             envs,
             threads,
@@ -76,6 +90,7 @@ pub fn measure(
             ns_per_env_step: dt * 1e9 / total,
             batch_steps: steps,
             resets_per_s: resets as f64 / dt,
+            cpu_ns_per_env_step: cpu,
         })
     })
 }

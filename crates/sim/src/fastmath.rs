@@ -26,7 +26,8 @@ pub(crate) fn sin_cos<R: Real>(x: R) -> (R, R) {
     let r = ((x - k * sp(PIO2_1)) - k * sp(PIO2_2)) - k * sp(PIO2_3);
     let z = r * r;
     let s = r + r * z * (sp(-1.666_665_5e-1) + z * (sp(8.332_161e-3) + z * sp(-1.951_529_6e-4)));
-    let c = sp(1.0) - sp(0.5) * z + z * z * (sp(4.166_664_6e-2) + z * (sp(-1.388_731_6e-3) + z * sp(2.443_315_7e-5)));
+    let c = sp(1.0) - sp(0.5) * z
+        + z * z * (sp(4.166_664_6e-2) + z * (sp(-1.388_731_6e-3) + z * sp(2.443_315_7e-5)));
     let q = k.to_i();
     let swap = R::i_bit(q, 1);
     let (s0, c0) = (R::select(swap, c, s), R::select(swap, s, c));
@@ -37,12 +38,15 @@ pub(crate) fn sin_cos<R: Real>(x: R) -> (R, R) {
 
 /// e^x, relative error about 2e-7; inputs are clamped to [-87, 88].
 #[inline(always)]
+#[allow(clippy::manual_clamp)]
 pub fn exp(x: f32) -> f32 {
     let x = x.max(-87.0).min(88.0);
     let k = round_even::<f32>(x * std::f32::consts::LOG2_E);
     let r = (x - k * 0.693_359_4) - k * -2.121_944_4e-4;
-    let p = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1) * r
-        + 5.000_000_1e-1;
+    let p = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 0.5;
     let y = p * r * r + r + 1.0;
     y * f32::from_bits((((k as i32) + 127) << 23) as u32)
 }

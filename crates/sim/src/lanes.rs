@@ -5,6 +5,9 @@
 //! batched step), and because each lane performs exactly the IEEE operations of the scalar
 //! path, an environment gives the same bits whether it is stepped alone or in a group of 8.
 
+// Fixed-length index loops are the point here: they are what LLVM turns into SIMD.
+#![allow(clippy::needless_range_loop)]
+
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
 /// Lane count of the wide type.

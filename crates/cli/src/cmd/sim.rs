@@ -189,9 +189,12 @@ pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
             "envs", "threads", "env steps/s", "ns/env-step", "resets/s"
         );
         for r in &results {
+            let cpu = r
+                .cpu_ns_per_env_step
+                .map_or("-".to_string(), |c| format!("{c:.1}"));
             println!(
-                "{:>8} {:>8} {:>16.0} {:>14.1} {:>12.0}",
-                r.envs, r.threads, r.steps_per_s, r.ns_per_env_step, r.resets_per_s
+                "{:>8} {:>8} {:>16.0} {:>14.1} {:>14} {:>12.0}",
+                r.envs, r.threads, r.steps_per_s, r.ns_per_env_step, cpu, r.resets_per_s
             );
         }
     }

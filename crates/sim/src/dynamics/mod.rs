@@ -14,8 +14,8 @@ pub(crate) mod table;
 
 use crate::fastmath;
 use crate::lanes::Real;
-use table::SimTable;
 use crate::vehicle::{GRAVITY, Vehicle, inverse_lookup, layout::SPIN};
+use table::SimTable;
 
 /// Which force model turns actions into forces and moments.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -178,13 +178,27 @@ impl<R: Real> Trig<R> {
         let (sf, cf) = fastmath::sin_cos(e[0]);
         let (st, ct) = fastmath::sin_cos(e[1]);
         let (sp, cp) = fastmath::sin_cos(e[2]);
-        Trig { sf, cf, st, ct, sp, cp }
+        Trig {
+            sf,
+            cf,
+            st,
+            ct,
+            sp,
+            cp,
+        }
     }
 }
 
 /// Rotation matrix body -> world of eq. 3.
 pub fn rotation_matrix(euler: [f32; 3]) -> [[f32; 3]; 3] {
-    let Trig { sf, cf, st, ct, sp, cp } = Trig::of(euler);
+    let Trig {
+        sf,
+        cf,
+        st,
+        ct,
+        sp,
+        cp,
+    } = Trig::of(euler);
     [
         [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
         [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
@@ -195,7 +209,11 @@ pub fn rotation_matrix(euler: [f32; 3]) -> [[f32; 3]; 3] {
 /// Third column of R: the body z axis in world coordinates.
 #[inline(always)]
 pub(crate) fn body_z<R: Real>(t: &Trig<R>) -> (R, R, R) {
-    (t.cp * t.st * t.cf + t.sp * t.sf, t.sp * t.st * t.cf - t.cp * t.sf, t.ct * t.cf)
+    (
+        t.cp * t.st * t.cf + t.sp * t.sf,
+        t.sp * t.st * t.cf - t.cp * t.sf,
+        t.ct * t.cf,
+    )
 }
 
 /// Clips an action to T in [0, 1], torques in [-1, 1]; NaN becomes the lower bound
@@ -207,7 +225,12 @@ pub fn clip_action(a: [f32; 4]) -> [f32; 4] {
 #[inline(always)]
 pub(crate) fn clip<R: Real>(a: [R; 4]) -> [R; 4] {
     let (z, o, m) = (R::splat(0.0), R::splat(1.0), R::splat(-1.0));
-    [a[0].max(z).min(o), a[1].max(m).min(o), a[2].max(m).min(o), a[3].max(m).min(o)]
+    [
+        a[0].max(z).min(o),
+        a[1].max(m).min(o),
+        a[2].max(m).min(o),
+        a[3].max(m).min(o),
+    ]
 }
 
 /// Per-rotor model, actuator half: clipped action -> allocation -> rotor thrust demands
@@ -216,10 +239,17 @@ pub(crate) fn clip<R: Real>(a: [R; 4]) -> [R; 4] {
 #[inline(always)]
 pub(crate) fn motor_step<R: Real>(a: [R; 4], motors: &mut [R; 4], c: &Consts, alpha: R) {
     let sp = R::splat;
-    let u = [a[0] * sp(c.t_max_total), a[1] * sp(c.tau_xy_max), a[2] * sp(c.tau_xy_max), a[3] * sp(c.tau_z_max)];
+    let u = [
+        a[0] * sp(c.t_max_total),
+        a[1] * sp(c.tau_xy_max),
+        a[2] * sp(c.tau_xy_max),
+        a[3] * sp(c.tau_z_max),
+    ];
     for (i, m) in motors.iter_mut().enumerate() {
         let al = c.alloc[i];
-        let f = (sp(al[0]) * u[0] + sp(al[1]) * u[1] + sp(al[2]) * u[2] + sp(al[3]) * u[3]).max(sp(0.0)).min(sp(c.f_max));
+        let f = (sp(al[0]) * u[0] + sp(al[1]) * u[1] + sp(al[2]) * u[2] + sp(al[3]) * u[3])
+            .max(sp(0.0))
+            .min(sp(c.f_max));
         let w_cmd = inverse_lookup(&c.inv, f * sp(c.inv_f_max));
         *m = *m + alpha * (w_cmd - *m);
     }
@@ -245,10 +275,10 @@ pub(crate) fn rotor_forces<R: Real>(
     let vbz = r13 * vel[0] + r23 * vel[1] + r33 * vel[2];
     let mut fz = sp(0.0);
     let mut tau = [sp(0.0); 3];
-    for i in 0..4 {
+    for (i, &w) in motors.iter().enumerate() {
         let [x, y] = c.xy[i];
         let v_ax = vbz + p * sp(y) - q * sp(x);
-        let (ti, qi) = c.table.lookup(v_ax, motors[i]);
+        let (ti, qi) = c.table.lookup(v_ax, w);
         let (ti, qi) = (ti * thrust_scale, qi * thrust_scale);
         fz = fz + ti;
         tau[0] = tau[0] + sp(y) * ti;
@@ -264,7 +294,11 @@ pub(crate) fn ideal_forces<R: Real>(a: [R; 4], c: &Consts, ideal_acc_max: R, thr
     let (k, sp) = (thrust_scale, R::splat);
     (
         a[0] * ideal_acc_max * k,
-        [a[1] * sp(c.tau_xy_max) * k, a[2] * sp(c.tau_xy_max) * k, a[3] * sp(c.tau_z_max) * k],
+        [
+            a[1] * sp(c.tau_xy_max) * k,
+            a[2] * sp(c.tau_xy_max) * k,
+            a[3] * sp(c.tau_z_max) * k,
+        ],
     )
 }
 
@@ -326,11 +360,32 @@ pub(crate) fn step_kernel<const BEM: bool>(
     let a = clip::<f32>(action);
     let (acc, tau) = if BEM {
         motor_step(a, &mut s.motors, c, prm.motor_alpha);
-        rotor_forces(s.vel, s.rates[0], s.rates[1], t, &s.motors, c, prm.thrust_scale, prm.mass_inv)
+        rotor_forces(
+            s.vel,
+            s.rates[0],
+            s.rates[1],
+            t,
+            &s.motors,
+            c,
+            prm.thrust_scale,
+            prm.mass_inv,
+        )
     } else {
         ideal_forces(a, c, prm.ideal_acc_max, prm.thrust_scale)
     };
-    integrate(&mut s.pos, &mut s.vel, &mut s.euler, &mut s.rates, acc, tau, prm.inertia, prm.inertia_inv, t, c.g, dt);
+    integrate(
+        &mut s.pos,
+        &mut s.vel,
+        &mut s.euler,
+        &mut s.rates,
+        acc,
+        tau,
+        prm.inertia,
+        prm.inertia_inv,
+        t,
+        c.g,
+        dt,
+    );
 }
 
 #[inline(always)]

@@ -77,7 +77,9 @@ impl SimTable {
         let x = x.max(sp(0.0)).min(sp(self.x_max));
         let i = R::i_clamp(x.to_i(), 0, self.i_max);
         let tx = x - R::i_to_f(i);
-        let y = (w.max(sp(0.0)).min(sp(self.omega_max)) * sp(self.inv_domega)).max(sp(0.0)).min(sp(self.y_max));
+        let y = (w.max(sp(0.0)).min(sp(self.omega_max)) * sp(self.inv_domega))
+            .max(sp(0.0))
+            .min(sp(self.y_max));
         let j = R::i_clamp(y.to_i(), 0, self.j_max);
         let ty = y - R::i_to_f(j);
         let k = R::i_mad(i, self.n_omega as i32, j);
@@ -87,8 +89,14 @@ impl SimTable {
             // SAFETY: 0 <= i <= n_v - 2 and 0 <= j <= n_omega - 2 by the clamps above, so
             // k + n + 1 <= n_v * n_omega - 1, and both arrays hold n_v * n_omega values
             // (built in `new`). Unchecked loads let the batched step vectorise.
-            let (p00, p01, p10, p11) =
-                unsafe { (R::gather(d, k, 0), R::gather(d, k, 1), R::gather(d, k, n), R::gather(d, k, n + 1)) };
+            let (p00, p01, p10, p11) = unsafe {
+                (
+                    R::gather(d, k, 0),
+                    R::gather(d, k, 1),
+                    R::gather(d, k, n),
+                    R::gather(d, k, n + 1),
+                )
+            };
             let a = p00 + ty * (p01 - p00);
             let b = p10 + ty * (p11 - p10);
             a + tx * (b - a)
@@ -104,7 +112,10 @@ mod tests {
     #[test]
     fn same_bits_as_the_rotor_crate_lookup() {
         let rotor = flyby_rotor::Rotor::apc_10x4_7();
-        let spec = flyby_rotor::TableSpec { omega_cells: 16, ..flyby_rotor::TableSpec::for_rotor(&rotor) };
+        let spec = flyby_rotor::TableSpec {
+            omega_cells: 16,
+            ..flyby_rotor::TableSpec::for_rotor(&rotor)
+        };
         let t = flyby_rotor::RotorTable::build(&rotor, &spec).unwrap();
         let s = super::SimTable::new(&t).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);

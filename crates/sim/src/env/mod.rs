@@ -10,16 +10,18 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::dynamics::{Consts, Model, Nominal, Params, RigidState, Trig, clip, ideal_forces, integrate, motor_step, rotor_forces};
-use crate::lanes::{F8, Real, W};
+use crate::dynamics::{
+    Consts, Model, Nominal, Params, RigidState, Trig, clip, ideal_forces, integrate, motor_step, rotor_forces,
+};
 use crate::error::SimError;
+use crate::lanes::{F8, Real, W};
 use crate::reward;
 use crate::task::{Task, TaskKind};
 use crate::vehicle::Vehicle;
 use crate::{ACT_DIM, OBS_DIM};
 
 /// Environments per chunk (the unit of parallel work).
-pub const CHUNK: usize = 64;
+pub const CHUNK: usize = 128;
 
 /// Domain randomisation, drawn per episode per environment; everything off by default.
 /// Fractions are half-widths: a value is scaled by U(1 - f, 1 + f).
@@ -282,14 +284,11 @@ chunk_struct!(
     // rigid body (eq. 1) and rotor speeds
     px, py, pz, vx, vy, vz, phi, theta, psi, wp, wq, wr, m0, m1, m2, m3,
     // sin / cos of the current Euler angles
-    sf, cf, st, ct, sp, cp,
-    // per-episode physical parameters (domain randomisation)
+    sf, cf, st, ct, sp, cp, // per-episode physical parameters (domain randomisation)
     mass_inv, acc_max, ix, iy, iz, jx, jy, jz, alpha, tscale,
     // per-episode level parameters (Table II) and the special-term switch (0 or 1)
-    l_alpha, l_thr, l_wbase, l_special,
-    // current target, episode return
-    tgx, tgy, tgz, ret,
-    // scratch of one step: previous position, base reward
+    l_alpha, l_thr, l_wbase, l_special, // current target, episode return
+    tgx, tgy, tgz, ret, // scratch of one step: previous position, base reward
     ox, oy, oz, rew,
 );
 
@@ -332,7 +331,9 @@ impl Chunk {
         [self.wp[i], self.wq[i], self.wr[i]] = s.rates;
         [self.m0[i], self.m1[i], self.m2[i], self.m3[i]] = s.motors;
         let t = Trig::of(s.euler);
-        (self.sf[i], self.cf[i], self.st[i], self.ct[i], self.sp[i], self.cp[i]) = (t.sf, t.cf, t.st, t.ct, t.sp, t.cp);
+        (
+            self.sf[i], self.cf[i], self.st[i], self.ct[i], self.sp[i], self.cp[i],
+        ) = (t.sf, t.cf, t.st, t.ct, t.sp, t.cp);
     }
 
     fn set_params(&mut self, i: usize, p: &Params) {
@@ -353,7 +354,12 @@ impl Chunk {
         let params = if ctx.dr_on {
             let d = ctx.dr;
             let mut s = |f: f64| 1.0 + f64::from(u(-1.0, 1.0)) * f;
-            let (ms, is, ts, th) = (s(d.mass_frac), s(d.inertia_frac), s(d.motor_tau_frac), s(d.thrust_frac));
+            let (ms, is, ts, th) = (
+                s(d.mass_frac),
+                s(d.inertia_frac),
+                s(d.motor_tau_frac),
+                s(d.thrust_frac),
+            );
             ctx.nominal.params(ms, is, ts, th)
         } else {
             ctx.nominal.params(1.0, 1.0, 1.0, 1.0)
@@ -441,12 +447,79 @@ impl Chunk {
     fn physics<const BEM: bool>(&mut self, ctx: &Ctx<'_>, actions: &[f32]) {
         let n = self.len;
         let Chunk {
-            px, py, pz, vx, vy, vz, phi, theta, psi, wp, wq, wr, m0, m1, m2, m3, sf, cf, st, ct, sp, cp,
-            mass_inv, acc_max, ix, iy, iz, jx, jy, jz, alpha, tscale, ox, oy, oz, ..
+            px,
+            py,
+            pz,
+            vx,
+            vy,
+            vz,
+            phi,
+            theta,
+            psi,
+            wp,
+            wq,
+            wr,
+            m0,
+            m1,
+            m2,
+            m3,
+            sf,
+            cf,
+            st,
+            ct,
+            sp,
+            cp,
+            mass_inv,
+            acc_max,
+            ix,
+            iy,
+            iz,
+            jx,
+            jy,
+            jz,
+            alpha,
+            tscale,
+            ox,
+            oy,
+            oz,
+            ..
         } = self;
         let mut sl = PhysSlices {
-            px, py, pz, vx, vy, vz, phi, theta, psi, wp, wq, wr, m0, m1, m2, m3, sf, cf, st, ct, sp, cp,
-            mass_inv, acc_max, ix, iy, iz, jx, jy, jz, alpha, tscale, ox, oy, oz,
+            px,
+            py,
+            pz,
+            vx,
+            vy,
+            vz,
+            phi,
+            theta,
+            psi,
+            wp,
+            wq,
+            wr,
+            m0,
+            m1,
+            m2,
+            m3,
+            sf,
+            cf,
+            st,
+            ct,
+            sp,
+            cp,
+            mass_inv,
+            acc_max,
+            ix,
+            iy,
+            iz,
+            jx,
+            jy,
+            jz,
+            alpha,
+            tscale,
+            ox,
+            oy,
+            oz,
         };
         let act = &actions[..n * ACT_DIM];
         let mut i = 0;
@@ -467,8 +540,30 @@ impl Chunk {
         let n = self.len;
         let task = ctx.task;
         let Chunk {
-            px, py, pz, vx, vy, vz, wp, wq, wr, cf, ct, l_alpha, l_thr, l_special, tgx, tgy, tgz, ox, oy, oz, rew, t,
-            flags, ..
+            px,
+            py,
+            pz,
+            vx,
+            vy,
+            vz,
+            wp,
+            wq,
+            wr,
+            cf,
+            ct,
+            l_alpha,
+            l_thr,
+            l_special,
+            tgx,
+            tgy,
+            tgz,
+            ox,
+            oy,
+            oz,
+            rew,
+            t,
+            flags,
+            ..
         } = self;
         let (px, py, pz, vx, vy, vz) = (&px[..n], &py[..n], &pz[..n], &vx[..n], &vy[..n], &vz[..n]);
         let (wp, wq, wr, cf, ct) = (&wp[..n], &wq[..n], &wr[..n], &cf[..n], &ct[..n]);
@@ -503,13 +598,14 @@ impl Chunk {
                 && p[2] < bmax[2];
             let w2 = wp[i] * wp[i] + wq[i] * wq[i] + wr[i] * wr[i];
             // NaN anywhere fails `inside` or the rate / tilt comparisons below and counts as a crash
-            let sane = inside && w2 <= task.max_rate2 && ct[i] * cf[i] >= task.cos_tilt_max && speed < f32::INFINITY;
+            let sane =
+                inside && w2 <= task.max_rate2 && ct[i] * cf[i] >= task.cos_tilt_max && speed < f32::INFINITY;
             let reached = d_curr < l_thr[i];
             let hold = d_curr < task.hold_r && speed < task.hold_v;
-            flags[i] = (reached as u8) * F_REACHED
-                | (!sane as u8) * F_CRASH
-                | (hold as u8) * F_HOLD
-                | ((ti >= task.t_max) as u8) * F_TIMEOUT;
+            flags[i] = ((reached as u8) * F_REACHED)
+                | ((!sane as u8) * F_CRASH)
+                | ((hold as u8) * F_HOLD)
+                | (((ti >= task.t_max) as u8) * F_TIMEOUT);
         }
     }
 
@@ -541,7 +637,11 @@ impl Chunk {
             };
             let mut success = false;
             if reached {
-                let n = if task.kind == TaskKind::Reach { 1 } else { lvl.targets.len() };
+                let n = if task.kind == TaskKind::Reach {
+                    1
+                } else {
+                    lvl.targets.len()
+                };
                 let is_final = wpi + 1 >= n;
                 let (tf, tmax) = (t as f32, task.t_max as f32);
                 let w_r = reward::waypoint_weight(lvl.w_base, task.b_final, is_final);
@@ -689,7 +789,14 @@ impl PhysSlices<'_> {
             R::load_strided(act, i, ACT_DIM, 2),
             R::load_strided(act, i, ACT_DIM, 3),
         ]);
-        let t = Trig { sf: ld(self.sf), cf: ld(self.cf), st: ld(self.st), ct: ld(self.ct), sp: ld(self.sp), cp: ld(self.cp) };
+        let t = Trig {
+            sf: ld(self.sf),
+            cf: ld(self.cf),
+            st: ld(self.st),
+            ct: ld(self.ct),
+            sp: ld(self.sp),
+            cp: ld(self.cp),
+        };
         let mut vel = [ld(self.vx), ld(self.vy), ld(self.vz)];
         let mut w = [ld(self.wp), ld(self.wq), ld(self.wr)];
         let (acc, tau) = if BEM {
@@ -710,7 +817,19 @@ impl PhysSlices<'_> {
         let mut e = [ld(self.phi), ld(self.theta), ld(self.psi)];
         let inertia = [ld(self.ix), ld(self.iy), ld(self.iz)];
         let inertia_inv = [ld(self.jx), ld(self.jy), ld(self.jz)];
-        integrate(&mut pos, &mut vel, &mut e, &mut w, acc, tau, inertia, inertia_inv, &t, c.g, dt);
+        integrate(
+            &mut pos,
+            &mut vel,
+            &mut e,
+            &mut w,
+            acc,
+            tau,
+            inertia,
+            inertia_inv,
+            &t,
+            c.g,
+            dt,
+        );
         pos[0].store(self.px, i);
         pos[1].store(self.py, i);
         pos[2].store(self.pz, i);

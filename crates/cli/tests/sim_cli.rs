@@ -1,0 +1,180 @@
+//! `flyby vehicle show --json` and `flyby sim rollout` end to end, checked against the file's
+//! own numbers and the semi-implicit Euler free-fall closed form.
+
+use std::process::Command;
+
+fn flyby() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_flyby"))
+}
+
+fn vehicles() -> String {
+    format!("{}/../../configs/vehicles", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn vehicle_show_json_reports_consistent_derived_quantities() {
+    let out = flyby()
+        .args([
+            "vehicle",
+            "show",
+            &format!("{}/quad450.toml", vehicles()),
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
+    let f = |k: &str| j[k].as_f64().unwrap_or_else(|| panic!("missing number {k}: {j}"));
+    let m = f("mass_kg");
+    assert!((1.2..=1.5).contains(&m), "450-class mass {m}");
+    assert_eq!(j["layout"], "x");
+    assert_eq!(f("arm_length_m"), 0.225);
+    assert!((f("rotor_radius_m") - 0.127).abs() < 1e-9);
+    let t_max = f("max_thrust_per_rotor_n");
+    assert!((f("thrust_to_weight") - 4.0 * t_max / (m * 9.81)).abs() < 1e-9);
+    assert!((f("hover_thrust_per_rotor_n") - m * 9.81 / 4.0).abs() < 1e-3);
+    let w = f("hover_omega_rad_s");
+    assert!(w > 0.0 && w < f("motor_max_speed_rad_s"));
+    assert!((f("hover_rpm") - w * 60.0 / std::f64::consts::TAU).abs() < 1e-6);
+    assert!(f("hover_power_w") > 0.0 && f("torque_to_thrust_m") > 0.0);
+    let i = j["inertia_kg_m2"].as_array().unwrap();
+    assert_eq!(i.len(), 3);
+    assert!(i[2].as_f64().unwrap() > i[0].as_f64().unwrap());
+    // the bundled Crazyflie preset by name
+    let out = flyby()
+        .args(["vehicle", "show", "crazyflie", "--json"])
+        .output()
+        .unwrap();
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(j["mass_kg"].as_f64().unwrap() < 0.05);
+}
+
+#[test]
+fn vehicle_show_rejects_a_bad_file_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(format!("{}/quad450.toml", vehicles())).unwrap();
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, text.replace("battery_kg = 0.35", "battery_kg = -1.0")).unwrap();
+    let out = flyby()
+        .args(["vehicle", "show", bad.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("mass.battery_kg") && err.contains(">= 0"), "{err}");
+}
+
+#[test]
+fn rollout_writes_the_state_per_step_and_matches_free_fall() {
+    let dir = tempfile::tempdir().unwrap();
+    let actions = dir.path().join("a.csv");
+    let n = 50;
+    let mut csv = String::from("T,tx,ty,tz\n");
+    for _ in 0..n {
+        csv.push_str("0,0,0,0\n");
+    }
+    std::fs::write(&actions, csv).unwrap();
+    let states = dir.path().join("s.csv");
+    let out = flyby()
+        .args(["sim", "rollout", "--vehicle", "default", "--model", "ideal"])
+        .args(["--init", "1,-2,20,0.5,0,3,0,0,0,0,0,0"])
+        .args([
+            "--actions",
+            actions.to_str().unwrap(),
+            "--out",
+            states.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&states).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next().unwrap(), "x,y,z,vx,vy,vz,phi,theta,psi,p,q,r");
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), n + 1, "initial state plus one row per action");
+    assert_eq!(
+        rows[0],
+        vec![1.0, -2.0, 20.0, 0.5, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    );
+    let (g, dt) = (9.81, 0.02);
+    for (k, r) in rows.iter().enumerate() {
+        let kf = k as f64;
+        let z = 20.0 + 3.0 * kf * dt - g * dt * dt * kf * (kf + 1.0) / 2.0;
+        assert!((r[2] - z).abs() < 1e-4, "row {k}: z {} vs {z}", r[2]);
+        assert!((r[5] - (3.0 - kf * g * dt)).abs() < 1e-4);
+        assert!((r[0] - (1.0 + 0.5 * kf * dt)).abs() < 1e-5);
+    }
+
+    // the per-rotor model at hover throttle, from hover: stays put, every value finite
+    let out = flyby()
+        .args(["vehicle", "show", "default", "--json"])
+        .output()
+        .unwrap();
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let throttle =
+        j["hover_thrust_per_rotor_n"].as_f64().unwrap() / j["max_thrust_per_rotor_n"].as_f64().unwrap();
+    std::fs::write(&actions, format!("{throttle},0,0,0\n").repeat(100)).unwrap();
+    let out = flyby()
+        .args([
+            "sim",
+            "rollout",
+            "--vehicle",
+            "default",
+            "--init",
+            "0,0,3,0,0,0,0,0,0,0,0,0",
+        ])
+        .args([
+            "--actions",
+            actions.to_str().unwrap(),
+            "--out",
+            states.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&states).unwrap();
+    let last: Vec<f64> = text
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|x| x.parse().unwrap())
+        .collect();
+    assert!(
+        (last[2] - 3.0).abs() < 0.01 && last.iter().all(|x| x.is_finite()),
+        "{last:?}"
+    );
+}
+
+#[test]
+fn rollout_rejects_bad_arguments() {
+    let dir = tempfile::tempdir().unwrap();
+    let actions = dir.path().join("a.csv");
+    std::fs::write(&actions, "0.5,0,0\n").unwrap();
+    let out_csv = dir.path().join("s.csv");
+    let run = |init: &str| {
+        flyby()
+            .args(["sim", "rollout", "--vehicle", "default", "--init", init])
+            .args([
+                "--actions",
+                actions.to_str().unwrap(),
+                "--out",
+                out_csv.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap()
+    };
+    let out = run("0,0,3,0,0,0,0,0,0,0,0,0");
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("a.csv:1"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::write(&actions, "0.5,0,0,0\n").unwrap();
+    let out = run("0,0,3");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("12 comma-separated"));
+}
