@@ -9,6 +9,7 @@
 //! serde-serializable; a deserialized optimizer continues exactly where the original would have.
 
 use std::collections::HashSet;
+use std::hash::{BuildHasherDefault, Hasher};
 
 use rand::Rng;
 use rand::seq::SliceRandom;
@@ -29,6 +30,37 @@ pub const BOUNDARY_CROWDING: f64 = f64::MAX;
 
 /// Maximum rounds of re-breeding to replace duplicate children (pymoo's `n_max_iterations`).
 const MAX_MATING_ROUNDS: usize = 100;
+
+/// Multiply-rotate hasher (the Firefox/rustc "Fx" scheme) for design keys: the duplicate check
+/// hashes every child, and SipHash's flood resistance buys nothing for our own numbers.
+#[derive(Default, Clone, Copy)]
+struct FxHasher(u64);
+
+impl Hasher for FxHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        let mut chunks = bytes.chunks_exact(8);
+        for c in &mut chunks {
+            self.write_u64(u64::from_le_bytes(c.try_into().expect("8 bytes")));
+        }
+        for &b in chunks.remainder() {
+            self.write_u64(b as u64);
+        }
+    }
+
+    fn write_u64(&mut self, x: u64) {
+        self.0 = (self.0.rotate_left(5) ^ x).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+
+    fn write_usize(&mut self, x: usize) {
+        self.write_u64(x as u64);
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
+}
+
+type FxSet<T> = HashSet<T, BuildHasherDefault<FxHasher>>;
 
 /// Whether an objective is minimised or maximised.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -389,7 +421,7 @@ impl Nsga2 {
     /// is applied and the error names the first offending result.
     pub fn tell(&mut self, results: Vec<EvalResult>) -> Result<Told, EvoError> {
         let first_id = self.s.batch.first().map_or(self.s.next_id, |c| c.id);
-        let mut seen = HashSet::with_capacity(results.len());
+        let mut seen = FxSet::default();
         for r in &results {
             let slot =
                 r.id.checked_sub(first_id)
@@ -583,7 +615,7 @@ impl Nsga2 {
 
     fn initial_designs(&mut self) -> Vec<Vec<f64>> {
         let n = self.s.config.population;
-        let mut seen = HashSet::with_capacity(n);
+        let mut seen = FxSet::default();
         let mut out = Vec::with_capacity(n);
         let mut spare = Vec::new();
         let mut attempts = 0;
@@ -668,7 +700,8 @@ impl Nsga2 {
             .mutation_var_prob
             .unwrap_or_else(|| (1.0 / n_var as f64).min(0.5));
         let f: Vec<Vec<f64>> = self.s.population.iter().map(|i| self.min_form(i)).collect();
-        let mut seen: HashSet<Vec<u64>> = self.s.population.iter().map(|i| Self::key(&i.x)).collect();
+        let mut seen: FxSet<Vec<u64>> = FxSet::with_capacity_and_hasher(4 * n + 16, Default::default());
+        seen.extend(self.s.population.iter().map(|i| Self::key(&i.x)));
         let mut out: Vec<Vec<f64>> = Vec::with_capacity(n);
         let mut spare: Vec<Vec<f64>> = Vec::new();
         for _ in 0..MAX_MATING_ROUNDS {

@@ -7,6 +7,32 @@ use rand::Rng;
 
 use crate::space::Variable;
 
+/// `x^e`, by repeated multiplication when `e` is a small integer (the default distribution indices
+/// make `eta + 1` integral) and by `powf` otherwise.
+#[inline]
+fn pow(x: f64, e: f64) -> f64 {
+    if e.fract() == 0.0 && e.abs() <= 64.0 {
+        x.powi(e as i32)
+    } else {
+        x.powf(e)
+    }
+}
+
+/// `x^(1/e)`: by repeated square roots when `e` is a power of two up to 64 (SBX's default
+/// `eta + 1 = 16`), by `powf` otherwise.
+#[inline]
+fn root(x: f64, e: f64) -> f64 {
+    if e.fract() == 0.0 && (1.0..=64.0).contains(&e) && (e as u32).is_power_of_two() {
+        let mut r = x;
+        for _ in 0..(e as u32).trailing_zeros() {
+            r = r.sqrt();
+        }
+        r
+    } else {
+        x.powf(1.0 / e)
+    }
+}
+
 /// Parents closer than this in one variable are not crossed in it (pymoo's `eps`).
 const SBX_EPS: f64 = 1.0e-14;
 
@@ -36,11 +62,11 @@ pub(crate) fn sbx<R: Rng>(
         let delta = y2 - y1;
         let u: f64 = rng.random();
         let betaq = |beta: f64| {
-            let alpha = 2.0 - beta.powf(-(eta + 1.0));
+            let alpha = 2.0 - pow(beta, -(eta + 1.0));
             if u <= 1.0 / alpha {
-                (u * alpha).powf(1.0 / (eta + 1.0))
+                root(u * alpha, eta + 1.0)
             } else {
-                (1.0 / (2.0 - u * alpha)).powf(1.0 / (eta + 1.0))
+                root(1.0 / (2.0 - u * alpha), eta + 1.0)
             }
         };
         let mut a = 0.5 * ((y1 + y2) - betaq(1.0 + 2.0 * (y1 - xl) / delta) * delta);
@@ -74,16 +100,15 @@ pub(crate) fn polynomial_mutation<R: Rng>(
         let width = xu - xl;
         let delta1 = (xi - xl) / width;
         let delta2 = (xu - xi) / width;
-        let mut_pow = 1.0 / (eta + 1.0);
         let u: f64 = rng.random();
         let deltaq = if u <= 0.5 {
             let xy = 1.0 - delta1;
-            let val = 2.0 * u + (1.0 - 2.0 * u) * xy.powf(eta + 1.0);
-            val.powf(mut_pow) - 1.0
+            let val = 2.0 * u + (1.0 - 2.0 * u) * pow(xy, eta + 1.0);
+            root(val, eta + 1.0) - 1.0
         } else {
             let xy = 1.0 - delta2;
-            let val = 2.0 * (1.0 - u) + 2.0 * (u - 0.5) * xy.powf(eta + 1.0);
-            1.0 - val.powf(mut_pow)
+            let val = 2.0 * (1.0 - u) + 2.0 * (u - 0.5) * pow(xy, eta + 1.0);
+            1.0 - root(val, eta + 1.0)
         };
         let y = var.repair((xi + deltaq * width).clamp(xl, xu));
         x[i] = if var.is_integer() && y == xi {
@@ -121,6 +146,19 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn fast_powers_match_powf() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        for _ in 0..10000 {
+            let x = rng.random::<f64>() * 3.0 + 1e-6;
+            for e in [1.0, 2.0, 15.0, 16.0, 21.0, 32.0, 2.5] {
+                assert!((pow(x, e) / x.powf(e) - 1.0).abs() < 1e-13, "{x}^{e}");
+                assert!((pow(x, -e) / x.powf(-e) - 1.0).abs() < 1e-13, "{x}^-{e}");
+                assert!((root(x, e) / x.powf(1.0 / e) - 1.0).abs() < 1e-14, "{x}^(1/{e})");
+            }
+        }
+    }
 
     #[test]
     fn sbx_children_stay_in_bounds() {

@@ -35,48 +35,60 @@ pub fn dominance(a: &[f64], b: &[f64]) -> Dominance {
     }
 }
 
-/// Fast non-dominated sort of `points` (each a slice of one length). Returns the fronts as index
-/// lists, best first; stops once at least `stop_after` points are ranked (use `usize::MAX` for all).
+/// Non-dominated sort of `points` (each a slice of one length): the fronts as index lists (each
+/// ascending), best first; ranking may stop once at least `stop_after` points are ranked (use
+/// `usize::MAX` for all). The fronts are those of Deb's fast non-dominated sort; the method is the
+/// efficient non-dominated sort of Zhang et al. (2015): points in lexicographic order can only be
+/// dominated by earlier ones, so each joins the first front none of whose members dominates it
+/// (found by binary search over the fronts for two objectives, by a sequential scan otherwise).
 pub fn non_dominated_sort(points: &[&[f64]], stop_after: usize) -> Vec<Vec<usize>> {
     let n = points.len();
-    let mut dominated_by_count = vec![0usize; n];
-    let mut dominates: Vec<Vec<usize>> = vec![Vec::new(); n];
-    for i in 0..n {
-        for j in i + 1..n {
-            match dominance(points[i], points[j]) {
-                Dominance::Dominates => {
-                    dominates[i].push(j);
-                    dominated_by_count[j] += 1;
-                }
-                Dominance::Dominated => {
-                    dominates[j].push(i);
-                    dominated_by_count[i] += 1;
-                }
-                Dominance::Neither => {}
-            }
-        }
+    if n == 0 {
+        return Vec::new();
     }
-    let mut fronts = Vec::new();
-    let mut current: Vec<usize> = (0..n).filter(|&i| dominated_by_count[i] == 0).collect();
-    let mut ranked = 0;
-    while !current.is_empty() {
-        ranked += current.len();
-        let mut next = Vec::new();
-        for &i in &current {
-            for &j in &dominates[i] {
-                dominated_by_count[j] -= 1;
-                if dominated_by_count[j] == 0 {
-                    next.push(j);
-                }
-            }
+    let m = points[0].len();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| lex_cmp(points[a], points[b]).then(a.cmp(&b)));
+    let mut fronts: Vec<Vec<usize>> = Vec::new();
+    for &p in &order {
+        let pp = points[p];
+        let k = if m == 2 {
+            // Members of a front in lexicographic order have decreasing f2, so front k
+            // dominates p iff its last member q has q.f2 <= p.f2 (and q != p); the last
+            // members' f2 increase with k.
+            let dominated_by = |front: &Vec<usize>| {
+                let q = points[*front.last().expect("fronts are non-empty")];
+                q[1] <= pp[1] && q != pp
+            };
+            fronts.partition_point(dominated_by)
+        } else {
+            // An earlier point q has q[0] <= p[0]; it dominates p iff it is no worse in the
+            // remaining objectives and not identical.
+            let dominates_p = |q: usize| {
+                let qq = points[q];
+                qq[1..].iter().zip(&pp[1..]).all(|(a, b)| a <= b) && qq != pp
+            };
+            fronts
+                .iter()
+                .position(|front| !front.iter().rev().any(|&q| dominates_p(q)))
+                .unwrap_or(fronts.len())
+        };
+        if k == fronts.len() {
+            fronts.push(Vec::new());
         }
-        next.sort_unstable();
-        fronts.push(current);
+        fronts[k].push(p);
+    }
+    let mut ranked = 0;
+    let mut keep = fronts.len();
+    for (k, front) in fronts.iter_mut().enumerate() {
+        front.sort_unstable();
+        ranked += front.len();
         if ranked >= stop_after {
+            keep = k + 1;
             break;
         }
-        current = next;
     }
+    fronts.truncate(keep);
     fronts
 }
 
@@ -155,9 +167,12 @@ mod tests {
     fn sort_matches_a_brute_force_ranking() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        for _ in 0..50 {
+        for trial in 0..200 {
+            // Coarse values: many ties and duplicates. Two, three and four objectives.
+            let m = 2 + trial % 3;
+            let levels = if trial % 2 == 0 { 5.0 } else { 1000.0 };
             let pts: Vec<Vec<f64>> = (0..40)
-                .map(|_| (0..3).map(|_| (rng.random::<f64>() * 5.0).floor()).collect())
+                .map(|_| (0..m).map(|_| (rng.random::<f64>() * levels).floor()).collect())
                 .collect();
             let refs: Vec<&[f64]> = pts.iter().map(|p| p.as_slice()).collect();
             let fronts = non_dominated_sort(&refs, usize::MAX);
