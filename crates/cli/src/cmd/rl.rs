@@ -42,9 +42,9 @@ pub struct TrainArgs {
     /// Total environment steps (samples)
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Advance through the task's curriculum levels
-    #[arg(long)]
-    pub curriculum: bool,
+    /// Advance through the task's curriculum levels (`--curriculum=false` turns a config's off)
+    #[arg(long, num_args = 0..=1, default_missing_value = "true")]
+    pub curriculum: Option<bool>,
     /// Start at this curriculum level
     #[arg(long)]
     pub level: Option<usize>,
@@ -191,8 +191,8 @@ fn build_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     if let Some(v) = args.steps {
         cfg.total_steps = v;
     }
-    if args.curriculum {
-        cfg.curriculum = true;
+    if let Some(v) = args.curriculum {
+        cfg.curriculum = v;
     }
     if let Some(v) = args.level {
         cfg.start_level = v;
@@ -352,6 +352,7 @@ fn run_training(spec: &RunSpec<'_>) -> anyhow::Result<RunResult> {
         }
         serde_json::to_writer(&mut mfile, &line)?;
         mfile.write_all(b"\n")?;
+        mfile.flush()?; // whole lines, so the file can be followed while training runs
         metrics.push(m);
         if spec.checkpoint_every > 0 && upd % spec.checkpoint_every == 0 {
             make_policy(&t, spec)?.save(spec.out)?;
