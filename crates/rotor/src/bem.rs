@@ -296,8 +296,26 @@ fn brent(mut fx: impl FnMut(f64) -> f64, mut a: f64, mut b: f64, mut fa: f64, mu
     b
 }
 
-/// Number of samples per quadrant when searching a bracket.
+/// Number of uniform samples per quadrant when searching a bracket.
 const NPTS: usize = 24;
+/// Halvings of the last interval when a quadrant ends at phi = 0.
+const NREFINE: usize = 20;
+
+/// Sample angles from `start` (excluded) to `end` (included): uniform, and
+/// when `end` is next to phi = 0 the last uniform interval is refined
+/// geometrically towards it, so a physical root close to zero inflow angle is
+/// not lost between two samples next to the degenerate root at phi -> 0.
+fn samples(start: f64, end: f64) -> impl Iterator<Item = f64> {
+    let step = (end - start) / NPTS as f64;
+    let near_zero = end.abs() < 1e-3;
+    let uniform_last = if near_zero { NPTS - 1 } else { NPTS };
+    let last = start + step * uniform_last as f64;
+    let uniform = (1..=uniform_last).map(move |i| start + step * i as f64);
+    let refine = (1..=NREFINE)
+        .filter(move |_| near_zero)
+        .map(move |k| end + (last - end) * 0.5f64.powi(k as i32));
+    uniform.chain(refine).chain(near_zero.then_some(end))
+}
 const EPS: f64 = 1e-7;
 
 /// Solves one element. `None` when no valid root exists in any quadrant.
@@ -344,8 +362,7 @@ pub(crate) fn solve_element(
     for (start, end) in order {
         let mut prev_phi = start;
         let mut prev = eval(start);
-        for i in 1..=NPTS {
-            let phi = start + (end - start) * i as f64 / NPTS as f64;
+        for phi in samples(start, end) {
             let cur = eval(phi);
             if prev.r.is_finite() && cur.r.is_finite() && prev.r * cur.r <= 0.0 {
                 let root = if cur.r == 0.0 {

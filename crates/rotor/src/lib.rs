@@ -191,7 +191,8 @@ impl Rotor {
             mu: options.mu,
         };
         let mut h = sha2::Sha256::new();
-        h.update(b"flyby-rotor/1");
+        // Bumped whenever the solver's algorithm changes, so old tables are refused.
+        h.update(b"flyby-rotor/bem-2");
         h.update(serde_json::to_vec(&geometry).unwrap_or_default());
         h.update(serde_json::to_vec(&options).unwrap_or_default());
         airfoil.hash_into(&mut h);

@@ -220,7 +220,11 @@ impl RotorTable {
             .par_iter()
             .map(|&v| {
                 ws.iter()
-                    .map(|&w| rotor.solve(v, w, spec.rho).map(|p| [p.thrust_n as f32, p.torque_nm as f32]))
+                    .map(|&w| {
+                        rotor
+                            .solve(v, w, spec.rho)
+                            .map(|p| [p.thrust_n as f32, p.torque_nm as f32])
+                    })
                     .collect::<Result<Vec<_>, _>>()
             })
             .collect::<Result<_, _>>()?;
