@@ -63,14 +63,30 @@ impl<F: Real> Chunk<F> {
     }
 }
 
-/// Rows per gradient chunk. Fixed (never derived from the thread count), so the
-/// reduction order, and therefore every bit of the result, depends only on the
-/// minibatch size.
-pub const CHUNK_ROWS: usize = 512;
+/// Gradient chunks per minibatch. Fixed (never derived from the thread count), so
+/// the reduction order, and therefore every bit of the result, depends only on the
+/// minibatch size; four balances two- and four-core machines.
+pub const CHUNKS_PER_MINIBATCH: usize = 4;
+/// Smallest chunk (below this the multiply-adds are too few to be worth a task).
+pub const MIN_CHUNK_ROWS: usize = 64;
+
+/// Rows per chunk for a minibatch of `rows`.
+pub fn chunk_rows(rows: usize) -> usize {
+    rows.div_ceil(CHUNKS_PER_MINIBATCH)
+        .max(MIN_CHUNK_ROWS)
+        .min(rows.max(1))
+}
 
 /// Number of chunks a minibatch of `rows` is split into.
 pub fn num_chunks(rows: usize) -> usize {
-    rows.div_ceil(CHUNK_ROWS).max(1)
+    rows.div_ceil(chunk_rows(rows)).max(1)
+}
+
+/// Workspaces for minibatches of up to `rows` rows.
+pub fn alloc_chunks<F: Real>(net: &ActorCritic<F>, rows: usize) -> Vec<Chunk<F>> {
+    (0..num_chunks(rows))
+        .map(|_| Chunk::new(net, chunk_rows(rows)))
+        .collect()
 }
 
 /// Mean and standard deviation (population, f64, sequential) of the advantages of `idx`.
@@ -161,8 +177,8 @@ fn chunk_loss_grad<F: Real>(
 }
 
 /// Loss and its exact gradient over the minibatch `idx`, written into `grad`.
-/// The minibatch is split into fixed chunks of [`CHUNK_ROWS`] (processed in
-/// parallel), whose gradients are then summed in chunk order.
+/// The minibatch is split into [`num_chunks`] chunks of [`chunk_rows`] rows
+/// (processed in parallel), whose gradients are then summed in chunk order.
 /// `chunks` must hold at least [`num_chunks`]`(idx.len())` chunks.
 pub fn minibatch_loss_grad<F: Real>(
     net: &ActorCritic<F>,
@@ -175,11 +191,12 @@ pub fn minibatch_loss_grad<F: Real>(
     assert!(net.arch.act_dim <= 16, "act_dim above 16 is not supported");
     let n = idx.len();
     let nch = num_chunks(n);
+    let cr = chunk_rows(n);
     assert!(chunks.len() >= nch, "need {nch} chunks");
     let (am, asd) = adv_moments(s.adv, idx);
     chunks[..nch].par_iter_mut().enumerate().for_each(|(k, ch)| {
-        let lo = k * CHUNK_ROWS;
-        let hi = (lo + CHUNK_ROWS).min(n);
+        let lo = k * cr;
+        let hi = (lo + cr).min(n);
         chunk_loss_grad(net, s, &idx[lo..hi], n, am, asd, c, ch);
     });
     grad.copy_from_slice(&chunks[0].grad);

@@ -22,7 +22,7 @@ use crate::env::{Episode, VecEnv, VecStep};
 use crate::error::{Result, RlError};
 use crate::net::{ActorCritic, Arch};
 use crate::norm::ObsNorm;
-use crate::ppo::{self, Adam, CHUNK_ROWS, Chunk, HALF_LN_2PI, LossCoefs, LossStats, Samples};
+use crate::ppo::{self, Adam, Chunk, HALF_LN_2PI, LossCoefs, LossStats, Samples};
 
 /// What one update reports (one JSON line of the metrics file).
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -58,9 +58,9 @@ pub struct UpdateMetrics {
 }
 
 /// Rows per rollout forward chunk: half the envs (two chunks for the two
-/// cores), at least 32, at most [`CHUNK_ROWS`]. Depends only on `n`.
+/// cores), at least 32, at most 1024. Depends only on `n`.
 fn rollout_chunk_rows(n: usize) -> usize {
-    n.div_ceil(2).clamp(32, CHUNK_ROWS).min(n.max(1))
+    n.div_ceil(2).clamp(32, 1024).min(n.max(1))
 }
 
 struct Rollout {
@@ -148,8 +148,11 @@ impl<E: VecEnv> Trainer<E> {
         let bs = n * t;
         let mb = cfg.minibatch_size();
         let rc = rollout_chunk_rows(n);
-        let nchunks = ppo::num_chunks(mb + cfg.batch_size() % cfg.minibatches).max(n.div_ceil(rc));
-        let cap = CHUNK_ROWS.max(rc);
+        let last_mb = bs - (cfg.minibatches - 1) * mb;
+        let nchunks = ppo::num_chunks(last_mb)
+            .max(ppo::num_chunks(mb))
+            .max(n.div_ceil(rc));
+        let cap = ppo::chunk_rows(last_mb).max(ppo::chunk_rows(mb)).max(rc);
         let chunks = (0..nchunks).map(|_| Chunk::new(&net, cap)).collect();
         let mut step_out = VecStep::default();
         step_out.resize(n, od);

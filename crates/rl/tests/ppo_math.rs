@@ -6,7 +6,7 @@
 #![allow(clippy::needless_range_loop, clippy::type_complexity)]
 
 use flyby_rl::net::{ActorCritic, Arch};
-use flyby_rl::ppo::{self, Adam, Chunk, HALF_LN_2PI, LossCoefs, Samples};
+use flyby_rl::ppo::{self, Adam, HALF_LN_2PI, LossCoefs, Samples};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -160,7 +160,7 @@ fn clipped_loss_matches_hand_computation() {
         vf_coef: 0.5,
         ent_coef: 0.01,
     };
-    let mut chunks = vec![Chunk::new(&net, 512)];
+    let mut chunks = ppo::alloc_chunks(&net, 4);
     let mut grad = vec![0.0; net.arch.num_params()];
     let st = ppo::minibatch_loss_grad(&net, &s, &[0, 1, 2, 3], c, &mut chunks, &mut grad);
     // normalised advantages
@@ -258,7 +258,7 @@ fn random_problem(
 
 #[test]
 fn gradient_matches_finite_differences_f64() {
-    // 700 rows: two chunks, exercising the chunked reduction.
+    // 700 rows: four chunks of 175, exercising the chunked reduction.
     let rows = 700;
     let (net, obs, act, logp_old, adv, ret) = random_problem(rows, 7);
     let idx: Vec<usize> = (0..rows).rev().collect();
@@ -274,7 +274,8 @@ fn gradient_matches_finite_differences_f64() {
         vf_coef: 0.5,
         ent_coef: 0.01,
     };
-    let mut chunks = vec![Chunk::new(&net, 512), Chunk::new(&net, 512)];
+    let mut chunks = ppo::alloc_chunks(&net, rows);
+    assert_eq!(chunks.len(), 4);
     let mut grad = vec![0.0; net.arch.num_params()];
     let st = ppo::minibatch_loss_grad(&net, &s, &idx, c, &mut chunks, &mut grad);
     assert!(
@@ -322,7 +323,7 @@ fn f32_gradient_agrees_with_f64() {
         adv: &adv,
         ret: &ret,
     };
-    let mut ch64 = vec![Chunk::new(&net, 512)];
+    let mut ch64 = ppo::alloc_chunks(&net, rows);
     let mut g64 = vec![0.0; net.arch.num_params()];
     ppo::minibatch_loss_grad(&net, &s64, &idx, c, &mut ch64, &mut g64);
     let net32: ActorCritic<f32> = net.cast();
@@ -335,7 +336,7 @@ fn f32_gradient_agrees_with_f64() {
         adv: &ad,
         ret: &r,
     };
-    let mut ch32 = vec![Chunk::new(&net32, 512)];
+    let mut ch32 = ppo::alloc_chunks(&net32, rows);
     let mut g32 = vec![0.0f32; net.arch.num_params()];
     ppo::minibatch_loss_grad(&net32, &s32, &idx, c, &mut ch32, &mut g32);
     let scale = g64.iter().map(|g| g.abs()).fold(0.0, f64::max);

@@ -799,7 +799,12 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
     let sps = samples / wall;
     let gflops = sps * flop / 1e9;
     let threads = flyby_rl::bench::threads();
-    let sgemm = flyby_rl::bench::sgemm_gflops(flyby_rl::ppo::CHUNK_ROWS, arch.hidden, threads, 1.0);
+    let sgemm = flyby_rl::bench::sgemm_gflops(
+        flyby_rl::ppo::chunk_rows(cfg.minibatch_size()),
+        arch.hidden,
+        threads,
+        1.0,
+    );
     let j = serde_json::json!({
         "env": args.env,
         "envs": args.envs,
@@ -835,7 +840,7 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
             gflops,
             100.0 * gflops / sgemm,
             sgemm,
-            flyby_rl::ppo::CHUNK_ROWS,
+            flyby_rl::ppo::chunk_rows(cfg.minibatch_size()),
             arch.hidden,
             arch.hidden,
             rollout_s,
