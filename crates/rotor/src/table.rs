@@ -275,7 +275,8 @@ impl RotorTable {
     }
 
     /// (thrust N, torque N m) at axial inflow `v_axial` (m/s) and rotor speed
-    /// `omega` (rad/s), bilinear, clamped to the grid.
+    /// `omega` (rad/s), bilinear, clamped to the grid. A NaN input gives NaN
+    /// out (it is propagated, never created).
     #[inline]
     pub fn lookup(&self, v_axial: f32, omega: f32) -> (f32, f32) {
         // Fractional row index along V (piecewise uniform, no search).
