@@ -7,7 +7,7 @@ use crate::lanes::Real;
 /// Round to nearest, ties to even, for |x| < 2^22, with two additions (no SSE4.1 needed, so it
 /// vectorises on the x86-64 baseline too).
 #[inline(always)]
-fn round_even<R: Real>(x: R) -> R {
+pub(crate) fn round_even<R: Real>(x: R) -> R {
     const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23
     (x + R::splat(MAGIC)) - R::splat(MAGIC)
 }

@@ -100,7 +100,7 @@ impl Real for f32 {
     }
     #[inline(always)]
     fn i_add(i: i32, c: i32) -> i32 {
-        i + c
+        i.wrapping_add(c)
     }
     #[inline(always)]
     fn load(s: &[f32], i: usize) -> f32 {
@@ -243,7 +243,7 @@ impl Real for F8 {
     }
     #[inline(always)]
     fn i_add(i: [i32; W], c: i32) -> [i32; W] {
-        i.map(|x| x + c)
+        i.map(|x| x.wrapping_add(c))
     }
     #[inline(always)]
     fn load(s: &[f32], i: usize) -> F8 {

@@ -42,6 +42,10 @@ impl std::str::FromStr for Model {
 /// |theta| is kept below this (pi/2 - 0.01) so that W(Phi) (eq. 4) stays finite.
 pub const THETA_LIMIT: f32 = std::f32::consts::FRAC_PI_2 - 0.01;
 
+/// Body rates saturate at +-this (rad/s, about 16 rev/s; real multirotors stay below ~40):
+/// keeps the explicit update of eq. 2 bounded for a vehicle tumbling under random torques.
+pub const RATE_LIMIT: f32 = 100.0;
+
 /// Vehicle constants in the form the kernel uses.
 #[derive(Clone)]
 pub(crate) struct Consts {
@@ -305,7 +309,8 @@ pub(crate) fn ideal_forces<R: Real>(a: [R; 4], c: &Consts, ideal_acc_max: R, thr
 /// One semi-implicit Euler step of eqs. 2-4: velocity from the specific thrust `acc` (N/kg,
 /// along body z) and gravity, then position from the new velocity; body rates from the
 /// moments (diagonal inertia, gyroscopic term included), then Euler angles from the new rates
-/// through W(Phi) of the current angles, with |theta| kept below THETA_LIMIT.
+/// through W(Phi) of the current angles, with |theta| kept below THETA_LIMIT and the rates
+/// within RATE_LIMIT.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn integrate<R: Real>(
@@ -336,6 +341,12 @@ pub(crate) fn integrate<R: Real>(
     let p1 = p + (tau[0] - (iz - iy) * q * r) * jx * dt;
     let q1 = q + (tau[1] - (ix - iz) * r * p) * jy * dt;
     let r1 = r + (tau[2] - (iy - ix) * p * q) * jz * dt;
+    let lim = sp(RATE_LIMIT);
+    let (p1, q1, r1) = (
+        p1.max(-lim).min(lim),
+        q1.max(-lim).min(lim),
+        r1.max(-lim).min(lim),
+    );
     *rates = [p1, q1, r1];
     let ct = t.ct.max(sp(0.009_999_833));
     let tt = t.st / ct;
@@ -388,12 +399,12 @@ pub(crate) fn step_kernel<const BEM: bool>(
     );
 }
 
+/// Wraps an angle into [-pi, pi] (whole turns removed; identity inside the interval).
 #[inline(always)]
 fn wrap_pi<R: Real>(x: R) -> R {
-    use std::f32::consts::{PI, TAU};
-    let sp = R::splat;
-    let y = R::select(sp(PI).lt(x), x - sp(TAU), x);
-    R::select(y.lt(sp(-PI)), y + sp(TAU), y)
+    use std::f32::consts::TAU;
+    let k = fastmath::round_even(x * R::splat(1.0 / TAU));
+    x - k * R::splat(TAU)
 }
 
 /// One vehicle stepped on its own: what `flyby sim rollout` and the physics tests use. It runs

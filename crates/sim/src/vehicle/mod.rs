@@ -321,13 +321,13 @@ impl Vehicle {
             return Err(bad("mass", "total mass must be > 0".into()));
         }
 
-        let table =
-            RotorTable::build(&rotor, &TableSpec::for_rotor(&rotor)).map_err(|source| SimError::Rotor {
+        let (table, sim_table) = cached_tables(&rotor).map_err(|e| match e {
+            Some(source) => SimError::Rotor {
                 origin: origin.to_string(),
                 source,
-            })?;
-        let sim_table = crate::dynamics::table::SimTable::new(&table)
-            .ok_or_else(|| bad("rotor", "the rotor table's grid is inconsistent".into()))?;
+            },
+            None => bad("rotor", "the rotor table's grid is inconsistent".into()),
+        })?;
         let table_wmax = f64::from(table.omega_max());
         if mo.max_speed_rad_s > table_wmax * (1.0 + 1e-6) {
             return Err(bad(
@@ -405,8 +405,8 @@ impl Vehicle {
             effectiveness,
             allocation,
             rotor: Arc::new(rotor),
-            sim_table: Arc::new(sim_table),
-            table: Arc::new(table),
+            sim_table,
+            table,
             inverse_omega: inverse_omega.into(),
         })
     }
@@ -428,6 +428,31 @@ impl Vehicle {
             thrust_n * (1.0 / self.derived.max_thrust_per_rotor_n as f32),
         )
     }
+}
+
+type Tables = (Arc<RotorTable>, Arc<crate::dynamics::table::SimTable>);
+
+/// BEM tables by rotor geometry hash and grid: co-design builds many vehicles that share a
+/// rotor, and a table takes about a second to solve. At most 32 entries are kept.
+fn cached_tables(rotor: &Rotor) -> Result<Tables, Option<flyby_rotor::RotorError>> {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    static CACHE: OnceLock<Mutex<HashMap<String, Tables>>> = OnceLock::new();
+    let spec = TableSpec::for_rotor(rotor);
+    let key = format!("{}|{spec:?}", rotor.geometry_hash());
+    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+    if let Some(t) = cache.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
+        return Ok(t.clone());
+    }
+    let table = RotorTable::build(rotor, &spec).map_err(Some)?;
+    let sim = crate::dynamics::table::SimTable::new(&table).ok_or(None)?;
+    let entry = (Arc::new(table), Arc::new(sim));
+    let mut map = cache.lock().unwrap_or_else(|e| e.into_inner());
+    if map.len() >= 32 {
+        map.clear();
+    }
+    map.insert(key, entry.clone());
+    Ok(entry)
 }
 
 /// omega(u) with u = sqrt(T / T_max), linear in u between grid points.
