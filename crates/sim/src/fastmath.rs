@@ -38,17 +38,18 @@ pub(crate) fn sin_cos<R: Real>(x: R) -> (R, R) {
 
 /// e^x, relative error about 2e-7; inputs are clamped to [-87, 88].
 #[inline(always)]
-#[allow(clippy::manual_clamp)]
-pub fn exp(x: f32) -> f32 {
-    let x = x.max(-87.0).min(88.0);
-    let k = round_even::<f32>(x * std::f32::consts::LOG2_E);
-    let r = (x - k * 0.693_359_4) - k * -2.121_944_4e-4;
-    let p = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
-        + 1.666_666_5e-1)
+pub(crate) fn exp<R: Real>(x: R) -> R {
+    let sp = R::splat;
+    let x = x.max(sp(-87.0)).min(sp(88.0));
+    let k = round_even(x * sp(std::f32::consts::LOG2_E));
+    let r = (x - k * sp(0.693_359_4)) - k * sp(-2.121_944_4e-4);
+    let p = ((((sp(1.987_569_1e-4) * r + sp(1.398_2e-3)) * r + sp(8.333_452e-3)) * r + sp(4.166_579_6e-2))
         * r
-        + 0.5;
-    let y = p * r * r + r + 1.0;
-    y * f32::from_bits((((k as i32) + 127) << 23) as u32)
+        + sp(1.666_666_5e-1))
+        * r
+        + sp(0.5);
+    let y = p * r * r + r + sp(1.0);
+    y * R::exp2i(k.to_i())
 }
 
 #[cfg(test)]
@@ -69,9 +70,9 @@ mod tests {
         for k in -8000..=8000 {
             let x = k as f32 * 0.01; // [-80, 80]
             let e = f64::from(x).exp();
-            rel = rel.max((f64::from(super::exp(x)) - e).abs() / e);
+            rel = rel.max((f64::from(super::exp::<f32>(x)) - e).abs() / e);
         }
         assert!(rel < 3e-7, "{rel}");
-        assert_eq!(super::exp(0.0), 1.0);
+        assert_eq!(super::exp::<f32>(0.0), 1.0);
     }
 }

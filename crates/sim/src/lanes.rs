@@ -39,6 +39,8 @@ pub(crate) trait Real:
     fn i_bit(i: Self::I, m: i32) -> Self::M;
     /// `i + c`.
     fn i_add(i: Self::I, c: i32) -> Self::I;
+    /// 2^k for integer k in [-126, 127].
+    fn exp2i(k: Self::I) -> Self;
     /// `d[k + off]` for every lane.
     ///
     /// # Safety
@@ -97,6 +99,10 @@ impl Real for f32 {
     #[inline(always)]
     fn i_bit(i: i32, m: i32) -> bool {
         i & m != 0
+    }
+    #[inline(always)]
+    fn exp2i(k: i32) -> f32 {
+        f32::from_bits(((k + 127) << 23) as u32)
     }
     #[inline(always)]
     fn i_add(i: i32, c: i32) -> i32 {
@@ -240,6 +246,14 @@ impl Real for F8 {
     #[inline(always)]
     fn i_bit(i: [i32; W], m: i32) -> [bool; W] {
         i.map(|x| x & m != 0)
+    }
+    #[inline(always)]
+    fn exp2i(k: [i32; W]) -> F8 {
+        let mut out = [0.0f32; W];
+        for l in 0..W {
+            out[l] = f32::from_bits(((k[l] + 127) << 23) as u32);
+        }
+        F8(out)
     }
     #[inline(always)]
     fn i_add(i: [i32; W], c: i32) -> [i32; W] {

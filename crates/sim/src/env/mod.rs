@@ -240,6 +240,7 @@ struct Ctx<'a> {
     nominal: &'a Nominal,
     dr: &'a DomainRandomization,
     dr_on: bool,
+    nominal_params: Params,
     level: usize,
     dt: f32,
 }
@@ -280,16 +281,18 @@ macro_rules! chunk_struct {
     };
 }
 
+// Fields, in groups: rigid body (eq. 1) and rotor speeds; sin / cos of the current Euler
+// angles; per-episode physical parameters (domain randomisation); per-episode level
+// parameters (Table II) and the special-term switch (0 or 1); current target and episode
+// return; scratch of one step (previous position, base reward, distance to target, speed).
+#[rustfmt::skip]
 chunk_struct!(
-    // rigid body (eq. 1) and rotor speeds
     px, py, pz, vx, vy, vz, phi, theta, psi, wp, wq, wr, m0, m1, m2, m3,
-    // sin / cos of the current Euler angles
-    sf, cf, st, ct, sp, cp, // per-episode physical parameters (domain randomisation)
+    sf, cf, st, ct, sp, cp,
     mass_inv, acc_max, ix, iy, iz, jx, jy, jz, alpha, tscale,
-    // per-episode level parameters (Table II) and the special-term switch (0 or 1)
-    l_alpha, l_thr, l_wbase, l_special, // current target, episode return
-    tgx, tgy, tgz, ret, // scratch of one step: previous position, base reward
-    ox, oy, oz, rew,
+    l_alpha, l_thr, l_wbase, l_special,
+    tgx, tgy, tgz, ret,
+    ox, oy, oz, rew, dcur, spd,
 );
 
 /// Flag bits written by the vectorised reward pass.
@@ -362,7 +365,7 @@ impl Chunk {
             );
             ctx.nominal.params(ms, is, ts, th)
         } else {
-            ctx.nominal.params(1.0, 1.0, 1.0, 1.0)
+            ctx.nominal_params
         };
         let mut ball = |r: f32| -> [f32; 3] {
             if r <= 0.0 {
@@ -533,8 +536,8 @@ impl Chunk {
         }
     }
 
-    /// Eqs. 14-18 and 21-23 for every lane, plus reach / hold / crash / timeout flags
-    /// (vectorisable); the rare events are handled afterwards lane by lane.
+    /// The per-step reward terms (eqs. 14-18, 21-23) of every lane, 8 lanes at a time, and the
+    /// reach / hold / crash / timeout flags; the rare events are handled afterwards lane by lane.
     #[inline(always)]
     fn rewards(&mut self, ctx: &Ctx<'_>) {
         let n = self.len;
@@ -561,45 +564,64 @@ impl Chunk {
             oy,
             oz,
             rew,
+            dcur,
+            spd,
             t,
             flags,
             ..
         } = self;
-        let (px, py, pz, vx, vy, vz) = (&px[..n], &py[..n], &pz[..n], &vx[..n], &vy[..n], &vz[..n]);
-        let (wp, wq, wr, cf, ct) = (&wp[..n], &wq[..n], &wr[..n], &cf[..n], &ct[..n]);
-        let (l_alpha, l_thr, l_special) = (&l_alpha[..n], &l_thr[..n], &l_special[..n]);
-        let (tgx, tgy, tgz, ox, oy, oz) = (&tgx[..n], &tgy[..n], &tgz[..n], &ox[..n], &oy[..n], &oz[..n]);
-        let (rew, t, flags) = (&mut rew[..n], &mut t[..n], &mut flags[..n]);
+        #[inline(always)]
+        #[allow(clippy::too_many_arguments)]
+        fn lanes<R: Real>(
+            i: usize,
+            s: [&[f32]; 17],
+            rew: &mut [f32],
+            dcur: &mut [f32],
+            spd: &mut [f32],
+            v_opt: f32,
+            h_target: f32,
+        ) {
+            let ld = |k: usize| R::load(s[k], i);
+            let (r, d, v) = reward::step_reward(
+                [ld(0), ld(1), ld(2)],
+                [ld(3), ld(4), ld(5)],
+                [ld(6), ld(7), ld(8)],
+                [ld(9), ld(10), ld(11)],
+                ld(12),
+                ld(13),
+                v_opt,
+                h_target,
+            );
+            r.store(rew, i);
+            d.store(dcur, i);
+            v.store(spd, i);
+        }
+        let src: [&[f32]; 17] = [
+            ox, oy, oz, px, py, pz, vx, vy, vz, tgx, tgy, tgz, l_alpha, l_special, wp, wq, wr,
+        ];
+        let mut i = 0;
+        while i + W <= n {
+            lanes::<F8>(i, src, rew, dcur, spd, task.v_opt, task.h_target);
+            i += W;
+        }
+        while i < n {
+            lanes::<f32>(i, src, rew, dcur, spd, task.v_opt, task.h_target);
+            i += 1;
+        }
         let (bmin, bmax) = (task.bmin, task.bmax);
         for i in 0..n {
-            let p = [px[i], py[i], pz[i]];
-            let v = [vx[i], vy[i], vz[i]];
-            let target = [tgx[i], tgy[i], tgz[i]];
-            let d0 = sub(target, [ox[i], oy[i], oz[i]]);
-            let d_prev = dot(d0, d0).sqrt();
-            let dvec = sub(target, p);
-            let d_curr = dot(dvec, dvec).sqrt();
-            let inv = 1.0 / (d_curr + reward::EPS);
-            let dir = [dvec[0] * inv, dvec[1] * inv, dvec[2] * inv];
-            let speed = dot(v, v).sqrt();
-            let special = reward::r_height(p[2], task.h_target) + reward::r_alignment(v, dir);
-            rew[i] = reward::r_time()
-                + reward::r_progress(l_alpha[i], d_prev, d_curr)
-                + reward::r_smoothness(v, dir)
-                + reward::r_speed(speed, task.v_opt)
-                + l_special[i] * special;
+            let (x, y, z) = (px[i], py[i], pz[i]);
             let ti = t[i] + 1;
             t[i] = ti;
-            let inside = p[0] > bmin[0]
-                && p[0] < bmax[0]
-                && p[1] > bmin[1]
-                && p[1] < bmax[1]
-                && p[2] > bmin[2]
-                && p[2] < bmax[2];
+            let inside =
+                x > bmin[0] && x < bmax[0] && y > bmin[1] && y < bmax[1] && z > bmin[2] && z < bmax[2];
             let w2 = wp[i] * wp[i] + wq[i] * wq[i] + wr[i] * wr[i];
-            // NaN anywhere fails `inside` or the rate / tilt comparisons below and counts as a crash
-            let sane =
-                inside && w2 <= task.max_rate2 && ct[i] * cf[i] >= task.cos_tilt_max && speed < f32::INFINITY;
+            // NaN anywhere fails `inside` or the rate / tilt / speed comparisons: a crash
+            let sane = inside
+                && w2 <= task.max_rate2
+                && ct[i] * cf[i] >= task.cos_tilt_max
+                && spd[i] < f32::INFINITY;
+            let (d_curr, speed) = (dcur[i], spd[i]);
             let reached = d_curr < l_thr[i];
             let hold = d_curr < task.hold_r && speed < task.hold_v;
             flags[i] = ((reached as u8) * F_REACHED)
@@ -963,6 +985,7 @@ impl BatchEnv {
             nominal: &self.nominal,
             dr: &self.cfg.randomization,
             dr_on: self.dr_on,
+            nominal_params: self.nominal.params(1.0, 1.0, 1.0, 1.0),
             level: self.level,
             dt: self.cfg.dt as f32,
         }
@@ -1020,6 +1043,7 @@ impl BatchEnv {
             nominal: &self.nominal,
             dr: &self.cfg.randomization,
             dr_on: self.dr_on,
+            nominal_params: self.nominal.params(1.0, 1.0, 1.0, 1.0),
             level: self.level,
             dt: self.cfg.dt as f32,
         };
@@ -1082,6 +1106,7 @@ impl BatchEnv {
             nominal: &self.nominal,
             dr: &self.cfg.randomization,
             dr_on: self.dr_on,
+            nominal_params: self.nominal.params(1.0, 1.0, 1.0, 1.0),
             level: self.level,
             dt: self.cfg.dt as f32,
         };
