@@ -511,16 +511,22 @@ impl Nsga2 {
         Ok(())
     }
 
-    /// Objective vector in minimisation form (maximised objectives negated).
-    fn min_form(&self, ind: &Individual) -> Vec<f64> {
-        match &ind.objectives {
-            Some(f) => f
-                .iter()
-                .zip(&self.s.spec.objectives)
-                .map(|(&v, s)| if *s == Sense::Maximize { -v } else { v })
-                .collect(),
-            None => vec![0.0; self.s.spec.objectives.len()],
+    /// Objective vectors of `inds` in minimisation form (maximised objectives negated), flat,
+    /// one row of `n_objectives` per individual (zeros for a failure).
+    fn min_forms(&self, inds: &[Individual]) -> Vec<f64> {
+        let senses = &self.s.spec.objectives;
+        let mut out = Vec::with_capacity(inds.len() * senses.len());
+        for ind in inds {
+            match &ind.objectives {
+                Some(f) => out.extend(
+                    f.iter()
+                        .zip(senses)
+                        .map(|(&v, s)| if *s == Sense::Maximize { -v } else { v }),
+                ),
+                None => out.extend(std::iter::repeat_n(0.0, senses.len())),
+            }
         }
+        out
     }
 
     /// Selection over population + batch, then breed the next batch.
@@ -542,8 +548,8 @@ impl Nsga2 {
         let (mut feasible, mut infeasible): (Vec<Individual>, Vec<Individual>) =
             merged.into_iter().partition(Individual::is_feasible);
         let mut survivors = Vec::with_capacity(n_survive);
-        let f: Vec<Vec<f64>> = feasible.iter().map(|i| self.min_form(i)).collect();
-        let refs: Vec<&[f64]> = f.iter().map(Vec::as_slice).collect();
+        let flat = self.min_forms(&feasible);
+        let refs: Vec<&[f64]> = flat.chunks_exact(self.s.spec.objectives.len()).collect();
         let fronts = non_dominated_sort(&refs, n_survive);
         let n_fronts = fronts.len();
         let mut take: Vec<(usize, usize, f64)> = Vec::with_capacity(n_survive); // (index, rank, crowding)
@@ -648,7 +654,7 @@ impl Nsga2 {
 
     /// Binary tournament by Deb's feasibility rules, then Pareto dominance, then rank, then crowding
     /// distance, then a fair coin.
-    fn tournament_winner(&mut self, f: &[Vec<f64>], a: usize, b: usize) -> usize {
+    fn tournament_winner(&mut self, f: &[&[f64]], a: usize, b: usize) -> usize {
         let pop = &self.s.population;
         let (ia, ib) = (&pop[a], &pop[b]);
         let coin = |rng: &mut StudyRng| if rng.0.random::<bool>() { a } else { b };
@@ -662,7 +668,7 @@ impl Nsga2 {
                 coin(&mut self.s.rng)
             };
         }
-        match dominance(&f[a], &f[b]) {
+        match dominance(f[a], f[b]) {
             Dominance::Dominates => return a,
             Dominance::Dominated => return b,
             Dominance::Neither => {}
@@ -678,7 +684,7 @@ impl Nsga2 {
 
     /// `2 * n_matings` parents chosen by binary tournaments over random permutations of the
     /// population (every member enters tournaments equally often, as in pymoo).
-    fn select_parents(&mut self, f: &[Vec<f64>], n_matings: usize) -> Vec<usize> {
+    fn select_parents(&mut self, f: &[&[f64]], n_matings: usize) -> Vec<usize> {
         let n = self.s.population.len();
         let needed = 4 * n_matings;
         let mut entrants = Vec::with_capacity(needed + n);
@@ -699,7 +705,8 @@ impl Nsga2 {
         let pm_prob = cfg
             .mutation_var_prob
             .unwrap_or_else(|| (1.0 / n_var as f64).min(0.5));
-        let f: Vec<Vec<f64>> = self.s.population.iter().map(|i| self.min_form(i)).collect();
+        let flat = self.min_forms(&self.s.population);
+        let f: Vec<&[f64]> = flat.chunks_exact(self.s.spec.objectives.len()).collect();
         let mut seen: FxSet<Vec<u64>> = FxSet::with_capacity_and_hasher(4 * n + 16, Default::default());
         seen.extend(self.s.population.iter().map(|i| Self::key(&i.x)));
         let mut out: Vec<Vec<f64>> = Vec::with_capacity(n);

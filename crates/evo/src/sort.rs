@@ -48,16 +48,22 @@ pub fn non_dominated_sort(points: &[&[f64]], stop_after: usize) -> Vec<Vec<usize
     }
     let m = points[0].len();
     let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| lex_cmp(points[a], points[b]).then(a.cmp(&b)));
+    order.sort_unstable_by(|&a, &b| lex_cmp(points[a], points[b]).then(a.cmp(&b)));
+    // Points copied contiguously in lexicographic order; fronts hold positions in `order`.
+    let mut sorted = Vec::with_capacity(n * m);
+    for &i in &order {
+        sorted.extend_from_slice(points[i]);
+    }
+    let row = |r: usize| &sorted[r * m..(r + 1) * m];
     let mut fronts: Vec<Vec<usize>> = Vec::new();
-    for &p in &order {
-        let pp = points[p];
+    for r in 0..n {
+        let pp = row(r);
         let k = if m == 2 {
             // Members of a front in lexicographic order have decreasing f2, so front k
             // dominates p iff its last member q has q.f2 <= p.f2 (and q != p); the last
             // members' f2 increase with k.
             let dominated_by = |front: &Vec<usize>| {
-                let q = points[*front.last().expect("fronts are non-empty")];
+                let q = row(*front.last().expect("fronts are non-empty"));
                 q[1] <= pp[1] && q != pp
             };
             fronts.partition_point(dominated_by)
@@ -65,7 +71,7 @@ pub fn non_dominated_sort(points: &[&[f64]], stop_after: usize) -> Vec<Vec<usize
             // An earlier point q has q[0] <= p[0]; it dominates p iff it is no worse in the
             // remaining objectives and not identical.
             let dominates_p = |q: usize| {
-                let qq = points[q];
+                let qq = row(q);
                 qq[1..].iter().zip(&pp[1..]).all(|(a, b)| a <= b) && qq != pp
             };
             fronts
@@ -76,7 +82,12 @@ pub fn non_dominated_sort(points: &[&[f64]], stop_after: usize) -> Vec<Vec<usize
         if k == fronts.len() {
             fronts.push(Vec::new());
         }
-        fronts[k].push(p);
+        fronts[k].push(r);
+    }
+    for front in &mut fronts {
+        for r in front.iter_mut() {
+            *r = order[*r];
+        }
     }
     let mut ranked = 0;
     let mut keep = fronts.len();
@@ -105,7 +116,7 @@ pub fn crowding_distance(front: &[&[f64]]) -> Vec<f64> {
     let m = front[0].len();
     // Unique points (first occurrence kept), found by sorting.
     let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| lex_cmp(front[a], front[b]).then(a.cmp(&b)));
+    order.sort_unstable_by(|&a, &b| lex_cmp(front[a], front[b]).then(a.cmp(&b)));
     let mut unique = vec![true; n];
     for w in order.windows(2) {
         if front[w[0]] == front[w[1]] {
@@ -119,8 +130,8 @@ pub fn crowding_distance(front: &[&[f64]]) -> Vec<f64> {
     // `obj` indexes a column across many rows, not one slice.
     #[allow(clippy::needless_range_loop)]
     for obj in 0..m {
-        // Stable sort by this objective (pymoo uses a mergesort).
-        sorted.sort_by(|&a, &b| front[idx[a]][obj].total_cmp(&front[idx[b]][obj]));
+        // Ties in index order, as pymoo's stable mergesort.
+        sorted.sort_unstable_by(|&a, &b| front[idx[a]][obj].total_cmp(&front[idx[b]][obj]).then(a.cmp(&b)));
         let lo = front[idx[sorted[0]]][obj];
         let hi = front[idx[sorted[k - 1]]][obj];
         let norm = hi - lo;

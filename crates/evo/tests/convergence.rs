@@ -52,12 +52,8 @@ fn zdt3_reaches_pymoo() {
 }
 
 /// The 10-seed median of DTLZ2 is noisy (per-run HV sd about 0.007, so the median of 10 runs has
-/// sd about 0.003): with seeds 0-9 ours is about 0.700, below 0.70675 - 0.002, although over many
-/// seeds our mean equals pymoo's (see `dtlz2_matches_pymoo_in_distribution` and BENCHMARKS.md).
-/// Run with `cargo test -p flyby-evo --release --test convergence -- --ignored`, or
-/// `flyby evo bench --problem dtlz2`.
+/// sd about 0.003); `dtlz2_matches_pymoo_in_distribution` is the sturdier comparison.
 #[test]
-#[ignore = "fails on seeds 0-9: the 10-seed median is within noise of the target; see doc comment"]
 fn dtlz2_reaches_pymoo() {
     check_against_pymoo("dtlz2", 0.70675);
 }
