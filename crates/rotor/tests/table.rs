@@ -132,3 +132,22 @@ fn bad_specs_are_rejected() {
         assert!(RotorTable::build(&rotor, &s).is_err(), "{s:?}");
     }
 }
+
+#[test]
+fn build_does_not_depend_on_the_thread_count() {
+    let rotor = Rotor::apc_10x4_7();
+    let spec = TableSpec {
+        omega_cells: 8,
+        ..TableSpec::for_rotor(&rotor)
+    };
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let a = one.install(|| RotorTable::build(&rotor, &spec).unwrap());
+    let b = RotorTable::build(&rotor, &spec).unwrap();
+    let n_v = spec.v_nodes().unwrap().len();
+    for i in 0..n_v {
+        for j in 0..=spec.omega_cells {
+            assert_eq!(a.node(i, j), b.node(i, j));
+        }
+    }
+    assert!(a.node(n_v, 0).is_none());
+}
