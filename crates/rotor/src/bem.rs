@@ -12,14 +12,17 @@
 //! sigma' = B c / (2 pi r), equating with the blade element gives
 //! v_i = k |U_a| and a'/(1 - a') = k'. Writing s = sign(phi) and
 //! k_t = -s k (the loading in the turbine sense: positive when the rotor slows
-//! the flow down), U_a = V / (1 + k_t):
-//! - k_t <= 2/3: momentum theory. This covers the propeller states: normal
-//!   working state (climb, hover as its limit), windmill brake, and the
-//!   vortex-ring region where the flow through the disk opposes the descent
-//!   (k_t < -1);
-//! - k_t > 2/3 (the rotor slows the oncoming flow by more than 40 %: the
-//!   turbulent-wake state, which a thrusting propeller meets only in steep
-//!   descent): Buhl's empirical relation replaces momentum, U_a = V (1 - a_t).
+//! the flow down), momentum theory gives U_a = V / (1 + k_t). The closure
+//! (`axial_inv_g`) is a local thrust coefficient C(a_t), a_t = 1 - U_a / V:
+//! - flow through the disk in the freestream's direction (a_t < 1): momentum
+//!   for k_t <= 2/3 (a_t <= 0.4; every thrusting propeller state in climb and
+//!   hover, and the windmill brake state), Buhl's empirical curve beyond (the
+//!   turbulent-wake state, met by a thrusting propeller only in steep descent);
+//! - flow against the freestream (a_t > 1: slow descent, the flow still going
+//!   down through the disk): the empirical curve from a_t = 1 until it meets
+//!   momentum theory at a_t = 1.672, momentum from there on towards hover.
+//!   C(a_t) is thereby continuous over every state (momentum alone has a gap at
+//!   a_t = 1).
 //!
 //! The residual (Ning 2014, "A simple solution method for the blade element
 //! momentum equations with guaranteed convergence") in the inflow angle is
@@ -37,9 +40,9 @@ pub enum FlowState {
     /// No relative flow (V = 0, omega = 0).
     Still,
     /// Static (V = 0) or momentum-theory state (normal working, windmill brake,
-    /// vortex-ring region treated by momentum).
+    /// slow descent on the hover side of the empirical range).
     Momentum,
-    /// Turbulent-wake state: Buhl's empirical relation.
+    /// Descent into the own wake, 0.4 < a_t < 1.672: Buhl's empirical curve.
     TurbulentWake,
 }
 
@@ -383,18 +386,4 @@ pub(crate) fn solve_element(
         }
     }
     None
-}
-
-#[doc(hidden)]
-pub(crate) fn debug_eval(
-    sec: &Section,
-    rot: &Rotor1,
-    af: &Airfoil,
-    v: f64,
-    ur: f64,
-    rho: f64,
-    phi: f64,
-) -> (f64, bool, f64, f64) {
-    let e = residual(phi, sec, rot, af, v, ur, rho);
-    (e.r, e.valid, e.sol.np, e.sol.v_induced)
 }

@@ -394,9 +394,3 @@ impl Rotor {
         })
     }
 }
-
-#[doc(hidden)]
-pub fn debug_residual(rotor: &Rotor, elem: usize, v: f64, omega: f64, phi: f64) -> (f64, bool, f64, f64) {
-    let e = &rotor.elements[elem];
-    bem::debug_eval(&e.sec, &rotor.rot, &rotor.airfoil, v, omega * e.sec.r, 1.225, phi)
-}
