@@ -326,6 +326,9 @@ impl Problem for Dtlz {
 /// Das-Dennis points on the unit simplex in `m` dimensions, with the smallest number of divisions
 /// that gives at least `n` points.
 pub fn das_dennis(m: usize, n: usize) -> Vec<Vec<f64>> {
+    if m == 0 {
+        return Vec::new();
+    }
     let count = |h: usize| -> usize {
         // C(h + m - 1, m - 1)
         let mut c = 1usize;
