@@ -41,6 +41,9 @@ pub struct TrainConfig {
     pub total_steps: u64,
     /// Normalise observations with running mean and variance.
     pub normalize_obs: bool,
+    /// Scale rewards by the running standard deviation of the discounted return
+    /// (per-env accumulators, reset at episode ends), so value targets stay O(1).
+    pub normalize_reward: bool,
     /// Hidden width of the trunk (160).
     pub hidden: usize,
     /// Trunk layers (4).
@@ -73,6 +76,7 @@ impl Default for TrainConfig {
             adam_eps: 1e-5,
             total_steps: 2_000_000,
             normalize_obs: false,
+            normalize_reward: false,
             hidden: 160,
             layers: 4,
             log_std_init: 0.0,

@@ -117,3 +117,75 @@ mod tests {
         assert!(out[0].abs() < 1e-5 && out[1] == 10.0 && out[2] == -10.0);
     }
 }
+
+/// Reward scaling by the running standard deviation of the discounted return
+/// (as gym's `NormalizeReward`): `r / sqrt(var(G) + 1e-8)` with `G_e <- gamma G_e + r`
+/// per env, reset when an episode ends. Statistics in f64, updated per step in env order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RewardNorm {
+    gamma: f64,
+    ret: Vec<f64>,
+    mean: f64,
+    var: f64,
+    count: f64,
+}
+
+impl RewardNorm {
+    pub fn new(num_envs: usize, gamma: f64) -> RewardNorm {
+        RewardNorm {
+            gamma,
+            ret: vec![0.0; num_envs],
+            mean: 0.0,
+            var: 1.0,
+            count: 1e-4,
+        }
+    }
+
+    /// Scale one step's rewards in place; `done[e]` resets env e's accumulator after the step.
+    pub fn apply(&mut self, reward: &mut [f32], done: &[bool]) {
+        let n = reward.len() as f64;
+        for (g, r) in self.ret.iter_mut().zip(reward.iter()) {
+            *g = self.gamma * *g + *r as f64;
+        }
+        let m = self.ret.iter().sum::<f64>() / n;
+        let v = self.ret.iter().map(|g| (g - m).powi(2)).sum::<f64>() / n;
+        let tot = self.count + n;
+        let delta = m - self.mean;
+        self.mean += delta * n / tot;
+        self.var = (self.var * self.count + v * n + delta * delta * self.count * n / tot) / tot;
+        self.count = tot;
+        let scale = 1.0 / (self.var + 1e-8).sqrt();
+        for r in reward.iter_mut() {
+            *r = (*r as f64 * scale) as f32;
+        }
+        for (g, d) in self.ret.iter_mut().zip(done) {
+            if *d {
+                *g = 0.0;
+            }
+        }
+    }
+
+    /// Current scale factor.
+    pub fn scale(&self) -> f64 {
+        1.0 / (self.var + 1e-8).sqrt()
+    }
+}
+
+#[cfg(test)]
+mod reward_tests {
+    use super::*;
+
+    #[test]
+    fn constant_reward_scale_matches_return_std() {
+        // Two envs, one always 1, one always 0; gamma 0 -> G = r, var -> 0.25 after many steps.
+        let mut rn = RewardNorm::new(2, 0.0);
+        for _ in 0..10_000 {
+            let mut r = [1.0f32, 0.0];
+            rn.apply(&mut r, &[false, false]);
+        }
+        assert!((rn.scale() - 2.0).abs() < 1e-3, "{}", rn.scale());
+        let mut r = [1.0f32, 0.0];
+        rn.apply(&mut r, &[true, false]);
+        assert!((r[0] - 2.0).abs() < 1e-3 && r[1] == 0.0);
+    }
+}

@@ -21,7 +21,7 @@ use crate::curriculum::Curriculum;
 use crate::env::{Episode, VecEnv, VecStep};
 use crate::error::{Result, RlError};
 use crate::net::{ActorCritic, Arch};
-use crate::norm::ObsNorm;
+use crate::norm::{ObsNorm, RewardNorm};
 use crate::ppo::{self, Adam, Chunk, HALF_LN_2PI, LossCoefs, LossStats, Samples};
 
 /// What one update reports (one JSON line of the metrics file).
@@ -88,6 +88,8 @@ pub struct Trainer<E: VecEnv> {
     grad: Vec<f32>,
     chunks: Vec<Chunk<f32>>,
     obs_norm: Option<ObsNorm>,
+    rew_norm: Option<RewardNorm>,
+    done_buf: Vec<bool>,
     curriculum: Curriculum,
     rng: ChaCha8Rng,
     buf: Rollout,
@@ -165,6 +167,8 @@ impl<E: VecEnv> Trainer<E> {
             grad: vec![0.0; np],
             chunks,
             obs_norm: cfg.normalize_obs.then(|| ObsNorm::new(od)),
+            rew_norm: cfg.normalize_reward.then(|| RewardNorm::new(n, cfg.gamma)),
+            done_buf: vec![false; n],
             curriculum: Curriculum::new(cfg.curriculum, cfg.curriculum_window, cfg.start_level),
             rng,
             buf: Rollout {
@@ -316,6 +320,12 @@ impl<E: VecEnv> Trainer<E> {
                 self.buf.rew[base + e] = r;
                 self.buf.term[base + e] = so.terminated[e];
                 self.buf.trunc[base + e] = so.truncated[e] && !so.terminated[e];
+            }
+            if let Some(rn) = &mut self.rew_norm {
+                for e in 0..n {
+                    self.done_buf[e] = so.terminated[e] || so.truncated[e];
+                }
+                rn.apply(&mut self.buf.rew[base..base + n], &self.done_buf);
             }
             if let Some(bad) = so.obs.iter().position(|v| !v.is_finite()) {
                 return Err(RlError::NonFinite {

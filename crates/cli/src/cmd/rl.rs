@@ -58,6 +58,9 @@ pub struct TrainArgs {
     /// Normalise observations (running mean / variance)
     #[arg(long)]
     pub normalize_obs: Option<bool>,
+    /// Scale rewards by the running std of the discounted return
+    #[arg(long)]
+    pub normalize_reward: Option<bool>,
     /// Output policy file (.safetensors); metrics go to <out>.metrics.jsonl
     #[arg(long)]
     pub out: PathBuf,
@@ -67,7 +70,8 @@ pub struct TrainArgs {
     /// Save a checkpoint every N updates
     #[arg(long, default_value_t = 10)]
     pub checkpoint_every: usize,
-    /// Evaluate (mean action) every N updates and stop once the success rate reaches --stop-at
+    /// Evaluate (mean action, at the current level) every N updates and stop once the success
+    /// rate reaches --stop-at (with --curriculum: at the last level)
     #[arg(long)]
     pub eval_every: Option<usize>,
     /// Success rate at which periodic evaluation stops training
@@ -209,6 +213,9 @@ fn build_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     if let Some(v) = args.normalize_obs {
         cfg.normalize_obs = v;
     }
+    if let Some(v) = args.normalize_reward {
+        cfg.normalize_reward = v;
+    }
     cfg.validate("command-line flags")?;
     Ok(cfg)
 }
@@ -348,7 +355,9 @@ fn run_training(spec: &RunSpec<'_>) -> anyhow::Result<RunResult> {
             line["eval_mean_return"] = r.mean_return.into();
             line["eval_wall_s"] = started.elapsed().as_secs_f64().into();
             eval = Some(r);
-            stop = r.success_rate >= spec.stop_at;
+            // Stop only once the curriculum (if any) is at its last level.
+            let top = t.level() + 1 >= t.env().num_levels() || !t.config().curriculum;
+            stop = top && r.success_rate >= spec.stop_at;
         }
         serde_json::to_writer(&mut mfile, &line)?;
         mfile.write_all(b"\n")?;
