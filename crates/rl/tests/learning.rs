@@ -45,6 +45,7 @@ fn params_after(threads: usize, seed: u64, normalize: bool) -> Vec<u32> {
     pool(threads).install(|| {
         let cfg = TrainConfig {
             normalize_obs: normalize,
+            normalize_reward: normalize,
             minibatches: 2,
             ..small_cfg(40, 40 * 64 * 3)
         };
