@@ -185,8 +185,8 @@ pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
             vehicle.spec.name
         );
         println!(
-            "{:>8} {:>8} {:>16} {:>14} {:>12}",
-            "envs", "threads", "env steps/s", "ns/env-step", "resets/s"
+            "{:>8} {:>8} {:>16} {:>14} {:>14} {:>12}",
+            "envs", "threads", "env steps/s", "ns/env-step", "cpu ns/step", "resets/s"
         );
         for r in &results {
             let cpu = r

@@ -257,7 +257,6 @@ macro_rules! chunk_struct {
             wpi: Vec<u32>,
             level: Vec<u32>,
             hold: Vec<u32>,
-            flags: Vec<u8>,
             rng: Vec<ChaCha8Rng>,
             finished: Vec<EpisodeSummary>,
         }
@@ -272,7 +271,6 @@ macro_rules! chunk_struct {
                     wpi: vec![0; len],
                     level: vec![0; len],
                     hold: vec![0; len],
-                    flags: vec![0; len],
                     rng,
                     finished: Vec::new(),
                 }
@@ -284,7 +282,7 @@ macro_rules! chunk_struct {
 // Fields, in groups: rigid body (eq. 1) and rotor speeds; sin / cos of the current Euler
 // angles; per-episode physical parameters (domain randomisation); per-episode level
 // parameters (Table II) and the special-term switch (0 or 1); current target and episode
-// return; scratch of one step (previous position, base reward, distance to target, speed).
+// return. The scratch of one step lives on the stack (`Scratch`).
 #[rustfmt::skip]
 chunk_struct!(
     px, py, pz, vx, vy, vz, phi, theta, psi, wp, wq, wr, m0, m1, m2, m3,
@@ -292,8 +290,36 @@ chunk_struct!(
     mass_inv, acc_max, ix, iy, iz, jx, jy, jz, alpha, tscale,
     l_alpha, l_thr, l_wbase, l_special,
     tgx, tgy, tgz, ret,
-    ox, oy, oz, rew, dcur, spd,
 );
+
+/// Per-step intermediate values of one chunk (on the stack, so they never travel to memory).
+struct Scratch {
+    /// Position before the step.
+    ox: [f32; CHUNK],
+    oy: [f32; CHUNK],
+    oz: [f32; CHUNK],
+    /// Per-step reward terms (before bonuses and penalties).
+    rew: [f32; CHUNK],
+    /// Distance to the target after the step.
+    dcur: [f32; CHUNK],
+    /// Speed after the step.
+    spd: [f32; CHUNK],
+    flags: [u8; CHUNK],
+}
+
+impl Scratch {
+    fn new() -> Scratch {
+        Scratch {
+            ox: [0.0; CHUNK],
+            oy: [0.0; CHUNK],
+            oz: [0.0; CHUNK],
+            rew: [0.0; CHUNK],
+            dcur: [0.0; CHUNK],
+            spd: [0.0; CHUNK],
+            flags: [0; CHUNK],
+        }
+    }
+}
 
 /// Flag bits written by the vectorised reward pass.
 const F_REACHED: u8 = 1;
@@ -447,7 +473,7 @@ impl Chunk {
     /// Dynamics and attitude trig of every lane: groups of 8 lanes through the wide kernel,
     /// the remainder through the scalar one (same operations, same bits).
     #[inline(always)]
-    fn physics<const BEM: bool>(&mut self, ctx: &Ctx<'_>, actions: &[f32]) {
+    fn physics<const BEM: bool>(&mut self, ctx: &Ctx<'_>, actions: &[f32], scr: &mut Scratch) {
         let n = self.len;
         let Chunk {
             px,
@@ -482,9 +508,6 @@ impl Chunk {
             jz,
             alpha,
             tscale,
-            ox,
-            oy,
-            oz,
             ..
         } = self;
         let mut sl = PhysSlices {
@@ -520,9 +543,9 @@ impl Chunk {
             jz,
             alpha,
             tscale,
-            ox,
-            oy,
-            oz,
+            ox: &mut scr.ox,
+            oy: &mut scr.oy,
+            oz: &mut scr.oz,
         };
         let act = &actions[..n * ACT_DIM];
         let mut i = 0;
@@ -539,7 +562,7 @@ impl Chunk {
     /// The per-step reward terms (eqs. 14-18, 21-23) of every lane, 8 lanes at a time, and the
     /// reach / hold / crash / timeout flags; the rare events are handled afterwards lane by lane.
     #[inline(always)]
-    fn rewards(&mut self, ctx: &Ctx<'_>) {
+    fn rewards(&mut self, ctx: &Ctx<'_>, scr: &mut Scratch) {
         let n = self.len;
         let task = ctx.task;
         let Chunk {
@@ -560,16 +583,19 @@ impl Chunk {
             tgx,
             tgy,
             tgz,
+            t,
+            ..
+        } = self;
+        let Scratch {
             ox,
             oy,
             oz,
             rew,
             dcur,
             spd,
-            t,
             flags,
-            ..
-        } = self;
+        } = scr;
+        let (ox, oy, oz): (&[f32], &[f32], &[f32]) = (ox, oy, oz);
         #[inline(always)]
         #[allow(clippy::too_many_arguments)]
         fn lanes<R: Real>(
@@ -632,11 +658,18 @@ impl Chunk {
     }
 
     /// Waypoint and gate progress, bonuses, success, termination, summaries and resets.
-    fn events(&mut self, ctx: &Ctx<'_>, rew: &mut [f32], term: &mut [bool], trunc: &mut [bool]) {
+    fn events(
+        &mut self,
+        ctx: &Ctx<'_>,
+        scr: &Scratch,
+        rew: &mut [f32],
+        term: &mut [bool],
+        trunc: &mut [bool],
+    ) {
         let task = ctx.task;
         for i in 0..self.len {
-            let f = self.flags[i];
-            let mut r = self.rew[i];
+            let f = scr.flags[i];
+            let mut r = scr.rew[i];
             let t = self.t[i];
             let lvl = &task.levels[self.level[i] as usize];
             let wpi = self.wpi[i] as usize;
@@ -653,7 +686,7 @@ impl Chunk {
                 TaskKind::Waypoints | TaskKind::Reach => f & F_REACHED != 0,
                 TaskKind::Gates => gate_passed(
                     &lvl.gates[wpi],
-                    [self.ox[i], self.oy[i], self.oz[i]],
+                    [scr.ox[i], scr.oy[i], scr.oz[i]],
                     [self.px[i], self.py[i], self.pz[i]],
                 ),
             };
@@ -718,9 +751,10 @@ impl Chunk {
         trunc: &mut [bool],
     ) {
         self.finished.clear();
-        self.physics::<BEM>(ctx, actions);
-        self.rewards(ctx);
-        self.events(ctx, rew, term, trunc);
+        let mut scr = Scratch::new();
+        self.physics::<BEM>(ctx, actions, &mut scr);
+        self.rewards(ctx, &mut scr);
+        self.events(ctx, &scr, rew, term, trunc);
         for (i, o) in obs.chunks_exact_mut(OBS_DIM).take(self.len).enumerate() {
             self.write_obs(i, o);
         }
