@@ -279,14 +279,12 @@ macro_rules! chunk_struct {
     };
 }
 
-// Fields, in groups: rigid body (eq. 1) and rotor speeds; sin / cos of the current Euler
-// angles; per-episode physical parameters (domain randomisation); per-episode level
+// Fields, in groups: rigid body (eq. 1) and rotor speeds; per-episode physical parameters (domain randomisation); per-episode level
 // parameters (Table II) and the special-term switch (0 or 1); current target and episode
 // return. The scratch of one step lives on the stack (`Scratch`).
 #[rustfmt::skip]
 chunk_struct!(
     px, py, pz, vx, vy, vz, phi, theta, psi, wp, wq, wr, m0, m1, m2, m3,
-    sf, cf, st, ct, sp, cp,
     mass_inv, acc_max, ix, iy, iz, jx, jy, jz, alpha, tscale,
     l_alpha, l_thr, l_wbase, l_special,
     tgx, tgy, tgz, ret,
@@ -304,6 +302,8 @@ struct Scratch {
     dcur: [f32; CHUNK],
     /// Speed after the step.
     spd: [f32; CHUNK],
+    /// cos(phi) cos(theta) after the step.
+    tilt: [f32; CHUNK],
     flags: [u8; CHUNK],
 }
 
@@ -316,6 +316,7 @@ impl Scratch {
             rew: [0.0; CHUNK],
             dcur: [0.0; CHUNK],
             spd: [0.0; CHUNK],
+            tilt: [0.0; CHUNK],
             flags: [0; CHUNK],
         }
     }
@@ -359,10 +360,6 @@ impl Chunk {
         [self.phi[i], self.theta[i], self.psi[i]] = s.euler;
         [self.wp[i], self.wq[i], self.wr[i]] = s.rates;
         [self.m0[i], self.m1[i], self.m2[i], self.m3[i]] = s.motors;
-        let t = Trig::of(s.euler);
-        (
-            self.sf[i], self.cf[i], self.st[i], self.ct[i], self.sp[i], self.cp[i],
-        ) = (t.sf, t.cf, t.st, t.ct, t.sp, t.cp);
     }
 
     fn set_params(&mut self, i: usize, p: &Params) {
@@ -492,12 +489,6 @@ impl Chunk {
             m1,
             m2,
             m3,
-            sf,
-            cf,
-            st,
-            ct,
-            sp,
-            cp,
             mass_inv,
             acc_max,
             ix,
@@ -527,12 +518,6 @@ impl Chunk {
             m1,
             m2,
             m3,
-            sf,
-            cf,
-            st,
-            ct,
-            sp,
-            cp,
             mass_inv,
             acc_max,
             ix,
@@ -543,18 +528,20 @@ impl Chunk {
             jz,
             alpha,
             tscale,
+            tilt: &mut scr.tilt,
             ox: &mut scr.ox,
             oy: &mut scr.oy,
             oz: &mut scr.oz,
         };
         let act = &actions[..n * ACT_DIM];
+        let np = (!ctx.dr_on).then_some(&ctx.nominal_params);
         let mut i = 0;
         while i + W <= n {
-            sl.lane::<F8, BEM>(i, ctx.c, act, ctx.dt);
+            sl.lane::<F8, BEM>(i, ctx.c, act, ctx.dt, np);
             i += W;
         }
         while i < n {
-            sl.lane::<f32, BEM>(i, ctx.c, act, ctx.dt);
+            sl.lane::<f32, BEM>(i, ctx.c, act, ctx.dt, np);
             i += 1;
         }
     }
@@ -575,8 +562,6 @@ impl Chunk {
             wp,
             wq,
             wr,
-            cf,
-            ct,
             l_alpha,
             l_thr,
             l_special,
@@ -593,6 +578,7 @@ impl Chunk {
             rew,
             dcur,
             spd,
+            tilt,
             flags,
         } = scr;
         let (ox, oy, oz): (&[f32], &[f32], &[f32]) = (ox, oy, oz);
@@ -643,10 +629,8 @@ impl Chunk {
                 x > bmin[0] && x < bmax[0] && y > bmin[1] && y < bmax[1] && z > bmin[2] && z < bmax[2];
             let w2 = wp[i] * wp[i] + wq[i] * wq[i] + wr[i] * wr[i];
             // NaN anywhere fails `inside` or the rate / tilt / speed comparisons: a crash
-            let sane = inside
-                && w2 <= task.max_rate2
-                && ct[i] * cf[i] >= task.cos_tilt_max
-                && spd[i] < f32::INFINITY;
+            let sane =
+                inside && w2 <= task.max_rate2 && tilt[i] >= task.cos_tilt_max && spd[i] < f32::INFINITY;
             let (d_curr, speed) = (dcur[i], spd[i]);
             let reached = d_curr < l_thr[i];
             let hold = d_curr < task.hold_r && speed < task.hold_v;
@@ -813,12 +797,8 @@ struct PhysSlices<'a> {
     m1: &'a mut [f32],
     m2: &'a mut [f32],
     m3: &'a mut [f32],
-    sf: &'a mut [f32],
-    cf: &'a mut [f32],
-    st: &'a mut [f32],
-    ct: &'a mut [f32],
-    sp: &'a mut [f32],
-    cp: &'a mut [f32],
+    /// cos(phi) cos(theta) after the step (for the tilt crash test).
+    tilt: &'a mut [f32],
     mass_inv: &'a [f32],
     acc_max: &'a [f32],
     ix: &'a [f32],
@@ -837,7 +817,14 @@ struct PhysSlices<'a> {
 impl PhysSlices<'_> {
     /// Steps the lane(s) starting at `i` (one lane for `f32`, eight for `F8`).
     #[inline(always)]
-    fn lane<R: Real, const BEM: bool>(&mut self, i: usize, c: &Consts, act: &[f32], dt: f32) {
+    fn lane<R: Real, const BEM: bool>(
+        &mut self,
+        i: usize,
+        c: &Consts,
+        act: &[f32],
+        dt: f32,
+        np: Option<&Params>,
+    ) {
         let ld = |s: &[f32]| R::load(s, i);
         let a = clip([
             R::load_strided(act, i, ACT_DIM, 0),
@@ -845,34 +832,50 @@ impl PhysSlices<'_> {
             R::load_strided(act, i, ACT_DIM, 2),
             R::load_strided(act, i, ACT_DIM, 3),
         ]);
-        let t = Trig {
-            sf: ld(self.sf),
-            cf: ld(self.cf),
-            st: ld(self.st),
-            ct: ld(self.ct),
-            sp: ld(self.sp),
-            cp: ld(self.cp),
+        // per-env parameters, or the nominal ones (the same values) when nothing is randomised
+        let prm = |s: &[f32], nominal: fn(&Params) -> f32| match np {
+            Some(p) => R::splat(nominal(p)),
+            None => R::load(s, i),
         };
+        let mut e = [ld(self.phi), ld(self.theta), ld(self.psi)];
+        let t = Trig::of(e);
         let mut vel = [ld(self.vx), ld(self.vy), ld(self.vz)];
         let mut w = [ld(self.wp), ld(self.wq), ld(self.wr)];
+        let tscale = prm(self.tscale, |p| p.thrust_scale);
         let (acc, tau) = if BEM {
             let mut m = [ld(self.m0), ld(self.m1), ld(self.m2), ld(self.m3)];
-            motor_step(a, &mut m, c, ld(self.alpha));
+            motor_step(a, &mut m, c, prm(self.alpha, |p| p.motor_alpha));
             m[0].store(self.m0, i);
             m[1].store(self.m1, i);
             m[2].store(self.m2, i);
             m[3].store(self.m3, i);
-            rotor_forces(vel, w[0], w[1], &t, &m, c, ld(self.tscale), ld(self.mass_inv))
+            rotor_forces(
+                vel,
+                w[0],
+                w[1],
+                &t,
+                &m,
+                c,
+                tscale,
+                prm(self.mass_inv, |p| p.mass_inv),
+            )
         } else {
-            ideal_forces(a, c, ld(self.acc_max), ld(self.tscale))
+            ideal_forces(a, c, prm(self.acc_max, |p| p.ideal_acc_max), tscale)
         };
         let mut pos = [ld(self.px), ld(self.py), ld(self.pz)];
         pos[0].store(self.ox, i);
         pos[1].store(self.oy, i);
         pos[2].store(self.oz, i);
-        let mut e = [ld(self.phi), ld(self.theta), ld(self.psi)];
-        let inertia = [ld(self.ix), ld(self.iy), ld(self.iz)];
-        let inertia_inv = [ld(self.jx), ld(self.jy), ld(self.jz)];
+        let inertia = [
+            prm(self.ix, |p| p.inertia[0]),
+            prm(self.iy, |p| p.inertia[1]),
+            prm(self.iz, |p| p.inertia[2]),
+        ];
+        let inertia_inv = [
+            prm(self.jx, |p| p.inertia_inv[0]),
+            prm(self.jy, |p| p.inertia_inv[1]),
+            prm(self.jz, |p| p.inertia_inv[2]),
+        ];
         integrate(
             &mut pos,
             &mut vel,
@@ -898,13 +901,9 @@ impl PhysSlices<'_> {
         w[0].store(self.wp, i);
         w[1].store(self.wq, i);
         w[2].store(self.wr, i);
-        let tn = Trig::of(e);
-        tn.sf.store(self.sf, i);
-        tn.cf.store(self.cf, i);
-        tn.st.store(self.st, i);
-        tn.ct.store(self.ct, i);
-        tn.sp.store(self.sp, i);
-        tn.cp.store(self.cp, i);
+        let (_, cf) = crate::fastmath::sin_cos(e[0]);
+        let (_, ct) = crate::fastmath::sin_cos(e[1]);
+        (ct * cf).store(self.tilt, i);
     }
 }
 
