@@ -29,6 +29,14 @@ pub enum EvoError {
         "variable {index} `{name}`: integer bound {value} outside +-2^53 (rule: integers exactly representable)"
     )]
     IntegerBoundTooLarge { index: usize, name: String, value: i64 },
+    /// An initial design that does not fit the search space.
+    #[error("initial design {index}: variable `{variable}` value {value} (rule: {rule})")]
+    BadDesign {
+        index: usize,
+        variable: String,
+        value: f64,
+        rule: &'static str,
+    },
     /// No objectives were declared.
     #[error("objectives: none declared (rule: at least one objective)")]
     NoObjectives,

@@ -325,8 +325,46 @@ impl<'de> Deserialize<'de> for Nsga2 {
 impl Nsga2 {
     /// A new study. The initial batch (uniform random, duplicates removed) is ready for `ask`.
     pub fn new(spec: Spec, config: Nsga2Config, seed: u64) -> Result<Self, EvoError> {
+        Self::with_initial_designs(spec, config, seed, Vec::new())
+    }
+
+    /// A new study whose initial population starts with `designs` (a baseline airframe, the best
+    /// of an earlier study), filled up with uniform random designs. Each design must have one value
+    /// per variable, inside its bounds (integral for integers); at most `population` designs;
+    /// repeated designs are kept once.
+    pub fn with_initial_designs(
+        spec: Spec,
+        config: Nsga2Config,
+        seed: u64,
+        designs: Vec<Vec<f64>>,
+    ) -> Result<Self, EvoError> {
         spec.validate()?;
         config.validate()?;
+        if designs.len() > config.population {
+            return Err(EvoError::InvalidConfig {
+                field: "initial designs",
+                value: designs.len() as f64,
+                rule: "at most `population` initial designs",
+            });
+        }
+        for (index, x) in designs.iter().enumerate() {
+            if x.len() != spec.variables.len() {
+                return Err(EvoError::BadDesign {
+                    index,
+                    variable: String::new(),
+                    value: x.len() as f64,
+                    rule: "one value per variable",
+                });
+            }
+            if let Some((v, &value)) = spec.variables.iter().zip(x).find(|(v, xi)| !v.contains(**xi)) {
+                return Err(EvoError::BadDesign {
+                    index,
+                    variable: v.name().to_string(),
+                    value,
+                    rule: "inside the variable's bounds, integral for integers",
+                });
+            }
+        }
         let mut opt = Nsga2 {
             s: State {
                 format_version: STATE_FORMAT_VERSION,
@@ -344,7 +382,7 @@ impl Nsga2 {
                 results: Vec::new(),
             },
         };
-        let xs = opt.initial_designs();
+        let xs = opt.initial_designs(designs);
         opt.install_batch(xs);
         Ok(opt)
     }
@@ -619,10 +657,15 @@ impl Nsga2 {
             .collect()
     }
 
-    fn initial_designs(&mut self) -> Vec<Vec<f64>> {
+    fn initial_designs(&mut self, given: Vec<Vec<f64>>) -> Vec<Vec<f64>> {
         let n = self.s.config.population;
         let mut seen = FxSet::default();
         let mut out = Vec::with_capacity(n);
+        for x in given {
+            if seen.insert(Self::key(&x)) {
+                out.push(x);
+            }
+        }
         let mut spare = Vec::new();
         let mut attempts = 0;
         while out.len() < n && attempts < n * MAX_MATING_ROUNDS {

@@ -407,3 +407,34 @@ fn integers_stay_integral_and_the_mixed_optimum_is_found() {
         assert!(i.x[0] == 3.0 && (-0.05..=2.05).contains(&i.x[1]), "{:?}", i.x);
     }
 }
+
+#[test]
+fn initial_designs_come_first_and_bad_ones_are_rejected() {
+    let spec = Spec::minimize(
+        vec![
+            Variable::continuous("arm", 0.1, 0.3),
+            Variable::integer("blades", 2, 5),
+        ],
+        2,
+    );
+    let baseline = vec![vec![0.2, 3.0], vec![0.25, 2.0], vec![0.2, 3.0]];
+    let mut o = Nsga2::with_initial_designs(spec.clone(), small(), 4, baseline).unwrap();
+    let first = o.ask(usize::MAX);
+    assert_eq!(first.len(), 24);
+    assert_eq!(first[0].x, vec![0.2, 3.0]);
+    assert_eq!(first[1].x, vec![0.25, 2.0]);
+    assert!(
+        first[2..]
+            .iter()
+            .all(|c| c.x != vec![0.2, 3.0] && spec.variables[1].contains(c.x[1]))
+    );
+    let err = Nsga2::with_initial_designs(spec.clone(), small(), 4, vec![vec![0.2, 3.5]]).unwrap_err();
+    assert!(
+        matches!(&err, EvoError::BadDesign { index: 0, variable, .. } if variable == "blades"),
+        "{err}"
+    );
+    let err = Nsga2::with_initial_designs(spec.clone(), small(), 4, vec![vec![0.5, 3.0]]).unwrap_err();
+    assert!(err.to_string().contains("`arm`"), "{err}");
+    assert!(Nsga2::with_initial_designs(spec.clone(), small(), 4, vec![vec![0.2]]).is_err());
+    assert!(Nsga2::with_initial_designs(spec, small(), 4, vec![vec![0.2, 3.0]; 25]).is_err());
+}
