@@ -3,8 +3,9 @@
 //! BEM table lookup with each rotor's axial inflow) or by the paper's direct "ideal" model.
 //!
 //! Frames: world z up (gravity -z), body FLU (x forward, y left, z up, thrust along +z).
-//! Euler angles ZYX: `R = Rz(psi) Ry(theta) Rx(phi)` (eq. 3). The kernel is scalar f32 and
-//! branch-light; the batched environment runs it lane by lane over structure-of-arrays chunks.
+//! Euler angles ZYX: `R = Rz(psi) Ry(theta) Rx(phi)` (eq. 3). The kernel functions are generic
+//! over `lanes::Real` and branch-free: `f32` for one vehicle (`Dynamics`, the scalar remainder)
+//! and `F8` for eight environments at once in the batched step, with identical results per lane.
 
 use std::sync::Arc;
 

@@ -1,7 +1,10 @@
 //! The batched environment: N vehicles stepped together.
 //!
 //! State is structure-of-arrays, split into fixed chunks of [`CHUNK`] environments; rayon runs
-//! chunks in parallel and each chunk runs the scalar kernel lane by lane. Every environment owns
+//! chunks in parallel. Inside a chunk the physics and reward passes run eight lanes at a time
+//! (`lanes::F8`, AVX2 when the CPU has it) and the remainder one lane at a time through the same
+//! generic source; waypoint/gate events, resets and observation writes go lane by lane. Every
+//! environment owns
 //! its random stream (ChaCha8, seed + stream = env index) and touches nothing shared, so results
 //! are bit-identical for any thread count and for an environment alone or inside a larger batch.
 
