@@ -327,12 +327,23 @@ fn reach_targets_lie_at_the_task_distance() {
 }
 
 /// Random actions from a per-env stream, so env i sees the same actions in any batch.
-fn run(n: usize, steps: usize, model: Model, task: &Task) -> (Vec<Vec<f32>>, Vec<Vec<f32>>, Vec<String>) {
-    let cfg = EnvConfig {
-        model,
-        ..EnvConfig::default()
-    };
-    let mut env = BatchEnv::new(quad(), task, &cfg, n, 42).unwrap();
+fn run(n: usize, steps: usize, model: Model, task: &Task) -> Trace {
+    run_cfg(
+        n,
+        steps,
+        &EnvConfig {
+            model,
+            ..EnvConfig::default()
+        },
+        task,
+    )
+}
+
+/// Observations and rewards per step, and the finished-episode summaries.
+type Trace = (Vec<Vec<f32>>, Vec<Vec<f32>>, Vec<String>);
+
+fn run_cfg(n: usize, steps: usize, cfg: &EnvConfig, task: &Task) -> Trace {
+    let mut env = BatchEnv::new(quad(), task, cfg, n, 42).unwrap();
     env.set_level(3);
     let mut rngs: Vec<_> = (0..n)
         .map(|i| {
@@ -384,6 +395,32 @@ fn batched_stepping_is_bit_identical_across_threads_and_batch_sizes() {
             assert_eq!(single.1[k][0], one.1[k][0]);
         }
     }
+}
+
+#[test]
+fn randomised_batches_are_bit_identical_across_threads_and_batch_sizes() {
+    let task = Task::from_name("figure8").unwrap();
+    let mut cfg = EnvConfig::default();
+    cfg.randomization.mass_frac = 0.2;
+    cfg.randomization.inertia_frac = 0.2;
+    cfg.randomization.motor_tau_frac = 0.3;
+    cfg.randomization.thrust_frac = 0.1;
+    cfg.randomization.init_scale = 1.5;
+    let pool = |k| rayon::ThreadPoolBuilder::new().num_threads(k).build().unwrap();
+    let one = pool(1).install(|| run_cfg(300, 200, &cfg, &task));
+    let two = pool(2).install(|| run_cfg(300, 200, &cfg, &task));
+    assert_eq!(one, two);
+    let single = run_cfg(1, 200, &cfg, &task);
+    for k in 0..200 {
+        assert_eq!(
+            single.0[k][..],
+            one.0[k][..OBS_DIM],
+            "step {k}: env 0 alone differs"
+        );
+    }
+    // and randomisation really changes the trajectories
+    let plain = run(300, 200, Model::Bem, &task);
+    assert_ne!(plain.0, one.0);
 }
 
 #[test]
