@@ -69,12 +69,29 @@ pub fn run(command: EvoCommand) -> anyhow::Result<()> {
     }
 }
 
-/// CPU time of the calling thread in seconds: the kernel's per-thread scheduler account
-/// (`/proc/thread-self/schedstat`, nanoseconds on the CPU); `None` where that is unavailable.
+/// CPU time of the calling thread in seconds, from `clock_gettime(CLOCK_THREAD_CPUTIME_ID)`
+/// (nanosecond resolution, includes the running slice); `None` off 64-bit Linux or on failure.
 fn thread_cpu_seconds() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let ns: u64 = text.split_whitespace().next()?.parse().ok()?;
-    Some(ns as f64 * 1e-9)
+    #[cfg(all(target_os = "linux", target_pointer_width = "64"))]
+    {
+        #[repr(C)]
+        struct Timespec {
+            tv_sec: i64,
+            tv_nsec: i64,
+        }
+        unsafe extern "C" {
+            fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
+        }
+        const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+        let mut ts = Timespec { tv_sec: 0, tv_nsec: 0 };
+        // SAFETY: glibc/musl's clock_gettime with a valid clock id writes one timespec (two i64 on
+        // 64-bit Linux) through a pointer to a live, properly aligned value.
+        let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+        if rc == 0 {
+            return Some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9);
+        }
+    }
+    None
 }
 
 /// Runs `f`, returning its result and the CPU seconds it took (wall seconds where the thread CPU
