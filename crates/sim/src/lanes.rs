@@ -51,6 +51,10 @@ pub(crate) trait Real:
     fn store(self, s: &mut [f32], i: usize);
     /// `s[stride * (i + lane) + k]` for every lane.
     fn load_strided(s: &[f32], i: usize, stride: usize, k: usize) -> Self;
+    /// `s[stride * (i + lane) + k] = self` for every lane.
+    fn store_strided(self, s: &mut [f32], i: usize, stride: usize, k: usize);
+    /// Lanes `i..` of an integer array, as floats.
+    fn load_u32(s: &[u32], i: usize) -> Self;
 }
 
 impl Real for f32 {
@@ -119,6 +123,14 @@ impl Real for f32 {
     #[inline(always)]
     fn load_strided(s: &[f32], i: usize, stride: usize, k: usize) -> f32 {
         s[stride * i + k]
+    }
+    #[inline(always)]
+    fn store_strided(self, s: &mut [f32], i: usize, stride: usize, k: usize) {
+        s[stride * i + k] = self;
+    }
+    #[inline(always)]
+    fn load_u32(s: &[u32], i: usize) -> f32 {
+        s[i] as f32
     }
     #[inline(always)]
     unsafe fn gather(d: &[f32], k: i32, off: usize) -> f32 {
@@ -273,6 +285,22 @@ impl Real for F8 {
         let mut out = [0.0f32; W];
         for l in 0..W {
             out[l] = s[stride * l + k];
+        }
+        F8(out)
+    }
+    #[inline(always)]
+    fn store_strided(self, s: &mut [f32], i: usize, stride: usize, k: usize) {
+        let s = &mut s[stride * i..stride * (i + W)];
+        for l in 0..W {
+            s[stride * l + k] = self.0[l];
+        }
+    }
+    #[inline(always)]
+    fn load_u32(s: &[u32], i: usize) -> F8 {
+        let s = &s[i..i + W];
+        let mut out = [0.0f32; W];
+        for l in 0..W {
+            out[l] = s[l] as f32;
         }
         F8(out)
     }

@@ -645,10 +645,12 @@ impl Chunk {
     }
 
     /// Waypoint and gate progress, bonuses, success, termination, summaries and resets.
+    #[allow(clippy::too_many_arguments)]
     fn events(
         &mut self,
         ctx: &Ctx<'_>,
         scr: &Scratch,
+        obs: &mut [f32],
         rew: &mut [f32],
         term: &mut [bool],
         trunc: &mut [bool],
@@ -678,6 +680,8 @@ impl Chunk {
                 ),
             };
             let mut success = false;
+            // the observation pass wrote this lane before its target changed or it was reset
+            let mut dirty = false;
             if reached {
                 let n = if task.kind == TaskKind::Reach {
                     1
@@ -694,6 +698,7 @@ impl Chunk {
                 } else {
                     self.wpi[i] = (wpi + 1) as u32;
                     [self.tgx[i], self.tgy[i], self.tgz[i]] = lvl.targets[wpi + 1];
+                    dirty = true;
                 }
             }
             let crashed = f & F_CRASH != 0;
@@ -723,7 +728,56 @@ impl Chunk {
                     final_obs,
                 });
                 self.reset_lane(i, ctx);
+                dirty = true;
             }
+            if dirty {
+                self.write_obs(i, &mut obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
+            }
+        }
+    }
+
+    /// Observations of every lane (eq. 32), 8 lanes at a time; `events` rewrites the lanes
+    /// whose target changed or that were reset.
+    #[inline(always)]
+    fn observe_lanes(&self, obs: &mut [f32]) {
+        #[inline(always)]
+        fn lanes<R: Real>(c: &Chunk, i: usize, obs: &mut [f32]) {
+            let ld = |s: &[f32]| R::load(s, i);
+            let p = [ld(&c.px), ld(&c.py), ld(&c.pz)];
+            let tg = [ld(&c.tgx), ld(&c.tgy), ld(&c.tgz)];
+            let d = [tg[0] - p[0], tg[1] - p[1], tg[2] - p[2]];
+            let inv = R::splat(1.0) / (reward::dot(d, d).sqrt() + R::splat(reward::EPS));
+            let vals = [
+                p[0],
+                p[1],
+                p[2],
+                ld(&c.vx),
+                ld(&c.vy),
+                ld(&c.vz),
+                ld(&c.phi),
+                ld(&c.theta),
+                ld(&c.psi),
+                ld(&c.wp),
+                ld(&c.wq),
+                ld(&c.wr),
+                d[0] * inv,
+                d[1] * inv,
+                d[2] * inv,
+                R::load_u32(&c.wpi, i),
+            ];
+            for (k, v) in vals.into_iter().enumerate() {
+                v.store_strided(obs, i, OBS_DIM, k);
+            }
+        }
+        let n = self.len;
+        let mut i = 0;
+        while i + W <= n {
+            lanes::<F8>(self, i, obs);
+            i += W;
+        }
+        while i < n {
+            lanes::<f32>(self, i, obs);
+            i += 1;
         }
     }
 
@@ -741,10 +795,8 @@ impl Chunk {
         let mut scr = Scratch::new();
         self.physics::<BEM>(ctx, actions, &mut scr);
         self.rewards(ctx, &mut scr);
-        self.events(ctx, &scr, rew, term, trunc);
-        for (i, o) in obs.chunks_exact_mut(OBS_DIM).take(self.len).enumerate() {
-            self.write_obs(i, o);
-        }
+        self.observe_lanes(obs);
+        self.events(ctx, &scr, obs, rew, term, trunc);
     }
 
     #[cfg(target_arch = "x86_64")]
