@@ -193,12 +193,79 @@ pub enum Extension {
     None,
 }
 
+/// How Reynolds numbers below the lowest polar's are handled (above the highest
+/// one the highest polar is used in either case).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum LowReynolds {
+    /// The lowest polar as it is (no Reynolds-number dependence below it).
+    #[default]
+    Nearest,
+    /// The lowest polar with its drag scaled as laminar skin friction,
+    /// cd (Re_min / Re)^0.5 (Blasius flat plate, cf ~ Re^-0.5; the "skin
+    /// friction" Reynolds correction of CCBlade.jl / DuctAPE.jl with the
+    /// laminar exponent), down to Re = 10^4 and held below; lift unchanged.
+    LaminarDrag,
+}
+
+/// Lowest Reynolds number the laminar drag scaling is carried to.
+pub const LOW_RE_FLOOR: f64 = 1.0e4;
+
 /// One resampled polar on the uniform grid.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct Grid {
     ln_re: f64,
     cl: Vec<f64>,
     cd: Vec<f64>,
+    /// Zero-lift angle (rad: the upward zero crossing of cl within +-10 deg)
+    /// and lift-curve slope (per rad: least squares over -2..+6 deg, the range
+    /// every extended polar must cover).
+    #[serde(default)]
+    alpha0: f64,
+    #[serde(default)]
+    slope: f64,
+}
+
+/// Attached-flow range of the linear lift fit, degrees.
+const FIT_RANGE_DEG: (f64, f64) = (-2.0, 6.0);
+
+/// Least-squares line cl = slope (alpha - alpha0) through the grid points in
+/// [`FIT_RANGE_DEG`]; returns (alpha0 rad, slope per rad).
+fn linear_fit(cl: &[f64]) -> (f64, f64) {
+    let (mut n, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (i, &y) in cl.iter().enumerate() {
+        let a_deg = -180.0 + i as f64 * STEP_DEG;
+        if a_deg < FIT_RANGE_DEG.0 - 1e-9 || a_deg > FIT_RANGE_DEG.1 + 1e-9 {
+            continue;
+        }
+        let x = a_deg.to_radians();
+        n += 1.0;
+        sx += x;
+        sy += y;
+        sxx += x * x;
+        sxy += x * y;
+    }
+    let den = n * sxx - sx * sx;
+    let slope = if den.abs() > 1e-12 {
+        (n * sxy - sx * sy) / den
+    } else {
+        0.0
+    };
+    if slope <= 1e-6 {
+        return (0.0, 0.0);
+    }
+    let intercept = (sy - slope * sx) / n;
+    // Zero-lift angle: the first upward zero crossing of cl within +-10 deg
+    // (robust where the polar is not straight); the fit's root otherwise.
+    let i0 = ((180.0 - 10.0) / STEP_DEG) as usize;
+    let i1 = ((180.0 + 10.0) / STEP_DEG) as usize;
+    for i in i0..i1.min(cl.len() - 1) {
+        if cl[i] <= 0.0 && cl[i + 1] > 0.0 {
+            let t = -cl[i] / (cl[i + 1] - cl[i]);
+            let a_deg = -180.0 + (i as f64 + t) * STEP_DEG;
+            return (a_deg.to_radians(), slope);
+        }
+    }
+    (-intercept / slope, slope)
 }
 
 impl Grid {
@@ -224,6 +291,10 @@ pub struct Airfoil {
     /// come from the extension.
     data_range_deg: (f64, f64),
     extension: Extension,
+    /// Whether every polar states its Reynolds number (false for the analytic
+    /// airfoil), so a Reynolds-number scaling below the lowest one is defined.
+    #[serde(default)]
+    reynolds_known: bool,
 }
 
 /// The analytic airfoil's parameters: thin-airfoil lift with a linear range up
@@ -333,10 +404,13 @@ fn resample(p: &Polar, extension: Extension) -> Grid {
         cl.push(l);
         cd.push(d.max(1e-4));
     }
+    let (alpha0, slope) = linear_fit(&cl);
     Grid {
         ln_re: p.reynolds.unwrap_or(1e5).ln(),
         cl,
         cd,
+        alpha0,
+        slope,
     }
 }
 
@@ -412,6 +486,7 @@ impl Airfoil {
             grids: sorted.iter().map(|p| resample(p, extension)).collect(),
             data_range_deg: range,
             extension,
+            reynolds_known: sorted.iter().all(|p| p.reynolds.is_some()),
         })
     }
 
@@ -553,6 +628,47 @@ impl Airfoil {
         let (l0, d0) = g[i - 1].eval(a);
         let (l1, d1) = g[i].eval(a);
         (l0 + t * (l1 - l0), d0 + t * (d1 - d0))
+    }
+
+    /// Like [`Airfoil::eval`], with the Reynolds-number handling below the
+    /// lowest polar chosen by `low_re`; also returns the attached-range lift
+    /// line at this Re, (alpha0 rad, slope per rad), interpolated like cl.
+    #[inline]
+    pub fn eval_with(&self, alpha: f64, re: f64, low_re: LowReynolds) -> (f64, f64, f64, f64) {
+        let (cl, mut cd) = self.eval(alpha, re);
+        let g = &self.grids;
+        let x = re.max(1.0).ln();
+        if low_re == LowReynolds::LaminarDrag && !g.is_empty() && self.reynolds_known && x < g[0].ln_re {
+            let r = re.max(LOW_RE_FLOOR).ln();
+            if r < g[0].ln_re {
+                cd *= (0.5 * (g[0].ln_re - r)).exp();
+            }
+        }
+        let (a0, m) = self.linear_lift(re);
+        (cl, cd, a0, m)
+    }
+
+    /// Zero-lift angle (rad) and lift-curve slope (per rad) of the attached
+    /// range at Reynolds number `re` (linear in ln Re between the polars).
+    pub fn linear_lift(&self, re: f64) -> (f64, f64) {
+        let g = &self.grids;
+        let x = re.max(1.0).ln();
+        if g.len() == 1 || x <= g[0].ln_re {
+            return (g[0].alpha0, g[0].slope);
+        }
+        let last = g.len() - 1;
+        if x >= g[last].ln_re {
+            return (g[last].alpha0, g[last].slope);
+        }
+        let mut i = 1;
+        while i < last && g[i].ln_re < x {
+            i += 1;
+        }
+        let t = (x - g[i - 1].ln_re) / (g[i].ln_re - g[i - 1].ln_re);
+        (
+            g[i - 1].alpha0 + t * (g[i].alpha0 - g[i - 1].alpha0),
+            g[i - 1].slope + t * (g[i].slope - g[i - 1].slope),
+        )
     }
 
     /// Feeds the model's defining numbers to a hasher (for table fingerprints).

@@ -32,7 +32,9 @@
 //! - omega = 0: the angular balance alone, R = 4 F |sin phi| cos phi + sigma' Ct;
 //! - V = 0 and omega = 0: no load.
 
-use crate::airfoil::Airfoil;
+use crate::RotationalAugmentation;
+use crate::airfoil::{Airfoil, LowReynolds};
+use crate::geometry::SPEED_OF_SOUND;
 
 /// Flow state of an element at its solution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -64,6 +66,83 @@ pub(crate) struct Rotor1 {
     pub tip_loss: bool,
     pub hub_loss: bool,
     pub mu: f64,
+    pub augmentation: RotationalAugmentation,
+    pub low_re: LowReynolds,
+    pub mach: bool,
+}
+
+/// Angle below which the rotational augmentation acts fully; above it the
+/// increment fades linearly to zero at 90 deg (CCBlade.jl's
+/// `rotation_correction`, `alpha_max_corr = 30 deg`).
+const AUG_FULL_DEG: f64 = 30.0;
+
+/// Rotational augmentation (stall delay) of the 2-D coefficients at one element.
+/// `a` is the angle of attack wrapped to [-pi, pi], (a0, m) the attached lift
+/// line, `cd0` the drag at zero lift. The lift is moved towards the attached
+/// line, cl += f max(0, m (a - a0) - cl): only where the polar lies below the
+/// line (separating or stalled flow; in the attached range the increment is
+/// the fit's small residual). f is clamped to [0, 1] (never past the
+/// potential-flow line); the increments fade linearly from |alpha| = 30 deg to
+/// zero at 90 deg.
+/// - Snel et al. (1994): f = 3 (c/r)^2, drag unchanged;
+/// - Du & Selig (1998), a = b = d = 1, m = 2 pi as in the paper:
+///   Lambda = Omega R / sqrt(V^2 + (Omega R)^2), x = d / (Lambda r/R),
+///   f_cl = [1.6 (c/r) / 0.1267 (a - (c/r)^x) / (b + (c/r)^x) - 1] / m,
+///   f_cd likewise with x / 2, and cd -= f_cd (cd - cd0) weighted by the
+///   separated share of the lift (so the attached range keeps its drag).
+///
+/// The line is m = 2 pi (thin-airfoil theory, as Du & Selig and Snel use it)
+/// through the polar's zero-lift angle a0: low-Re XFOIL polars rise more
+/// steeply than 2 pi over a laminar bubble, and a fitted slope would put the
+/// line above the attainable lift.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn augment(
+    rot: &Rotor1,
+    sec: &Section,
+    a: f64,
+    (cl, cd): (f64, f64),
+    (a0, m): (f64, f64),
+    cd0: f64,
+    v: f64,
+    ur: f64,
+) -> (f64, f64) {
+    if m <= 0.0 || ur <= 0.0 {
+        return (cl, cd);
+    }
+    let a_deg = a.to_degrees().abs();
+    let fade = if a_deg <= AUG_FULL_DEG {
+        1.0
+    } else {
+        ((90.0 - a_deg) / (90.0 - AUG_FULL_DEG)).clamp(0.0, 1.0)
+    };
+    // max(0, .) keeps the correction continuous in alpha (the residual must
+    // not jump) and one-sided: lift only rises towards the attached line.
+    let dcl = (m * (a - a0) - cl).max(0.0);
+    let cr = sec.chord / sec.r;
+    match rot.augmentation {
+        RotationalAugmentation::None => (cl, cd),
+        RotationalAugmentation::Snel => (cl + fade * (3.0 * cr * cr).min(1.0) * dcl, cd),
+        RotationalAugmentation::DuSelig => {
+            let omega_r = ur * rot.r_tip / sec.r;
+            let lambda = omega_r / (v * v + omega_r * omega_r).sqrt();
+            let x = 1.0 / (lambda * sec.r / rot.r_tip);
+            let f = |x: f64| {
+                let p = cr.powf(x);
+                ((1.6 * cr / 0.1267 * (1.0 - p) / (1.0 + p) - 1.0) / m).clamp(0.0, 1.0)
+            };
+            let cl3 = cl + fade * f(x) * dcl;
+            // The drag reduction in proportion to the separated share of the
+            // lift, dcl / cl_linear (zero while attached, continuous).
+            let sep = (dcl / (m * (a - a0)).max(1e-9)).clamp(0.0, 1.0);
+            let cd3 = if cd > cd0 {
+                cd - fade * sep * f(0.5 * x) * (cd - cd0)
+            } else {
+                cd
+            };
+            (cl3, cd3)
+        }
+    }
 }
 
 /// Solution of one element (per unit span, for all blades together, is left to
@@ -130,7 +209,18 @@ fn residual(phi: f64, sec: &Section, rot: &Rotor1, af: &Airfoil, v: f64, ur: f64
     let alpha = sec.beta - phi;
     let w0 = (v * v + ur * ur).sqrt();
     let re = rho * w0 * sec.chord / rot.mu;
-    let (cl, cd) = af.eval(alpha, re);
+    let (mut cl, mut cd, a0, _) = af.eval_with(alpha, re, rot.low_re);
+    let m = std::f64::consts::TAU;
+    if rot.augmentation != RotationalAugmentation::None {
+        let a = (alpha + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        let cd0 = af.eval_with(a0, re, rot.low_re).1;
+        (cl, cd) = augment(rot, sec, a, (cl, cd), (a0, m), cd0, v, ur);
+    }
+    if rot.mach {
+        // Prandtl-Glauert on the section lift, M = W / a (capped at 0.9).
+        let mach = (w0 / SPEED_OF_SOUND).min(0.9);
+        cl /= (1.0 - mach * mach).sqrt();
+    }
     let cn = cl * cphi - cd * sphi;
     let ct = cl * sphi + cd * cphi;
     let f = prandtl(rot, sec.r, sphi.abs());

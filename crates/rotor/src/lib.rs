@@ -25,7 +25,7 @@ mod text;
 use serde::{Deserialize, Serialize};
 use sha2::Digest;
 
-pub use airfoil::{Airfoil, AnalyticAirfoil, Extension, Polar};
+pub use airfoil::{Airfoil, AnalyticAirfoil, Extension, LowReynolds, Polar};
 pub use bem::FlowState;
 pub use error::RotorError;
 pub use geometry::{BladeGeometry, ParametricBlade, Station};
@@ -52,6 +52,38 @@ pub struct SolverOptions {
     pub hub_loss: bool,
     /// Air dynamic viscosity for the Reynolds number, Pa s.
     pub mu: f64,
+    /// Rotational augmentation (stall delay) of the inboard sections. Off by
+    /// default: it raised the DA4002's over-predicted static thrust from
+    /// +10..+21 % to +30..+45 % while moving the APC's by under 1 % (BENCHMARKS.md).
+    #[serde(default)]
+    pub augmentation: RotationalAugmentation,
+    /// Reynolds numbers below the lowest polar's (default: laminar drag scaling).
+    #[serde(default = "default_low_re")]
+    pub low_reynolds: LowReynolds,
+    /// Prandtl-Glauert compressibility correction of the section lift (default on).
+    #[serde(default = "default_true")]
+    pub mach_correction: bool,
+}
+
+fn default_low_re() -> LowReynolds {
+    LowReynolds::LaminarDrag
+}
+
+fn default_true() -> bool {
+    true
+}
+
+/// Rotational augmentation models (the section lift of a rotating blade
+/// exceeds the 2-D polar's once the flow separates, most at small r/c).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum RotationalAugmentation {
+    /// The 2-D polars as they are.
+    #[default]
+    None,
+    /// Snel, Houwink & Bosschers (1994): cl += 3 (c/r)^2 (cl_linear - cl).
+    Snel,
+    /// Du & Selig (1998), as in CCBlade.jl's `rotation_correction(DuSelig)`.
+    DuSelig,
 }
 
 impl Default for SolverOptions {
@@ -61,6 +93,9 @@ impl Default for SolverOptions {
             tip_loss: true,
             hub_loss: true,
             mu: MU_AIR,
+            augmentation: RotationalAugmentation::None,
+            low_reynolds: LowReynolds::LaminarDrag,
+            mach_correction: true,
         }
     }
 }
@@ -189,10 +224,13 @@ impl Rotor {
             tip_loss: options.tip_loss,
             hub_loss: options.hub_loss,
             mu: options.mu,
+            augmentation: options.augmentation,
+            low_re: options.low_reynolds,
+            mach: options.mach_correction,
         };
         let mut h = sha2::Sha256::new();
         // Bumped whenever the solver's algorithm changes, so old tables are refused.
-        h.update(b"flyby-rotor/bem-2");
+        h.update(b"flyby-rotor/bem-3");
         h.update(serde_json::to_vec(&geometry).unwrap_or_default());
         h.update(serde_json::to_vec(&options).unwrap_or_default());
         airfoil.hash_into(&mut h);

@@ -41,9 +41,9 @@ fn static_errors_stay_within_the_achieved_bounds() {
     for s in &r.static_points {
         let ect = rel(s.ct_predicted, s.ct_measured);
         let ecp = rel(s.cp_predicted, s.cp_measured);
-        // Achieved: CT -2 .. -13 %, CP -8 .. -22 % (under-prediction, as DESIGN-NOTES expects).
-        assert!(ect.abs() <= 0.15, "RPM {}: CT error {:.1} %", s.rpm, 100.0 * ect);
-        assert!(ecp.abs() <= 0.25, "RPM {}: CP error {:.1} %", s.rpm, 100.0 * ecp);
+        // Achieved: CT -3.2 .. -12.2 %, CP -3.2 .. -20.4 % (under-prediction, as DESIGN-NOTES expects).
+        assert!(ect.abs() <= 0.13, "RPM {}: CT error {:.1} %", s.rpm, 100.0 * ect);
+        assert!(ecp.abs() <= 0.21, "RPM {}: CP error {:.1} %", s.rpm, 100.0 * ecp);
     }
     // Measured CT rises with RPM (Reynolds number); so must the prediction.
     let first = r.static_points.first().unwrap();
@@ -77,6 +77,39 @@ fn sweeps_fall_with_advance_ratio_and_cross_zero_near_the_measurement() {
             );
         }
     }
+}
+
+/// The DA4002 5x3.75 (no target in the issue): its chord Reynolds numbers,
+/// 5k-30k, lie below the lowest bundled polar (50k), so its static CT varies
+/// with RPM only through the laminar drag scaling and the Mach correction.
+#[test]
+fn da4002_static_errors_stay_within_the_achieved_bounds() {
+    let st = flyby_rotor::geometry::parse_uiuc_geometry(
+        &std::fs::read_to_string(common::prop_file("da4002_5x3.75", "geometry")).unwrap(),
+        "da4002",
+    )
+    .unwrap();
+    let geom = flyby_rotor::BladeGeometry::new(st, 0.0635, 2).unwrap();
+    let rotor = Rotor::new(
+        geom,
+        flyby_rotor::Airfoil::builtin(flyby_rotor::DEFAULT_AIRFOIL).unwrap(),
+        flyby_rotor::SolverOptions::default(),
+    )
+    .unwrap();
+    let stat = measured::read_static(&common::prop_file("da4002_5x3.75", "static")).unwrap();
+    let r = measured::validate(&rotor, "da4002_5x3.75", &stat, &[]).unwrap();
+    for s in &r.static_points {
+        let ect = rel(s.ct_predicted, s.ct_measured);
+        let ecp = rel(s.cp_predicted, s.cp_measured);
+        // Achieved: CT +7.8 .. +14.5 %, CP +1.8 .. +15.9 %.
+        assert!(ect.abs() <= 0.16, "RPM {}: CT error {:.1} %", s.rpm, 100.0 * ect);
+        assert!(ecp.abs() <= 0.17, "RPM {}: CP error {:.1} %", s.rpm, 100.0 * ecp);
+    }
+    // Measured CT rises 9 % from 1410 to 7440 RPM; with the laminar drag
+    // scaling below the lowest polar the prediction rises too (by 3.7 %).
+    let first = r.static_points.first().unwrap();
+    let last = r.static_points.last().unwrap();
+    assert!(last.ct_predicted > 1.02 * first.ct_predicted);
 }
 
 /// The issue's static target: |CT error| <= 10 %, |CP error| <= 15 % at every RPM.
