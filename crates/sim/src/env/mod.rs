@@ -4,9 +4,9 @@
 //! chunks in parallel. Inside a chunk the physics and reward passes run eight lanes at a time
 //! (`lanes::F8`, AVX2 when the CPU has it) and the remainder one lane at a time through the same
 //! generic source; waypoint/gate events, resets and observation writes go lane by lane. Every
-//! environment owns
-//! its random stream (ChaCha8, seed + stream = env index) and touches nothing shared, so results
-//! are bit-identical for any thread count and for an environment alone or inside a larger batch.
+//! environment owns its random stream (ChaCha8: seed, stream = env index, word position =
+//! episode number x 2^32) and touches nothing shared, so results are bit-identical for any
+//! thread count and for an environment alone or inside a larger batch.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -244,6 +244,7 @@ struct Ctx<'a> {
     dr: &'a DomainRandomization,
     dr_on: bool,
     nominal_params: Params,
+    base_rng: &'a ChaCha8Rng,
     level: usize,
     dt: f32,
 }
@@ -260,12 +261,13 @@ macro_rules! chunk_struct {
             wpi: Vec<u32>,
             level: Vec<u32>,
             hold: Vec<u32>,
-            rng: Vec<ChaCha8Rng>,
+            /// Episodes started so far (selects the random stream position of the next one).
+            episodes: Vec<u32>,
             finished: Vec<EpisodeSummary>,
         }
 
         impl Chunk {
-            fn zeroed(base: usize, len: usize, rng: Vec<ChaCha8Rng>) -> Chunk {
+            fn zeroed(base: usize, len: usize) -> Chunk {
                 Chunk {
                     base,
                     len,
@@ -274,7 +276,7 @@ macro_rules! chunk_struct {
                     wpi: vec![0; len],
                     level: vec![0; len],
                     hold: vec![0; len],
-                    rng,
+                    episodes: vec![0; len],
                     finished: Vec::new(),
                 }
             }
@@ -332,15 +334,8 @@ const F_HOLD: u8 = 4;
 const F_TIMEOUT: u8 = 8;
 
 impl Chunk {
-    fn new(base: usize, len: usize, seed: u64, ctx: &Ctx<'_>) -> Chunk {
-        let rng = (0..len)
-            .map(|i| {
-                let mut r = ChaCha8Rng::seed_from_u64(seed);
-                r.set_stream((base + i) as u64);
-                r
-            })
-            .collect();
-        let mut ch = Chunk::zeroed(base, len, rng);
+    fn new(base: usize, len: usize, ctx: &Ctx<'_>) -> Chunk {
+        let mut ch = Chunk::zeroed(base, len);
         for i in 0..len {
             ch.reset_lane(i, ctx);
         }
@@ -377,7 +372,12 @@ impl Chunk {
     /// Starts a new episode in lane i: level, parameters, initial state, first target.
     fn reset_lane(&mut self, i: usize, ctx: &Ctx<'_>) {
         let task = ctx.task;
-        let rng = &mut self.rng[i];
+        // episode e of env k draws from ChaCha8(seed), stream k, word position e * 2^32: no
+        // per-env generator state to keep in memory, and independent of batch and threads
+        let mut rng = ctx.base_rng.clone();
+        rng.set_stream((self.base + i) as u64);
+        rng.set_word_pos(u128::from(self.episodes[i]) << 32);
+        self.episodes[i] = self.episodes[i].wrapping_add(1);
         let mut u = |lo: f32, hi: f32| lo + (hi - lo) * rng.random::<f32>();
         let level = ctx.level.min(task.levels.len() - 1);
         let params = if ctx.dr_on {
@@ -1000,6 +1000,7 @@ pub struct BatchEnv {
     dr_on: bool,
     level: usize,
     seed: u64,
+    base_rng: ChaCha8Rng,
 }
 
 impl BatchEnv {
@@ -1053,6 +1054,7 @@ impl BatchEnv {
             dr_on,
             level: 0,
             seed,
+            base_rng: ChaCha8Rng::seed_from_u64(seed),
         };
         env.chunks = (0..num_envs.div_ceil(CHUNK))
             .map(|k| {
@@ -1061,7 +1063,7 @@ impl BatchEnv {
             })
             .collect::<Vec<_>>()
             .into_par_iter()
-            .map(|(base, len)| Chunk::new(base, len, seed, &env.ctx()))
+            .map(|(base, len)| Chunk::new(base, len, &env.ctx()))
             .collect();
         Ok(env)
     }
@@ -1074,6 +1076,7 @@ impl BatchEnv {
             dr: &self.cfg.randomization,
             dr_on: self.dr_on,
             nominal_params: self.nominal.params(1.0, 1.0, 1.0, 1.0),
+            base_rng: &self.base_rng,
             level: self.level,
             dt: self.cfg.dt as f32,
         }
@@ -1132,6 +1135,7 @@ impl BatchEnv {
             dr: &self.cfg.randomization,
             dr_on: self.dr_on,
             nominal_params: self.nominal.params(1.0, 1.0, 1.0, 1.0),
+            base_rng: &self.base_rng,
             level: self.level,
             dt: self.cfg.dt as f32,
         };
@@ -1195,6 +1199,7 @@ impl BatchEnv {
             dr: &self.cfg.randomization,
             dr_on: self.dr_on,
             nominal_params: self.nominal.params(1.0, 1.0, 1.0, 1.0),
+            base_rng: &self.base_rng,
             level: self.level,
             dt: self.cfg.dt as f32,
         };
