@@ -7,7 +7,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -153,16 +153,44 @@ impl Policy {
         meta.insert("level".to_string(), self.info.level.to_string());
         meta.insert("code_version".to_string(), self.info.code_version.clone());
         meta.insert("weights_sha256".to_string(), digest);
-        let views: Vec<(String, TensorView<'_>)> = owned
-            .iter()
-            .map(|(name, dt, shape, data)| {
-                TensorView::new(*dt, shape.clone(), data)
-                    .map(|v| (name.clone(), v))
-                    .map_err(|e| bad(Path::new("<memory>"), format!("tensor {name}: {e:?}")))
-            })
-            .collect::<Result<_>>()?;
-        safetensors::tensor::serialize(views, &Some(meta))
-            .map_err(|e| bad(Path::new("<memory>"), format!("serialise: {e:?}")))
+        // Written by hand (the format is an 8-byte little-endian header length, a JSON
+        // header, then the tensor bytes) so that the bytes are a pure function of the
+        // policy: `safetensors::serialize` takes the metadata as a HashMap, whose
+        // iteration order differs between processes.
+        owned.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut header = serde_json::Map::new();
+        let sorted_meta: std::collections::BTreeMap<String, String> = meta.into_iter().collect();
+        header.insert(
+            "__metadata__".into(),
+            serde_json::to_value(&sorted_meta).expect("strings"),
+        );
+        let mut offset = 0usize;
+        for (name, dt, shape, data) in &owned {
+            let dtype = match dt {
+                Dtype::F32 => "F32",
+                Dtype::F64 => "F64",
+                other => return Err(bad(Path::new("<memory>"), format!("unexpected dtype {other:?}"))),
+            };
+            header.insert(
+                name.clone(),
+                serde_json::json!({ "dtype": dtype, "shape": shape, "data_offsets": [offset, offset + data.len()] }),
+            );
+            offset += data.len();
+        }
+        let mut head = serde_json::to_vec(&serde_json::Value::Object(header)).expect("plain JSON");
+        while !head.len().is_multiple_of(8) {
+            head.push(b' ');
+        }
+        let mut bytes = Vec::with_capacity(8 + head.len() + offset);
+        bytes.extend_from_slice(&(head.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(&head);
+        for (_, _, _, data) in &owned {
+            bytes.extend_from_slice(data);
+        }
+        // Self-check with the reference reader.
+        SafeTensors::deserialize(&bytes)
+            .map_err(|e| bad(Path::new("<memory>"), format!("serialise: {e:?}")))?;
+        Ok(bytes)
     }
 
     /// Write atomically (temporary file, then rename), so an interrupted save never

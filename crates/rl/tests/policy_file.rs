@@ -27,6 +27,8 @@ fn round_trip_gives_bit_identical_actions() {
         p.save(&path).unwrap();
         let q = Policy::load(&path).unwrap();
         assert_eq!(p, q);
+        // the file is a pure function of the policy: saving again gives the same bytes
+        assert_eq!(std::fs::read(&path).unwrap(), q.to_bytes().unwrap());
         assert_eq!(q.info.task, "reach-origin");
         assert_eq!(q.info.train_config.as_ref().unwrap().hidden, 32);
         assert!(q.info.code_version.starts_with("flyby-rl "));
