@@ -69,8 +69,8 @@ fn validate_json_has_the_issue_shape_and_tracks_the_measurement() {
             p["ct_measured"].as_f64().unwrap(),
             p["ct_predicted"].as_f64().unwrap(),
         );
-        // The issue's target is 10 %; the honest model reaches 13 % (BENCHMARKS.md).
-        assert!(((pr - m) / m).abs() <= 0.15, "{p}");
+        // The issue's target is 10 %; the honest model reaches 12.2 % (BENCHMARKS.md).
+        assert!(((pr - m) / m).abs() <= 0.13, "{p}");
     }
     let sw = v["sweeps"].as_array().unwrap();
     assert_eq!(sw.len(), 7);
@@ -101,6 +101,44 @@ fn validate_json_has_the_issue_shape_and_tracks_the_measurement() {
     assert!(svg.starts_with("<svg") && svg.contains("CT vs J") && svg.contains("static CP"));
     // Nothing but the plot was left in the directory.
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+}
+
+/// CT of the DA4002's static points predicted with the given extra flags.
+fn da4002_static_ct(flags: &[&str]) -> Vec<f64> {
+    let out = flyby()
+        .args(["rotor", "validate", "--json", "--geometry"])
+        .arg(&find(&["da4002_5x3.75", "geometry"])[0])
+        .arg("--static")
+        .arg(&find(&["da4002_5x3.75", "static"])[0])
+        .args(flags)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    v["static"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["ct_predicted"].as_f64().unwrap())
+        .collect()
+}
+
+/// The DA4002's chord Reynolds numbers lie below the lowest bundled polar
+/// (50k) at every measured RPM: with the nearest polar and no Mach correction
+/// the problem has no dimensional parameter left, so CT must not depend on RPM
+/// at all (dimensional analysis); the default model (laminar drag scaling,
+/// Prandtl-Glauert) makes it rise with RPM as the measurement does; the
+/// rotational augmentation raises it (the DA4002's inboard sections stall).
+#[test]
+fn model_options_switch_the_reynolds_and_mach_dependence() {
+    let bare = da4002_static_ct(&["--low-re", "nearest", "--no-mach-correction"]);
+    let spread = bare.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        - bare.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(spread < 1e-9 * bare[0], "{bare:?}");
+    let def = da4002_static_ct(&[]);
+    assert!(def.last().unwrap() > &(1.02 * def[0]), "{def:?}");
+    let aug = da4002_static_ct(&["--rotation-correction", "du-selig"]);
+    assert!(aug.iter().zip(&def).all(|(a, d)| a > d), "{aug:?}");
 }
 
 #[test]

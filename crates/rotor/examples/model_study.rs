@@ -51,8 +51,8 @@ fn load(name: &'static str, radius: f64) -> Prop {
 }
 
 fn main() {
-    if std::env::var("DEBUG_POINT").is_ok() {
-        debug_point();
+    if std::env::var("PITCH_SENSITIVITY").is_ok() {
+        pitch_sensitivity();
         return;
     }
     let props = [load("apcsf_10x4.7", 0.127), load("da4002_5x3.75", 0.0635)];
@@ -188,18 +188,42 @@ fn main() {
     }
 }
 
-#[allow(dead_code)]
-fn debug_point() {
+/// Diagnostic, not a model setting: how far the APC's section data or twist
+/// would have to move (a constant twist offset is equivalent to shifting the
+/// zero-lift angle) to reach the measured zero-thrust J and static CT.
+fn pitch_sensitivity() {
     let p = load("apcsf_10x4.7", 0.127);
-    let geom = BladeGeometry::new(p.stations.clone(), p.radius, 2).unwrap();
-    let rotor = Rotor::new(geom, Airfoil::builtin("e63").unwrap(), SolverOptions::default()).unwrap();
-    let (_, l) = rotor
-        .solve_with_elements(4.333113, 420.34509705031434, 1.225)
-        .unwrap();
-    for e in l.iter().take(4) {
+    for d in [0.0, 1.0, 2.0, 3.0, 4.0] {
+        let st: Vec<_> = p
+            .stations
+            .iter()
+            .map(|s| flyby_rotor::Station {
+                beta_deg: s.beta_deg + d,
+                ..*s
+            })
+            .collect();
+        let geom = BladeGeometry::new(st, p.radius, 2).unwrap();
+        let rotor = Rotor::new(geom, Airfoil::builtin("e63").unwrap(), SolverOptions::default()).unwrap();
+        let r = measured::validate(&rotor, p.name, &p.stat, &p.sweeps).unwrap();
+        let e: Vec<f64> = r
+            .static_points
+            .iter()
+            .map(|s| 100.0 * (s.ct_predicted / s.ct_measured - 1.0))
+            .collect();
+        let ep: Vec<f64> = r
+            .static_points
+            .iter()
+            .map(|s| 100.0 * (s.cp_predicted / s.cp_measured - 1.0))
+            .collect();
+        let j = measured::predicted_zero_thrust_j(&rotor, 6513.0)
+            .unwrap()
+            .unwrap_or(f64::NAN);
         println!(
-            "r {:.4} phi {:.2} alpha {:.2} cl {:.3} cd {:.3} re {:.0} F {:.3} {:?}",
-            e.r_m, e.phi_deg, e.alpha_deg, e.cl, e.cd, e.reynolds, e.loss_factor, e.state
+            "twist {d:+.0} deg: static CT err {:+.1}..{:+.1} %, CP err {:+.1}..{:+.1} %, zero-thrust J at 6513 RPM {j:.3} (measured 0.661)",
+            e.iter().copied().fold(f64::INFINITY, f64::min),
+            e.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            ep.iter().copied().fold(f64::INFINITY, f64::min),
+            ep.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         );
     }
 }

@@ -7,7 +7,8 @@ use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use flyby_rotor::measured::{self, Sweep};
 use flyby_rotor::{
-    Airfoil, AnalyticAirfoil, BladeGeometry, Extension, Polar, Rotor, RotorTable, SolverOptions, TableSpec,
+    Airfoil, AnalyticAirfoil, BladeGeometry, Extension, LowReynolds, Polar, RotationalAugmentation, Rotor,
+    RotorTable, SolverOptions, TableSpec,
 };
 
 use crate::plot::{self, Panel, Series};
@@ -44,6 +45,30 @@ pub struct RotorArgs {
     /// Number of blade elements
     #[arg(long, default_value_t = SolverOptions::default().elements)]
     pub elements: usize,
+    /// Rotational augmentation (stall delay) of the inboard sections: none, snel, du-selig
+    #[arg(long, value_enum, default_value_t = AugmentationArg::None)]
+    pub rotation_correction: AugmentationArg,
+    /// Reynolds numbers below the lowest polar: laminar-drag (cd ~ Re^-0.5) or nearest
+    #[arg(long, value_enum, default_value_t = LowReArg::LaminarDrag)]
+    pub low_re: LowReArg,
+    /// Switch off the Prandtl-Glauert correction of the section lift
+    #[arg(long)]
+    pub no_mach_correction: bool,
+}
+
+/// `--rotation-correction` values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum AugmentationArg {
+    None,
+    Snel,
+    DuSelig,
+}
+
+/// `--low-re` values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LowReArg {
+    Nearest,
+    LaminarDrag,
 }
 
 impl RotorArgs {
@@ -76,6 +101,16 @@ impl RotorArgs {
         let airfoil = self.airfoil()?;
         let options = SolverOptions {
             elements: self.elements,
+            augmentation: match self.rotation_correction {
+                AugmentationArg::None => RotationalAugmentation::None,
+                AugmentationArg::Snel => RotationalAugmentation::Snel,
+                AugmentationArg::DuSelig => RotationalAugmentation::DuSelig,
+            },
+            low_reynolds: match self.low_re {
+                LowReArg::Nearest => LowReynolds::Nearest,
+                LowReArg::LaminarDrag => LowReynolds::LaminarDrag,
+            },
+            mach_correction: !self.no_mach_correction,
             ..SolverOptions::default()
         };
         Ok(Rotor::new(geometry, airfoil, options)?)
