@@ -83,7 +83,10 @@ fn thread_cpu_seconds() -> Option<f64> {
             fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
         }
         const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
-        let mut ts = Timespec { tv_sec: 0, tv_nsec: 0 };
+        let mut ts = Timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
         // SAFETY: glibc/musl's clock_gettime with a valid clock id writes one timespec (two i64 on
         // 64-bit Linux) through a pointer to a live, properly aligned value.
         let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
