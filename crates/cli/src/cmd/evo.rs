@@ -69,32 +69,12 @@ pub fn run(command: EvoCommand) -> anyhow::Result<()> {
     }
 }
 
-/// CPU time of the calling thread in seconds, from `clock_gettime(CLOCK_THREAD_CPUTIME_ID)`
-/// (nanosecond resolution, includes the running slice); `None` off 64-bit Linux or on failure.
+/// CPU time of the calling thread in seconds (`CLOCK_THREAD_CPUTIME_ID` on Linux, through
+/// the `cpu-time` crate); `None` where the platform has no thread CPU clock.
 fn thread_cpu_seconds() -> Option<f64> {
-    #[cfg(all(target_os = "linux", target_pointer_width = "64"))]
-    {
-        #[repr(C)]
-        struct Timespec {
-            tv_sec: i64,
-            tv_nsec: i64,
-        }
-        unsafe extern "C" {
-            fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
-        }
-        const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
-        let mut ts = Timespec {
-            tv_sec: 0,
-            tv_nsec: 0,
-        };
-        // SAFETY: glibc/musl's clock_gettime with a valid clock id writes one timespec (two i64 on
-        // 64-bit Linux) through a pointer to a live, properly aligned value.
-        let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-        if rc == 0 {
-            return Some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9);
-        }
-    }
-    None
+    cpu_time::ThreadTime::try_now()
+        .ok()
+        .map(|t| t.as_duration().as_secs_f64())
 }
 
 /// Runs `f`, returning its result and the CPU seconds it took (wall seconds where the thread CPU
