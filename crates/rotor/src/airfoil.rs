@@ -219,9 +219,7 @@ struct Grid {
     /// Zero-lift angle (rad: the upward zero crossing of cl within +-10 deg)
     /// and lift-curve slope (per rad: least squares over -2..+6 deg, the range
     /// every extended polar must cover).
-    #[serde(default)]
     alpha0: f64,
-    #[serde(default)]
     slope: f64,
 }
 
