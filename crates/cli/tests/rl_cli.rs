@@ -216,6 +216,16 @@ fn experiment_runs_every_variant_and_plots() {
         .map(|v| v["variant"].as_str().unwrap())
         .collect();
     assert_eq!(labels, ["ent 0.001", "ent 0.006", "ent 0.01", "ent 0.1"]);
+    for v in j["variants"].as_array().unwrap() {
+        let success = v["final_success_rate"].as_f64().unwrap();
+        assert!(
+            (0.0..=1.0).contains(&success),
+            "a success rate is a fraction: {v}"
+        );
+        if let Some(length) = v["final_mean_length"].as_f64() {
+            assert!(length >= 1.0, "{v}");
+        }
+    }
     assert!(dir.path().join("entropy.svg").exists());
     let runs = std::fs::read_dir(dir.path())
         .unwrap()

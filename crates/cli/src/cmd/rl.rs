@@ -748,10 +748,13 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<()> {
         p_second.push(Series::line(label.clone(), m2.clone(), k).with_band(b2));
         let (m3, b3) = band(runs, |u| Some(u.next_level as f64));
         p_level.push(Series::line(label.clone(), m3, k).with_band(b3));
+        let (success, _) = band(runs, |u| Some(u.success_rate));
+        let (length, _) = band(runs, |u| u.mean_length);
         summary.push(serde_json::json!({
             "variant": label,
             "final_mean_return": m.last().map(|p| p.1),
-            "final_success_rate": m2.last().map(|p| p.1),
+            "final_success_rate": success.last().map(|p| p.1),
+            "final_mean_length": length.last().map(|p| p.1),
         }));
     }
     let mut panels = vec![p_ret, p_second];
