@@ -247,3 +247,23 @@ fn table_check_json_and_save_load() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("geometry hash"));
 }
+
+/// Without --geometry, validate uses the bundled APC 10x4.7 SF, as --help says:
+/// the same JSON as when the UIUC geometry file is given.
+#[test]
+fn validate_defaults_to_the_bundled_apc_geometry() {
+    let stat = &find(&["apcsf_10x4.7", "static"])[0];
+    let run = |geometry: Option<&PathBuf>| {
+        let mut cmd = flyby();
+        cmd.args(["rotor", "validate", "--json", "--static"]).arg(stat);
+        if let Some(g) = geometry {
+            cmd.arg("--geometry").arg(g);
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let bundled = run(None);
+    assert_eq!(bundled, run(Some(&find(&["apcsf_10x4.7", "geometry"])[0])));
+    assert_eq!(bundled["prop"], "apcsf_10x4.7");
+}

@@ -425,6 +425,15 @@ impl RotorTable {
 
     /// [`RotorTable::check_accuracy`] restricted to inflows in `v_range` (m/s);
     /// the 5 % thresholds still refer to the whole table.
+    ///
+    /// Every point whose thrust or torque error exceeds [`JUMP_SCAN_ERR`] is
+    /// also checked for a discontinuity of the exact solution inside its cell:
+    /// the solver is sampled along the four segments from the point to its
+    /// cell's corners (the values the bilinear lookup combines), and a step
+    /// that stands out is bisected down to 1e-9 of the segment. A jump that
+    /// survives the bisection is a real discontinuity of the BEM solution (an
+    /// element switching between two roots, see `bem.rs`), which no continuous
+    /// interpolant can follow; such points are reported separately.
     pub fn check_accuracy_in(
         &self,
         rotor: &Rotor,
@@ -432,6 +441,7 @@ impl RotorTable {
         seed: u64,
         v_range: (f64, f64),
     ) -> Result<AccuracyReport, RotorError> {
+        use rayon::prelude::*;
         if points == 0 {
             return Err(RotorError::invalid("points", 0, "need at least one point"));
         }
@@ -447,22 +457,49 @@ impl RotorTable {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let threshold = 0.05 * self.max_abs_thrust() as f64;
         let q_threshold = 0.05 * self.data.iter().map(|d| d[1].abs()).fold(0.0, f32::max) as f64;
-        let mut samples = Vec::with_capacity(points);
-        for _ in 0..points {
-            let v = rng.random_range(v_lo..v_hi);
-            let w = rng.random_range(0.0..self.spec.omega_max);
-            let exact = rotor.solve(v, w, self.spec.rho)?;
-            let (t, q) = self.lookup(v as f32, w as f32);
-            samples.push((v, w, exact.thrust_n, exact.torque_nm, t as f64, q as f64));
-        }
-        let r2 = |idx_true: usize, idx_pred: usize| {
-            let get = |s: &(f64, f64, f64, f64, f64, f64), i: usize| [s.0, s.1, s.2, s.3, s.4, s.5][i];
-            let mean = samples.iter().map(|s| get(s, idx_true)).sum::<f64>() / samples.len() as f64;
-            let ss_tot: f64 = samples.iter().map(|s| (get(s, idx_true) - mean).powi(2)).sum();
-            let ss_res: f64 = samples
-                .iter()
-                .map(|s| (get(s, idx_true) - get(s, idx_pred)).powi(2))
-                .sum();
+        // Points are drawn serially (the seed fixes them), solved in parallel
+        // (each independently, in order: the report does not depend on the
+        // thread count).
+        let draws: Vec<(f64, f64)> = (0..points)
+            .map(|_| {
+                let v = rng.random_range(v_lo..v_hi);
+                let w = rng.random_range(0.0..self.spec.omega_max);
+                (v, w)
+            })
+            .collect();
+        let samples: Vec<Sample> = draws
+            .par_iter()
+            .map(|&(v, w)| {
+                let exact = rotor.solve(v, w, self.spec.rho)?;
+                let (t, q) = self.lookup(v as f32, w as f32);
+                Ok(Sample {
+                    v,
+                    w,
+                    t: exact.thrust_n,
+                    q: exact.torque_nm,
+                    tl: t as f64,
+                    ql: q as f64,
+                })
+            })
+            .collect::<Result<_, RotorError>>()?;
+        let t_err = |s: &Sample| (s.t.abs() > threshold).then(|| ((s.tl - s.t) / s.t).abs());
+        let q_err = |s: &Sample| (s.q.abs() > q_threshold).then(|| ((s.ql - s.q) / s.q).abs());
+        // Discontinuity scan of the points with a large error.
+        let jumps: Vec<Option<Jump>> = samples
+            .par_iter()
+            .map(|s| {
+                let big = t_err(s).unwrap_or(0.0) > JUMP_SCAN_ERR || q_err(s).unwrap_or(0.0) > JUMP_SCAN_ERR;
+                if big {
+                    self.solver_jump(rotor, s.v, s.w, threshold, q_threshold)
+                } else {
+                    Ok(None)
+                }
+            })
+            .collect::<Result<_, RotorError>>()?;
+        let r2 = |truth: fn(&Sample) -> f64, pred: fn(&Sample) -> f64| {
+            let mean = samples.iter().map(truth).sum::<f64>() / samples.len() as f64;
+            let ss_tot: f64 = samples.iter().map(|s| (truth(s) - mean).powi(2)).sum();
+            let ss_res: f64 = samples.iter().map(|s| (truth(s) - pred(s)).powi(2)).sum();
             if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { 1.0 }
         };
         let mut rep = AccuracyReport {
@@ -473,36 +510,147 @@ impl RotorTable {
             thrust_mean_rel_err: 0.0,
             torque_max_rel_err: 0.0,
             torque_mean_rel_err: 0.0,
-            thrust_r2: r2(2, 4),
-            torque_r2: r2(3, 5),
+            thrust_r2: r2(|s| s.t, |s| s.tl),
+            torque_r2: r2(|s| s.q, |s| s.ql),
             worst_v: 0.0,
             worst_omega: 0.0,
             torque_counted: 0,
+            thrust_max_rel_err_smooth: 0.0,
+            torque_max_rel_err_smooth: 0.0,
+            worst_smooth_v: 0.0,
+            worst_smooth_omega: 0.0,
+            worst_torque_v: 0.0,
+            worst_torque_omega: 0.0,
+            jump_points: 0,
+            max_solver_jump_rel: 0.0,
+            jump_v_max: None,
         };
-        let mut q_counted = 0usize;
-        for &(v, w, t, q, tl, ql) in &samples {
-            if t.abs() > threshold {
+        for (s, jump) in samples.iter().zip(&jumps) {
+            if let Some(j) = jump {
+                rep.jump_points += 1;
+                rep.max_solver_jump_rel = rep.max_solver_jump_rel.max(j.thrust_rel.max(j.torque_rel));
+                rep.jump_v_max = Some(rep.jump_v_max.map_or(s.v, |m: f64| m.max(s.v)));
+            }
+            if let Some(et) = t_err(s) {
                 rep.counted += 1;
-                let et = ((tl - t) / t).abs();
+                rep.thrust_mean_rel_err += et;
                 if et > rep.thrust_max_rel_err {
                     rep.thrust_max_rel_err = et;
-                    rep.worst_v = v;
-                    rep.worst_omega = w;
+                    rep.worst_v = s.v;
+                    rep.worst_omega = s.w;
                 }
-                rep.thrust_mean_rel_err += et;
+                if jump.is_none() && et > rep.thrust_max_rel_err_smooth {
+                    rep.thrust_max_rel_err_smooth = et;
+                    rep.worst_smooth_v = s.v;
+                    rep.worst_smooth_omega = s.w;
+                }
             }
-            if q.abs() > q_threshold {
-                q_counted += 1;
-                let eq = ((ql - q) / q).abs();
-                rep.torque_max_rel_err = rep.torque_max_rel_err.max(eq);
+            if let Some(eq) = q_err(s) {
+                rep.torque_counted += 1;
                 rep.torque_mean_rel_err += eq;
+                if eq > rep.torque_max_rel_err {
+                    rep.torque_max_rel_err = eq;
+                    rep.worst_torque_v = s.v;
+                    rep.worst_torque_omega = s.w;
+                }
+                if jump.is_none() {
+                    rep.torque_max_rel_err_smooth = rep.torque_max_rel_err_smooth.max(eq);
+                }
             }
         }
         rep.thrust_mean_rel_err /= rep.counted.max(1) as f64;
-        rep.torque_mean_rel_err /= q_counted.max(1) as f64;
-        rep.torque_counted = q_counted;
+        rep.torque_mean_rel_err /= rep.torque_counted.max(1) as f64;
         Ok(rep)
     }
+
+    /// The cell (V and omega node intervals) containing (v, w).
+    fn cell(&self, v: f64, w: f64) -> Result<([f64; 2], [f64; 2]), RotorError> {
+        let vs = self.spec.v_nodes()?;
+        let i = vs.partition_point(|&x| x <= v).clamp(1, vs.len() - 1);
+        let dw = self.spec.omega_max / self.spec.omega_cells as f64;
+        let j = ((w / dw) as usize).min(self.spec.omega_cells - 1);
+        Ok(([vs[i - 1], vs[i]], [j as f64 * dw, (j + 1) as f64 * dw]))
+    }
+
+    /// The largest discontinuity of the exact solution on the segments from
+    /// (v, w) to the corners of its cell, relative to the point's |T| and |Q|
+    /// (floored at the 5 % thresholds); `None` when there is none.
+    fn solver_jump(
+        &self,
+        rotor: &Rotor,
+        v: f64,
+        w: f64,
+        t_floor: f64,
+        q_floor: f64,
+    ) -> Result<Option<Jump>, RotorError> {
+        const N: usize = 48;
+        let ([va, vb], [wa, wb]) = self.cell(v, w)?;
+        let rho = self.spec.rho;
+        let at = |s: f64, c: (f64, f64)| -> Result<[f64; 2], RotorError> {
+            let p = rotor.solve(v + s * (c.0 - v), w + s * (c.1 - w), rho)?;
+            Ok([p.thrust_n, p.torque_nm])
+        };
+        let here = at(0.0, (v, w))?;
+        let scale = [here[0].abs().max(t_floor), here[1].abs().max(q_floor)];
+        let mut found = [0.0f64; 2];
+        for corner in [(va, wa), (va, wb), (vb, wa), (vb, wb)] {
+            let vals: Vec<[f64; 2]> = (0..=N)
+                .map(|k| at(k as f64 / N as f64, corner))
+                .collect::<Result<_, _>>()?;
+            for c in 0..2 {
+                let mut d: Vec<f64> = vals.windows(2).map(|p| (p[1][c] - p[0][c]).abs()).collect();
+                let (k, &dmax) = d
+                    .iter()
+                    .enumerate()
+                    .max_by(|a, b| a.1.total_cmp(b.1))
+                    .expect("N > 0 steps");
+                d.sort_by(f64::total_cmp);
+                let median = d[N / 2];
+                if dmax < 1e-3 * scale[c] || dmax < 8.0 * median {
+                    continue;
+                }
+                // Bisect the step: a continuous function's difference vanishes
+                // with the interval, a jump does not.
+                let (mut s0, mut s1) = (k as f64 / N as f64, (k + 1) as f64 / N as f64);
+                let (mut f0, mut f1) = (vals[k][c], vals[k + 1][c]);
+                for _ in 0..30 {
+                    let sm = 0.5 * (s0 + s1);
+                    let fm = at(sm, corner)?[c];
+                    if (fm - f0).abs() >= (f1 - fm).abs() {
+                        (s1, f1) = (sm, fm);
+                    } else {
+                        (s0, f0) = (sm, fm);
+                    }
+                }
+                let jump = (f1 - f0).abs() / scale[c];
+                if jump >= 1e-3 {
+                    found[c] = found[c].max(jump);
+                }
+            }
+        }
+        Ok((found[0] > 0.0 || found[1] > 0.0).then_some(Jump {
+            thrust_rel: found[0],
+            torque_rel: found[1],
+        }))
+    }
+}
+
+/// Points whose table error exceeds this are scanned for a discontinuity of
+/// the exact solution in their cell.
+pub const JUMP_SCAN_ERR: f64 = 0.005;
+
+struct Sample {
+    v: f64,
+    w: f64,
+    t: f64,
+    q: f64,
+    tl: f64,
+    ql: f64,
+}
+
+struct Jump {
+    thrust_rel: f64,
+    torque_rel: f64,
 }
 
 /// Table accuracy against the full solve on random off-grid points.
@@ -528,4 +676,20 @@ pub struct AccuracyReport {
     /// Where the largest thrust error occurred (m/s, rad/s).
     pub worst_v: f64,
     pub worst_omega: f64,
+    /// Where the largest torque error occurred (m/s, rad/s).
+    pub worst_torque_v: f64,
+    pub worst_torque_omega: f64,
+    /// Max relative errors over the counted points whose cell holds no
+    /// discontinuity of the exact solution (the interpolation error proper).
+    pub thrust_max_rel_err_smooth: f64,
+    pub torque_max_rel_err_smooth: f64,
+    /// Where the largest of those thrust errors occurred (m/s, rad/s).
+    pub worst_smooth_v: f64,
+    pub worst_smooth_omega: f64,
+    /// Sampled points whose cell holds a discontinuity of the exact solution.
+    pub jump_points: usize,
+    /// Largest such discontinuity, relative to the point's |T| or |Q|.
+    pub max_solver_jump_rel: f64,
+    /// The highest inflow V (m/s) among those points; `None` when there are none.
+    pub jump_v_max: Option<f64>,
 }

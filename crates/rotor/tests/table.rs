@@ -13,20 +13,71 @@ fn small_spec(rotor: &Rotor) -> TableSpec {
 fn default_table_matches_the_solver_off_grid() {
     let rotor = Rotor::apc_10x4_7();
     let table = RotorTable::build(&rotor, &TableSpec::for_rotor(&rotor)).unwrap();
-    // Climb and hover (where the BEM solution is unique): the target.
+    // Climb and hover: the BEM solution is continuous there, so the
+    // discontinuity scan finds nothing and the target holds outright.
     let climb = table.check_accuracy_in(&rotor, 600, 7, (0.0, 30.0)).unwrap();
     assert!(climb.counted > 200);
+    assert_eq!(climb.jump_points, 0, "{climb:?}");
+    assert_eq!(climb.thrust_max_rel_err, climb.thrust_max_rel_err_smooth);
     assert!(climb.thrust_max_rel_err <= 0.01, "{climb:?}");
     assert!(climb.torque_max_rel_err <= 0.01, "{climb:?}");
     assert!(climb.thrust_r2 >= 0.999 && climb.torque_r2 >= 0.999, "{climb:?}");
-    // Whole grid, descent included (see BENCHMARKS.md for the max there).
-    let all = table.check_accuracy(&rotor, 600, 8).unwrap();
+    // Whole grid, descent included. Every point with an error above the scan
+    // level lies in a cell where the exact solution itself is discontinuous
+    // (bisected to a jump, not a steep slope); everywhere else the table meets
+    // the 1 % target. Those cells are rare and all in descent.
+    let all = table.check_accuracy(&rotor, 1500, 8).unwrap();
+    assert!(
+        all.thrust_max_rel_err_smooth <= 0.01 && all.torque_max_rel_err_smooth <= 0.01,
+        "{all:?}"
+    );
+    assert!(all.jump_points * 50 <= all.points, "{all:?}");
+    if let Some(v) = all.jump_v_max {
+        assert!(v < 0.0, "{all:?}");
+        assert!(all.max_solver_jump_rel >= 1e-3, "{all:?}");
+    }
     assert!(
         all.thrust_mean_rel_err <= 0.005 && all.torque_mean_rel_err <= 0.005,
         "{all:?}"
     );
     assert!(all.thrust_r2 >= 0.999 && all.torque_r2 >= 0.999, "{all:?}");
-    assert!(all.thrust_max_rel_err <= 0.06, "{all:?}");
+}
+
+#[test]
+fn the_worst_descent_error_sits_on_a_real_jump_of_the_solution() {
+    // Independent of the table's own scan: sample the exact solution densely
+    // along V through the worst point's cell and find the step.
+    let rotor = Rotor::apc_10x4_7();
+    let spec = TableSpec::for_rotor(&rotor);
+    let table = RotorTable::build(&rotor, &spec).unwrap();
+    let rep = table.check_accuracy_in(&rotor, 1500, 8, (-10.0, -2.0)).unwrap();
+    if rep.thrust_max_rel_err <= 0.01 {
+        return; // nothing to explain
+    }
+    let vs = spec.v_nodes().unwrap();
+    let i = vs.partition_point(|&x| x <= rep.worst_v).clamp(1, vs.len() - 1);
+    let dw = spec.omega_max / spec.omega_cells as f64;
+    let j = (rep.worst_omega / dw) as usize;
+    let mut biggest = 0.0f64;
+    for w in [rep.worst_omega, j as f64 * dw, (j + 1) as f64 * dw] {
+        let n = 4000;
+        let t: Vec<f64> = (0..=n)
+            .map(|k| {
+                let v = vs[i - 1] + (vs[i] - vs[i - 1]) * k as f64 / n as f64;
+                rotor.solve(v, w, spec.rho).unwrap().thrust_n
+            })
+            .collect();
+        let steps: Vec<f64> = t.windows(2).map(|p| (p[1] - p[0]).abs()).collect();
+        let mut sorted = steps.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[n / 2];
+        let max = sorted[n - 1];
+        // A jump: one step of 1/4000 of the cell far larger than the typical one.
+        if max > 100.0 * median {
+            biggest = biggest.max(max / t[0].abs());
+        }
+    }
+    assert!(biggest >= 2e-3, "no jump found near the worst point {rep:?}");
 }
 
 #[test]

@@ -184,6 +184,15 @@ pub struct TableArgs {
     /// Seed of the random points
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Grid: number of cells along omega (default 128)
+    #[arg(long)]
+    pub omega_cells: Option<usize>,
+    /// Grid: V step outside the fine segment, m/s (default 0.5)
+    #[arg(long)]
+    pub dv_coarse: Option<f64>,
+    /// Grid: V step within the fine segment around V = 0, m/s (default 0.125)
+    #[arg(long)]
+    pub dv_fine: Option<f64>,
     /// Restrict --check to inflows from this V (m/s)
     #[arg(long, allow_negative_numbers = true)]
     pub check_v_min: Option<f64>,
@@ -278,7 +287,16 @@ fn table(a: TableArgs) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let table = match &a.load {
         Some(p) => RotorTable::load(p, Some(&rotor)).with_context(|| format!("loading {}", p.display()))?,
-        None => RotorTable::build(&rotor, &TableSpec::for_rotor(&rotor)).context("building the table")?,
+        None => {
+            let d = TableSpec::for_rotor(&rotor);
+            let spec = TableSpec {
+                omega_cells: a.omega_cells.unwrap_or(d.omega_cells),
+                dv_coarse: a.dv_coarse.unwrap_or(d.dv_coarse),
+                dv_fine: a.dv_fine.unwrap_or(d.dv_fine),
+                ..d
+            };
+            RotorTable::build(&rotor, &spec).context("building the table")?
+        }
     };
     let build_s = t0.elapsed().as_secs_f64();
     if let Some(out) = &a.out {
@@ -352,6 +370,21 @@ fn table(a: TableArgs) -> anyhow::Result<()> {
             100.0 * r.torque_mean_rel_err,
             r.torque_r2
         );
+        println!(
+            "  where the exact solution is continuous: thrust max {:.4} % (at V = {:.3} m/s, omega = {:.1} rad/s), torque max {:.4} %",
+            100.0 * r.thrust_max_rel_err_smooth,
+            r.worst_smooth_v,
+            r.worst_smooth_omega,
+            100.0 * r.torque_max_rel_err_smooth
+        );
+        if let Some(v_top) = r.jump_v_max {
+            println!(
+                "  {} points lie in cells where the BEM solution itself jumps (an element switching between two roots), all at V <= {:.2} m/s: largest jump {:.2} % of |T| or |Q|",
+                r.jump_points,
+                v_top,
+                100.0 * r.max_solver_jump_rel
+            );
+        }
     }
     Ok(())
 }
@@ -370,20 +403,19 @@ fn prop_name(p: &Path) -> String {
 }
 
 fn validate(a: ValidateArgs) -> anyhow::Result<()> {
-    let mut rotor_args = a.rotor.clone();
-    if rotor_args.geometry.is_none() {
-        bail!("--geometry is required");
-    }
-    rotor_args.elements = a.rotor.elements;
-    let rotor = rotor_args.build()?;
-    let geometry = rotor_args.geometry.clone().unwrap_or_default();
+    let rotor = a.rotor.build()?;
     let stat = measured::read_static(&a.static_file)?;
     let sweeps: Vec<Sweep> = a
         .sweeps
         .iter()
         .map(|p| measured::read_sweep(p))
         .collect::<Result<_, _>>()?;
-    let prop = prop_name(&geometry);
+    // Without --geometry the model is the bundled APC 10x4.7 SF.
+    let prop = a
+        .rotor
+        .geometry
+        .as_deref()
+        .map_or_else(|| "apcsf_10x4.7".to_string(), prop_name);
     let report = measured::validate(&rotor, &prop, &stat, &sweeps).context("running the model")?;
     if let Some(path) = &a.plot {
         draw(path, &report).with_context(|| format!("plotting {}", path.display()))?;
