@@ -107,147 +107,84 @@ fn tanh_f32_fast(x: f32) -> f32 {
     p / q
 }
 
-impl Real for f32 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    #[inline]
-    fn from_f64(x: f64) -> Self {
-        x as f32
-    }
-    #[inline]
-    fn to_f64(self) -> f64 {
-        self as f64
-    }
-    #[inline]
-    fn exp(self) -> Self {
-        f32::exp(self)
-    }
-    #[inline]
-    fn ln(self) -> Self {
-        f32::ln(self)
-    }
-    #[inline]
-    fn sqrt(self) -> Self {
-        f32::sqrt(self)
-    }
-    #[inline]
-    fn is_finite(self) -> bool {
-        f32::is_finite(self)
-    }
-    fn tanh_inplace(x: &mut [Self]) {
-        for v in x.iter_mut() {
-            *v = tanh_f32_fast(*v);
+/// The two impls differ only in the type, the tanh and the gemm kernel.
+macro_rules! impl_real {
+    ($t:ident, $tanh:expr, $gemm:path) => {
+        impl Real for $t {
+            const ZERO: Self = 0.0;
+            const ONE: Self = 1.0;
+            #[inline]
+            fn from_f64(x: f64) -> Self {
+                x as $t
+            }
+            #[inline]
+            fn to_f64(self) -> f64 {
+                self as f64
+            }
+            #[inline]
+            fn exp(self) -> Self {
+                $t::exp(self)
+            }
+            #[inline]
+            fn ln(self) -> Self {
+                $t::ln(self)
+            }
+            #[inline]
+            fn sqrt(self) -> Self {
+                $t::sqrt(self)
+            }
+            #[inline]
+            fn is_finite(self) -> bool {
+                $t::is_finite(self)
+            }
+            fn tanh_inplace(x: &mut [Self]) {
+                for v in x.iter_mut() {
+                    *v = $tanh(*v);
+                }
+            }
+            fn gemm(
+                m: usize,
+                k: usize,
+                n: usize,
+                alpha: Self,
+                a: &[Self],
+                rsa: usize,
+                csa: usize,
+                b: &[Self],
+                rsb: usize,
+                csb: usize,
+                beta: Self,
+                c: &mut [Self],
+                rsc: usize,
+                csc: usize,
+            ) {
+                check_gemm!(m, k, n, a, rsa, csa, b, rsb, csb, c, rsc, csc);
+                // SAFETY: the extents of all three strided views were checked above.
+                unsafe {
+                    $gemm(
+                        m,
+                        k,
+                        n,
+                        alpha,
+                        a.as_ptr(),
+                        rsa as isize,
+                        csa as isize,
+                        b.as_ptr(),
+                        rsb as isize,
+                        csb as isize,
+                        beta,
+                        c.as_mut_ptr(),
+                        rsc as isize,
+                        csc as isize,
+                    )
+                }
+            }
         }
-    }
-    fn gemm(
-        m: usize,
-        k: usize,
-        n: usize,
-        alpha: Self,
-        a: &[Self],
-        rsa: usize,
-        csa: usize,
-        b: &[Self],
-        rsb: usize,
-        csb: usize,
-        beta: Self,
-        c: &mut [Self],
-        rsc: usize,
-        csc: usize,
-    ) {
-        check_gemm!(m, k, n, a, rsa, csa, b, rsb, csb, c, rsc, csc);
-        // SAFETY: the extents of all three strided views were checked above.
-        unsafe {
-            matrixmultiply::sgemm(
-                m,
-                k,
-                n,
-                alpha,
-                a.as_ptr(),
-                rsa as isize,
-                csa as isize,
-                b.as_ptr(),
-                rsb as isize,
-                csb as isize,
-                beta,
-                c.as_mut_ptr(),
-                rsc as isize,
-                csc as isize,
-            )
-        }
-    }
+    };
 }
 
-impl Real for f64 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    #[inline]
-    fn from_f64(x: f64) -> Self {
-        x
-    }
-    #[inline]
-    fn to_f64(self) -> f64 {
-        self
-    }
-    #[inline]
-    fn exp(self) -> Self {
-        f64::exp(self)
-    }
-    #[inline]
-    fn ln(self) -> Self {
-        f64::ln(self)
-    }
-    #[inline]
-    fn sqrt(self) -> Self {
-        f64::sqrt(self)
-    }
-    #[inline]
-    fn is_finite(self) -> bool {
-        f64::is_finite(self)
-    }
-    fn tanh_inplace(x: &mut [Self]) {
-        for v in x.iter_mut() {
-            *v = v.tanh();
-        }
-    }
-    fn gemm(
-        m: usize,
-        k: usize,
-        n: usize,
-        alpha: Self,
-        a: &[Self],
-        rsa: usize,
-        csa: usize,
-        b: &[Self],
-        rsb: usize,
-        csb: usize,
-        beta: Self,
-        c: &mut [Self],
-        rsc: usize,
-        csc: usize,
-    ) {
-        check_gemm!(m, k, n, a, rsa, csa, b, rsb, csb, c, rsc, csc);
-        // SAFETY: the extents of all three strided views were checked above.
-        unsafe {
-            matrixmultiply::dgemm(
-                m,
-                k,
-                n,
-                alpha,
-                a.as_ptr(),
-                rsa as isize,
-                csa as isize,
-                b.as_ptr(),
-                rsb as isize,
-                csb as isize,
-                beta,
-                c.as_mut_ptr(),
-                rsc as isize,
-                csc as isize,
-            )
-        }
-    }
-}
+impl_real!(f32, tanh_f32_fast, matrixmultiply::sgemm);
+impl_real!(f64, f64::tanh, matrixmultiply::dgemm);
 
 #[cfg(test)]
 mod tests {
