@@ -314,3 +314,55 @@ fn derived_quantities_are_consistent_with_the_table() {
         assert!((t - f).abs() < 2e-4 * f, "thrust demand {f} -> omega {w} -> {t}");
     }
 }
+
+/// Kinetic energy and |angular momentum| of body rates `w` (body frame, principal axes).
+fn rotational_invariants(inertia: [f64; 3], w: [f32; 3]) -> (f64, f64) {
+    let l: Vec<f64> = (0..3).map(|k| inertia[k] * f64::from(w[k])).collect();
+    let e = 0.5 * (0..3).map(|k| l[k] * f64::from(w[k])).sum::<f64>();
+    (e, l.iter().map(|x| x * x).sum::<f64>().sqrt())
+}
+
+/// Torque-free rotation (ideal model, zero torque commands) conserves kinetic energy and the
+/// magnitude of the angular momentum exactly (Euler's equations). The integrator must keep
+/// both bounded: forward Euler on the gyroscopic term grows the energy by ~27 % in 10 s on the
+/// default quad and by ~280 % on the (symmetric) Crazyflie.
+#[test]
+fn torque_free_rotation_keeps_energy_and_angular_momentum() {
+    for (v, w0) in [
+        (Vehicle::default_450(), [1.0f32, 0.5, 3.0]),
+        (Vehicle::crazyflie(), [1.0, 0.5, 5.0]),
+    ] {
+        let inertia = v.mass.inertia_kg_m2;
+        let dynm = Dynamics::new(&v, Model::Ideal, DT);
+        let mut s = RigidState::from_state12(
+            [0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, w0[0], w0[1], w0[2]],
+            [0.0; 4],
+        );
+        let (e0, l0) = rotational_invariants(inertia, s.rates);
+        let (mut e_dev, mut l_dev) = (0.0f64, 0.0f64);
+        for _ in 0..500 {
+            dynm.step(&mut s, [0.5, 0.0, 0.0, 0.0]);
+            let (e, l) = rotational_invariants(inertia, s.rates);
+            e_dev = e_dev.max((e / e0 - 1.0).abs());
+            l_dev = l_dev.max((l / l0 - 1.0).abs());
+        }
+        assert!(e_dev < 0.02 && l_dev < 0.02, "{inertia:?}: energy {e_dev}, |L| {l_dev}");
+    }
+}
+
+/// A spin about the axis of largest inertia is stable: a small wobble stays small.
+#[test]
+fn spin_about_the_major_axis_is_stable() {
+    let v = Vehicle::default_450();
+    let dynm = Dynamics::new(&v, Model::Ideal, DT);
+    let mut s = RigidState::from_state12(
+        [0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e-4, 0.0, 20.0],
+        [0.0; 4],
+    );
+    let mut wobble = 0.0f32;
+    for _ in 0..500 {
+        dynm.step(&mut s, [0.5, 0.0, 0.0, 0.0]);
+        wobble = wobble.max(s.rates[0].hypot(s.rates[1]));
+    }
+    assert!(wobble < 1e-3, "wobble grew to {wobble} rad/s");
+}

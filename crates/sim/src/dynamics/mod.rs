@@ -309,7 +309,8 @@ pub(crate) fn ideal_forces<R: Real>(a: [R; 4], c: &Consts, ideal_acc_max: R, thr
 
 /// One semi-implicit Euler step of eqs. 2-4: velocity from the specific thrust `acc` (N/kg,
 /// along body z) and gravity, then position from the new velocity; body rates from the
-/// moments (diagonal inertia, gyroscopic term included), then Euler angles from the new rates
+/// moments (diagonal inertia, gyroscopic term included; p, q, r updated in sequence, each from
+/// the latest values of the others), then Euler angles from the new rates
 /// through W(Phi) of the current angles, with |theta| kept below THETA_LIMIT and the rates
 /// within RATE_LIMIT.
 #[inline(always)]
@@ -339,9 +340,14 @@ pub(crate) fn integrate<R: Real>(
     let [p, q, r] = *rates;
     let [ix, iy, iz] = inertia;
     let [jx, jy, jz] = inertia_inv;
+    // Each rate from the latest values of the others (p, then q, then r). All three from
+    // the old rates (forward Euler) would multiply |(p, q)| of a spinning symmetric body by
+    // sqrt(1 + (lambda dt)^2) every step, lambda = (Iz - Ix) r / Ix: energy grows without
+    // bound and even a spin about the major axis turns unstable. The sequential update is
+    // area-preserving on that rotation (determinant 1), so the precession stays bounded.
     let p1 = p + (tau[0] - (iz - iy) * q * r) * jx * dt;
-    let q1 = q + (tau[1] - (ix - iz) * r * p) * jy * dt;
-    let r1 = r + (tau[2] - (iy - ix) * p * q) * jz * dt;
+    let q1 = q + (tau[1] - (ix - iz) * r * p1) * jy * dt;
+    let r1 = r + (tau[2] - (iy - ix) * p1 * q1) * jz * dt;
     let lim = sp(RATE_LIMIT);
     let (p1, q1, r1) = (
         p1.max(-lim).min(lim),
