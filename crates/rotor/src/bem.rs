@@ -457,18 +457,24 @@ pub(crate) fn solve_element(
         let mut prev = eval(start);
         for phi in samples(start, end) {
             let cur = eval(phi);
-            if prev.r.is_finite() && cur.r.is_finite() && prev.r * cur.r <= 0.0 {
-                let root = if cur.r == 0.0 {
-                    phi
-                } else if prev.r == 0.0 {
-                    prev_phi
-                } else {
-                    brent(|x| eval(x).r, prev_phi, phi, prev.r, cur.r)
-                };
-                let e = eval(root);
-                // A sign change across a jump of the closure is not a root.
-                if e.valid && e.r.abs() < 1e-7 {
-                    return Some(e.sol);
+            if changes_sign(prev.r, cur.r) {
+                // Several roots can share one scan interval (a polar's stall
+                // wiggles): subdivide it from the outer side so the root
+                // taken is the outermost, as the scan order intends.
+                let mut a = (prev_phi, prev.r);
+                for m in 1..=SUBDIV {
+                    let x = if m == SUBDIV {
+                        phi
+                    } else {
+                        prev_phi + (phi - prev_phi) * m as f64 / SUBDIV as f64
+                    };
+                    let fx = if m == SUBDIV { cur.r } else { eval(x).r };
+                    if changes_sign(a.1, fx)
+                        && let Some(sol) = accept(&eval, a, (x, fx))
+                    {
+                        return Some(sol);
+                    }
+                    a = (x, fx);
                 }
             }
             prev_phi = phi;
@@ -476,4 +482,62 @@ pub(crate) fn solve_element(
         }
     }
     None
+}
+
+/// Sub-intervals a bracketing scan interval is split into before Brent.
+const SUBDIV: usize = 8;
+
+#[inline]
+fn changes_sign(a: f64, b: f64) -> bool {
+    a.is_finite() && b.is_finite() && a * b <= 0.0
+}
+
+/// Brent's root on a bracketing interval, accepted only if it is a real root
+/// of a valid state (a sign change across a jump of the closure is not).
+fn accept(
+    eval: &impl Fn(f64) -> Eval,
+    (x0, f0): (f64, f64),
+    (x1, f1): (f64, f64),
+) -> Option<ElementSolution> {
+    let root = if f0 == 0.0 {
+        x0
+    } else if f1 == 0.0 {
+        x1
+    } else {
+        brent(|x| eval(x).r, x0, x1, f0, f1)
+    };
+    let e = eval(root);
+    (e.valid && e.r.abs() < 1e-7).then_some(e.sol)
+}
+
+/// Every valid root in (0, 90 deg) found by a uniform scan of `n` points and
+/// Brent in each sign change, outermost (largest phi) first. Test support.
+#[cfg(test)]
+pub(crate) fn all_roots_q1(
+    sec: &Section,
+    rot: &Rotor1,
+    af: &Airfoil,
+    v: f64,
+    omega: f64,
+    rho: f64,
+    n: usize,
+) -> Vec<f64> {
+    let ur = omega * sec.r;
+    let eval = |phi: f64| residual(phi, sec, rot, af, v, ur, rho);
+    let top = std::f64::consts::FRAC_PI_2 - EPS;
+    let mut roots = Vec::new();
+    let mut prev = (top, eval(top).r);
+    for k in 1..=n {
+        let x = top - (top - EPS) * k as f64 / n as f64;
+        let cur = (x, eval(x).r);
+        if changes_sign(prev.1, cur.1) {
+            let root = brent(|p| eval(p).r, prev.0, cur.0, prev.1, cur.1);
+            let e = eval(root);
+            if e.valid && e.r.abs() < 1e-7 {
+                roots.push(root);
+            }
+        }
+        prev = cur;
+    }
+    roots
 }

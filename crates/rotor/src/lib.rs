@@ -432,3 +432,40 @@ impl Rotor {
         })
     }
 }
+
+#[cfg(test)]
+mod root_rule_tests {
+    use super::*;
+
+    /// Brute force, independent of the solver's scan: every valid root of an
+    /// element's residual on a 20,000-point grid over (0, 90 deg), outermost
+    /// first. The solver must return the outermost one (its documented rule),
+    /// also where several roots fall inside one of its scan intervals (the
+    /// E63's stall wiggles give three hover roots within 2.2 deg inboard).
+    #[test]
+    fn solver_takes_the_outermost_root_of_each_element() {
+        let rotor = Rotor::apc_10x4_7();
+        let mut multi = 0;
+        for (v, rpm) in [(0.0, 3000.0), (0.0, 5000.0), (0.0, 7000.0), (3.0, 5000.0)] {
+            let omega = rpm * std::f64::consts::PI / 30.0;
+            for el in &rotor.elements {
+                let sol = bem::solve_element(&el.sec, &rotor.rot, &rotor.airfoil, v, omega, 1.225).unwrap();
+                let roots = bem::all_roots_q1(&el.sec, &rotor.rot, &rotor.airfoil, v, omega, 1.225, 20_000);
+                assert!(!roots.is_empty(), "r = {}", el.sec.r);
+                if roots.len() > 1 {
+                    multi += 1;
+                }
+                assert!(
+                    (sol.phi - roots[0]).abs() < 1e-7,
+                    "V {v} rpm {rpm} r {}: solver phi {} deg, outermost root {} deg (all {:?})",
+                    el.sec.r,
+                    sol.phi.to_degrees(),
+                    roots[0].to_degrees(),
+                    roots.iter().map(|r| r.to_degrees()).collect::<Vec<_>>()
+                );
+            }
+        }
+        // The case the rule is about occurs on this rotor.
+        assert!(multi > 0);
+    }
+}
