@@ -24,6 +24,16 @@ pub enum EvoError {
         lower: f64,
         upper: f64,
     },
+    /// Bounds so far apart that their difference overflows f64.
+    #[error(
+        "variable {index} `{name}`: bounds [{lower}, {upper}] too wide (rule: upper - lower must be a finite f64)"
+    )]
+    BoundRangeTooWide {
+        index: usize,
+        name: String,
+        lower: f64,
+        upper: f64,
+    },
     /// Integer bounds that f64 cannot hold exactly.
     #[error(
         "variable {index} `{name}`: integer bound {value} outside +-2^53 (rule: integers exactly representable)"

@@ -122,6 +122,11 @@ pub struct Nsga2Config {
     pub mutation_var_prob: Option<f64>,
     /// Re-breed children that repeat a population member or another child (exact equality).
     pub eliminate_duplicates: bool,
+    /// Compare the non-dominated rank in a tournament between two feasible candidates neither
+    /// of which dominates the other (Deb et al. 2002's crowded comparison, the default); `false`
+    /// goes straight to crowding distance, as pymoo 0.6's NSGA-II does. On DTLZ4 the rank step
+    /// lets the population collapse onto a corner more often (BENCHMARKS.md).
+    pub tournament_rank: bool,
 }
 
 impl Default for Nsga2Config {
@@ -136,6 +141,7 @@ impl Default for Nsga2Config {
             mutation_eta: 20.0,
             mutation_var_prob: None,
             eliminate_duplicates: true,
+            tournament_rank: true,
         }
     }
 }
@@ -695,8 +701,8 @@ impl Nsga2 {
         out
     }
 
-    /// Binary tournament by Deb's feasibility rules, then Pareto dominance, then rank, then crowding
-    /// distance, then a fair coin.
+    /// Binary tournament by Deb's feasibility rules, then Pareto dominance, then rank (unless
+    /// `tournament_rank` is off), then crowding distance, then a fair coin.
     fn tournament_winner(&mut self, f: &[&[f64]], a: usize, b: usize) -> usize {
         let pop = &self.s.population;
         let (ia, ib) = (&pop[a], &pop[b]);
@@ -716,7 +722,7 @@ impl Nsga2 {
             Dominance::Dominated => return b,
             Dominance::Neither => {}
         }
-        if ia.rank != ib.rank {
+        if self.s.config.tournament_rank && ia.rank != ib.rank {
             return if ia.rank < ib.rank { a } else { b };
         }
         if ia.crowding != ib.crowding {

@@ -127,6 +127,15 @@ pub fn validate_space(vars: &[Variable]) -> Result<(), EvoError> {
                         upper,
                     });
                 }
+                // Sampling and mutation scale by upper - lower: it must not overflow.
+                if !(upper - lower).is_finite() {
+                    return Err(EvoError::BoundRangeTooWide {
+                        index,
+                        name,
+                        lower,
+                        upper,
+                    });
+                }
             }
             Variable::Integer { lower, upper, .. } => {
                 for value in [lower, upper] {

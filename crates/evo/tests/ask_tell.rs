@@ -268,6 +268,41 @@ fn bad_search_space_and_config_are_rejected() {
     )
     .unwrap_err();
     assert!(matches!(err, EvoError::NonFiniteBound { .. }));
+    // Finite bounds whose difference overflows would make sampling and mutation produce NaN genes.
+    let err = Nsga2::new(
+        Spec::minimize(vec![Variable::continuous("wide", -f64::MAX, f64::MAX)], 2),
+        small(),
+        1,
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, EvoError::BoundRangeTooWide { index: 0, .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("wide") && err.to_string().contains("upper - lower"));
+    // The widest accepted range still gives finite genes inside the bounds.
+    let half = f64::MAX / 2.0;
+    let mut opt = Nsga2::new(
+        Spec::minimize(vec![Variable::continuous("w", -half, half)], 2),
+        small(),
+        3,
+    )
+    .unwrap();
+    for round in 0..3 {
+        let cands = opt.ask(small().population);
+        for c in &cands {
+            assert!(
+                c.x[0].is_finite() && c.x[0].abs() <= half,
+                "round {round}: {:?}",
+                c.x
+            );
+        }
+        let res = cands
+            .iter()
+            .map(|c| EvalResult::objectives(c.id, vec![c.x[0] / half, -c.x[0] / half]))
+            .collect();
+        opt.tell(res).unwrap();
+    }
     assert!(matches!(
         Nsga2::new(Spec::minimize(vec![], 2), small(), 1),
         Err(EvoError::NoVariables)

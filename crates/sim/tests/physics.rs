@@ -346,7 +346,10 @@ fn torque_free_rotation_keeps_energy_and_angular_momentum() {
             e_dev = e_dev.max((e / e0 - 1.0).abs());
             l_dev = l_dev.max((l / l0 - 1.0).abs());
         }
-        assert!(e_dev < 0.02 && l_dev < 0.02, "{inertia:?}: energy {e_dev}, |L| {l_dev}");
+        assert!(
+            e_dev < 0.02 && l_dev < 0.02,
+            "{inertia:?}: energy {e_dev}, |L| {l_dev}"
+        );
     }
 }
 

@@ -38,6 +38,9 @@ pub struct BenchArgs {
     /// Number of points sampled on the true front for IGD
     #[arg(long, default_value_t = 1000)]
     front_points: usize,
+    /// Tournaments skip the rank step (pymoo's rule: dominance, then crowding distance)
+    #[arg(long)]
+    no_tournament_rank: bool,
     /// Print one JSON object {"problem", "ref", "runs": [{"seed", "hv", "igd", "cpu_s"}]} to stdout
     #[arg(long)]
     json: bool,
@@ -115,6 +118,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
     }
     let config = Nsga2Config {
         population: args.pop,
+        tournament_rank: !args.no_tournament_rank,
         ..Default::default()
     };
     config.validate().context("--pop")?;
