@@ -263,8 +263,8 @@ class BEM:
 def main():
     """Writes crates/rotor/tests/data/independent_bem.json (read by tests/independent.rs).
 
-        python3 -m venv /tmp/bem && /tmp/bem/bin/pip install numpy scipy
-        /tmp/bem/bin/python crates/rotor/scripts/bem_independent.py
+        python3 -m venv target/venv-bem && target/venv-bem/bin/pip install numpy scipy
+        target/venv-bem/bin/python crates/rotor/scripts/bem_independent.py
     """
     import glob
     import json

@@ -5,9 +5,9 @@ Used for the transition (Ncrit) study in BENCHMARKS.md ("Transition setting");
 the files it writes are read by `flyby rotor validate --airfoil FILE ...`.
 They are not bundled: NeuralFoil is a neural-network fit to XFOIL, not data.
 
-    python3 -m venv /tmp/nf && /tmp/nf/bin/pip install neuralfoil==0.3.3 aerosandbox==4.2.10
-    /tmp/nf/bin/python crates/rotor/scripts/neuralfoil_polars.py --airfoil e63 \
-        --ncrit 9 5 1 --re 30000 50000 100000 200000 --out /tmp/polars
+    python3 -m venv target/venv-nf && target/venv-nf/bin/pip install neuralfoil==0.3.3 aerosandbox==4.2.10
+    target/venv-nf/bin/python crates/rotor/scripts/neuralfoil_polars.py --airfoil e63 \
+        --ncrit 9 5 1 --re 30000 50000 100000 200000 --out target/polars
 
 Coordinates come from AeroSandbox's copy of the UIUC airfoil database.
 """
