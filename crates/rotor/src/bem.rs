@@ -530,12 +530,10 @@ pub(crate) fn all_roots_q1(
     for k in 1..=n {
         let x = top - (top - EPS) * k as f64 / n as f64;
         let cur = (x, eval(x).r);
-        if changes_sign(prev.1, cur.1) {
-            let root = brent(|p| eval(p).r, prev.0, cur.0, prev.1, cur.1);
-            let e = eval(root);
-            if e.valid && e.r.abs() < 1e-7 {
-                roots.push(root);
-            }
+        if changes_sign(prev.1, cur.1)
+            && let Some(sol) = accept(&eval, prev, cur)
+        {
+            roots.push(sol.phi);
         }
         prev = cur;
     }

@@ -430,7 +430,7 @@ impl RotorTable {
     /// also checked for a discontinuity of the exact solution inside its cell:
     /// the solver is sampled along the four segments from the point to its
     /// cell's corners (the values the bilinear lookup combines), and a step
-    /// that stands out is bisected down to 1e-9 of the segment. A jump that
+    /// that stands out is bisected 30 times (to ~2e-11 of the segment). A jump that
     /// survives the bisection is a real discontinuity of the BEM solution (an
     /// element switching between two roots, see `bem.rs`), which no continuous
     /// interpolant can follow; such points are reported separately.
