@@ -1,0 +1,69 @@
+//! The store's error type.
+
+use std::path::PathBuf;
+
+/// Every error of the store. Errors about the database file name it.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// The file could not be read or inspected.
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// SQLite (through sqlx) failed.
+    #[error("{}: database error: {source}", path.display())]
+    Sqlx {
+        path: PathBuf,
+        #[source]
+        source: sqlx::Error,
+    },
+    /// Applying the embedded migrations failed; the failing migration was
+    /// rolled back (each migration runs in its own transaction).
+    #[error("{}: migration failed: {source}", path.display())]
+    Migrate {
+        path: PathBuf,
+        #[source]
+        source: sqlx::migrate::MigrateError,
+    },
+    /// The file is not a FlyBy database (not SQLite, or SQLite with other
+    /// tables and no FlyBy marker). Nothing was written to it.
+    #[error("{} is not a FlyBy database: {reason}; refusing to touch it", path.display())]
+    NotOurs { path: PathBuf, reason: String },
+    /// The database was written by a newer FlyBy. Nothing was written to it.
+    #[error(
+        "{} was written by a newer flyby: schema {found}, this build knows up to {known}",
+        path.display()
+    )]
+    NewerSchema { path: PathBuf, found: i64, known: i64 },
+    /// No row with that id.
+    #[error("{what} {id} not found")]
+    NotFound { what: &'static str, id: i64 },
+    /// Fencing conflict: attempt `attempt` of `job` no longer owns the job
+    /// (a later attempt claimed it, or it is no longer leased). Nothing was
+    /// changed.
+    #[error("job {job}: attempt {attempt} no longer holds the lease")]
+    LeaseLost { job: i64, attempt: u32 },
+    /// The operation does not fit the current state (e.g. a generation that
+    /// already exists, a study that is not running). Nothing was changed.
+    #[error("{what}: {detail}")]
+    InvalidState { what: String, detail: String },
+    /// Stored data failed a check on read (hash mismatch, unknown status).
+    #[error("{}: corrupt data in {what}: {detail}", path.display())]
+    Corrupt {
+        path: PathBuf,
+        what: String,
+        detail: String,
+    },
+}
+
+/// The store's result type.
+pub type Result<T, E = StoreError> = std::result::Result<T, E>;
+
+pub(crate) fn invalid(what: impl Into<String>, detail: impl Into<String>) -> StoreError {
+    StoreError::InvalidState {
+        what: what.into(),
+        detail: detail.into(),
+    }
+}

@@ -1,0 +1,281 @@
+//! Status enums, inputs and rows.
+
+use serde::Serialize;
+use std::fmt;
+use std::str::FromStr;
+
+/// A status string read from the database or a caller that is not one of
+/// the enum's states.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {kind} {value:?}")]
+pub struct ParseStatusError {
+    pub kind: &'static str,
+    pub value: String,
+}
+
+macro_rules! status_enum {
+    ($(#[$m:meta])* $name:ident, $kind:literal, { $($(#[$vm:meta])* $var:ident => $s:literal),+ $(,)? }) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+        #[serde(rename_all = "lowercase")]
+        pub enum $name { $($(#[$vm])* $var),+ }
+
+        impl $name {
+            /// Every state, in declaration order.
+            pub const ALL: &'static [$name] = &[$($name::$var),+];
+            /// The string stored in the database.
+            pub fn as_str(self) -> &'static str {
+                match self { $($name::$var => $s),+ }
+            }
+        }
+
+        impl fmt::Display for $name {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(self.as_str())
+            }
+        }
+
+        impl FromStr for $name {
+            type Err = ParseStatusError;
+            fn from_str(s: &str) -> Result<Self, Self::Err> {
+                match s {
+                    $($s => Ok($name::$var),)+
+                    _ => Err(ParseStatusError { kind: $kind, value: s.to_string() }),
+                }
+            }
+        }
+    };
+}
+
+status_enum!(
+    /// `studies.status`.
+    StudyStatus, "study status", {
+        Running => "running",
+        Completed => "completed",
+        Failed => "failed",
+        Cancelled => "cancelled",
+    }
+);
+
+status_enum!(
+    /// `generations.status`.
+    GenerationStatus, "generation status", {
+        Running => "running",
+        Completed => "completed",
+    }
+);
+
+status_enum!(
+    /// `candidates.status`.
+    CandidateStatus, "candidate status", {
+        /// Waiting for a worker (its job is queued).
+        Queued => "queued",
+        /// A worker holds its job's lease.
+        Running => "running",
+        /// Trained and evaluated; objectives stored.
+        Evaluated => "evaluated",
+        /// Rejected before training (no job); the reason is kept.
+        Infeasible => "infeasible",
+        /// Its job failed for good; the reason is kept.
+        Failed => "failed",
+        /// Its study was cancelled (or failed) before it was evaluated.
+        Cancelled => "cancelled",
+    }
+);
+
+status_enum!(
+    /// `jobs.state`.
+    JobState, "job state", {
+        Queued => "queued",
+        Leased => "leased",
+        Done => "done",
+        Failed => "failed",
+        Cancelled => "cancelled",
+    }
+);
+
+impl StudyStatus {
+    /// Completed, failed or cancelled: no further change.
+    pub fn is_terminal(self) -> bool {
+        !matches!(self, StudyStatus::Running)
+    }
+}
+
+impl CandidateStatus {
+    /// Evaluated, infeasible or failed: counted as done for the study's progress.
+    pub fn is_finished(self) -> bool {
+        matches!(
+            self,
+            CandidateStatus::Evaluated | CandidateStatus::Infeasible | CandidateStatus::Failed
+        )
+    }
+}
+
+/// A study to create.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewStudy {
+    pub name: String,
+    /// The study file as submitted.
+    pub config_toml: String,
+    /// The normalised configuration (JSON text).
+    pub config_json: String,
+    pub seed: u64,
+    pub population: u32,
+    pub generations: u32,
+    pub reference_point: Option<Vec<f64>>,
+    /// The optimizer's state before generation 0 (JSON text).
+    pub optimizer_state_json: String,
+    /// Unix milliseconds.
+    pub now: i64,
+}
+
+/// One line of [`crate::Store::list_studies`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StudySummary {
+    pub id: i64,
+    pub name: String,
+    pub status: StudyStatus,
+    pub population: u32,
+    pub generations: u32,
+    pub created_at: i64,
+    pub updated_at: i64,
+}
+
+/// Every column of a study, plus progress counts.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StudyRow {
+    pub id: i64,
+    pub name: String,
+    pub config_toml: String,
+    pub config_json: String,
+    pub seed: u64,
+    pub population: u32,
+    pub generations: u32,
+    pub status: StudyStatus,
+    pub failure_reason: Option<String>,
+    pub reference_point: Option<Vec<f64>>,
+    pub optimizer_state_json: String,
+    pub created_at: i64,
+    pub updated_at: i64,
+    /// Generations whose status is completed.
+    pub generations_completed: u32,
+    /// Candidates whose status is evaluated, infeasible or failed.
+    pub candidates_evaluated: u64,
+}
+
+/// A candidate of a generation to insert.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewCandidate {
+    /// The optimizer's candidate id (unique within the study).
+    pub evo_id: u64,
+    pub genome_json: String,
+    /// The derived vehicle summary, if it could be built.
+    pub vehicle_json: Option<String>,
+    pub margins_json: Option<String>,
+    /// `Queued` (gets a job) or `Infeasible` (no job); anything else is refused.
+    pub status: CandidateStatus,
+    /// Why it is infeasible.
+    pub failure_reason: Option<String>,
+    /// What a worker needs to train it (JSON text); ignored for infeasible ones.
+    pub payload_json: String,
+}
+
+/// What was inserted for one [`NewCandidate`], in input order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct CandidateRef {
+    pub candidate_id: i64,
+    pub evo_id: u64,
+    /// The queued job; `None` for infeasible candidates.
+    pub job_id: Option<i64>,
+}
+
+/// A job handed to a worker by [`crate::Store::claim_job`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ClaimedJob {
+    pub job_id: i64,
+    pub candidate_id: i64,
+    pub study_id: i64,
+    pub generation: u32,
+    pub evo_id: u64,
+    /// The fencing token: pass it to heartbeat / complete / fail.
+    pub attempt: u32,
+    pub max_attempts: u32,
+    pub lease_expires_at: i64,
+    pub payload_json: String,
+}
+
+/// What [`crate::Store::expire_leases`] did.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct ExpiredReport {
+    /// Jobs put back in the queue.
+    pub requeued: Vec<i64>,
+    /// Jobs whose attempts were exhausted: job and candidate now failed.
+    pub failed: Vec<i64>,
+}
+
+/// The result of a training job.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct JobOutcome {
+    pub objectives_json: String,
+    pub vehicle_json: Option<String>,
+    pub margins_json: Option<String>,
+    pub metrics_summary_json: Option<String>,
+    /// The policy's safetensors file.
+    pub policy: Option<Vec<u8>>,
+    /// One JSON text per training update or evaluation, in order.
+    pub metrics: Vec<String>,
+}
+
+/// A generation.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GenerationRow {
+    pub study_id: i64,
+    pub idx: u32,
+    pub status: GenerationStatus,
+    pub hypervolume: Option<f64>,
+    pub candidates: u32,
+    pub started_at: i64,
+    pub completed_at: Option<i64>,
+}
+
+/// Every column of a candidate, with its job's state (if it has a job).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CandidateRow {
+    pub id: i64,
+    pub study_id: i64,
+    pub generation: u32,
+    pub evo_id: u64,
+    pub genome_json: String,
+    pub vehicle_json: Option<String>,
+    pub objectives_json: Option<String>,
+    pub margins_json: Option<String>,
+    pub metrics_summary_json: Option<String>,
+    pub rank: Option<u32>,
+    pub crowding: Option<f64>,
+    pub status: CandidateStatus,
+    pub failure_reason: Option<String>,
+    pub policy_id: Option<i64>,
+    pub created_at: i64,
+    pub updated_at: i64,
+    pub job_id: Option<i64>,
+    pub job_state: Option<JobState>,
+    pub attempt: Option<u32>,
+    pub max_attempts: Option<u32>,
+    pub lease_owner: Option<String>,
+    pub lease_expires_at: Option<i64>,
+    /// The last error a worker reported (kept when the job was retried).
+    pub last_error: Option<String>,
+}
+
+/// Connection settings and schema, as the database reports them.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct StoreInfo {
+    pub path: Option<std::path::PathBuf>,
+    pub journal_mode: String,
+    pub foreign_keys: bool,
+    /// 0 OFF, 1 NORMAL, 2 FULL, 3 EXTRA.
+    pub synchronous: i64,
+    pub busy_timeout_ms: i64,
+    pub schema_version: i64,
+    pub sqlite_version: String,
+}
