@@ -7,6 +7,47 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, RlError};
 
+/// Largest `total_steps` of one run: 10^10 samples (about three hours at a million samples
+/// per second). A bigger budget is refused before anything is built.
+pub const MAX_TOTAL_STEPS: u64 = 10_000_000_000;
+/// Largest `num_envs`.
+pub const MAX_NUM_ENVS: usize = 65_536;
+/// Largest `rollout_steps`.
+pub const MAX_ROLLOUT_STEPS: usize = 65_536;
+/// Largest rollout, `num_envs * rollout_steps` samples (2^22; the rollout buffer of the
+/// simulator's 16 observations and 4 actions then takes about 0.4 GB).
+pub const MAX_BATCH_SAMPLES: usize = 1 << 22;
+/// Largest trunk width.
+pub const MAX_HIDDEN: usize = 4096;
+/// Largest number of trunk layers.
+pub const MAX_LAYERS: usize = 16;
+/// Largest `epochs`.
+pub const MAX_EPOCHS: usize = 1000;
+/// Largest `curriculum_window` (episodes).
+pub const MAX_CURRICULUM_WINDOW: usize = 1_000_000;
+/// Largest `start_level` a configuration may name (the task's own level count is checked
+/// when the trainer is built).
+pub const MAX_LEVEL: usize = 1024;
+/// Memory a trainer may allocate for its rollout buffer, network copies, optimiser state and
+/// minibatch workspaces (8 GiB); see [`TrainConfig::memory_estimate`].
+pub const MAX_TRAIN_MEMORY_BYTES: u128 = 8 << 30;
+
+/// `n` bytes in the largest binary unit that keeps it >= 1 (for error messages).
+pub fn human_bytes(n: u128) -> String {
+    let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
+    let mut v = n as f64;
+    let mut k = 0;
+    while v >= 1024.0 && k + 1 < units.len() {
+        v /= 1024.0;
+        k += 1;
+    }
+    if k == 0 {
+        format!("{n} B")
+    } else {
+        format!("{v:.1} {}", units[k])
+    }
+}
+
 /// PPO hyperparameters and training budget.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -137,10 +178,10 @@ impl TrainConfig {
         if !(finite_pos(self.learning_rate) && self.learning_rate <= 1.0) {
             return Err(err(src, "learning_rate", self.learning_rate, "must be in (0, 1]"));
         }
-        if self.num_envs == 0 || self.num_envs > 1 << 16 {
+        if self.num_envs == 0 || self.num_envs > MAX_NUM_ENVS {
             return Err(err(src, "num_envs", self.num_envs, "must be in 1..=65536"));
         }
-        if self.rollout_steps == 0 || self.rollout_steps > 1 << 16 {
+        if self.rollout_steps == 0 || self.rollout_steps > MAX_ROLLOUT_STEPS {
             return Err(err(
                 src,
                 "rollout_steps",
@@ -148,7 +189,18 @@ impl TrainConfig {
                 "must be in 1..=65536",
             ));
         }
-        if self.epochs == 0 || self.epochs > 1000 {
+        if self.batch_size() > MAX_BATCH_SAMPLES {
+            return Err(RlError::TooLarge {
+                source_name: src.to_string(),
+                what: format!(
+                    "a rollout of num_envs * rollout_steps = {} * {} samples",
+                    self.num_envs, self.rollout_steps
+                ),
+                needed: format!("{} samples", self.batch_size()),
+                limit: format!("{MAX_BATCH_SAMPLES} samples"),
+            });
+        }
+        if self.epochs == 0 || self.epochs > MAX_EPOCHS {
             return Err(err(src, "epochs", self.epochs, "must be in 1..=1000"));
         }
         if self.minibatches == 0 {
@@ -188,27 +240,82 @@ impl TrainConfig {
         if !(finite_pos(self.adam_eps) && self.adam_eps < 1.0) {
             return Err(err(src, "adam_eps", self.adam_eps, "must be in (0, 1)"));
         }
-        if self.total_steps == 0 {
-            return Err(err(src, "total_steps", self.total_steps, "must be at least 1"));
+        if self.total_steps == 0 || self.total_steps > MAX_TOTAL_STEPS {
+            return Err(err(
+                src,
+                "total_steps",
+                self.total_steps,
+                "must be in 1..=10000000000 (10^10)",
+            ));
         }
-        if self.hidden == 0 || self.hidden > 4096 {
+        if self.hidden == 0 || self.hidden > MAX_HIDDEN {
             return Err(err(src, "hidden", self.hidden, "must be in 1..=4096"));
         }
-        if self.layers == 0 || self.layers > 16 {
+        if self.layers == 0 || self.layers > MAX_LAYERS {
             return Err(err(src, "layers", self.layers, "must be in 1..=16"));
         }
         if !(self.log_std_init.is_finite() && (-10.0..=2.0).contains(&self.log_std_init)) {
             return Err(err(src, "log_std_init", self.log_std_init, "must be in [-10, 2]"));
         }
-        if self.curriculum_window == 0 {
+        if self.curriculum_window == 0 || self.curriculum_window > MAX_CURRICULUM_WINDOW {
             return Err(err(
                 src,
                 "curriculum_window",
                 self.curriculum_window,
-                "must be at least 1",
+                "must be in 1..=1000000",
             ));
         }
+        if self.start_level > MAX_LEVEL {
+            return Err(err(src, "start_level", self.start_level, "must be in 0..=1024"));
+        }
+        self.check_memory(src, flyby_sim::OBS_DIM, flyby_sim::ACT_DIM)
+    }
+
+    /// Refuse a configuration whose [`TrainConfig::memory_estimate`] for these sizes exceeds
+    /// [`MAX_TRAIN_MEMORY_BYTES`]; the error says how much it would need.
+    pub fn check_memory(&self, src: &str, obs_dim: usize, act_dim: usize) -> Result<()> {
+        let need = self.memory_estimate(obs_dim, act_dim);
+        if need > MAX_TRAIN_MEMORY_BYTES {
+            return Err(RlError::TooLarge {
+                source_name: src.to_string(),
+                what: format!(
+                    "training with num_envs {} x rollout_steps {} / {} minibatches, {} x {} trunk \
+                     ({obs_dim} observations, {act_dim} actions)",
+                    self.num_envs, self.rollout_steps, self.minibatches, self.layers, self.hidden
+                ),
+                needed: human_bytes(need),
+                limit: human_bytes(MAX_TRAIN_MEMORY_BYTES),
+            });
+        }
         Ok(())
+    }
+
+    /// Bytes a [`crate::Trainer`] with this configuration allocates for an environment of
+    /// `obs_dim` observations and `act_dim` actions: the rollout buffer, the network with its
+    /// backup, gradient and Adam moments, and the minibatch workspaces (the environment's
+    /// own memory not included). Computed without overflow for any field values.
+    pub fn memory_estimate(&self, obs_dim: usize, act_dim: usize) -> u128 {
+        let (od, ad) = (obs_dim as u128, act_dim as u128);
+        let (h, l) = (self.hidden as u128, self.layers as u128);
+        let n = self.num_envs as u128;
+        let bs = n * self.rollout_steps as u128;
+        // trunk weights and biases, fused head, log std
+        let params = (od + 1) * h + l.saturating_sub(1) * (h + 1) * h + (h + 1) * (ad + 1) + ad;
+        // f32 parameters, backup, gradient; Adam's two moments and their backup
+        let net = params * 4 * 7;
+        // obs, act (f32); logp, val, rew, trunc_val, adv, ret (f32); term, trunc (bool); perm
+        let buffer = bs * ((od + ad) * 4 + 6 * 4 + 2 + 8) + n * (od * 4 * 3 + 16);
+        // minibatch / rollout chunks (the trainer's formulas, in u128)
+        let mbs = (self.minibatches as u128).max(1);
+        let mb = bs / mbs;
+        let last_mb = bs - (mbs - 1) * mb;
+        let chunk_rows = |r: u128| r.div_ceil(4).max(64).min(r.max(1));
+        let num_chunks = |r: u128| r.div_ceil(chunk_rows(r)).max(1);
+        let rc = n.div_ceil(2).clamp(32, 1024).min(n.max(1));
+        let nchunks = num_chunks(last_mb).max(num_chunks(mb)).max(n.div_ceil(rc));
+        let cap = chunk_rows(last_mb).max(chunk_rows(mb)).max(rc);
+        let per_row = (od + l * h + 2 * (ad + 1) + 2 * h) * 4;
+        net + buffer + nchunks * (cap * per_row + params * 4)
     }
 }
 

@@ -16,7 +16,9 @@ pub enum RlError {
     /// A configuration file that is not valid TOML or has unknown / mistyped keys.
     #[error("{path}: {message}")]
     ConfigParse { path: String, message: String },
-    #[error("{path}: {source}")]
+    /// A file could not be read or written (the OS error is the source, printed once by
+    /// error-chain printers such as anyhow's `{:#}`).
+    #[error("{path}")]
     Io {
         path: PathBuf,
         #[source]
@@ -32,6 +34,24 @@ pub enum RlError {
         what: &'static str,
         found: usize,
         expected: usize,
+    },
+    /// A request whose size or memory would exceed a documented limit (checked before
+    /// anything is allocated).
+    #[error("{source_name}: {what} would need {needed}, above the limit of {limit}")]
+    TooLarge {
+        source_name: String,
+        what: String,
+        needed: String,
+        limit: String,
+    },
+    /// A curriculum level the task does not have; `origin` says where the level came from
+    /// (a request, or a policy file's metadata).
+    #[error("{origin}: level {level} is out of range: task `{task}` has {levels} level(s), 0..={}", levels.saturating_sub(1))]
+    LevelOutOfRange {
+        origin: String,
+        level: usize,
+        task: String,
+        levels: usize,
     },
     /// The environment does not match the training configuration.
     #[error("environment: {0}")]

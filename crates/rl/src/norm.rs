@@ -3,6 +3,17 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Smallest normalised-observation clip accepted from a file.
+pub const MIN_CLIP: f64 = 1.0;
+/// Largest normalised-observation clip accepted from a file.
+pub const MAX_CLIP: f64 = 1000.0;
+/// Largest |mean| of a stored observation statistic.
+pub const MAX_ABS_MEAN: f64 = 1e12;
+/// Largest stored observation variance.
+pub const MAX_VAR: f64 = 1e24;
+/// Largest stored sample count.
+pub const MAX_COUNT: f64 = 1e15;
+
 /// Running mean / variance per observation component.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ObsNorm {
@@ -44,6 +55,59 @@ impl ObsNorm {
         n
     }
 
+    /// [`ObsNorm::from_stats`] for untrusted statistics: `mean` and `var` of one length,
+    /// means finite with |mean| <= [`MAX_ABS_MEAN`], variances finite in [0, [`MAX_VAR`]],
+    /// `count` finite in (0, [`MAX_COUNT`]], `clip` finite in [[`MIN_CLIP`], [`MAX_CLIP`]].
+    /// The error is `(field, value, rule)`.
+    pub fn try_from_stats(
+        mean: Vec<f64>,
+        var: Vec<f64>,
+        count: f64,
+        clip: f64,
+    ) -> Result<ObsNorm, (String, String, String)> {
+        let e = |f: String, v: f64, rule: String| Err((f, v.to_string(), rule));
+        if mean.len() != var.len() {
+            return Err((
+                "var".into(),
+                format!("{} values", var.len()),
+                format!("must have as many values as `mean` ({})", mean.len()),
+            ));
+        }
+        if !(clip.is_finite() && (MIN_CLIP..=MAX_CLIP).contains(&clip)) {
+            return e(
+                "clip".into(),
+                clip,
+                format!("must be finite and in [{MIN_CLIP}, {MAX_CLIP}]"),
+            );
+        }
+        if !(count.is_finite() && count > 0.0 && count <= MAX_COUNT) {
+            return e(
+                "count".into(),
+                count,
+                format!("must be finite and in (0, {MAX_COUNT:e}]"),
+            );
+        }
+        for (j, &m) in mean.iter().enumerate() {
+            if !(m.is_finite() && m.abs() <= MAX_ABS_MEAN) {
+                return e(
+                    format!("mean[{j}]"),
+                    m,
+                    format!("must be finite with |mean| <= {MAX_ABS_MEAN:e}"),
+                );
+            }
+        }
+        for (j, &v) in var.iter().enumerate() {
+            if !(v.is_finite() && (0.0..=MAX_VAR).contains(&v)) {
+                return e(
+                    format!("var[{j}]"),
+                    v,
+                    format!("must be finite and in [0, {MAX_VAR:e}]"),
+                );
+            }
+        }
+        Ok(ObsNorm::from_stats(mean, var, count, clip))
+    }
+
     pub fn dim(&self) -> usize {
         self.mean.len()
     }
@@ -79,13 +143,16 @@ impl ObsNorm {
         self.refresh();
     }
 
-    /// `out = clip((obs - mean) / sqrt(var + 1e-8))`, row by row.
+    /// `out = clip((obs - mean) / sqrt(var + 1e-8))`, row by row. Never panics: a clip
+    /// that is not a positive number (only reachable through [`ObsNorm::from_stats`] with
+    /// unchecked values; files go through [`ObsNorm::try_from_stats`]) gives 0.
     pub fn normalize(&self, obs: &[f32], out: &mut [f32]) {
         let d = self.dim();
         let c = self.clip as f32;
+        let c = if c > 0.0 { c } else { 0.0 };
         for (orow, irow) in out.chunks_exact_mut(d).zip(obs.chunks_exact(d)) {
             for j in 0..d {
-                orow[j] = (irow[j] * self.scale[j] + self.shift[j]).clamp(-c, c);
+                orow[j] = (irow[j] * self.scale[j] + self.shift[j]).max(-c).min(c);
             }
         }
     }

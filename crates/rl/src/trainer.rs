@@ -119,6 +119,7 @@ impl<E: VecEnv> Trainer<E> {
                 "obs_dim {od} / act_dim {ad} unsupported (act_dim must be 1..=16)"
             )));
         }
+        cfg.check_memory("training config", od, ad)?;
         if cfg.start_level >= env.num_levels() {
             return Err(RlError::Config {
                 source_name: "training config".into(),
