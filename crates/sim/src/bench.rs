@@ -34,9 +34,16 @@ fn cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
+/// Longest time `measure` may be asked to time one configuration, s.
+pub const MAX_BENCH_SECONDS: f64 = 3600.0;
+/// Most worker threads `measure` may be asked for.
+pub const MAX_BENCH_THREADS: usize = 1024;
+
 /// Steps `envs` environments on a private rayon pool of `threads` threads for at least
 /// `seconds` (after a warm-up), with random policy-like actions (collective around hover,
 /// small torques, so that episodes crash, succeed and reset as in training).
+/// `seconds` must be finite in (0, [`MAX_BENCH_SECONDS`]], `threads` in
+/// 1..=[`MAX_BENCH_THREADS`], `envs` in 1..=[`crate::env::MAX_ENVS`]; checked before any work.
 pub fn measure(
     vehicle: &Vehicle,
     task: &Task,
@@ -45,6 +52,23 @@ pub fn measure(
     threads: usize,
     seconds: f64,
 ) -> Result<BenchResult, SimError> {
+    if !(seconds.is_finite() && seconds > 0.0 && seconds <= MAX_BENCH_SECONDS) {
+        return Err(SimError::Config(format!(
+            "benchmark seconds {seconds}: must be a finite number in (0, {MAX_BENCH_SECONDS}]"
+        )));
+    }
+    if threads == 0 || threads > MAX_BENCH_THREADS {
+        return Err(SimError::Config(format!(
+            "benchmark threads {threads}: must lie in 1..={MAX_BENCH_THREADS}"
+        )));
+    }
+    if envs == 0 || envs > crate::env::MAX_ENVS {
+        return Err(SimError::Config(format!(
+            "benchmark envs {envs}: must lie in 1..={} (it would need about {:.1} GB)",
+            crate::env::MAX_ENVS,
+            (BatchEnv::memory_estimate(envs) + envs as u128 * 8 * ACT_DIM as u128 * 4) as f64 / 1e9
+        )));
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()

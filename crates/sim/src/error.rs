@@ -6,8 +6,9 @@ use std::path::PathBuf;
 /// Errors from loading or validating vehicles and tasks, or building an environment.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
-    /// A file could not be read.
-    #[error("{path}: cannot read: {source}")]
+    /// A file could not be read (the OS error is the source: error-chain printers such as
+    /// anyhow's `{:#}` print it once, after this message).
+    #[error("{path}: cannot read")]
     Io {
         path: PathBuf,
         #[source]
@@ -37,6 +38,9 @@ pub enum SimError {
     /// `Task::from_name` with a name that is not built in.
     #[error("unknown task `{name}` (known: {known})")]
     UnknownTask { name: String, known: String },
+    /// A simulated state stopped being finite (the step that produced it, 1-based).
+    #[error("step {step}: {what} is not finite; the simulation cannot go on")]
+    NonFinite { step: usize, what: String },
     /// Environment construction with arguments that cannot work.
     #[error("environment: {0}")]
     Config(String),

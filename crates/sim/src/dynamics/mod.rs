@@ -11,8 +11,10 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+pub mod actions;
 pub(crate) mod table;
 
+use crate::error::SimError;
 use crate::fastmath;
 use crate::lanes::Real;
 use crate::vehicle::{GRAVITY, Vehicle, inverse_lookup, layout::SPIN};
@@ -46,6 +48,31 @@ pub const THETA_LIMIT: f32 = std::f32::consts::FRAC_PI_2 - 0.01;
 /// Body rates saturate at +-this (rad/s, about 16 rev/s; real multirotors stay below ~40):
 /// keeps the explicit update of eq. 2 bounded for a vehicle tumbling under random torques.
 pub const RATE_LIMIT: f32 = 100.0;
+
+/// Largest |x|, |y|, |z| of a state given from outside (`flyby sim rollout --init`), m.
+pub const MAX_POSITION_M: f32 = 1.0e4;
+/// Largest |vx|, |vy|, |vz| of a state given from outside, m/s.
+pub const MAX_SPEED_M_S: f32 = 1.0e3;
+/// Largest |phi| and |psi| of a state given from outside, rad (two turns; the step wraps
+/// them into [-pi, pi]). |theta| must stay below [`THETA_LIMIT`] and every body rate within
+/// [`RATE_LIMIT`].
+pub const MAX_ANGLE_RAD: f32 = 2.0 * std::f32::consts::TAU;
+
+/// Names of the 12 components of [`RigidState::state12`], with their units.
+pub const STATE12_NAMES: [(&str, &str); 12] = [
+    ("x", "m"),
+    ("y", "m"),
+    ("z", "m"),
+    ("vx", "m/s"),
+    ("vy", "m/s"),
+    ("vz", "m/s"),
+    ("phi", "rad"),
+    ("theta", "rad"),
+    ("psi", "rad"),
+    ("p", "rad/s"),
+    ("q", "rad/s"),
+    ("r", "rad/s"),
+];
 
 /// Vehicle constants in the form the kernel uses.
 #[derive(Clone)]
@@ -156,6 +183,66 @@ impl RigidState {
             rates: [s[9], s[10], s[11]],
             motors,
         }
+    }
+
+    /// Checks a state given from outside against the model's documented range: every
+    /// component finite, |position| <= [`MAX_POSITION_M`], |velocity| <= [`MAX_SPEED_M_S`],
+    /// |phi|, |psi| <= [`MAX_ANGLE_RAD`], |theta| < [`THETA_LIMIT`], |rates| <= [`RATE_LIMIT`],
+    /// rotor speeds finite and >= 0. The error names the component, its value and the range.
+    pub fn check_range(&self, origin: &str) -> Result<(), SimError> {
+        let s = self.state12();
+        for (k, &v) in s.iter().enumerate() {
+            let (name, unit) = STATE12_NAMES[k];
+            let (ok, rule) = match k {
+                0..=2 => (
+                    v.abs() <= MAX_POSITION_M,
+                    format!("must lie in [-{MAX_POSITION_M}, {MAX_POSITION_M}] {unit}"),
+                ),
+                3..=5 => (
+                    v.abs() <= MAX_SPEED_M_S,
+                    format!("must lie in [-{MAX_SPEED_M_S}, {MAX_SPEED_M_S}] {unit}"),
+                ),
+                7 => (
+                    v.abs() < THETA_LIMIT,
+                    format!(
+                        "|theta| must be below {THETA_LIMIT} {unit} (pi/2 - 0.01: the Euler-rate singularity)"
+                    ),
+                ),
+                6 | 8 => (
+                    v.abs() <= MAX_ANGLE_RAD,
+                    format!("must lie in [-{MAX_ANGLE_RAD:.4}, {MAX_ANGLE_RAD:.4}] {unit} (two turns)"),
+                ),
+                _ => (
+                    v.abs() <= RATE_LIMIT,
+                    format!("must lie in [-{RATE_LIMIT}, {RATE_LIMIT}] {unit}"),
+                ),
+            };
+            if !ok {
+                return Err(SimError::invalid(origin, name, format!("{v} {unit}: {rule}")));
+            }
+        }
+        for (k, &m) in self.motors.iter().enumerate() {
+            if !(m.is_finite() && m >= 0.0) {
+                return Err(SimError::invalid(
+                    origin,
+                    &format!("motors[{k}]"),
+                    format!("{m} rad/s: must be finite and >= 0"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The first non-finite component (name from [`STATE12_NAMES`], or `motors[k]`).
+    pub fn first_non_finite(&self) -> Option<String> {
+        let s = self.state12();
+        if let Some(k) = s.iter().position(|v| !v.is_finite()) {
+            return Some(STATE12_NAMES[k].0.to_string());
+        }
+        self.motors
+            .iter()
+            .position(|v| !v.is_finite())
+            .map(|k| format!("motors[{k}]"))
     }
 
     pub fn state12(&self) -> [f32; 12] {
@@ -445,6 +532,26 @@ impl Dynamics {
         match self.model {
             Model::Bem => self.consts.g / (self.params.mass_inv * self.consts.t_max_total),
             Model::Ideal => 0.5,
+        }
+    }
+
+    /// [`Dynamics::step`] that refuses to go on from a state that is no longer finite:
+    /// `step` (the number of this step, for the message) is reported with the first
+    /// non-finite component. The state is left as the step computed it.
+    pub fn step_checked(&self, s: &mut RigidState, action: [f32; 4], step: usize) -> Result<(), SimError> {
+        if let Some(c) = action.iter().position(|a| !a.is_finite()) {
+            return Err(SimError::NonFinite {
+                step,
+                what: format!("action component {c} ({})", action[c]),
+            });
+        }
+        self.step(s, action);
+        match s.first_non_finite() {
+            Some(what) => Err(SimError::NonFinite {
+                step,
+                what: format!("state `{what}`"),
+            }),
+            None => Ok(()),
         }
     }
 

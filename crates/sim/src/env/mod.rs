@@ -26,6 +26,15 @@ use crate::{ACT_DIM, OBS_DIM};
 /// Environments per chunk (the unit of parallel work).
 pub const CHUNK: usize = 128;
 
+/// Largest number of environments of one [`BatchEnv`] (2^20, about 0.3 GB of state and step
+/// buffers); see [`BatchEnv::memory_estimate`].
+pub const MAX_ENVS: usize = 1 << 20;
+/// Largest episode length, steps (a task's `episode_steps` or [`EnvConfig::episode_steps`]):
+/// 10^6 steps, 5.6 hours of flight at dt = 0.02 s.
+pub const MAX_EPISODE_STEPS: u32 = 1_000_000;
+/// Largest [`DomainRandomization::init_scale`].
+pub const MAX_INIT_SCALE: f64 = 10.0;
+
 /// Domain randomisation, drawn per episode per environment; everything off by default.
 /// Fractions are half-widths: a value is scaled by U(1 - f, 1 + f).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -72,6 +81,44 @@ impl Default for EnvConfig {
             episode_steps: None,
             randomization: DomainRandomization::default(),
         }
+    }
+}
+
+impl EnvConfig {
+    /// Checks every field against its documented range: `dt` in (0, 0.1] s, `episode_steps`
+    /// in 1..=[`MAX_EPISODE_STEPS`], randomisation fractions in [0, 0.9), `init_scale` in
+    /// [0, [`MAX_INIT_SCALE`]]. `origin` names where the settings came from in the error.
+    pub fn validate(&self, origin: &str) -> Result<(), SimError> {
+        let bad = |field: &str, rule: String| SimError::invalid(origin, field, rule);
+        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 0.1) {
+            return Err(bad("dt", format!("must lie in (0, 0.1] s (got {})", self.dt)));
+        }
+        if let Some(n) = self.episode_steps
+            && !(1..=MAX_EPISODE_STEPS).contains(&n)
+        {
+            return Err(bad(
+                "episode_steps",
+                format!("must lie in 1..={MAX_EPISODE_STEPS} (got {n})"),
+            ));
+        }
+        let d = &self.randomization;
+        for (name, f) in [
+            ("randomization.mass_frac", d.mass_frac),
+            ("randomization.inertia_frac", d.inertia_frac),
+            ("randomization.motor_tau_frac", d.motor_tau_frac),
+            ("randomization.thrust_frac", d.thrust_frac),
+        ] {
+            if !(0.0..0.9).contains(&f) {
+                return Err(bad(name, format!("must lie in [0, 0.9) (got {f})")));
+            }
+        }
+        if !(d.init_scale.is_finite() && (0.0..=MAX_INIT_SCALE).contains(&d.init_scale)) {
+            return Err(bad(
+                "randomization.init_scale",
+                format!("must lie in [0, {MAX_INIT_SCALE}] (got {})", d.init_scale),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -1014,34 +1061,30 @@ impl BatchEnv {
         if num_envs == 0 {
             return Err(SimError::Config("num_envs must be >= 1".into()));
         }
-        if !(cfg.dt.is_finite() && cfg.dt > 0.0 && cfg.dt <= 0.1) {
+        if num_envs > MAX_ENVS {
             return Err(SimError::Config(format!(
-                "dt must lie in (0, 0.1] s (got {})",
-                cfg.dt
+                "num_envs {num_envs} is above the maximum of {MAX_ENVS} (it would need about {:.1} GB)",
+                BatchEnv::memory_estimate(num_envs) as f64 / 1e9
             )));
         }
-        if cfg.episode_steps == Some(0) {
-            return Err(SimError::Config("episode_steps must be >= 1".into()));
-        }
-        let d = &cfg.randomization;
-        for (name, f) in [
-            ("mass_frac", d.mass_frac),
-            ("inertia_frac", d.inertia_frac),
-            ("motor_tau_frac", d.motor_tau_frac),
-            ("thrust_frac", d.thrust_frac),
-        ] {
-            if !(0.0..0.9).contains(&f) {
-                return Err(SimError::Config(format!(
-                    "randomization.{name} must lie in [0, 0.9) (got {f})"
-                )));
+        cfg.validate("environment config")?;
+        let s = &task.spec;
+        let k = cfg.randomization.init_scale;
+        // the scaled spawn ball must start inside the task's bounds
+        for a in 0..3 {
+            let (c, r) = (s.spawn.center_m[a], s.spawn.pos_radius_m * k);
+            if !(c - r > s.bounds_min_m[a] && c + r < s.bounds_max_m[a]) {
+                return Err(SimError::invalid(
+                    "environment config",
+                    "randomization.init_scale",
+                    format!(
+                        "{k} scales task `{}`'s spawn radius to {r} m, which reaches outside its bounds",
+                        s.name
+                    ),
+                ));
             }
         }
-        if !(d.init_scale.is_finite() && d.init_scale >= 0.0) {
-            return Err(SimError::Config(format!(
-                "randomization.init_scale must be >= 0 (got {})",
-                d.init_scale
-            )));
-        }
+        let d = &cfg.randomization;
         let dr_on =
             d.mass_frac > 0.0 || d.inertia_frac > 0.0 || d.motor_tau_frac > 0.0 || d.thrust_frac > 0.0;
         let mut env = BatchEnv {
@@ -1066,6 +1109,14 @@ impl BatchEnv {
             .map(|(base, len)| Chunk::new(base, len, &env.ctx()))
             .collect();
         Ok(env)
+    }
+
+    /// Bytes that [`BatchEnv::new`] and one [`BatchEnv::step`] allocate for `num_envs`
+    /// environments (state, observations, actions, rewards and flags), without overflow.
+    pub fn memory_estimate(num_envs: usize) -> u128 {
+        // 34 f32 and 5 u32 fields of state, the observation, action, reward and flags of a step
+        let per_env = 39 * 4 + (OBS_DIM + ACT_DIM + 1) * 4 + 2;
+        num_envs as u128 * per_env as u128
     }
 
     fn ctx(&self) -> Ctx<'_> {

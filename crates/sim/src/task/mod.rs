@@ -21,6 +21,12 @@ pub const BUILTIN_TASKS: [(&str, &str); 6] = [
     ("gates9", include_str!("../../../../configs/tracks/gates9.toml")),
 ];
 
+/// Largest |coordinate| of a task's bounds, m (positions stay exact to a millimetre in f32).
+pub const MAX_COORD_M: f64 = 10_000.0;
+/// Largest reward coefficient, speed or penalty of a task file (`v_opt_m_s`, `final_bonus`,
+/// `crash_penalty`, `waypoint_reward`, `progress_scale`, ...), so that rewards stay finite in f32.
+pub const MAX_REWARD_COEF: f64 = 1e6;
+
 /// What ends an episode successfully.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -191,22 +197,47 @@ impl Task {
             }
         };
         let nonneg = |f: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
+            if v.is_finite() && (0.0..=MAX_REWARD_COEF).contains(&v) {
                 Ok(())
             } else {
-                Err(bad(f.into(), format!("must be >= 0 (got {v})")))
+                Err(bad(
+                    f.into(),
+                    format!("must lie in [0, {MAX_REWARD_COEF:e}] (got {v})"),
+                ))
             }
         };
-        if spec.episode_steps == 0 {
-            return Err(bad("episode_steps".into(), "must be >= 1".into()));
+        let max_steps = crate::env::MAX_EPISODE_STEPS;
+        if !(1..=max_steps).contains(&spec.episode_steps) {
+            return Err(bad(
+                "episode_steps".into(),
+                format!("must lie in 1..={max_steps} (got {})", spec.episode_steps),
+            ));
         }
         nonneg("v_opt_m_s", spec.v_opt_m_s)?;
         nonneg("final_bonus", spec.final_bonus)?;
         fin("height_target_m", spec.height_target_m)?;
         nonneg("crash_penalty", spec.crash_penalty)?;
+        if !(spec.height_target_m.is_finite() && spec.height_target_m.abs() <= MAX_COORD_M) {
+            return Err(bad(
+                "height_target_m".into(),
+                format!(
+                    "must lie in [-{MAX_COORD_M}, {MAX_COORD_M}] m (got {})",
+                    spec.height_target_m
+                ),
+            ));
+        }
         for k in 0..3 {
-            fin("bounds_min_m", spec.bounds_min_m[k])?;
-            fin("bounds_max_m", spec.bounds_max_m[k])?;
+            for (name, v) in [
+                ("bounds_min_m", spec.bounds_min_m[k]),
+                ("bounds_max_m", spec.bounds_max_m[k]),
+            ] {
+                if !(v.is_finite() && v.abs() <= MAX_COORD_M) {
+                    return Err(bad(
+                        format!("{name}[{k}]"),
+                        format!("must lie in [-{MAX_COORD_M}, {MAX_COORD_M}] m (got {v})"),
+                    ));
+                }
+            }
             if spec.bounds_min_m[k] >= spec.bounds_max_m[k] {
                 return Err(bad(
                     format!("bounds_max_m[{k}]"),
@@ -223,10 +254,29 @@ impl Task {
         pos("max_rate_rad_s", spec.max_rate_rad_s)?;
         let s = &spec.spawn;
         let inside = |p: [f64; 3]| (0..3).all(|k| p[k] > spec.bounds_min_m[k] && p[k] < spec.bounds_max_m[k]);
+        let outside = |p: [f64; 3]| {
+            format!(
+                "{p:?} must lie inside the bounds {:?}..{:?}",
+                spec.bounds_min_m, spec.bounds_max_m
+            )
+        };
         if !inside(s.center_m) {
-            return Err(bad("spawn.center_m".into(), "must lie inside the bounds".into()));
+            return Err(bad("spawn.center_m".into(), outside(s.center_m)));
         }
         nonneg("spawn.pos_radius_m", s.pos_radius_m)?;
+        // every spawn point (the centre plus the offset ball) starts inside the bounds
+        for k in 0..3 {
+            let (c, r) = (s.center_m[k], s.pos_radius_m);
+            if !(c - r > spec.bounds_min_m[k] && c + r < spec.bounds_max_m[k]) {
+                return Err(bad(
+                    "spawn.pos_radius_m".into(),
+                    format!(
+                        "{r} m around spawn.center_m {:?} reaches outside the bounds {:?}..{:?}",
+                        s.center_m, spec.bounds_min_m, spec.bounds_max_m
+                    ),
+                ));
+            }
+        }
         nonneg("spawn.vel_radius_m_s", s.vel_radius_m_s)?;
         nonneg("spawn.rate_max_rad_s", s.rate_max_rad_s)?;
         if !(s.tilt_max_deg >= 0.0 && s.tilt_max_deg < spec.max_tilt_deg) {
@@ -258,6 +308,20 @@ impl Task {
                     .reach_distance_m
                     .ok_or_else(|| bad("reach_distance_m".into(), "required for kind = \"reach\"".into()))?;
                 pos("reach_distance_m", d)?;
+                // the target lies at this distance from the spawn centre in any horizontal
+                // direction: the whole circle must be inside the bounds
+                let c = s.center_m;
+                for k in 0..2 {
+                    if !(c[k] - d > spec.bounds_min_m[k] && c[k] + d < spec.bounds_max_m[k]) {
+                        return Err(bad(
+                            "reach_distance_m".into(),
+                            format!(
+                                "targets {d} m around spawn.center_m {c:?} reach outside the bounds {:?}..{:?}",
+                                spec.bounds_min_m, spec.bounds_max_m
+                            ),
+                        ));
+                    }
+                }
             }
             TaskKind::Waypoints | TaskKind::Gates => {}
         }
@@ -272,10 +336,7 @@ impl Task {
         }
         for (g, gate) in spec.gate.iter().enumerate() {
             if !inside(gate.center_m) {
-                return Err(bad(
-                    format!("gate[{g}].center_m"),
-                    "must lie inside the bounds".into(),
-                ));
+                return Err(bad(format!("gate[{g}].center_m"), outside(gate.center_m)));
             }
             pos(&format!("gate[{g}].width_m"), gate.width_m)?;
             pos(&format!("gate[{g}].height_m"), gate.height_m)?;
@@ -307,10 +368,7 @@ impl Task {
             }
             for (w, p) in lv.waypoints.iter().enumerate() {
                 if !inside(*p) {
-                    return Err(bad(
-                        format!("level[{l}].waypoints[{w}]"),
-                        "must lie inside the bounds".into(),
-                    ));
+                    return Err(bad(format!("level[{l}].waypoints[{w}]"), outside(*p)));
                 }
             }
             match spec.kind {
