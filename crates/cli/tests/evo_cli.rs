@@ -118,5 +118,6 @@ fn bench_rejects_bad_input() {
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("population"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--pop") && err.contains("2..=100000"), "{err}");
 }

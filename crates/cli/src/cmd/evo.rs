@@ -23,20 +23,21 @@ pub struct BenchArgs {
     /// Test problem: zdt1, zdt2, zdt3, zdt4, zdt6, dtlz1, dtlz2, dtlz3, dtlz4, bnh, tnk
     #[arg(long)]
     problem: String,
-    /// Population size (and children per generation)
-    #[arg(long, default_value_t = 100)]
+    /// Population size (and children per generation), 2..=100000
+    #[arg(long, default_value_t = 100, allow_negative_numbers = true, value_parser = parse_pop)]
     pop: usize,
-    /// Generations, the initial population counting as the first (pop x generations evaluations)
-    #[arg(long, default_value_t = 250)]
+    /// Generations, the initial population counting as the first (pop x generations evaluations,
+    /// at most 10^9 per seed), 1..=1000000
+    #[arg(long, default_value_t = 250, allow_negative_numbers = true, value_parser = parse_generations)]
     generations: u64,
-    /// Number of seeds, run one after another on this thread
-    #[arg(long, default_value_t = 10)]
+    /// Number of seeds, run one after another on this thread, 1..=10000
+    #[arg(long, default_value_t = 10, allow_negative_numbers = true, value_parser = parse_seeds)]
     seeds: u64,
-    /// First seed (seeds are first_seed, first_seed + 1, ...)
-    #[arg(long, default_value_t = 0)]
+    /// First seed (seeds are first_seed, first_seed + 1, ...; the last must fit in u64)
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = parse_seed)]
     first_seed: u64,
-    /// Number of points sampled on the true front for IGD
-    #[arg(long, default_value_t = 1000)]
+    /// Number of points sampled on the true front for IGD, 2..=1000000
+    #[arg(long, default_value_t = 1000, allow_negative_numbers = true, value_parser = parse_front_points)]
     front_points: usize,
     /// Tournaments skip the rank step (pymoo's rule: dominance, then crowding distance)
     #[arg(long)]
@@ -48,6 +49,39 @@ pub struct BenchArgs {
     /// generation (.svg or .png)
     #[arg(long)]
     plot: Option<PathBuf>,
+}
+
+/// Most evaluations (pop x generations) of one seed.
+const MAX_EVALUATIONS: u64 = 1_000_000_000;
+
+/// An integer in `lo..=hi` (clap value parser: clap's error names the flag, this the rule).
+fn int_in(s: &str, lo: u64, hi: u64) -> Result<u64, String> {
+    let rule = if hi == u64::MAX {
+        format!("must be an integer >= {lo}")
+    } else {
+        format!("must be an integer in {lo}..={hi}")
+    };
+    match s.trim().parse::<i128>() {
+        Ok(v) if v >= i128::from(lo) && v <= i128::from(hi) => Ok(v as u64),
+        Ok(v) => Err(format!("{rule} (got {v})")),
+        Err(_) => Err(format!("{rule} (got `{s}`)")),
+    }
+}
+
+fn parse_pop(s: &str) -> Result<usize, String> {
+    int_in(s, 2, flyby_evo::MAX_POPULATION as u64).map(|v| v as usize)
+}
+fn parse_generations(s: &str) -> Result<u64, String> {
+    int_in(s, 1, 1_000_000)
+}
+fn parse_seeds(s: &str) -> Result<u64, String> {
+    int_in(s, 1, 10_000)
+}
+fn parse_seed(s: &str) -> Result<u64, String> {
+    int_in(s, 0, u64::MAX)
+}
+fn parse_front_points(s: &str) -> Result<usize, String> {
+    int_in(s, 2, 1_000_000).map(|v| v as usize)
 }
 
 #[derive(Serialize)]
@@ -116,6 +150,25 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
     if args.seeds == 0 || args.generations == 0 {
         bail!("--seeds and --generations must be at least 1");
     }
+    if args.front_points < 2 {
+        bail!("--front-points {}: must be at least 2", args.front_points);
+    }
+    let Some(last_seed) = args.first_seed.checked_add(args.seeds - 1) else {
+        bail!(
+            "--first-seed {} with --seeds {}: the last seed would exceed {} (the largest seed)",
+            args.first_seed,
+            args.seeds,
+            u64::MAX
+        );
+    };
+    let evals = args.pop as u64 * args.generations;
+    if evals > MAX_EVALUATIONS {
+        bail!(
+            "--pop {} x --generations {} = {evals} evaluations per seed, above the limit of {MAX_EVALUATIONS}",
+            args.pop,
+            args.generations
+        );
+    }
     let config = Nsga2Config {
         population: args.pop,
         tournament_rank: !args.no_tournament_rank,
@@ -123,14 +176,14 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
     };
     config.validate().context("--pop")?;
     let reference = problem.hv_reference();
-    let front = problem.pareto_front(args.front_points.max(2));
+    let front = problem.pareto_front(args.front_points);
     let bar = indicatif::ProgressBar::new(args.seeds);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} seeds {msg}")
             .context("progress style")?,
     );
     let mut runs = Vec::new();
-    for seed in args.first_seed..args.first_seed + args.seeds {
+    for seed in args.first_seed..=last_seed {
         let (opt, cpu_s) =
             timed(|| flyby_evo::optimize(problem.as_ref(), config.clone(), seed, args.generations));
         let opt = opt.with_context(|| format!("{} seed {seed}", problem.name()))?;
@@ -169,7 +222,6 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         );
         return Ok(());
     }
-    let evals = args.pop as u64 * args.generations;
     println!(
         "{}: NSGA-II pop {} x {} generations ({evals} evaluations), HV reference {:?}",
         report.problem, args.pop, args.generations, report.reference

@@ -30,7 +30,7 @@ pub struct RotorArgs {
     #[arg(long)]
     pub geometry: Option<PathBuf>,
     /// Propeller diameter in inches (default: from the geometry file name, e.g. 10x4.7 -> 10)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = positive_f64)]
     pub diameter_in: Option<f64>,
     /// Number of blades
     #[arg(long, default_value_t = 2, allow_negative_numbers = true)]
@@ -42,8 +42,9 @@ pub struct RotorArgs {
     /// Do not extend polars past their data: a solve needing other angles is an error
     #[arg(long)]
     pub no_extrapolate: bool,
-    /// Number of blade elements
-    #[arg(long, default_value_t = SolverOptions::default().elements)]
+    /// Number of blade elements, 1..=10000
+    #[arg(long, default_value_t = SolverOptions::default().elements, allow_negative_numbers = true,
+          value_parser = |s: &str| int_in(s, 1, 10_000).map(|v| v as usize))]
     pub elements: usize,
     /// Rotational augmentation (stall delay) of the inboard sections: none, snel, du-selig
     #[arg(long, value_enum, default_value_t = AugmentationArg::None)]
@@ -146,16 +147,17 @@ pub struct SolveArgs {
     #[command(flatten)]
     pub rotor: RotorArgs,
     /// Axial inflow, m/s (positive = climb)
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = finite_f64)]
     pub v: f64,
-    /// Rotor speed, RPM
-    #[arg(long, conflicts_with = "omega")]
+    /// Rotor speed, RPM (finite, >= 0)
+    #[arg(long, conflicts_with = "omega", allow_negative_numbers = true, value_parser = non_negative_f64)]
     pub rpm: Option<f64>,
-    /// Rotor speed, rad/s
-    #[arg(long)]
+    /// Rotor speed, rad/s (finite, >= 0)
+    #[arg(long, allow_negative_numbers = true, value_parser = non_negative_f64)]
     pub omega: Option<f64>,
-    /// Air density, kg/m^3
-    #[arg(long, default_value_t = flyby_rotor::RHO_SEA_LEVEL)]
+    /// Air density, kg/m^3 (finite, > 0)
+    #[arg(long, default_value_t = flyby_rotor::RHO_SEA_LEVEL, allow_negative_numbers = true,
+          value_parser = positive_f64)]
     pub rho: f64,
     /// Also print the per-element loads
     #[arg(long)]
@@ -178,26 +180,28 @@ pub struct TableArgs {
     /// Measure the table against full solves at random off-grid points
     #[arg(long)]
     pub check: bool,
-    /// Number of random points for --check
-    #[arg(long, default_value_t = 2000)]
+    /// Number of random points for --check, 1..=1000000
+    #[arg(long, default_value_t = 2000, allow_negative_numbers = true,
+          value_parser = |s: &str| int_in(s, 1, 1_000_000).map(|v| v as usize))]
     pub points: usize,
-    /// Seed of the random points
-    #[arg(long, default_value_t = 1)]
+    /// Seed of the random points (an integer >= 0)
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 0, u64::MAX))]
     pub seed: u64,
-    /// Grid: number of cells along omega (default 128)
-    #[arg(long)]
+    /// Grid: number of cells along omega (default 128), 1..=100000; the grid may have at most
+    /// 1000000 nodes
+    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 1, 100_000).map(|v| v as usize))]
     pub omega_cells: Option<usize>,
-    /// Grid: V step outside the fine segment, m/s (default 0.5)
-    #[arg(long)]
+    /// Grid: V step outside the fine segment, m/s (default 0.5; finite, > 0)
+    #[arg(long, allow_negative_numbers = true, value_parser = positive_f64)]
     pub dv_coarse: Option<f64>,
-    /// Grid: V step within the fine segment around V = 0, m/s (default 0.125)
-    #[arg(long)]
+    /// Grid: V step within the fine segment around V = 0, m/s (default 0.125; finite, > 0)
+    #[arg(long, allow_negative_numbers = true, value_parser = positive_f64)]
     pub dv_fine: Option<f64>,
-    /// Restrict --check to inflows from this V (m/s)
-    #[arg(long, allow_negative_numbers = true)]
+    /// Restrict --check to inflows from this V (m/s, finite)
+    #[arg(long, allow_negative_numbers = true, value_parser = finite_f64)]
     pub check_v_min: Option<f64>,
-    /// Restrict --check to inflows up to this V (m/s)
-    #[arg(long, allow_negative_numbers = true)]
+    /// Restrict --check to inflows up to this V (m/s, finite)
+    #[arg(long, allow_negative_numbers = true, value_parser = finite_f64)]
     pub check_v_max: Option<f64>,
     /// Print one JSON object
     #[arg(long)]
@@ -220,6 +224,51 @@ pub struct ValidateArgs {
     /// Draw CT and CP vs RPM (static) and vs J (sweeps); SVG or PNG by extension
     #[arg(long)]
     pub plot: Option<PathBuf>,
+}
+
+/// Most nodes (V rows x omega columns) of a table built by `flyby rotor table`: each node is
+/// one BEM solve (about 0.15 ms), so 10^6 nodes take a few CPU minutes.
+pub const MAX_TABLE_NODES: f64 = 1e6;
+
+/// A finite number (clap value parser: clap's error names the flag, this the rule).
+fn finite_f64(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("must be a finite number (got {v})")),
+        Err(_) => Err(format!("must be a finite number (got `{s}`)")),
+    }
+}
+
+/// A finite number > 0.
+fn positive_f64(s: &str) -> Result<f64, String> {
+    match finite_f64(s) {
+        Ok(v) if v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("must be a finite number > 0 (got {v})")),
+        Err(_) => Err(format!("must be a finite number > 0 (got `{s}`)")),
+    }
+}
+
+/// A finite number >= 0.
+fn non_negative_f64(s: &str) -> Result<f64, String> {
+    match finite_f64(s) {
+        Ok(v) if v >= 0.0 => Ok(v),
+        Ok(v) => Err(format!("must be a finite number >= 0 (got {v})")),
+        Err(_) => Err(format!("must be a finite number >= 0 (got `{s}`)")),
+    }
+}
+
+/// An integer in `lo..=hi`.
+fn int_in(s: &str, lo: u64, hi: u64) -> Result<u64, String> {
+    let rule = if hi == u64::MAX {
+        format!("must be an integer >= {lo}")
+    } else {
+        format!("must be an integer in {lo}..={hi}")
+    };
+    match s.trim().parse::<i128>() {
+        Ok(v) if v >= i128::from(lo) && v <= i128::from(hi) => Ok(v as u64),
+        Ok(v) => Err(format!("{rule} (got {v})")),
+        Err(_) => Err(format!("{rule} (got `{s}`)")),
+    }
 }
 
 pub fn run(command: RotorCommand) -> anyhow::Result<()> {
@@ -295,6 +344,21 @@ fn table(a: TableArgs) -> anyhow::Result<()> {
                 dv_fine: a.dv_fine.unwrap_or(d.dv_fine),
                 ..d
             };
+            // the grid's size, computed before anything is allocated
+            let rows = (spec.v_fine_lo - spec.v_min) / spec.dv_coarse
+                + (spec.v_fine_hi - spec.v_fine_lo) / spec.dv_fine
+                + (spec.v_max - spec.v_fine_hi) / spec.dv_coarse
+                + 1.0;
+            let nodes = rows * (spec.omega_cells as f64 + 1.0);
+            if !(nodes.is_finite() && nodes <= MAX_TABLE_NODES) {
+                bail!(
+                    "--dv-coarse {} / --dv-fine {} / --omega-cells {}: the grid would have {nodes:.3e} nodes \
+                     (one BEM solve each), above the limit of {MAX_TABLE_NODES:e}",
+                    spec.dv_coarse,
+                    spec.dv_fine,
+                    spec.omega_cells
+                );
+            }
             RotorTable::build(&rotor, &spec).context("building the table")?
         }
     };
@@ -313,6 +377,13 @@ fn table(a: TableArgs) -> anyhow::Result<()> {
             a.check_v_min.unwrap_or(lo as f64),
             a.check_v_max.unwrap_or(hi as f64),
         );
+        if range.0 >= range.1 {
+            bail!(
+                "--check-v-min {} must be below --check-v-max {} (the table covers {lo}..{hi} m/s)",
+                range.0,
+                range.1
+            );
+        }
         let r = table
             .check_accuracy_in(&rotor, a.points, a.seed, range)
             .context("checking the table")?;

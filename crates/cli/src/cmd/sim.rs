@@ -1,6 +1,5 @@
 //! `flyby sim ...` and `flyby bench sim`.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -27,18 +26,38 @@ pub struct RolloutArgs {
     /// Force model
     #[arg(long, default_value = "bem", value_parser = ["bem", "ideal"])]
     pub model: String,
-    /// Initial state x,y,z,vx,vy,vz,phi,theta,psi,p,q,r (m, m/s, rad, rad/s)
+    /// Initial state x,y,z,vx,vy,vz,phi,theta,psi,p,q,r (m, m/s, rad, rad/s): |position| <= 1e4 m,
+    /// |velocity| <= 1e3 m/s, |phi|, |psi| <= 4 pi rad, |theta| < pi/2 - 0.01 rad, |rates| <= 100 rad/s
     #[arg(long, allow_hyphen_values = true)]
     pub init: String,
-    /// CSV of actions T,tx,ty,tz (one row per step; an optional header line)
+    /// CSV of actions T,tx,ty,tz (one row per step, at most 1000000; an optional header line)
     #[arg(long)]
     pub actions: PathBuf,
-    /// Output CSV
+    /// Output CSV (written only when the whole rollout succeeded)
     #[arg(long)]
     pub out: PathBuf,
-    /// Time step, s
-    #[arg(long, default_value_t = 0.02)]
+    /// Time step, s, in (0, 0.1]
+    #[arg(long, default_value_t = 0.02, allow_negative_numbers = true, value_parser = positive_f64)]
     pub dt: f64,
+}
+
+/// A finite number > 0 (clap value parser: the error names the flag and this rule).
+pub(crate) fn positive_f64(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("must be a finite number > 0 (got {v})")),
+        Err(_) => Err(format!("must be a finite number > 0 (got `{s}`)")),
+    }
+}
+
+/// An integer >= 1 (clap value parser).
+pub(crate) fn positive_usize(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<i128>() {
+        Ok(v) if v >= 1 => usize::try_from(v)
+            .map_err(|_| format!("must be a positive integer up to {} (got {v})", usize::MAX)),
+        Ok(v) => Err(format!("must be a positive integer (got {v})")),
+        Err(_) => Err(format!("must be a positive integer (got `{s}`)")),
+    }
 }
 
 pub fn run(command: SimCommand) -> anyhow::Result<()> {
@@ -47,68 +66,60 @@ pub fn run(command: SimCommand) -> anyhow::Result<()> {
     }
 }
 
-fn parse_row(line: &str) -> Option<Vec<f32>> {
-    line.split(',').map(|f| f.trim().parse::<f32>().ok()).collect()
+/// A comma-separated row of f32 values: `Err(k)` names the first field (0-based) that is not a
+/// number.
+fn parse_row(line: &str) -> Result<Vec<f32>, usize> {
+    line.split(',')
+        .enumerate()
+        .map(|(k, f)| f.trim().parse::<f32>().map_err(|_| k))
+        .collect()
 }
 
 fn read_actions(path: &Path) -> anyhow::Result<Vec<[f32; 4]>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading actions {}", path.display()))?;
-    let mut rows = Vec::new();
-    for (k, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        match parse_row(line) {
-            Some(r) if r.len() == 4 && r.iter().all(|x| x.is_finite()) => rows.push([r[0], r[1], r[2], r[3]]),
-            Some(r) => bail!(
-                "{}:{}: expected 4 finite numbers T,tx,ty,tz, got {}",
-                path.display(),
-                k + 1,
-                r.len()
-            ),
-            None if rows.is_empty() && k == 0 => {} // header
-            None => bail!("{}:{}: not a row of numbers: {line}", path.display(), k + 1),
-        }
-    }
-    if rows.is_empty() {
-        bail!("{}: no action rows", path.display());
-    }
-    Ok(rows)
+    Ok(flyby_sim::dynamics::actions::parse_actions(
+        &text,
+        &path.display().to_string(),
+    )?)
 }
 
 fn rollout(a: RolloutArgs) -> anyhow::Result<()> {
     let vehicle = load_vehicle(&a.vehicle)?;
     let model: Model = a.model.parse().map_err(anyhow::Error::msg)?;
     if !(a.dt > 0.0 && a.dt <= 0.1) {
-        bail!("--dt must lie in (0, 0.1] s");
+        bail!("--dt {}: must lie in (0, 0.1] s", a.dt);
     }
-    let init = parse_row(&a.init).filter(|r| r.len() == 12 && r.iter().all(|x| x.is_finite())).with_context(|| {
-        format!("--init must be 12 comma-separated finite numbers x,y,z,vx,vy,vz,phi,theta,psi,p,q,r (got `{}`)", a.init)
-    })?;
-    if init[7].abs() >= flyby_sim::dynamics::THETA_LIMIT {
-        bail!(
-            "--init: |theta| must be below {} rad (Euler-rate singularity)",
-            flyby_sim::dynamics::THETA_LIMIT
-        );
-    }
+    let init = match parse_row(&a.init) {
+        Ok(r) if r.len() == 12 => r,
+        Ok(r) => bail!(
+            "--init: expected 12 comma-separated numbers x,y,z,vx,vy,vz,phi,theta,psi,p,q,r, got {}",
+            r.len()
+        ),
+        Err(f) => bail!(
+            "--init: value {} (`{}`) is not a number (expected x,y,z,vx,vy,vz,phi,theta,psi,p,q,r)",
+            f + 1,
+            a.init.split(',').nth(f).unwrap_or("").trim()
+        ),
+    };
     let actions = read_actions(&a.actions)?;
     let dynm = Dynamics::new(&vehicle, model, a.dt);
-    let mut s = RigidState::from_state12(init.clone().try_into().expect("12 values"), dynm.hover_motors());
-    let file = std::fs::File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let mut w = std::io::BufWriter::new(file);
-    let write = |w: &mut std::io::BufWriter<std::fs::File>, s: &RigidState| -> std::io::Result<()> {
+    let mut s = RigidState::from_state12(init.try_into().expect("12 values"), dynm.hover_motors());
+    s.check_range("--init")?;
+    let mut csv = String::with_capacity((actions.len() + 2) * 160);
+    let write = |csv: &mut String, s: &RigidState| {
         let row: Vec<String> = s.state12().iter().map(|x| x.to_string()).collect();
-        writeln!(w, "{}", row.join(","))
+        csv.push_str(&row.join(","));
+        csv.push('\n');
     };
-    writeln!(w, "x,y,z,vx,vy,vz,phi,theta,psi,p,q,r")?;
-    write(&mut w, &s)?;
-    for act in &actions {
-        dynm.step(&mut s, *act);
-        write(&mut w, &s)?;
+    csv.push_str("x,y,z,vx,vy,vz,phi,theta,psi,p,q,r\n");
+    write(&mut csv, &s);
+    for (k, act) in actions.iter().enumerate() {
+        dynm.step_checked(&mut s, *act, k + 1)
+            .with_context(|| format!("rollout stopped; {} not written", a.out.display()))?;
+        write(&mut csv, &s);
     }
-    w.flush()
+    flyby_rl::policy::write_atomic(&a.out, csv.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
     tracing::info!(steps = actions.len(), out = %a.out.display(), "rollout written");
     Ok(())
@@ -117,11 +128,11 @@ fn rollout(a: RolloutArgs) -> anyhow::Result<()> {
 /// Arguments of `flyby bench sim`.
 #[derive(clap::Args)]
 pub struct BenchSimArgs {
-    /// Number of environments (default: 160, 4096 and 65536)
-    #[arg(long)]
+    /// Number of environments, 1..=1048576 (default: 160, 4096 and 65536)
+    #[arg(long, allow_negative_numbers = true, value_parser = positive_usize)]
     pub envs: Option<usize>,
-    /// Worker threads (default: 1 and 2)
-    #[arg(long)]
+    /// Worker threads, 1..=1024 (default: 1 and 2)
+    #[arg(long, allow_negative_numbers = true, value_parser = positive_usize)]
     pub threads: Option<usize>,
     /// Force model
     #[arg(long, default_value = "bem", value_parser = ["bem", "ideal"])]
@@ -132,8 +143,8 @@ pub struct BenchSimArgs {
     /// Vehicle TOML file, or `default` / `crazyflie`
     #[arg(long, default_value = "default")]
     pub vehicle: String,
-    /// Seconds timed per configuration
-    #[arg(long, default_value_t = 2.0)]
+    /// Seconds timed per configuration, in (0, 3600]
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true, value_parser = positive_f64)]
     pub seconds: f64,
     /// Print one JSON object to stdout
     #[arg(long)]
@@ -150,8 +161,29 @@ pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
     };
     let envs = a.envs.map_or(vec![160, 4096, 65536], |n| vec![n]);
     let threads = a.threads.map_or(vec![1, 2], |k| vec![k]);
-    if envs.contains(&0) || threads.contains(&0) {
-        bail!("--envs and --threads must be >= 1");
+    // everything is checked before the first configuration runs
+    if let Some(&n) = envs.iter().find(|&&n| n == 0 || n > flyby_sim::env::MAX_ENVS) {
+        bail!(
+            "--envs {n}: must lie in 1..={} (it would need about {:.1} GB)",
+            flyby_sim::env::MAX_ENVS,
+            flyby_sim::BatchEnv::memory_estimate(n) as f64 / 1e9
+        );
+    }
+    if let Some(&k) = threads
+        .iter()
+        .find(|&&k| k == 0 || k > flyby_sim::bench::MAX_BENCH_THREADS)
+    {
+        bail!(
+            "--threads {k}: must lie in 1..={}",
+            flyby_sim::bench::MAX_BENCH_THREADS
+        );
+    }
+    if !(a.seconds.is_finite() && a.seconds > 0.0 && a.seconds <= flyby_sim::bench::MAX_BENCH_SECONDS) {
+        bail!(
+            "--seconds {}: must be a finite number in (0, {}]",
+            a.seconds,
+            flyby_sim::bench::MAX_BENCH_SECONDS
+        );
     }
     let runs: Vec<(usize, usize)> = envs
         .iter()
