@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::RotorError;
+use crate::limits;
 use crate::text::{Rows, parse_numeric_rows};
 
 /// One radial station of a blade.
@@ -177,37 +178,41 @@ impl BladeGeometry {
 
     /// Tip Mach-number limited rotor speed, rad/s (speed of sound 340.3 m/s).
     pub fn omega_at_tip_mach(&self, mach: f64) -> f64 {
-        mach * SPEED_OF_SOUND / self.radius_m
+        limits::omega_at_tip_mach(self.radius_m, mach)
     }
 }
 
 /// Speed of sound at sea level (ISA, 15 C), m/s.
 pub const SPEED_OF_SOUND: f64 = 340.3;
 
+/// The measured-geometry radius rule ([`limits::MEASURED_RADIUS_M`]: `0.005 < R <= 5` m).
 pub(crate) fn check_radius(radius_m: f64) -> Result<(), RotorError> {
-    if !(radius_m.is_finite() && radius_m > 0.005 && radius_m <= 5.0) {
+    if !limits::measured_radius_ok(radius_m) {
+        let (lo, hi) = limits::MEASURED_RADIUS_M;
         return Err(RotorError::invalid(
             "radius_m",
             radius_m,
-            "tip radius must lie in (0.005, 5] m",
+            format!("tip radius of a measured blade must lie in ({lo}, {hi}] m"),
         ));
     }
     Ok(())
 }
 
+/// The measured-geometry blade-count rule ([`limits::MEASURED_BLADES`]).
 pub(crate) fn check_blades(blades: u32) -> Result<(), RotorError> {
-    if !(1..=12).contains(&blades) {
+    if !limits::MEASURED_BLADES.contains(&blades) {
         return Err(RotorError::invalid(
             "blades",
             blades,
-            "blade count must lie in 1..=12",
+            format!("blade count {}", limits::describe_int(&limits::MEASURED_BLADES)),
         ));
     }
     Ok(())
 }
 
 /// The co-design blade: a base blade shape scaled in radius and chord, with the
-/// twist shifted by a constant pitch change, and a blade count of 2 to 4.
+/// twist shifted by a constant pitch change, and a blade count of 2 to 4 (ranges in
+/// [`crate::limits`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ParametricBlade {
     /// Tip radius, m (the base shape's stations scale with it).
@@ -233,38 +238,39 @@ impl Default for ParametricBlade {
 }
 
 impl ParametricBlade {
-    /// Checks the parameters (radius 0.02..0.5 m, chord scale 0.25..4, pitch
-    /// change -20..20 deg, 2..=4 blades).
+    /// Checks the parameters against the one set of documented ranges
+    /// ([`limits::PARAMETRIC_RADIUS_M`] 0.02..0.5 m, [`limits::CHORD_SCALE`] 0.25..4,
+    /// [`limits::PITCH_DELTA_DEG`] -20..20 deg, [`limits::BLADES`] 2..=4). The error names
+    /// the field and the range.
     pub fn validate(&self) -> Result<(), RotorError> {
-        if !(self.radius_m.is_finite() && (0.02..=0.5).contains(&self.radius_m)) {
-            return Err(RotorError::invalid(
-                "radius_m",
-                self.radius_m,
-                "must lie in [0.02, 0.5] m",
-            ));
-        }
-        if !(self.chord_scale.is_finite() && (0.25..=4.0).contains(&self.chord_scale)) {
-            return Err(RotorError::invalid(
-                "chord_scale",
-                self.chord_scale,
-                "must lie in [0.25, 4]",
-            ));
-        }
-        if !(self.pitch_delta_deg.is_finite() && (-20.0..=20.0).contains(&self.pitch_delta_deg)) {
-            return Err(RotorError::invalid(
+        for (field, v, range, unit) in [
+            ("radius_m", self.radius_m, limits::PARAMETRIC_RADIUS_M, "m"),
+            ("chord_scale", self.chord_scale, limits::CHORD_SCALE, ""),
+            (
                 "pitch_delta_deg",
                 self.pitch_delta_deg,
-                "must lie in [-20, 20] deg",
-            ));
+                limits::PITCH_DELTA_DEG,
+                "deg",
+            ),
+        ] {
+            if !limits::contains(range, v) {
+                return Err(RotorError::invalid(field, v, limits::describe(range, unit)));
+            }
         }
-        if !(2..=4).contains(&self.blades) {
+        if !limits::BLADES.contains(&self.blades) {
             return Err(RotorError::invalid(
                 "blades",
                 self.blades,
-                "blade count must lie in 2..=4",
+                format!("blade count {}", limits::describe_int(&limits::BLADES)),
             ));
         }
         Ok(())
+    }
+
+    /// The base blade itself (APC 10x4.7 SF: radius 0.127 m, chord scale 1, no pitch
+    /// change, 2 blades); the same as `ParametricBlade::default()`.
+    pub fn apc_10x4_7() -> ParametricBlade {
+        ParametricBlade::default()
     }
 
     /// Applies the parameters to a base shape.

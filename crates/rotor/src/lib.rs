@@ -8,6 +8,8 @@
 //!   Ning 2014) or returns an error;
 //! - [`table`]: thrust/torque lookup tables over (axial inflow, rotor speed) with
 //!   O(1) bilinear lookup, saved as versioned files;
+//! - [`limits`]: the documented parameter ranges (parametric blade, measured
+//!   geometry, tip Mach limit), one home for each rule;
 //! - [`measured`]: UIUC measurement files and validation against them.
 //!
 //! Units are SI throughout: m, m/s, rad/s, N, N m, W, kg/m^3. Sign conventions:
@@ -18,6 +20,7 @@ pub mod airfoil;
 mod bem;
 pub mod error;
 pub mod geometry;
+pub mod limits;
 pub mod measured;
 pub mod table;
 mod text;
@@ -283,9 +286,10 @@ impl Rotor {
         &self.options
     }
 
-    /// Rotor speed at tip Mach 0.7 (the top of a default table), rad/s.
+    /// Rotor speed at tip Mach [`limits::TIP_MACH_MAX`] (0.7, the top of a default
+    /// table), rad/s.
     pub fn omega_max(&self) -> f64 {
-        self.geometry.omega_at_tip_mach(0.7)
+        self.geometry.omega_at_tip_mach(limits::TIP_MACH_MAX)
     }
 
     /// SHA-256 (hex) over the geometry, airfoil data and solver settings: a

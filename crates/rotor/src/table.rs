@@ -7,9 +7,12 @@
 //! arithmetic (no search) and interpolates bilinearly in f32; inputs outside the
 //! grid are clamped to its edge.
 //!
-//! Files are JSON: `{"format": "flyby-rotor-table", "version": 1,
-//! "geometry_hash": ..., "spec": ..., "thrust_n": [...], "torque_nm": [...]}`,
-//! written to a temporary file and renamed, so a failed write leaves nothing.
+//! Tables travel as bytes ([`RotorTable::to_bytes`] / [`RotorTable::from_bytes`]; a file of
+//! [`RotorTable::save`] holds the same bytes): magic, version 2, a JSON header
+//! (`format`, `geometry_hash`, grid size, `content_hash`), the grid spec and the f32 values
+//! little-endian, so a round trip is bit-exact and a corrupted or foreign blob is refused.
+//! Files are written to a temporary file and renamed, so a failed write leaves nothing.
+//! Version-1 JSON files (`thrust_n` / `torque_nm` arrays) are still read.
 
 use std::io::Write;
 use std::path::Path;
@@ -21,7 +24,9 @@ use crate::{Rotor, RotorError};
 
 /// File format identifier and version of saved tables.
 pub const TABLE_FORMAT: &str = "flyby-rotor-table";
-pub const TABLE_VERSION: u32 = 1;
+/// Version 2: binary (magic, version, JSON header with a content hash, f32 pairs); version-1
+/// JSON files are still read.
+pub const TABLE_VERSION: u32 = 2;
 
 /// Grid specification. V nodes: `v_min + i dv_coarse` up to `v_fine_lo`, then
 /// `dv_fine` steps to `v_fine_hi`, then `dv_coarse` steps to `v_max`; every
@@ -50,7 +55,8 @@ pub struct TableSpec {
 
 impl TableSpec {
     /// The default grid for a rotor: V from -10 to +30 m/s (fine, 0.125 m/s,
-    /// within +-2 m/s; 0.5 m/s outside), omega from 0 to tip Mach 0.7 in 128
+    /// within +-2 m/s; 0.5 m/s outside), omega from 0 to tip Mach
+    /// [`crate::limits::TIP_MACH_MAX`] (0.7) in 128
     /// cells, sea-level density.
     pub fn for_rotor(rotor: &Rotor) -> TableSpec {
         TableSpec {
@@ -60,7 +66,7 @@ impl TableSpec {
             v_max: 30.0,
             dv_fine: 0.125,
             dv_coarse: 0.5,
-            omega_max: rotor.omega_max(),
+            omega_max: rotor.geometry().omega_at_tip_mach(crate::limits::TIP_MACH_MAX),
             omega_cells: 128,
             rho: crate::RHO_SEA_LEVEL,
         }
@@ -197,14 +203,79 @@ pub struct RotorTable {
     data: Vec<[f32; 2]>,
 }
 
+/// Magic bytes at the start of a binary (version 2) table.
+const TABLE_MAGIC: &[u8; 8] = b"FLYBYRT\0";
+
+/// The JSON header of a version-2 table.
 #[derive(Serialize, Deserialize)]
-struct TableFile {
+#[serde(deny_unknown_fields)]
+struct TableHeader {
     format: String,
-    version: u32,
+    geometry_hash: String,
+    n_v: usize,
+    n_omega: usize,
+    content_hash: String,
+}
+
+/// A version-1 (JSON) table file, still readable.
+#[derive(Deserialize)]
+struct TableFileV1 {
     geometry_hash: String,
     spec: TableSpec,
     thrust_n: Vec<f32>,
     torque_nm: Vec<f32>,
+}
+
+/// Bytes of the grid specification block: eight f64 and the omega cell count (u64), LE.
+const SPEC_BYTES: usize = 72;
+
+fn spec_bytes(spec: &TableSpec) -> [u8; SPEC_BYTES] {
+    let mut out = [0u8; SPEC_BYTES];
+    let vals = [
+        spec.v_min,
+        spec.v_fine_lo,
+        spec.v_fine_hi,
+        spec.v_max,
+        spec.dv_fine,
+        spec.dv_coarse,
+        spec.omega_max,
+        spec.rho,
+    ];
+    for (k, x) in vals.iter().enumerate() {
+        out[8 * k..8 * k + 8].copy_from_slice(&x.to_le_bytes());
+    }
+    out[64..].copy_from_slice(&(spec.omega_cells as u64).to_le_bytes());
+    out
+}
+
+fn spec_from_bytes(b: &[u8]) -> TableSpec {
+    let f = |k: usize| f64::from_le_bytes(b[8 * k..8 * k + 8].try_into().expect("8 bytes"));
+    TableSpec {
+        v_min: f(0),
+        v_fine_lo: f(1),
+        v_fine_hi: f(2),
+        v_max: f(3),
+        dv_fine: f(4),
+        dv_coarse: f(5),
+        omega_max: f(6),
+        rho: f(7),
+        omega_cells: u64::from_le_bytes(b[64..72].try_into().expect("8 bytes")).min(usize::MAX as u64)
+            as usize,
+    }
+}
+
+fn content_hash(geometry_hash: &str, spec: &TableSpec, data: &[[f32; 2]]) -> String {
+    use sha2::Digest;
+    let mut h = sha2::Sha256::new();
+    h.update(b"flyby-rotor-table/content");
+    h.update((geometry_hash.len() as u64).to_le_bytes());
+    h.update(geometry_hash.as_bytes());
+    h.update(spec_bytes(spec));
+    for d in data {
+        h.update(d[0].to_bits().to_le_bytes());
+        h.update(d[1].to_bits().to_le_bytes());
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
 impl RotorTable {
@@ -336,16 +407,185 @@ impl RotorTable {
             .then(|| self.data[v_index * self.n_omega + omega_index])
     }
 
-    /// Writes the table as JSON to `path` atomically (temporary file + rename).
-    pub fn save(&self, path: &Path) -> Result<(), RotorError> {
-        let file = TableFile {
+    /// SHA-256 (hex) over the geometry hash, the grid specification and every stored value
+    /// (f32 bits): what [`RotorTable::to_bytes`] carries so that a corrupted blob is refused.
+    /// Two tables with the same hash hold the same numbers for the same rotor and grid.
+    pub fn content_hash(&self) -> String {
+        content_hash(&self.geometry_hash, &self.spec, &self.data)
+    }
+
+    /// The table as bytes (the same bytes [`RotorTable::save`] writes): an 8-byte magic
+    /// `FLYBYRT\0`, the format version (u32 little-endian, [`TABLE_VERSION`]), the length of a
+    /// JSON header (u32 LE), the header (`format`, `geometry_hash`, `n_v`, `n_omega`,
+    /// `content_hash`), the grid specification as raw numbers (the eight f64 of
+    /// [`TableSpec`] in declaration order, then `omega_cells` as u64; raw so that the round
+    /// trip is exact), then the `n_v x n_omega` (thrust N, torque N m) pairs row-major as f32
+    /// little-endian. A pure function of the table (two calls give identical bytes), and
+    /// [`RotorTable::from_bytes`] gives back a bit-identical table.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let header = TableHeader {
             format: TABLE_FORMAT.into(),
-            version: TABLE_VERSION,
             geometry_hash: self.geometry_hash.clone(),
-            spec: self.spec.clone(),
-            thrust_n: self.data.iter().map(|d| d[0]).collect(),
-            torque_nm: self.data.iter().map(|d| d[1]).collect(),
+            n_v: self.n_v,
+            n_omega: self.n_omega,
+            content_hash: self.content_hash(),
         };
+        let header = serde_json::to_vec(&header).expect("a table header always serialises");
+        let mut out = Vec::with_capacity(16 + header.len() + SPEC_BYTES + self.data.len() * 8);
+        out.extend_from_slice(TABLE_MAGIC);
+        out.extend_from_slice(&TABLE_VERSION.to_le_bytes());
+        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
+        out.extend_from_slice(&header);
+        out.extend_from_slice(&spec_bytes(&self.spec));
+        for d in &self.data {
+            out.extend_from_slice(&d[0].to_le_bytes());
+            out.extend_from_slice(&d[1].to_le_bytes());
+        }
+        out
+    }
+
+    /// Reads bytes written by [`RotorTable::to_bytes`] (or a file of [`RotorTable::save`]).
+    /// Refused with [`RotorError::Table`] (file `<bytes>`): another format or version, a
+    /// truncated or extended blob, a content hash that does not match the numbers (corrupted),
+    /// and with `expect` a geometry hash other than that rotor's (built for another rotor,
+    /// airfoil or solver setting).
+    pub fn from_bytes(bytes: &[u8], expect: Option<&Rotor>) -> Result<RotorTable, RotorError> {
+        Self::decode(bytes, "<bytes>", expect)
+    }
+
+    fn decode(bytes: &[u8], name: &str, expect: Option<&Rotor>) -> Result<RotorTable, RotorError> {
+        let err = |rule: String| RotorError::Table {
+            file: name.to_string(),
+            rule,
+        };
+        if bytes.first() == Some(&b'{') {
+            return Self::decode_json_v1(bytes, name, expect);
+        }
+        if bytes.len() < 16 || &bytes[..8] != TABLE_MAGIC {
+            return Err(err(format!(
+                "not a rotor table (expected the '{TABLE_FORMAT}' magic bytes or a version-1 JSON table)"
+            )));
+        }
+        let word = |k: usize| u32::from_le_bytes(bytes[k..k + 4].try_into().expect("4 bytes"));
+        let version = word(8);
+        if version != TABLE_VERSION {
+            return Err(err(format!(
+                "table version {version} is not supported (this build reads versions 1 and {TABLE_VERSION})"
+            )));
+        }
+        let h_len = word(12) as usize;
+        let h_end = 16usize
+            .checked_add(h_len)
+            .filter(|&e| e <= bytes.len())
+            .ok_or_else(|| {
+                err(format!(
+                    "truncated: header of {h_len} bytes but {} bytes in all",
+                    bytes.len()
+                ))
+            })?;
+        let header: TableHeader =
+            serde_json::from_slice(&bytes[16..h_end]).map_err(|e| err(format!("malformed header: {e}")))?;
+        if header.format != TABLE_FORMAT {
+            return Err(err(format!(
+                "format is '{}', expected '{TABLE_FORMAT}'",
+                header.format
+            )));
+        }
+        let n = header
+            .n_v
+            .checked_mul(header.n_omega)
+            .filter(|n| *n <= 100_000_000)
+            .ok_or_else(|| err("grid size overflows".into()))?;
+        let rest = &bytes[h_end..];
+        if rest.len() < SPEC_BYTES {
+            return Err(err(format!(
+                "truncated: no grid specification after the header ({} bytes left)",
+                rest.len()
+            )));
+        }
+        let spec = spec_from_bytes(&rest[..SPEC_BYTES]);
+        let body = &rest[SPEC_BYTES..];
+        if body.len() != n * 8 {
+            return Err(err(format!(
+                "data is {} bytes, the {} x {} grid needs {} (truncated or extended)",
+                body.len(),
+                header.n_v,
+                header.n_omega,
+                n * 8
+            )));
+        }
+        let data: Vec<[f32; 2]> = body
+            .chunks_exact(8)
+            .map(|c| {
+                [
+                    f32::from_le_bytes(c[..4].try_into().expect("4 bytes")),
+                    f32::from_le_bytes(c[4..].try_into().expect("4 bytes")),
+                ]
+            })
+            .collect();
+        let got = content_hash(&header.geometry_hash, &spec, &data);
+        if got != header.content_hash {
+            return Err(err(format!(
+                "content hash {got} does not match the stored {} (corrupted)",
+                header.content_hash
+            )));
+        }
+        Self::check_expected(&header.geometry_hash, expect).map_err(err)?;
+        let table = Self::from_parts(spec, header.geometry_hash, data).map_err(|e| err(e.to_string()))?;
+        if table.n_v != header.n_v || table.n_omega != header.n_omega {
+            return Err(err(format!(
+                "header grid {} x {} differs from the spec's {} x {}",
+                header.n_v, header.n_omega, table.n_v, table.n_omega
+            )));
+        }
+        Ok(table)
+    }
+
+    /// Version-1 files: JSON with `thrust_n` / `torque_nm` arrays and no content hash.
+    fn decode_json_v1(bytes: &[u8], name: &str, expect: Option<&Rotor>) -> Result<RotorTable, RotorError> {
+        let err = |rule: String| RotorError::Table {
+            file: name.to_string(),
+            rule,
+        };
+        let v: serde_json::Value =
+            serde_json::from_slice(bytes).map_err(|e| err(format!("not JSON: {e}")))?;
+        let format = v.get("format").and_then(|f| f.as_str()).unwrap_or("");
+        if format != TABLE_FORMAT {
+            return Err(err(format!("format is '{format}', expected '{TABLE_FORMAT}'")));
+        }
+        let version = v.get("version").and_then(|f| f.as_u64()).unwrap_or(0);
+        if version != 1 {
+            return Err(err(format!(
+                "JSON table version {version} is not supported (JSON tables are version 1)"
+            )));
+        }
+        let file: TableFileV1 =
+            serde_json::from_value(v).map_err(|e| err(format!("malformed table: {e}")))?;
+        Self::check_expected(&file.geometry_hash, expect).map_err(err)?;
+        if file.thrust_n.len() != file.torque_nm.len() {
+            return Err(err("thrust and torque arrays differ in length".into()));
+        }
+        let data = file
+            .thrust_n
+            .iter()
+            .zip(&file.torque_nm)
+            .map(|(&t, &q)| [t, q])
+            .collect();
+        Self::from_parts(file.spec, file.geometry_hash, data).map_err(|e| err(e.to_string()))
+    }
+
+    fn check_expected(geometry_hash: &str, expect: Option<&Rotor>) -> Result<(), String> {
+        match expect {
+            Some(rotor) if rotor.geometry_hash() != geometry_hash => Err(format!(
+                "geometry hash {geometry_hash} does not match the rotor's {} (built for another rotor, airfoil or solver setting)",
+                rotor.geometry_hash()
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// Writes [`RotorTable::to_bytes`] to `path` atomically (temporary file + rename).
+    pub fn save(&self, path: &Path) -> Result<(), RotorError> {
         let io = |action: &'static str| {
             move |source| RotorError::Io {
                 path: path.to_path_buf(),
@@ -358,58 +598,23 @@ impl RotorTable {
             .filter(|p| !p.as_os_str().is_empty())
             .unwrap_or(Path::new("."));
         let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(io("creating a temporary file beside"))?;
-        let json = serde_json::to_vec(&file).map_err(|e| RotorError::Table {
-            file: path.display().to_string(),
-            rule: format!("serialising: {e}"),
-        })?;
-        tmp.write_all(&json).map_err(io("writing"))?;
+        tmp.write_all(&self.to_bytes()).map_err(io("writing"))?;
         tmp.flush().map_err(io("flushing"))?;
         tmp.persist(path)
             .map_err(|e| io("renaming into place")(e.error))?;
         Ok(())
     }
 
-    /// Reads a table saved by [`RotorTable::save`]. With `expect`, the table's
-    /// geometry hash must match that rotor's (a table for another rotor, airfoil
-    /// or solver setting is refused).
+    /// Reads a table saved by [`RotorTable::save`] (the bytes of [`RotorTable::to_bytes`];
+    /// version-1 JSON files are still read). With `expect`, the table's geometry hash must
+    /// match that rotor's (a table for another rotor, airfoil or solver setting is refused).
     pub fn load(path: &Path, expect: Option<&Rotor>) -> Result<RotorTable, RotorError> {
-        let text = crate::error::read_text(path)?;
-        let name = path.display().to_string();
-        let err = |rule: String| RotorError::Table {
-            file: name.clone(),
-            rule,
-        };
-        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| err(format!("not JSON: {e}")))?;
-        let format = v.get("format").and_then(|f| f.as_str()).unwrap_or("");
-        if format != TABLE_FORMAT {
-            return Err(err(format!("format is '{format}', expected '{TABLE_FORMAT}'")));
-        }
-        let version = v.get("version").and_then(|f| f.as_u64()).unwrap_or(0);
-        if version != TABLE_VERSION as u64 {
-            return Err(err(format!(
-                "table version {version} is not supported (this build reads version {TABLE_VERSION})"
-            )));
-        }
-        let file: TableFile = serde_json::from_value(v).map_err(|e| err(format!("malformed table: {e}")))?;
-        if let Some(rotor) = expect
-            && rotor.geometry_hash() != file.geometry_hash
-        {
-            return Err(err(format!(
-                "geometry hash {} does not match the rotor's {} (built for another rotor, airfoil or solver setting)",
-                file.geometry_hash,
-                rotor.geometry_hash()
-            )));
-        }
-        if file.thrust_n.len() != file.torque_nm.len() {
-            return Err(err("thrust and torque arrays differ in length".into()));
-        }
-        let data = file
-            .thrust_n
-            .iter()
-            .zip(&file.torque_nm)
-            .map(|(&t, &q)| [t, q])
-            .collect();
-        Self::from_parts(file.spec, file.geometry_hash, data).map_err(|e| err(e.to_string()))
+        let bytes = std::fs::read(path).map_err(|source| RotorError::Io {
+            path: path.to_path_buf(),
+            action: "reading",
+            source,
+        })?;
+        Self::decode(&bytes, &path.display().to_string(), expect)
     }
 
     /// Measures the table against full solves at `points` random (seeded)

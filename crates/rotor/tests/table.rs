@@ -134,12 +134,33 @@ fn save_load_roundtrip_and_rejections() {
     .unwrap();
     let e = RotorTable::load(&path, Some(&other)).unwrap_err().to_string();
     assert!(e.contains("geometry hash") && e.contains("t.json"), "{e}");
-    // Wrong version.
-    let text = std::fs::read_to_string(&path).unwrap();
-    let bad = dir.path().join("v2.json");
-    std::fs::write(&bad, text.replace("\"version\":1", "\"version\":2")).unwrap();
+    // Wrong version (the u32 after the 8 magic bytes).
+    let mut bytes = std::fs::read(&path).unwrap();
+    bytes[8..12].copy_from_slice(&3u32.to_le_bytes());
+    let bad = dir.path().join("v3.table");
+    std::fs::write(&bad, &bytes).unwrap();
     let e = RotorTable::load(&bad, None).unwrap_err().to_string();
-    assert!(e.contains("version 2"), "{e}");
+    assert!(e.contains("version 3") && e.contains("v3.table"), "{e}");
+    // A version-1 JSON file (the earlier format, written here by hand) is still read.
+    let json = serde_json::json!({
+        "format": "flyby-rotor-table",
+        "version": 1,
+        "geometry_hash": table.geometry_hash(),
+        "spec": table.spec(),
+        "thrust_n": (0..table.spec().v_nodes().unwrap().len())
+            .flat_map(|i| (0..=table.spec().omega_cells).map(move |j| (i, j)))
+            .map(|(i, j)| table.node(i, j).unwrap()[0])
+            .collect::<Vec<_>>(),
+        "torque_nm": (0..table.spec().v_nodes().unwrap().len())
+            .flat_map(|i| (0..=table.spec().omega_cells).map(move |j| (i, j)))
+            .map(|(i, j)| table.node(i, j).unwrap()[1])
+            .collect::<Vec<_>>(),
+    });
+    let v1 = dir.path().join("v1.json");
+    std::fs::write(&v1, serde_json::to_vec(&json).unwrap()).unwrap();
+    let old = RotorTable::load(&v1, Some(&rotor)).unwrap();
+    assert_eq!(old.geometry_hash(), table.geometry_hash());
+    assert_eq!(old.lookup(0.0, 900.0), table.lookup(0.0, 900.0));
     // Not a table.
     let junk = dir.path().join("junk.json");
     std::fs::write(&junk, "{\"format\":\"x\"}").unwrap();
@@ -151,6 +172,83 @@ fn save_load_roundtrip_and_rejections() {
     assert!(e.contains("none.json"), "{e}");
     // Saving into a missing directory fails and leaves nothing.
     assert!(table.save(&dir.path().join("no/such/dir/t.json")).is_err());
+}
+
+/// Every stored value of a table, for bit comparisons.
+fn nodes(t: &RotorTable) -> Vec<[u32; 2]> {
+    let n_v = t.spec().v_nodes().unwrap().len();
+    (0..n_v)
+        .flat_map(|i| (0..=t.spec().omega_cells).map(move |j| (i, j)))
+        .map(|(i, j)| t.node(i, j).unwrap().map(f32::to_bits))
+        .collect()
+}
+
+#[test]
+fn bytes_round_trip_bit_exact_and_refuse_corruption_and_other_rotors() {
+    let rotor = Rotor::apc_10x4_7();
+    let table = RotorTable::build(&rotor, &small_spec(&rotor)).unwrap();
+    let bytes = table.to_bytes();
+    // a pure function of the table
+    assert_eq!(bytes, table.to_bytes());
+    let back = RotorTable::from_bytes(&bytes, Some(&rotor)).unwrap();
+    assert_eq!(nodes(&back), nodes(&table));
+    assert_eq!(back.spec(), table.spec());
+    assert_eq!(back.geometry_hash(), rotor.geometry_hash());
+    assert_eq!(back.content_hash(), table.content_hash());
+    assert_eq!(back.to_bytes(), bytes);
+    // save writes the same bytes
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.table");
+    table.save(&path).unwrap();
+    assert_eq!(std::fs::read(&path).unwrap(), bytes);
+    // the content hash changes with the numbers: a second table of another rotor differs
+    let other = Rotor::parametric(&ParametricBlade {
+        pitch_delta_deg: 2.0,
+        ..ParametricBlade::default()
+    })
+    .unwrap();
+    let t2 = RotorTable::build(&other, &small_spec(&other)).unwrap();
+    assert_ne!(t2.content_hash(), table.content_hash());
+    // wrong rotor
+    let e = RotorTable::from_bytes(&bytes, Some(&other))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("geometry hash") && e.contains("another rotor"), "{e}");
+    // one flipped bit anywhere in the data is refused by the content hash
+    for k in [bytes.len() - 1, bytes.len() - 8 * 500 - 3, bytes.len() / 2 + 17] {
+        let mut bad = bytes.clone();
+        bad[k] ^= 0x10;
+        let e = RotorTable::from_bytes(&bad, None).unwrap_err().to_string();
+        assert!(
+            e.contains("content hash") && e.contains("corrupted"),
+            "byte {k}: {e}"
+        );
+    }
+    // truncated, extended, empty, foreign
+    let e = RotorTable::from_bytes(&bytes[..bytes.len() - 4], None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("truncated"), "{e}");
+    let mut longer = bytes.clone();
+    longer.extend_from_slice(&[0; 8]);
+    assert!(RotorTable::from_bytes(&longer, None).is_err());
+    assert!(RotorTable::from_bytes(&[], None).is_err());
+    let e = RotorTable::from_bytes(b"PNG\x89 not a table at all", None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not a rotor table"), "{e}");
+    // a header edited to claim another geometry is refused by the content hash
+    let h_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let header = std::str::from_utf8(&bytes[16..16 + h_len]).unwrap();
+    let forged_header = header.replace(rotor.geometry_hash(), other.geometry_hash());
+    let mut forged = bytes[..12].to_vec();
+    forged.extend_from_slice(&(forged_header.len() as u32).to_le_bytes());
+    forged.extend_from_slice(forged_header.as_bytes());
+    forged.extend_from_slice(&bytes[16 + h_len..]);
+    let e = RotorTable::from_bytes(&forged, Some(&other))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("content hash"), "{e}");
 }
 
 #[test]
