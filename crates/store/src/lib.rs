@@ -1341,10 +1341,14 @@ async fn inspect(path: &Path) -> Result<()> {
         path: path.to_path_buf(),
         source,
     };
-    // Read-only and without journal-mode changes: inspecting writes nothing.
+    // No journal-mode change and `query_only`: no statement of the inspection
+    // can write. Not `read_only`: a read-only connection to a WAL file leaves
+    // behind the -wal / -shm files it had to create, while a read-write one
+    // removes them again when it closes (after an empty checkpoint, which
+    // writes nothing to the database file).
     let options = SqliteConnectOptions::new()
         .filename(path)
-        .read_only(true)
+        .pragma("query_only", "ON")
         .busy_timeout(BUSY_TIMEOUT);
     let mut conn = SqliteConnection::connect_with(&options).await.map_err(sqlx_err)?;
     let result = inspect_tables(path, &mut conn).await;

@@ -1,0 +1,1173 @@
+//! Integration tests of flyby-store on real SQLite files (one test binary).
+
+use flyby_store::*;
+use sha2::{Digest, Sha256};
+use sqlx::Connection;
+use sqlx::sqlite::{SqliteConnectOptions, SqliteConnection};
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+fn tmp() -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("flyby.db");
+    (dir, path)
+}
+
+fn new_study(name: &str, seed: u64) -> NewStudy {
+    NewStudy {
+        name: name.to_string(),
+        config_toml: format!("name = \"{name}\"\n"),
+        config_json: format!("{{\"name\":\"{name}\"}}"),
+        seed,
+        population: 4,
+        generations: 2,
+        reference_point: Some(vec![1.0, 2.5]),
+        optimizer_state_json: "{\"gen\":0}".to_string(),
+        now: 1_000,
+    }
+}
+
+fn queued(evo_id: u64) -> NewCandidate {
+    NewCandidate {
+        evo_id,
+        genome_json: format!("{{\"arm\":{evo_id}}}"),
+        vehicle_json: Some("{\"mass\":1.2}".to_string()),
+        margins_json: None,
+        status: CandidateStatus::Queued,
+        failure_reason: None,
+        payload_json: format!("{{\"train\":{evo_id}}}"),
+    }
+}
+
+fn infeasible(evo_id: u64) -> NewCandidate {
+    NewCandidate {
+        status: CandidateStatus::Infeasible,
+        failure_reason: Some("thrust to weight 0.8 < 1.5".to_string()),
+        vehicle_json: None,
+        ..queued(evo_id)
+    }
+}
+
+fn outcome(tag: u32, policy: Option<Vec<u8>>) -> JobOutcome {
+    JobOutcome {
+        objectives_json: format!("[{tag}.5, -1.25]"),
+        vehicle_json: None,
+        margins_json: Some("{\"tw\":2.1}".to_string()),
+        metrics_summary_json: Some("{\"return\":12.0}".to_string()),
+        policy,
+        metrics: vec![
+            "{\"update\":0,\"loss\":1.5}".to_string(),
+            "{\"update\":1,\"loss\":0.75}".to_string(),
+        ],
+    }
+}
+
+async fn raw(path: &Path) -> SqliteConnection {
+    SqliteConnection::connect_with(&SqliteConnectOptions::new().filename(path))
+        .await
+        .unwrap()
+}
+
+async fn migration_rows(path: &Path) -> Vec<i64> {
+    let mut conn = raw(path).await;
+    let v: Vec<i64> = sqlx::query_scalar("SELECT version FROM _sqlx_migrations ORDER BY version")
+        .fetch_all(&mut conn)
+        .await
+        .unwrap();
+    conn.close().await.unwrap();
+    v
+}
+
+/// Every file of the directory with the sha256 of its bytes (the db and any
+/// -wal / -shm), so a failed comparison prints something readable.
+fn snapshot(dir: &Path) -> Vec<(String, u64, String)> {
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            let bytes = std::fs::read(e.path()).unwrap();
+            let sha: String = Sha256::digest(&bytes)
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect();
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                bytes.len() as u64,
+                sha,
+            )
+        })
+        .collect();
+    files.sort();
+    files
+}
+
+// ----- opening -----
+
+#[tokio::test]
+async fn open_creates_reopen_keeps_data_and_migrates_once() {
+    let (_dir, path) = tmp();
+    assert!(!path.exists());
+    let store = Store::open(&path).await.unwrap();
+    assert_eq!(store.path(), Some(path.as_path()));
+    let id = store.create_study(&new_study("a", 7)).await.unwrap();
+    store.close().await;
+    assert!(path.exists());
+
+    for _ in 0..2 {
+        let store = Store::open(&path).await.unwrap();
+        let studies = store.list_studies().await.unwrap();
+        assert_eq!(studies.len(), 1);
+        assert_eq!(studies[0].id, id);
+        assert_eq!(studies[0].name, "a");
+        assert_eq!(studies[0].status, StudyStatus::Running);
+        store.close().await;
+    }
+    assert_eq!(migration_rows(&path).await, vec![known_schema_version()]);
+    assert_eq!(known_schema_version(), 1);
+}
+
+#[tokio::test]
+async fn connections_have_wal_foreign_keys_normal_sync_and_busy_timeout() {
+    let (_dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    // Several at once, so that more than one pooled connection answers.
+    let infos = futures_join(&store, 6).await;
+    for info in infos {
+        assert_eq!(info.journal_mode, "wal");
+        assert!(info.foreign_keys);
+        assert_eq!(info.synchronous, 1, "NORMAL");
+        assert_eq!(info.busy_timeout_ms, 10_000);
+        assert_eq!(info.schema_version, 1);
+    }
+    // WAL is a property of the file: a plain connection sees it too.
+    let mut conn = raw(&path).await;
+    let mode: String = sqlx::query_scalar("PRAGMA journal_mode")
+        .fetch_one(&mut conn)
+        .await
+        .unwrap();
+    assert_eq!(mode, "wal");
+    conn.close().await.unwrap();
+}
+
+async fn futures_join(store: &Store, n: usize) -> Vec<StoreInfo> {
+    let mut handles = Vec::new();
+    for _ in 0..n {
+        let s = store.clone();
+        handles.push(tokio::spawn(async move { s.info().await.unwrap() }));
+    }
+    let mut out = Vec::new();
+    for h in handles {
+        out.push(h.await.unwrap());
+    }
+    out
+}
+
+#[tokio::test]
+async fn empty_file_is_initialised() {
+    let (_dir, path) = tmp();
+    std::fs::write(&path, b"").unwrap();
+    let store = Store::open(&path).await.unwrap();
+    assert!(store.list_studies().await.unwrap().is_empty());
+    assert_eq!(store.info().await.unwrap().schema_version, 1);
+}
+
+#[tokio::test]
+async fn foreign_sqlite_database_is_refused_and_left_byte_identical() {
+    let (dir, path) = tmp();
+    let mut conn = SqliteConnection::connect_with(
+        &SqliteConnectOptions::new()
+            .filename(&path)
+            .create_if_missing(true),
+    )
+    .await
+    .unwrap();
+    sqlx::query("CREATE TABLE notes (id INTEGER PRIMARY KEY, body TEXT)")
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    sqlx::query("INSERT INTO notes (body) VALUES ('keep me')")
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    conn.close().await.unwrap();
+    let before = snapshot(dir.path());
+
+    let err = Store::open(&path).await.unwrap_err();
+    match &err {
+        StoreError::NotOurs { path: p, reason } => {
+            assert_eq!(p, &path);
+            assert!(reason.contains("notes"), "{reason}");
+        }
+        other => panic!("expected NotOurs, got {other:?}"),
+    }
+    let msg = err.to_string();
+    assert!(msg.contains(&path.display().to_string()), "{msg}");
+    assert!(msg.contains("not a FlyBy database"), "{msg}");
+    assert_eq!(snapshot(dir.path()), before, "the foreign file was modified");
+}
+
+#[tokio::test]
+async fn foreign_app_meta_is_refused() {
+    let (dir, path) = tmp();
+    let mut conn = SqliteConnection::connect_with(
+        &SqliteConnectOptions::new()
+            .filename(&path)
+            .create_if_missing(true),
+    )
+    .await
+    .unwrap();
+    sqlx::query("CREATE TABLE app_meta (id INTEGER PRIMARY KEY, application TEXT, schema_version INTEGER)")
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    sqlx::query("INSERT INTO app_meta VALUES (1, 'otherapp', 1)")
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    conn.close().await.unwrap();
+    let before = snapshot(dir.path());
+    let err = Store::open(&path).await.unwrap_err();
+    assert!(
+        matches!(&err, StoreError::NotOurs { reason, .. } if reason.contains("otherapp")),
+        "{err:?}"
+    );
+    assert_eq!(snapshot(dir.path()), before);
+}
+
+#[tokio::test]
+async fn non_sqlite_file_is_refused_and_unchanged() {
+    let (dir, path) = tmp();
+    let content = b"name = \"not a database\"\npopulation = 8\n".repeat(20);
+    std::fs::write(&path, &content).unwrap();
+    let err = Store::open(&path).await.unwrap_err();
+    assert!(
+        matches!(&err, StoreError::NotOurs { reason, .. } if reason.contains("not an SQLite file")),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains(&path.display().to_string()));
+    assert_eq!(std::fs::read(&path).unwrap(), content);
+    assert_eq!(snapshot(dir.path()).len(), 1, "no -wal/-shm created");
+
+    // Shorter than the header.
+    std::fs::write(&path, b"SQLite").unwrap();
+    assert!(matches!(
+        Store::open(&path).await,
+        Err(StoreError::NotOurs { .. })
+    ));
+    assert_eq!(std::fs::read(&path).unwrap(), b"SQLite");
+}
+
+#[tokio::test]
+async fn newer_migration_is_refused_before_anything_is_written() {
+    let (dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    store.create_study(&new_study("old", 1)).await.unwrap();
+    store.close().await;
+
+    let mut conn = raw(&path).await;
+    sqlx::query(
+        "INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time) \
+         VALUES (7, 'from the future', TRUE, x'00', 0)",
+    )
+    .execute(&mut conn)
+    .await
+    .unwrap();
+    conn.close().await.unwrap();
+    let before = snapshot(dir.path());
+
+    let err = Store::open(&path).await.unwrap_err();
+    match &err {
+        StoreError::NewerSchema {
+            path: p,
+            found,
+            known,
+        } => {
+            assert_eq!(p, &path);
+            assert_eq!((*found, *known), (7, 1));
+        }
+        other => panic!("expected NewerSchema, got {other:?}"),
+    }
+    let msg = err.to_string();
+    assert!(
+        msg.contains("was written by a newer flyby: schema 7, this build knows up to 1"),
+        "{msg}"
+    );
+    assert_eq!(snapshot(dir.path()), before, "the newer database was modified");
+    assert_eq!(migration_rows(&path).await, vec![1, 7]);
+}
+
+#[tokio::test]
+async fn newer_app_meta_version_is_refused() {
+    let (dir, path) = tmp();
+    Store::open(&path).await.unwrap().close().await;
+    let mut conn = raw(&path).await;
+    sqlx::query("UPDATE app_meta SET schema_version = 3")
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    conn.close().await.unwrap();
+    let before = snapshot(dir.path());
+    let err = Store::open(&path).await.unwrap_err();
+    assert!(
+        matches!(
+            err,
+            StoreError::NewerSchema {
+                found: 3,
+                known: 1,
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    assert_eq!(snapshot(dir.path()), before);
+}
+
+#[tokio::test]
+async fn a_failing_migration_leaves_the_database_at_the_previous_schema() {
+    let (dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let id = store.create_study(&new_study("kept", 3)).await.unwrap();
+    store.close().await;
+
+    // The embedded migration plus a broken second one that first does work
+    // (a new table, an update) and then fails.
+    let mig = dir.path().join("migrations");
+    std::fs::create_dir(&mig).unwrap();
+    let first = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../migrations/0001_initial.sql");
+    std::fs::copy(first, mig.join("0001_initial.sql")).unwrap();
+    std::fs::write(
+        mig.join("0002_broken.sql"),
+        "CREATE TABLE half_done (x INTEGER);\n\
+         UPDATE app_meta SET schema_version = 2;\n\
+         UPDATE studies SET name = 'changed';\n\
+         INSERT INTO no_such_table VALUES (1);\n",
+    )
+    .unwrap();
+    let migrator = sqlx::migrate::Migrator::new(mig.as_path()).await.unwrap();
+    let mut conn = raw(&path).await;
+    let err = migrator.run(&mut conn).await.unwrap_err();
+    assert!(err.to_string().contains("no_such_table"), "{err}");
+    let half: i64 = sqlx::query_scalar("SELECT count(*) FROM sqlite_schema WHERE name = 'half_done'")
+        .fetch_one(&mut conn)
+        .await
+        .unwrap();
+    assert_eq!(half, 0, "the failed migration left a table behind");
+    let version: i64 = sqlx::query_scalar("SELECT schema_version FROM app_meta")
+        .fetch_one(&mut conn)
+        .await
+        .unwrap();
+    assert_eq!(version, 1);
+    conn.close().await.unwrap();
+    assert_eq!(migration_rows(&path).await, vec![1]);
+
+    let store = Store::open(&path).await.unwrap();
+    assert_eq!(store.study(id).await.unwrap().name, "kept");
+}
+
+#[tokio::test]
+async fn memory_store_works() {
+    let store = Store::open_memory().await.unwrap();
+    assert_eq!(store.path(), None);
+    let id = store.create_study(&new_study("m", 5)).await.unwrap();
+    let refs = store
+        .start_generation(id, 0, "{}", &[queued(1), queued(2)], 2, 10)
+        .await
+        .unwrap();
+    assert_eq!(refs.len(), 2);
+    let clone = store.clone();
+    let job = clone.claim_job("w", None, 20, 1000).await.unwrap().unwrap();
+    assert_eq!(job.evo_id, 1);
+    assert_eq!(store.info().await.unwrap().schema_version, 1);
+}
+
+// ----- the study life cycle -----
+
+#[tokio::test]
+async fn generation_claim_complete_finish_round_trip() {
+    let (_dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = store.create_study(&new_study("rt", 42)).await.unwrap();
+    let row = store.study(study).await.unwrap();
+    assert_eq!(row.status, StudyStatus::Running);
+    assert_eq!(row.seed, 42);
+    assert_eq!(row.reference_point, Some(vec![1.0, 2.5]));
+    assert_eq!((row.generations_completed, row.candidates_evaluated), (0, 0));
+
+    let gen0 = [queued(10), queued(11), infeasible(12), queued(13)];
+    let refs = store
+        .start_generation(study, 0, "{\"gen\":\"0-asked\"}", &gen0, 3, 2_000)
+        .await
+        .unwrap();
+    assert_eq!(refs.len(), 4);
+    assert_eq!(
+        refs.iter().map(|r| r.evo_id).collect::<Vec<_>>(),
+        [10, 11, 12, 13]
+    );
+    assert!(refs[2].job_id.is_none());
+    assert!(refs.iter().filter(|r| r.evo_id != 12).all(|r| r.job_id.is_some()));
+    assert_eq!(
+        store.study(study).await.unwrap().optimizer_state_json,
+        "{\"gen\":\"0-asked\"}"
+    );
+    // The same generation again is refused.
+    let again = store
+        .start_generation(study, 0, "{}", &[queued(99)], 3, 2_000)
+        .await
+        .unwrap_err();
+    assert!(matches!(again, StoreError::InvalidState { .. }), "{again:?}");
+    // So is the next one while this one runs.
+    assert!(matches!(
+        store
+            .start_generation(study, 1, "{}", &[queued(99)], 3, 2_000)
+            .await,
+        Err(StoreError::InvalidState { .. })
+    ));
+
+    let inf = store.candidate(refs[2].candidate_id).await.unwrap();
+    assert_eq!(inf.status, CandidateStatus::Infeasible);
+    assert_eq!(inf.failure_reason.as_deref(), Some("thrust to weight 0.8 < 1.5"));
+    assert_eq!(inf.job_id, None);
+
+    let mut claimed = Vec::new();
+    while let Some(job) = store.claim_job("w1", Some(study), 3_000, 60_000).await.unwrap() {
+        claimed.push(job);
+    }
+    assert_eq!(
+        claimed.iter().map(|j| j.evo_id).collect::<Vec<_>>(),
+        [10, 11, 13],
+        "claimed in job order"
+    );
+    let j0 = &claimed[0];
+    assert_eq!(j0.attempt, 1);
+    assert_eq!(j0.max_attempts, 3);
+    assert_eq!(j0.lease_expires_at, 63_000);
+    assert_eq!(j0.payload_json, "{\"train\":10}");
+    assert_eq!((j0.study_id, j0.generation), (study, 0));
+    let c0 = store.candidate(j0.candidate_id).await.unwrap();
+    assert_eq!(c0.status, CandidateStatus::Running);
+    assert_eq!(c0.job_state, Some(JobState::Leased));
+    assert_eq!(c0.lease_owner.as_deref(), Some("w1"));
+
+    // Not finishable while candidates run.
+    let early = store
+        .finish_generation(study, 0, Some(1.0), &[], "{}", None, 3_500)
+        .await
+        .unwrap_err();
+    assert!(matches!(early, StoreError::InvalidState { .. }), "{early:?}");
+
+    store.heartbeat(j0.job_id, 1, 4_000, 60_000).await.unwrap();
+    assert_eq!(
+        store.candidate(j0.candidate_id).await.unwrap().lease_expires_at,
+        Some(64_000)
+    );
+    let policy = b"safetensors bytes \x00\x01\x02".to_vec();
+    for (i, job) in claimed.iter().enumerate() {
+        let pol = (i == 0).then(|| policy.clone());
+        store
+            .complete_job(job.job_id, job.attempt, &outcome(i as u32, pol), 5_000)
+            .await
+            .unwrap();
+    }
+    // Completing twice is a lost lease (the job is done).
+    assert!(matches!(
+        store.complete_job(j0.job_id, 1, &outcome(0, None), 5_100).await,
+        Err(StoreError::LeaseLost { job, attempt: 1 }) if job == j0.job_id
+    ));
+    let c0 = store.candidate(j0.candidate_id).await.unwrap();
+    assert_eq!(c0.status, CandidateStatus::Evaluated);
+    assert_eq!(c0.objectives_json.as_deref(), Some("[0.5, -1.25]"));
+    assert_eq!(
+        c0.vehicle_json.as_deref(),
+        Some("{\"mass\":1.2}"),
+        "kept when not given"
+    );
+    assert_eq!(c0.margins_json.as_deref(), Some("{\"tw\":2.1}"));
+    assert_eq!(c0.metrics_summary_json.as_deref(), Some("{\"return\":12.0}"));
+    assert_eq!(c0.job_state, Some(JobState::Done));
+    assert_eq!(c0.lease_owner, None);
+    let (pid, sha, bytes) = store.policy_bytes(j0.candidate_id).await.unwrap();
+    assert_eq!(Some(pid), c0.policy_id);
+    assert_eq!(bytes, policy);
+    let expected: String = Sha256::digest(&policy)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    assert_eq!(sha, expected);
+    assert!(matches!(
+        store.policy_bytes(claimed[1].candidate_id).await,
+        Err(StoreError::NotFound { .. })
+    ));
+    assert_eq!(
+        store.training_metrics(j0.candidate_id).await.unwrap(),
+        outcome(0, None).metrics
+    );
+    let row = store.study(study).await.unwrap();
+    assert_eq!(row.candidates_evaluated, 4, "3 evaluated + 1 infeasible");
+    assert!(store.claim_job("w1", None, 6_000, 1_000).await.unwrap().is_none());
+
+    // Finish generation 0 and start 1 in one go.
+    let ranks = [
+        (claimed[0].candidate_id, Some(0), Some(f64::INFINITY)),
+        (claimed[1].candidate_id, Some(1), Some(0.25)),
+        (refs[2].candidate_id, None, None),
+    ];
+    let next = [queued(20), queued(21)];
+    let refs1 = store
+        .finish_generation(
+            study,
+            0,
+            Some(0.75),
+            &ranks,
+            "{\"gen\":1}",
+            Some((&next, 2)),
+            7_000,
+        )
+        .await
+        .unwrap();
+    assert_eq!(refs1.len(), 2);
+    let gens = store.generations(study).await.unwrap();
+    assert_eq!(gens.len(), 2);
+    assert_eq!(gens[0].status, GenerationStatus::Completed);
+    assert_eq!(gens[0].hypervolume, Some(0.75));
+    assert_eq!(gens[0].completed_at, Some(7_000));
+    assert_eq!(gens[0].candidates, 4);
+    assert_eq!(gens[1].status, GenerationStatus::Running);
+    assert_eq!(
+        (gens[1].idx, gens[1].candidates, gens[1].started_at),
+        (1, 2, 7_000)
+    );
+    let c0 = store.candidate(claimed[0].candidate_id).await.unwrap();
+    assert_eq!((c0.rank, c0.crowding), (Some(0), Some(f64::INFINITY)));
+    let c1 = store.candidate(claimed[1].candidate_id).await.unwrap();
+    assert_eq!((c1.rank, c1.crowding), (Some(1), Some(0.25)));
+    let st = store.study(study).await.unwrap();
+    assert_eq!(st.optimizer_state_json, "{\"gen\":1}");
+    assert_eq!(st.generations_completed, 1);
+    assert_eq!(store.candidates(study, Some(0)).await.unwrap().len(), 4);
+    assert_eq!(store.candidates(study, Some(1)).await.unwrap().len(), 2);
+    assert_eq!(store.candidates(study, None).await.unwrap().len(), 6);
+
+    for _ in 0..2 {
+        let job = store.claim_job("w2", None, 8_000, 1_000).await.unwrap().unwrap();
+        assert_eq!(job.generation, 1);
+        assert_eq!(job.max_attempts, 2);
+        store
+            .complete_job(job.job_id, job.attempt, &outcome(9, None), 8_500)
+            .await
+            .unwrap();
+    }
+    let none = store
+        .finish_generation(study, 1, Some(0.9), &[], "{\"gen\":\"done\"}", None, 9_000)
+        .await
+        .unwrap();
+    assert!(none.is_empty());
+    let st = store.study(study).await.unwrap();
+    assert_eq!(st.status, StudyStatus::Completed);
+    assert_eq!(st.generations_completed, 2);
+    assert_eq!(st.candidates_evaluated, 6);
+    assert_eq!(st.updated_at, 9_000);
+    // A completed study takes no more generations.
+    assert!(matches!(
+        store
+            .start_generation(study, 2, "{}", &[queued(30)], 1, 9_500)
+            .await,
+        Err(StoreError::InvalidState { .. })
+    ));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn claims_are_exclusive_under_concurrency() {
+    let (_dir, path) = tmp();
+    let a = Store::open(&path).await.unwrap();
+    let b = Store::open(&path).await.unwrap();
+    let study = a.create_study(&new_study("c", 1)).await.unwrap();
+    let cands: Vec<_> = (0..48).map(queued).collect();
+    let refs = a.start_generation(study, 0, "{}", &cands, 1, 0).await.unwrap();
+    let jobs: HashSet<i64> = refs.iter().map(|r| r.job_id.unwrap()).collect();
+
+    let mut tasks = Vec::new();
+    for t in 0..8 {
+        let store = if t % 2 == 0 { a.clone() } else { b.clone() };
+        tasks.push(tokio::spawn(async move {
+            let mut mine = Vec::new();
+            while let Some(job) = store
+                .claim_job(&format!("worker-{t}"), None, 10, 60_000)
+                .await
+                .unwrap()
+            {
+                mine.push(job.job_id);
+                tokio::task::yield_now().await;
+            }
+            mine
+        }));
+    }
+    let mut all = Vec::new();
+    for t in tasks {
+        all.extend(t.await.unwrap());
+    }
+    assert_eq!(all.len(), jobs.len(), "some job was claimed twice or not at all");
+    assert_eq!(all.iter().copied().collect::<HashSet<_>>(), jobs);
+    for c in b.candidates(study, None).await.unwrap() {
+        assert_eq!(c.status, CandidateStatus::Running);
+        assert_eq!(c.attempt, Some(1));
+    }
+}
+
+#[tokio::test]
+async fn fencing_rejects_a_stale_attempt_and_exhausted_jobs_fail() {
+    let (_dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = store.create_study(&new_study("f", 1)).await.unwrap();
+    let refs = store
+        .start_generation(study, 0, "{}", &[queued(1)], 2, 0)
+        .await
+        .unwrap();
+    let cand = refs[0].candidate_id;
+
+    let first = store.claim_job("A", None, 0, 1_000).await.unwrap().unwrap();
+    assert_eq!(first.attempt, 1);
+    // Not expired yet (expiry is strict: lease_expires_at < now).
+    assert!(store.claim_job("B", None, 1_000, 1_000).await.unwrap().is_none());
+    let second = store.claim_job("B", None, 1_001, 1_000).await.unwrap().unwrap();
+    assert_eq!((second.job_id, second.attempt), (first.job_id, 2));
+    let job = first.job_id;
+
+    let before = store.candidate(cand).await.unwrap();
+    assert_eq!(before.lease_owner.as_deref(), Some("B"));
+    let lost = |r: Result<()>| match r {
+        Err(StoreError::LeaseLost { job: j, attempt: 1 }) if j == job => {}
+        other => panic!("expected LeaseLost, got {other:?}"),
+    };
+    lost(store.heartbeat(job, 1, 1_100, 1_000).await);
+    lost(
+        store
+            .complete_job(job, 1, &outcome(1, Some(vec![1, 2, 3])), 1_100)
+            .await,
+    );
+    lost(store.fail_job(job, 1, "stale worker", false, 1_100).await);
+    lost(store.fail_job(job, 1, "stale worker", true, 1_100).await);
+    assert_eq!(
+        store.candidate(cand).await.unwrap(),
+        before,
+        "a stale attempt changed the row"
+    );
+    assert!(store.training_metrics(cand).await.unwrap().is_empty());
+    assert!(matches!(
+        store.heartbeat(9_999, 1, 0, 10).await,
+        Err(StoreError::NotFound {
+            what: "job",
+            id: 9_999
+        })
+    ));
+
+    store.heartbeat(job, 2, 1_500, 1_000).await.unwrap();
+    assert_eq!(store.candidate(cand).await.unwrap().lease_expires_at, Some(2_500));
+    // B goes silent; attempts exhausted: nobody can claim it, expiry fails it.
+    assert!(store.claim_job("C", None, 3_000, 1_000).await.unwrap().is_none());
+    let report = store.expire_leases(3_000).await.unwrap();
+    assert_eq!(
+        report,
+        ExpiredReport {
+            requeued: vec![],
+            failed: vec![job]
+        }
+    );
+    let c = store.candidate(cand).await.unwrap();
+    assert_eq!(c.status, CandidateStatus::Failed);
+    assert_eq!(
+        c.failure_reason.as_deref(),
+        Some("lease expired after 2 attempts")
+    );
+    assert_eq!(c.job_state, Some(JobState::Failed));
+    assert_eq!(c.lease_owner, None);
+    lost_2(store.complete_job(job, 2, &outcome(1, None), 3_100).await, job);
+    assert_eq!(
+        store.expire_leases(4_000).await.unwrap(),
+        ExpiredReport::default()
+    );
+}
+
+fn lost_2(r: Result<()>, job: i64) {
+    assert!(
+        matches!(r, Err(StoreError::LeaseLost { job: j, attempt: 2 }) if j == job),
+        "{r:?}"
+    );
+}
+
+#[tokio::test]
+async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain() {
+    let store = Store::open_memory().await.unwrap();
+    let study = store.create_study(&new_study("r", 1)).await.unwrap();
+    let refs = store
+        .start_generation(study, 0, "{}", &[queued(1), queued(2)], 3, 0)
+        .await
+        .unwrap();
+
+    let a = store.claim_job("A", None, 0, 100).await.unwrap().unwrap();
+    let report = store.expire_leases(101).await.unwrap();
+    assert_eq!(report.requeued, vec![a.job_id]);
+    let c = store.candidate(a.candidate_id).await.unwrap();
+    assert_eq!(c.status, CandidateStatus::Queued);
+    assert_eq!(c.job_state, Some(JobState::Queued));
+    assert_eq!(c.attempt, Some(1));
+    assert!(c.last_error.unwrap().contains("expired"));
+    lost_1(store.heartbeat(a.job_id, 1, 102, 100).await, a.job_id);
+
+    let a2 = store.claim_job("A", None, 200, 100).await.unwrap().unwrap();
+    assert_eq!((a2.job_id, a2.attempt), (a.job_id, 2));
+    store
+        .fail_job(a2.job_id, 2, "NaN in the loss", true, 210)
+        .await
+        .unwrap();
+    let c = store.candidate(a.candidate_id).await.unwrap();
+    assert_eq!(c.status, CandidateStatus::Queued);
+    assert_eq!(c.last_error.as_deref(), Some("NaN in the loss"));
+    let a3 = store.claim_job("A", None, 300, 100).await.unwrap().unwrap();
+    assert_eq!(a3.attempt, 3);
+    // Last attempt: a retry request still fails it for good.
+    store
+        .fail_job(a3.job_id, 3, "NaN again", true, 310)
+        .await
+        .unwrap();
+    let c = store.candidate(a.candidate_id).await.unwrap();
+    assert_eq!(c.status, CandidateStatus::Failed);
+    assert_eq!(c.failure_reason.as_deref(), Some("NaN again"));
+    assert_eq!(c.job_state, Some(JobState::Failed));
+
+    // No retry asked: failed at once.
+    let b = store.claim_job("B", None, 400, 100).await.unwrap().unwrap();
+    assert_eq!(b.candidate_id, refs[1].candidate_id);
+    store
+        .fail_job(b.job_id, 1, "unstable airframe", false, 410)
+        .await
+        .unwrap();
+    let c = store.candidate(b.candidate_id).await.unwrap();
+    assert_eq!(
+        (c.status, c.failure_reason.as_deref()),
+        (CandidateStatus::Failed, Some("unstable airframe"))
+    );
+    assert_eq!(store.study(study).await.unwrap().candidates_evaluated, 2);
+    // Failed candidates allow the generation to finish.
+    store
+        .finish_generation(study, 0, None, &[], "{}", None, 500)
+        .await
+        .unwrap();
+    assert_eq!(store.generations(study).await.unwrap()[0].hypervolume, None);
+}
+
+fn lost_1(r: Result<()>, job: i64) {
+    assert!(
+        matches!(r, Err(StoreError::LeaseLost { job: j, attempt: 1 }) if j == job),
+        "{r:?}"
+    );
+}
+
+// ----- exact values -----
+
+#[tokio::test]
+async fn u64_seeds_ids_and_awkward_floats_round_trip_exactly() {
+    let (_dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let awkward = vec![
+        0.1 + 0.2,
+        1e-310,
+        5e-324,
+        f64::MAX,
+        f64::MIN,
+        f64::MIN_POSITIVE,
+        -0.0,
+        1.0 / 3.0,
+        std::f64::consts::PI,
+        123_456_789.123_456_79,
+    ];
+    let state = serde_json::to_string(&serde_json::json!({ "genes": awkward, "rng": u64::MAX })).unwrap();
+    let mut ids = Vec::new();
+    for seed in [u64::MAX, u64::MAX - 1, 1u64 << 63, (1u64 << 63) - 1, 0] {
+        let mut s = new_study("seed", seed);
+        s.optimizer_state_json = state.clone();
+        s.reference_point = Some(awkward.clone());
+        ids.push((store.create_study(&s).await.unwrap(), seed));
+    }
+    store.close().await;
+    let store = Store::open(&path).await.unwrap();
+    for (id, seed) in ids {
+        let row = store.study(id).await.unwrap();
+        assert_eq!(row.seed, seed);
+        assert_eq!(row.optimizer_state_json, state);
+        let back: serde_json::Value = serde_json::from_str(&row.optimizer_state_json).unwrap();
+        let genes: Vec<f64> = serde_json::from_value(back["genes"].clone()).unwrap();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&genes), bits(&awkward));
+        assert_eq!(back["rng"].as_u64(), Some(u64::MAX));
+        assert_eq!(bits(row.reference_point.as_deref().unwrap()), bits(&awkward));
+    }
+
+    // Optimizer ids above i64::MAX, and exact floats in ranks / hypervolume.
+    let study = store.create_study(&new_study("ids", 1)).await.unwrap();
+    let refs = store
+        .start_generation(
+            study,
+            0,
+            &state,
+            &[infeasible(u64::MAX), infeasible(1 << 63)],
+            1,
+            0,
+        )
+        .await
+        .unwrap();
+    assert_eq!(refs[0].evo_id, u64::MAX);
+    let cand = store.candidate(refs[0].candidate_id).await.unwrap();
+    assert_eq!(cand.evo_id, u64::MAX);
+    assert_eq!(
+        store.candidate(refs[1].candidate_id).await.unwrap().evo_id,
+        1 << 63
+    );
+    store
+        .finish_generation(
+            study,
+            0,
+            Some(0.1 + 0.2),
+            &[(refs[0].candidate_id, Some(u32::MAX), Some(1e-310))],
+            &state,
+            None,
+            1,
+        )
+        .await
+        .unwrap();
+    let g = &store.generations(study).await.unwrap()[0];
+    assert_eq!(g.hypervolume.map(f64::to_bits), Some((0.1f64 + 0.2).to_bits()));
+    let cand = store.candidate(refs[0].candidate_id).await.unwrap();
+    assert_eq!(cand.rank, Some(u32::MAX));
+    assert_eq!(cand.crowding.map(f64::to_bits), Some(1e-310f64.to_bits()));
+}
+
+// ----- atomicity -----
+
+#[tokio::test]
+async fn a_failing_statement_inside_finish_generation_changes_nothing() {
+    let (_dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = store.create_study(&new_study("atomic", 1)).await.unwrap();
+    let refs = store
+        .start_generation(study, 0, "{\"s\":0}", &[queued(1), infeasible(2)], 1, 0)
+        .await
+        .unwrap();
+    let job = store.claim_job("w", None, 1, 100).await.unwrap().unwrap();
+    store
+        .complete_job(job.job_id, 1, &outcome(1, None), 2)
+        .await
+        .unwrap();
+
+    let study_before = store.study(study).await.unwrap();
+    let cands_before = store.candidates(study, None).await.unwrap();
+    let gens_before = store.generations(study).await.unwrap();
+    let ranks = [(refs[0].candidate_id, Some(0), Some(1.5))];
+
+    // The next generation reuses evo_id 1: the insert fails after the
+    // generation was marked completed and the ranks were written.
+    let err = store
+        .finish_generation(
+            study,
+            0,
+            Some(2.0),
+            &ranks,
+            "{\"s\":1}",
+            Some((&[queued(3), queued(1)], 1)),
+            10,
+        )
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(&err, StoreError::InvalidState { detail, .. } if detail.contains("evo_id 1")),
+        "{err:?}"
+    );
+    // An unknown candidate id in the ranks.
+    let err = store
+        .finish_generation(
+            study,
+            0,
+            Some(2.0),
+            &[ranks[0], (987_654, Some(1), None)],
+            "{\"s\":1}",
+            None,
+            10,
+        )
+        .await
+        .unwrap_err();
+    assert!(matches!(err, StoreError::NotFound { id: 987_654, .. }), "{err:?}");
+    // A duplicate inside a new generation's own list.
+    let err = store
+        .finish_generation(
+            study,
+            0,
+            Some(2.0),
+            &ranks,
+            "{\"s\":1}",
+            Some((&[queued(5), queued(5)], 1)),
+            10,
+        )
+        .await
+        .unwrap_err();
+    assert!(matches!(err, StoreError::InvalidState { .. }), "{err:?}");
+
+    assert_eq!(store.study(study).await.unwrap(), study_before);
+    assert_eq!(store.candidates(study, None).await.unwrap(), cands_before);
+    assert_eq!(store.generations(study).await.unwrap(), gens_before);
+    assert!(
+        store.claim_job("w", None, 20, 100).await.unwrap().is_none(),
+        "no job of the refused generation"
+    );
+
+    // The same call without the bad candidate goes through.
+    store
+        .finish_generation(
+            study,
+            0,
+            Some(2.0),
+            &ranks,
+            "{\"s\":1}",
+            Some((&[queued(3)], 1)),
+            10,
+        )
+        .await
+        .unwrap();
+    assert_eq!(store.generations(study).await.unwrap().len(), 2);
+    assert_eq!(
+        store.study(study).await.unwrap().optimizer_state_json,
+        "{\"s\":1}"
+    );
+}
+
+#[tokio::test]
+async fn a_refused_start_generation_inserts_nothing() {
+    let store = Store::open_memory().await.unwrap();
+    let study = store.create_study(&new_study("s", 1)).await.unwrap();
+    let mut bad = queued(2);
+    bad.payload_json = "{not json".to_string();
+    let err = store
+        .start_generation(study, 0, "{\"new\":1}", &[queued(1), bad], 1, 5)
+        .await
+        .unwrap_err();
+    assert!(matches!(err, StoreError::Sqlx { .. }), "{err:?}");
+    assert!(store.generations(study).await.unwrap().is_empty());
+    assert!(store.candidates(study, None).await.unwrap().is_empty());
+    assert_eq!(
+        store.study(study).await.unwrap().optimizer_state_json,
+        "{\"gen\":0}"
+    );
+    let mut running = queued(3);
+    running.status = CandidateStatus::Running;
+    assert!(matches!(
+        store.start_generation(study, 0, "{}", &[running], 1, 5).await,
+        Err(StoreError::InvalidState { .. })
+    ));
+    assert!(matches!(
+        store.start_generation(424_242, 0, "{}", &[queued(1)], 1, 5).await,
+        Err(StoreError::NotFound {
+            what: "study",
+            id: 424_242
+        })
+    ));
+    assert!(store.generations(study).await.unwrap().is_empty());
+}
+
+// ----- policies, cancel, rotor tables -----
+
+#[tokio::test]
+async fn a_corrupted_policy_blob_is_detected_on_read() {
+    let (_dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = store.create_study(&new_study("p", 1)).await.unwrap();
+    let refs = store
+        .start_generation(study, 0, "{}", &[queued(1)], 1, 0)
+        .await
+        .unwrap();
+    let job = store.claim_job("w", None, 0, 100).await.unwrap().unwrap();
+    let policy: Vec<u8> = (0..=255u8).cycle().take(10_000).collect();
+    store
+        .complete_job(job.job_id, 1, &outcome(1, Some(policy.clone())), 1)
+        .await
+        .unwrap();
+    assert_eq!(store.policy_bytes(refs[0].candidate_id).await.unwrap().2, policy);
+
+    let mut conn = raw(&path).await;
+    let changed = sqlx::query("UPDATE policies SET bytes = zeroblob(10000)")
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    assert_eq!(changed.rows_affected(), 1);
+    conn.close().await.unwrap();
+
+    let err = store.policy_bytes(refs[0].candidate_id).await.unwrap_err();
+    match &err {
+        StoreError::Corrupt { path: p, detail, .. } => {
+            assert_eq!(p, &path);
+            assert!(detail.contains("sha256"), "{detail}");
+        }
+        other => panic!("expected Corrupt, got {other:?}"),
+    }
+    assert!(matches!(
+        store.policy_bytes(55_555).await,
+        Err(StoreError::NotFound {
+            what: "candidate",
+            id: 55_555
+        })
+    ));
+}
+
+#[tokio::test]
+async fn cancel_study_cancels_open_jobs_in_one_go() {
+    let store = Store::open_memory().await.unwrap();
+    let study = store.create_study(&new_study("x", 1)).await.unwrap();
+    let other = store.create_study(&new_study("y", 1)).await.unwrap();
+    store
+        .start_generation(
+            study,
+            0,
+            "{}",
+            &[queued(1), queued(2), queued(3), infeasible(4)],
+            2,
+            0,
+        )
+        .await
+        .unwrap();
+    store
+        .start_generation(other, 0, "{}", &[queued(1)], 2, 0)
+        .await
+        .unwrap();
+    let done = store.claim_job("w", Some(study), 1, 100).await.unwrap().unwrap();
+    store
+        .complete_job(done.job_id, 1, &outcome(1, None), 2)
+        .await
+        .unwrap();
+    let leased = store.claim_job("w", Some(study), 3, 100).await.unwrap().unwrap();
+
+    store.cancel_study(study, 10).await.unwrap();
+    let st = store.study(study).await.unwrap();
+    assert_eq!((st.status, st.updated_at), (StudyStatus::Cancelled, 10));
+    let cands = store.candidates(study, None).await.unwrap();
+    let states: Vec<_> = cands.iter().map(|c| (c.status, c.job_state)).collect();
+    assert_eq!(
+        states,
+        [
+            (CandidateStatus::Evaluated, Some(JobState::Done)),
+            (CandidateStatus::Cancelled, Some(JobState::Cancelled)),
+            (CandidateStatus::Cancelled, Some(JobState::Cancelled)),
+            (CandidateStatus::Infeasible, None),
+        ]
+    );
+    assert!(matches!(
+        store.complete_job(leased.job_id, 1, &outcome(1, None), 11).await,
+        Err(StoreError::LeaseLost { .. })
+    ));
+    assert!(
+        store
+            .claim_job("w", Some(study), 12, 100)
+            .await
+            .unwrap()
+            .is_none()
+    );
+    // The other study is untouched.
+    let j = store.claim_job("w", None, 12, 100).await.unwrap().unwrap();
+    assert_eq!(j.study_id, other);
+    // Cancelling again is a no-op; completing a cancelled study is refused.
+    store.cancel_study(study, 13).await.unwrap();
+    assert!(matches!(
+        store
+            .set_study_status(study, StudyStatus::Completed, None, 14)
+            .await,
+        Err(StoreError::InvalidState { .. })
+    ));
+    assert!(
+        matches!(
+            store
+                .set_study_status(other, StudyStatus::Completed, None, 14)
+                .await,
+            Err(StoreError::InvalidState { .. })
+        ),
+        "a study with a leased job cannot complete"
+    );
+    store
+        .set_study_status(other, StudyStatus::Failed, Some("out of memory"), 15)
+        .await
+        .unwrap();
+    let o = store.study(other).await.unwrap();
+    assert_eq!(
+        (o.status, o.failure_reason.as_deref()),
+        (StudyStatus::Failed, Some("out of memory"))
+    );
+    assert_eq!(
+        store.candidate(j.candidate_id).await.unwrap().job_state,
+        Some(JobState::Cancelled)
+    );
+    assert!(matches!(
+        store.cancel_study(777, 1).await,
+        Err(StoreError::NotFound {
+            what: "study",
+            id: 777
+        })
+    ));
+}
+
+#[tokio::test]
+async fn rotor_tables_insert_or_ignore() {
+    let store = Store::open_memory().await.unwrap();
+    assert_eq!(store.rotor_table("abc").await.unwrap(), None);
+    store.put_rotor_table("abc", b"first", 1).await.unwrap();
+    store.put_rotor_table("abc", b"second", 2).await.unwrap();
+    assert_eq!(
+        store.rotor_table("abc").await.unwrap().as_deref(),
+        Some(&b"first"[..])
+    );
+    let w = store.register_worker("gpu-1", 5).await.unwrap();
+    assert_eq!(store.register_worker("gpu-1", 9).await.unwrap(), w);
+}
+
+#[test]
+fn status_strings_round_trip() {
+    for s in StudyStatus::ALL {
+        assert_eq!(s.as_str().parse::<StudyStatus>().unwrap(), *s);
+    }
+    for s in GenerationStatus::ALL {
+        assert_eq!(s.as_str().parse::<GenerationStatus>().unwrap(), *s);
+    }
+    for s in CandidateStatus::ALL {
+        assert_eq!(s.as_str().parse::<CandidateStatus>().unwrap(), *s);
+    }
+    for s in JobState::ALL {
+        assert_eq!(s.as_str().parse::<JobState>().unwrap(), *s);
+    }
+    assert!("Running".parse::<StudyStatus>().is_err());
+    assert_eq!(
+        serde_json::to_string(&CandidateStatus::Infeasible).unwrap(),
+        "\"infeasible\""
+    );
+}
+
+#[tokio::test]
+async fn missing_rows_are_not_found() {
+    let store = Store::open_memory().await.unwrap();
+    assert!(matches!(
+        store.study(1).await,
+        Err(StoreError::NotFound { what: "study", id: 1 })
+    ));
+    assert!(matches!(
+        store.candidate(2).await,
+        Err(StoreError::NotFound {
+            what: "candidate",
+            id: 2
+        })
+    ));
+    assert!(matches!(
+        store.generations(3).await,
+        Err(StoreError::NotFound { .. })
+    ));
+    assert!(matches!(
+        store.candidates(3, None).await,
+        Err(StoreError::NotFound { .. })
+    ));
+    assert!(matches!(
+        store.training_metrics(4).await,
+        Err(StoreError::NotFound { .. })
+    ));
+}
