@@ -1187,15 +1187,37 @@ impl Store {
     /// back to the queue if it has attempts left, else to failed with its
     /// candidate failed, reason "lease expired after N attempts".
     pub async fn expire_leases(&self, now: i64) -> Result<ExpiredReport> {
-        let mut tx = self.begin().await?;
-        let rows = sqlx::query(
+        self.end_leases(
             "SELECT id, candidate_id, attempt, max_attempts, lease_owner FROM jobs \
              WHERE state = 'leased' AND lease_expires_at < ?1 ORDER BY id",
+            now,
+            "expired",
+            now,
         )
-        .bind(now)
-        .fetch_all(&mut *tx)
         .await
-        .map_err(self.e())?;
+    }
+
+    /// Ends every lease on `study`'s jobs now, expired or not, exactly as if each had expired
+    /// (back to the queue, or failed when its attempts are used up). For a local runner that
+    /// resumes a study after its own process died: nobody else holds those leases.
+    pub async fn release_leases(&self, study: i64, now: i64) -> Result<ExpiredReport> {
+        self.end_leases(
+            "SELECT id, candidate_id, attempt, max_attempts, lease_owner FROM jobs \
+             WHERE state = 'leased' AND study_id = ?1 ORDER BY id",
+            study,
+            "released",
+            now,
+        )
+        .await
+    }
+
+    async fn end_leases(&self, select: &str, bind: i64, verb: &str, now: i64) -> Result<ExpiredReport> {
+        let mut tx = self.begin().await?;
+        let rows = sqlx::query(select)
+            .bind(bind)
+            .fetch_all(&mut *tx)
+            .await
+            .map_err(self.e())?;
         let mut report = ExpiredReport::default();
         for row in &rows {
             let job: i64 = self.get(row, "id")?;
@@ -1205,13 +1227,13 @@ impl Store {
             let owner: Option<String> = self.get(row, "lease_owner")?;
             if attempt < max_attempts {
                 let reason = format!(
-                    "lease of attempt {attempt} expired (owner {})",
+                    "lease of attempt {attempt} {verb} (owner {})",
                     owner.as_deref().unwrap_or("?")
                 );
                 self.requeue(&mut tx, job, candidate, &reason, now).await?;
                 report.requeued.push(job);
             } else {
-                let reason = format!("lease expired after {attempt} attempts");
+                let reason = format!("lease {verb} after {attempt} attempts");
                 self.fail(&mut tx, job, candidate, &reason, now).await?;
                 report.failed.push(job);
             }

@@ -1171,3 +1171,49 @@ async fn missing_rows_are_not_found() {
         Err(StoreError::NotFound { .. })
     ));
 }
+
+#[tokio::test]
+async fn release_leases_hands_back_one_studys_live_leases_only() {
+    let store = Store::open_memory().await.unwrap();
+    let s1 = store.create_study(&new_study("one", 1)).await.unwrap();
+    let s2 = store.create_study(&new_study("two", 2)).await.unwrap();
+    store
+        .start_generation(s1, 0, "{}", &[queued(1)], 2, 0)
+        .await
+        .unwrap();
+    store
+        .start_generation(s2, 0, "{}", &[queued(1)], 2, 0)
+        .await
+        .unwrap();
+    // Long leases that have not expired.
+    let a = store
+        .claim_job("A", Some(s1), 0, 1_000_000)
+        .await
+        .unwrap()
+        .unwrap();
+    let b = store
+        .claim_job("B", Some(s2), 0, 1_000_000)
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(store.expire_leases(10).await.unwrap().requeued.is_empty());
+    let report = store.release_leases(s1, 10).await.unwrap();
+    assert_eq!(report.requeued, vec![a.job_id]);
+    let c = store.candidate(a.candidate_id).await.unwrap();
+    assert_eq!(
+        (c.status, c.job_state),
+        (CandidateStatus::Queued, Some(JobState::Queued))
+    );
+    assert!(c.last_error.unwrap().contains("released"));
+    // The old attempt is fenced off; the other study's lease is untouched.
+    lost_1(store.heartbeat(a.job_id, 1, 11, 100).await, a.job_id);
+    store.heartbeat(b.job_id, 1, 11, 1_000_000).await.unwrap();
+    let a2 = store.claim_job("A", Some(s1), 20, 100).await.unwrap().unwrap();
+    assert_eq!((a2.job_id, a2.attempt), (a.job_id, 2));
+    // Released at its last attempt, the job fails for good with the reason kept.
+    let report = store.release_leases(s1, 30).await.unwrap();
+    assert_eq!(report.failed, vec![a.job_id]);
+    let c = store.candidate(a.candidate_id).await.unwrap();
+    assert_eq!(c.status, CandidateStatus::Failed);
+    assert!(c.failure_reason.unwrap().contains("released after 2 attempts"));
+}
