@@ -29,7 +29,10 @@ pub use dynamics::{Dynamics, Model, RigidState, rotation_matrix};
 pub use env::{BatchEnv, DomainRandomization, EnvConfig, EpisodeSummary, StepOutput};
 pub use error::SimError;
 pub use task::{Task, TaskKind, TaskSpec};
-pub use vehicle::{Derived, Layout, MassProperties, Vehicle, VehicleSpec};
+pub use vehicle::{
+    Derived, Feasibility, FeasibilityLimits, Layout, MassProperties, TableCache, Vehicle, VehicleSpec,
+    battery_catalogue, feasibility, motor_catalogue,
+};
 
 /// Observation size: position, velocity, Euler angles, body rates, unit vector to the current
 /// target (eq. 33), target index.

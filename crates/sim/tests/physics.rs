@@ -78,7 +78,7 @@ fn bem_hover_speed_from_the_table_holds_altitude_within_1cm_for_10s() {
     let v = quad();
     let weight_per_rotor = v.mass.total_kg * G / 4.0;
     // hover speed straight from the rotor table's static row, by bisection
-    let (mut lo, mut hi) = (0.0f64, v.spec.motor.max_speed_rad_s);
+    let (mut lo, mut hi) = (0.0f64, v.derived.loaded_max_speed_rad_s);
     for _ in 0..60 {
         let mid = 0.5 * (lo + hi);
         if f64::from(v.table().lookup(0.0, mid as f32).0) < weight_per_rotor {
@@ -263,9 +263,14 @@ fn mass_model_matches_hand_computation() {
         m.reference_radius_m,
         "default rotor sits at the reference radius"
     );
-    let central = m.hub_kg + m.avionics_kg + m.battery_kg + m.payload_kg;
+    // the default's motor and battery masses come from the catalogue entries it names
+    let motor_kg = v.motor().expect("the default has an electrical motor").mass_kg;
+    let battery_kg = v.battery().expect("the default has a battery").mass_kg;
+    assert_eq!(m.battery_kg, None);
+    assert_eq!(m.motor_kg, None);
+    let central = m.hub_kg + m.avionics_kg + battery_kg + m.payload_kg;
     let arm = m.arm_kg_per_m * l;
-    let tip = m.motor_kg + m.rotor_kg;
+    let tip = motor_kg + m.rotor_kg;
     let total = central + 4.0 * (arm + tip);
     assert!((v.mass.total_kg - total).abs() < 1e-12);
     assert!((1.2..=1.5).contains(&total), "450-class all-up mass {total} kg");
@@ -278,7 +283,7 @@ fn mass_model_matches_hand_computation() {
     for (got, want) in [(i[0], ixx), (i[1], iyy), (i[2], izz)] {
         assert!((got - want).abs() < 1e-12 * want, "{got} vs {want}");
     }
-    // a larger rotor makes motors and blades heavier by (R / R_ref)^2
+    // a larger rotor makes blades heavier by (R / R_ref)^2; an electrical motor keeps its mass
     let mut spec = v.spec.clone();
     spec.rotor = flyby_sim::vehicle::RotorSpec {
         blade: flyby_sim::vehicle::BladeKind::Parametric,
@@ -288,9 +293,19 @@ fn mass_model_matches_hand_computation() {
         blades: Some(2),
     };
     spec.arm_length_m = 0.26;
-    let big = Vehicle::from_spec(spec, "test").unwrap();
+    // (the default 2212 motor would draw over its 15 A limit on a 12-inch prop: a 2814 here)
+    let cat = flyby_sim::motor_catalogue();
+    spec.set_catalogue_motor(cat.index_of("2814-700kv").unwrap())
+        .unwrap();
+    let big = Vehicle::from_spec(spec.clone(), "test").unwrap();
     let s2 = (0.1524f64 / 0.127).powi(2);
-    assert!((big.mass.motor_kg - m.motor_kg * s2).abs() < 1e-12);
+    assert_eq!(big.mass.motor_kg, cat.by_name("2814-700kv").unwrap().mass_kg);
+    // a fixed-speed (legacy) motor's mass.motor_kg scales with (R / R_ref)^2
+    spec.motor.catalogue = None;
+    spec.motor.max_speed_rad_s = Some(600.0);
+    spec.mass.motor_kg = Some(motor_kg);
+    let legacy = Vehicle::from_spec(spec, "test").unwrap();
+    assert!((legacy.mass.motor_kg - motor_kg * s2).abs() < 1e-12);
     assert!((big.mass.rotor_kg - m.rotor_kg * s2).abs() < 1e-12);
     assert!((big.mass.arm_kg - m.arm_kg_per_m * 0.26).abs() < 1e-12);
 }
@@ -299,7 +314,7 @@ fn mass_model_matches_hand_computation() {
 fn derived_quantities_are_consistent_with_the_table() {
     let v = quad();
     let d = &v.derived;
-    let (t_max, _) = v.table().lookup(0.0, v.spec.motor.max_speed_rad_s as f32);
+    let (t_max, _) = v.table().lookup(0.0, d.loaded_max_speed_rad_s as f32);
     assert!((f64::from(t_max) - d.max_thrust_per_rotor_n).abs() < 1e-9);
     assert!((d.thrust_to_weight - 4.0 * d.max_thrust_per_rotor_n / (v.mass.total_kg * G)).abs() < 1e-12);
     assert!((d.hover_thrust_per_rotor_n - v.mass.total_kg * G / 4.0).abs() < 1e-4);

@@ -5,9 +5,10 @@
 //!   `body_size_m` centred at the origin;
 //! - each arm is a thin uniform rod from the centre to the motor, mass `arm_kg_per_m * l`
 //!   (frame mass grows with arm length);
-//! - each motor and rotor is a point mass at the arm tip; both grow with rotor size as
-//!   `(R / reference_radius_m)^2` (motor torque and blade area scale), the rotor mass also
-//!   with `chord_scale * blades / 2`.
+//! - each motor and rotor is a point mass at the arm tip; the rotor grows with rotor size as
+//!   `(R / reference_radius_m)^2 * chord_scale * blades / 2` (blade area); a fixed-speed
+//!   (legacy) motor's `mass.motor_kg` scales with `(R / reference_radius_m)^2` too, an
+//!   electrical motor (catalogue or inline) has its own mass, whatever the rotor.
 //!
 //! Products of inertia vanish for the symmetric X and + layouts, so the tensor is diagonal.
 
@@ -37,6 +38,9 @@ pub(crate) struct MassInputs<'a> {
     pub arm_kg_per_m: f64,
     pub arm_length_m: f64,
     pub motor_kg_ref: f64,
+    /// Whether `motor_kg_ref` scales with `(R / reference_radius_m)^2` (the legacy
+    /// fixed-speed motor) or is the motor's own mass (an electrical motor).
+    pub motor_scales: bool,
     pub rotor_kg_ref: f64,
     pub reference_radius_m: f64,
     pub radius_m: f64,
@@ -48,7 +52,11 @@ pub(crate) struct MassInputs<'a> {
 
 pub(crate) fn mass_properties(m: &MassInputs<'_>) -> MassProperties {
     let s2 = (m.radius_m / m.reference_radius_m).powi(2);
-    let motor_kg = m.motor_kg_ref * s2;
+    let motor_kg = if m.motor_scales {
+        m.motor_kg_ref * s2
+    } else {
+        m.motor_kg_ref
+    };
     let rotor_kg = m.rotor_kg_ref * s2 * m.chord_scale * f64::from(m.blades) / 2.0;
     let arm_kg = m.arm_kg_per_m * m.arm_length_m;
     let [a, b, c] = m.body_size_m;

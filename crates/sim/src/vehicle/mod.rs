@@ -1,9 +1,17 @@
 //! Vehicle morphology (what a TOML file or the co-design genome describes) and the quantities
 //! derived from it once: rotor lookup table, mass and inertia, allocation matrix, thrust and
-//! torque limits, hover trim.
+//! torque limits, hover trim, and with an electrical motor and battery the loaded top speed,
+//! hover power and endurance.
+//!
+//! Code map: `mod.rs` (file format, [`Vehicle`]), [`feasibility`] (every rule, constraint
+//! margins without tables), [`power`] (DC motor, battery, catalogues), [`cache`]
+//! ([`TableCache`]), [`mass`], [`layout`].
 
+pub mod cache;
+pub mod feasibility;
 pub mod layout;
 pub mod mass;
+pub mod power;
 
 use std::path::Path;
 use std::sync::Arc;
@@ -11,9 +19,15 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use crate::error::SimError;
-use crate::rotor_api::{ParametricBlade, Rotor, RotorTable, TableSpec};
+use crate::rotor_api::{Rotor, RotorTable};
+pub use cache::{DEFAULT_TABLE_CACHE_CAPACITY, TableCache};
+pub use feasibility::{Feasibility, FeasibilityLimits, Margins, feasibility};
 pub use layout::Layout;
 pub use mass::MassProperties;
+pub use power::{
+    BATTERIES_TOML, BatteryModel, CELL_NOMINAL_V, Catalogue, ESC_EFFICIENCY, FullThrottle, HoverElectrical,
+    MOTORS_TOML, MotorModel, USABLE_FRACTION, battery_catalogue, motor_catalogue,
+};
 
 /// Standard gravity used everywhere in the simulator, m/s^2.
 pub const GRAVITY: f64 = 9.81;
@@ -24,6 +38,14 @@ pub const RHO: f64 = 1.225;
 pub const DEFAULT_450_TOML: &str = include_str!("../../../../configs/vehicles/quad450.toml");
 /// A Crazyflie 2.x class micro quad (`configs/vehicles/crazyflie.toml`).
 pub const CRAZYFLIE_TOML: &str = include_str!("../../../../configs/vehicles/crazyflie.toml");
+
+/// Bundled vehicles by name ([`VehicleSpec::preset`], [`Vehicle::preset`]): `quad450` (alias
+/// `default`) and `crazyflie`.
+pub const PRESETS: [(&str, &str); 3] = [
+    ("quad450", DEFAULT_450_TOML),
+    ("default", DEFAULT_450_TOML),
+    ("crazyflie", CRAZYFLIE_TOML),
+];
 
 /// Which blade the rotor uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -55,16 +77,68 @@ pub struct RotorSpec {
     pub blades: Option<u32>,
 }
 
-/// `[motor]`.
+/// `[motor]`: the speed response plus exactly one of
+/// - `max_speed_rad_s`: a fixed top speed (legacy; no electrical figures, `mass.motor_kg`
+///   required and scaled with the rotor radius);
+/// - `catalogue = "NAME"`: a motor of `configs/catalogue/motors.toml`;
+/// - the inline electrical motor: `kv_rpm_per_v`, `resistance_ohm`, `no_load_current_a`,
+///   `max_current_a`, `mass_kg` (all five).
+///
+/// With an electrical motor the top speed is the loaded one on the `[battery]` (required),
+/// and `mass.motor_kg` must be omitted (the motor's mass is its own).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MotorSpec {
-    /// Maximum rotor speed, rad/s.
-    pub max_speed_rad_s: f64,
+    /// Fixed maximum rotor speed, rad/s (legacy motor).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_speed_rad_s: Option<f64>,
     /// Idle (minimum) rotor speed while armed, rad/s.
     pub min_speed_rad_s: f64,
     /// First-order time constant of the speed response (paper eq. 6), s.
     pub time_constant_s: f64,
+    /// Name of a motor catalogue entry.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub catalogue: Option<String>,
+    /// Speed constant, rpm/V (inline electrical motor).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kv_rpm_per_v: Option<f64>,
+    /// Winding resistance, ohm (inline electrical motor).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resistance_ohm: Option<f64>,
+    /// No-load current, A (inline electrical motor).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub no_load_current_a: Option<f64>,
+    /// Maximum continuous current, A (inline electrical motor).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_current_a: Option<f64>,
+    /// Motor mass, kg (inline electrical motor).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_kg: Option<f64>,
+}
+
+/// `[battery]` (optional): `catalogue = "NAME"` (`configs/catalogue/batteries.toml`) or the
+/// inline pack `cells`, `capacity_mah`, `internal_resistance_ohm` and its mass either as
+/// `mass_kg` here or as `mass.battery_kg` (exactly one). A catalogue pack carries its mass,
+/// so `mass.battery_kg` must then be omitted. Without `[battery]`, `mass.battery_kg` is
+/// required and there are no electrical figures.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BatterySpec {
+    /// Name of a battery catalogue entry.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub catalogue: Option<String>,
+    /// Cells in series (S count).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cells: Option<u32>,
+    /// Rated capacity, mAh.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capacity_mah: Option<f64>,
+    /// Pack internal resistance, ohm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub internal_resistance_ohm: Option<f64>,
+    /// Pack mass, kg.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_kg: Option<f64>,
 }
 
 /// `[mass]`: the mass model's inputs.
@@ -77,10 +151,14 @@ pub struct MassSpec {
     pub arm_kg_per_m: f64,
     /// Flight controller, ESCs, receiver, wiring, kg.
     pub avionics_kg: f64,
-    pub battery_kg: f64,
+    /// Battery pack, kg: required without a `[battery]` that gives the mass, omitted with one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub battery_kg: Option<f64>,
     pub payload_kg: f64,
-    /// One motor at the reference rotor radius, kg.
-    pub motor_kg: f64,
+    /// One fixed-speed (legacy) motor at the reference rotor radius, kg (scaled with
+    /// `(R / reference_radius_m)^2`); must be omitted with an electrical motor.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motor_kg: Option<f64>,
     /// One two-bladed rotor at the reference radius and chord scale 1, kg.
     pub rotor_kg: f64,
     /// Rotor radius at which `motor_kg` and `rotor_kg` hold, m.
@@ -99,6 +177,9 @@ pub struct VehicleSpec {
     pub arm_length_m: f64,
     pub rotor: RotorSpec,
     pub motor: MotorSpec,
+    /// The battery (optional; required with an electrical motor).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub battery: Option<BatterySpec>,
     pub mass: MassSpec,
 }
 
@@ -107,6 +188,103 @@ impl VehicleSpec {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<VehicleSpec, SimError> {
         toml::from_str(text).map_err(|e| SimError::from_toml(origin, text, e))
     }
+
+    /// A bundled vehicle by name ([`PRESETS`]: `quad450` or `default`, `crazyflie`); an
+    /// unknown name is an error listing the known ones.
+    pub fn preset(name: &str) -> Result<VehicleSpec, SimError> {
+        let text = preset_text(name)?;
+        VehicleSpec::from_toml_str(text, &format!("embedded:{name}"))
+    }
+
+    /// Replaces the motor by motor catalogue entry `index` (a genome's integer), keeping the
+    /// speed response (`min_speed_rad_s`, `time_constant_s`); clears `mass.motor_kg` (the
+    /// catalogue motor has its own mass). Errors name the index and the catalogue size.
+    pub fn set_catalogue_motor(&mut self, index: usize) -> Result<(), SimError> {
+        let m = motor_catalogue().get(index)?;
+        self.motor = MotorSpec {
+            catalogue: Some(m.name.clone()),
+            min_speed_rad_s: self.motor.min_speed_rad_s,
+            time_constant_s: self.motor.time_constant_s,
+            max_speed_rad_s: None,
+            kv_rpm_per_v: None,
+            resistance_ohm: None,
+            no_load_current_a: None,
+            max_current_a: None,
+            mass_kg: None,
+        };
+        self.mass.motor_kg = None;
+        Ok(())
+    }
+
+    /// Replaces the battery by battery catalogue entry `index`; clears `mass.battery_kg`.
+    pub fn set_catalogue_battery(&mut self, index: usize) -> Result<(), SimError> {
+        let b = battery_catalogue().get(index)?;
+        self.battery = Some(BatterySpec {
+            catalogue: Some(b.name.clone()),
+            ..BatterySpec::default()
+        });
+        self.mass.battery_kg = None;
+        Ok(())
+    }
+
+    /// Whether the motor is electrical (a catalogue entry or inline), i.e. not a fixed top
+    /// speed. Does not check the spec (see [`VehicleSpec::motor_model`]).
+    pub fn is_electrical(&self) -> bool {
+        self.motor.max_speed_rad_s.is_none()
+    }
+
+    /// The motor's catalogue name, `"inline"` for an inline electrical motor, `None` for a
+    /// fixed-speed motor.
+    pub fn motor_name(&self) -> Option<String> {
+        match (&self.motor.catalogue, self.motor.kv_rpm_per_v) {
+            (Some(n), _) => Some(n.clone()),
+            (None, Some(_)) => Some("inline".into()),
+            _ => None,
+        }
+    }
+
+    /// The battery's catalogue name, `"inline"` for an inline pack, `None` without one.
+    pub fn battery_name(&self) -> Option<String> {
+        self.battery
+            .as_ref()
+            .map(|b| b.catalogue.clone().unwrap_or_else(|| "inline".into()))
+    }
+
+    /// The electrical motor this spec describes (catalogue entry or inline), `None` for a
+    /// fixed-speed motor; errors for an unknown entry or an incomplete / double definition.
+    pub fn motor_model(&self) -> Result<Option<MotorModel>, SimError> {
+        feasibility::resolve_motor(self, &self.name)
+    }
+
+    /// The battery this spec describes, `None` without `[battery]` (an inline pack whose
+    /// mass is `mass.battery_kg` has it filled in).
+    pub fn battery_model(&self) -> Result<Option<BatteryModel>, SimError> {
+        Ok(
+            feasibility::resolve_battery(self, &self.name)?.map(|(mut b, own_mass)| {
+                if !own_mass {
+                    b.mass_kg = self.mass.battery_kg.unwrap_or(0.0);
+                }
+                b
+            }),
+        )
+    }
+}
+
+fn preset_text(name: &str) -> Result<&'static str, SimError> {
+    PRESETS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, t)| *t)
+        .ok_or_else(|| {
+            SimError::invalid(
+                name,
+                "vehicle",
+                format!(
+                    "unknown vehicle preset `{name}` (known: {}; or a path to a .toml file)",
+                    PRESETS.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
+                ),
+            )
+        })
 }
 
 /// Quantities derived once per morphology.
@@ -130,6 +308,24 @@ pub struct Derived {
     pub torque_max_z_nm: f64,
     /// Top speed of the rotor table grid (tip Mach limit), rad/s.
     pub table_omega_max_rad_s: f64,
+    /// Top rotor speed the dynamics use (static, full throttle): the loaded speed of an
+    /// electrical motor on its battery, or the fixed `motor.max_speed_rad_s`, rad/s.
+    pub loaded_max_speed_rad_s: f64,
+    /// Tip Mach number at that speed.
+    pub tip_mach: f64,
+    /// Power drawn from the battery cells at hover (motors plus the pack's I^2 R loss), W;
+    /// `None` for a fixed-speed motor.
+    pub hover_electrical_power_w: Option<f64>,
+    /// Pack current at hover, A.
+    pub hover_current_a: Option<f64>,
+    /// Hover endurance on the usable energy (capacity x nominal voltage x 0.8), minutes.
+    pub hover_endurance_min: Option<f64>,
+    /// Current of one motor at full throttle (loaded top speed, sagging pack), A.
+    pub full_throttle_current_a: Option<f64>,
+    /// Everything [`feasibility`] computed (margins with the default limits, direct BEM
+    /// numbers; the table-based values above can differ from them by the table's
+    /// interpolation error, about 1e-4).
+    pub feasibility: Feasibility,
 }
 
 /// Number of segments of the inverted static thrust curve.
@@ -151,6 +347,9 @@ pub struct Vehicle {
     pub allocation: [[f64; 4]; 4],
     rotor: Arc<Rotor>,
     table: Arc<RotorTable>,
+    table_hash: String,
+    motor: Option<MotorModel>,
+    battery: Option<BatteryModel>,
     pub(crate) sim_table: Arc<crate::dynamics::table::SimTable>,
     /// omega at u = sqrt(T / T_max) = j / INV_SEGMENTS on the static (V = 0) curve.
     pub(crate) inverse_omega: Arc<[f32]>,
@@ -170,14 +369,32 @@ impl std::fmt::Debug for Vehicle {
 impl Vehicle {
     /// The bundled 450-class quad with APC 10x4.7 rotors (no files needed).
     pub fn default_450() -> Vehicle {
-        Vehicle::from_toml_str(DEFAULT_450_TOML, "embedded:quad450.toml")
-            .expect("embedded quad450.toml is valid (tested)")
+        Vehicle::preset("quad450").expect("embedded quad450.toml is valid (tested)")
     }
 
     /// The bundled Crazyflie-class preset.
     pub fn crazyflie() -> Vehicle {
-        Vehicle::from_toml_str(CRAZYFLIE_TOML, "embedded:crazyflie.toml")
-            .expect("embedded crazyflie.toml is valid (tested)")
+        Vehicle::preset("crazyflie").expect("embedded crazyflie.toml is valid (tested)")
+    }
+
+    /// A bundled vehicle by name ([`PRESETS`]); an unknown name lists the known ones.
+    pub fn preset(name: &str) -> Result<Vehicle, SimError> {
+        let file = if name == "default" { "quad450" } else { name };
+        Vehicle::from_toml_str(preset_text(name)?, &format!("embedded:{file}.toml"))
+    }
+
+    /// A preset name ([`PRESETS`]) or a vehicle file: anything ending in `.toml`, containing a
+    /// path separator, or naming an existing file is read as a file.
+    pub fn load(name_or_path: &str) -> Result<Vehicle, SimError> {
+        let p = Path::new(name_or_path);
+        if PRESETS.iter().any(|(n, _)| *n == name_or_path) {
+            return Vehicle::preset(name_or_path);
+        }
+        if name_or_path.ends_with(".toml") || name_or_path.contains(std::path::MAIN_SEPARATOR) || p.is_file()
+        {
+            return Vehicle::from_file(p);
+        }
+        Vehicle::preset(name_or_path)
     }
 
     /// Loads and validates a vehicle file.
@@ -194,134 +411,42 @@ impl Vehicle {
         Vehicle::from_spec(VehicleSpec::from_toml_str(text, origin)?, origin)
     }
 
-    /// Validates a morphology and derives everything the dynamics need (builds the BEM table).
+    /// Validates a morphology and derives everything the dynamics need, taking the rotor
+    /// table from the process default cache ([`TableCache::global`]; built if absent).
     pub fn from_spec(spec: VehicleSpec, origin: &str) -> Result<Vehicle, SimError> {
+        Vehicle::from_spec_with(spec, origin, TableCache::global())
+    }
+
+    /// [`Vehicle::from_spec`] with the rotor table taken from (or built into) `tables`.
+    ///
+    /// The rules are [`feasibility`]'s with its default limits: invalid input is its error,
+    /// and a positive margin (rotors overlap, tip Mach above 0.7 at the top speed,
+    /// thrust-to-weight below 1, full-throttle current above the motor's limit) is an error
+    /// naming the field with the numbers. Then: idle thrust below hover, the table built.
+    pub fn from_spec_with(spec: VehicleSpec, origin: &str, tables: &TableCache) -> Result<Vehicle, SimError> {
         let bad = |field: &str, rule: String| SimError::invalid(origin, field, rule);
-        let positive = |field: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(bad(field, format!("must be > 0 (got {v})")))
-            }
-        };
-        let non_negative = |field: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err(bad(field, format!("must be >= 0 (got {v})")))
-            }
-        };
-        if spec.name.trim().is_empty() {
-            return Err(bad("name", "must not be empty".into()));
-        }
-        positive("arm_length_m", spec.arm_length_m)?;
-        let m = &spec.mass;
-        non_negative("mass.hub_kg", m.hub_kg)?;
-        non_negative("mass.arm_kg_per_m", m.arm_kg_per_m)?;
-        non_negative("mass.avionics_kg", m.avionics_kg)?;
-        non_negative("mass.battery_kg", m.battery_kg)?;
-        non_negative("mass.payload_kg", m.payload_kg)?;
-        non_negative("mass.motor_kg", m.motor_kg)?;
-        non_negative("mass.rotor_kg", m.rotor_kg)?;
-        positive("mass.reference_radius_m", m.reference_radius_m)?;
-        for (k, v) in m.body_size_m.iter().enumerate() {
-            positive(&format!("mass.body_size_m[{k}]"), *v)?;
+        let res = feasibility::resolve(&spec, origin)?;
+        let lim = FeasibilityLimits::default();
+        let feas = feasibility::evaluate(&spec, &res, &lim, origin)?;
+        if let Some(e) = feasibility::first_violation(&res, &feas, &lim, origin) {
+            return Err(e);
         }
         let mo = &spec.motor;
-        positive("motor.max_speed_rad_s", mo.max_speed_rad_s)?;
-        non_negative("motor.min_speed_rad_s", mo.min_speed_rad_s)?;
-        if mo.min_speed_rad_s >= mo.max_speed_rad_s {
+        let w_top = feas.loaded_max_speed_rad_s;
+        if mo.min_speed_rad_s >= w_top {
             return Err(bad(
                 "motor.min_speed_rad_s",
-                "must be below motor.max_speed_rad_s".into(),
+                format!("must be below the top speed {w_top:.1} rad/s"),
             ));
         }
-        positive("motor.time_constant_s", mo.time_constant_s)?;
+        let feasibility::Resolved {
+            rotor,
+            drive,
+            mass,
+            rotor_xy,
+        } = res;
 
-        let r = &spec.rotor;
-        let rotor = match r.blade {
-            BladeKind::Apc10x47 => {
-                for (f, given) in [
-                    ("rotor.radius_m", r.radius_m.is_some()),
-                    ("rotor.chord_scale", r.chord_scale.is_some()),
-                    ("rotor.pitch_delta_deg", r.pitch_delta_deg.is_some()),
-                    ("rotor.blades", r.blades.is_some()),
-                ] {
-                    if given {
-                        return Err(bad(f, "only allowed with blade = \"parametric\"".into()));
-                    }
-                }
-                Rotor::apc_10x4_7()
-            }
-            BladeKind::Parametric => {
-                let need = |f: &str, v: Option<f64>| {
-                    v.ok_or_else(|| bad(f, "required with blade = \"parametric\"".into()))
-                };
-                let radius_m = need("rotor.radius_m", r.radius_m)?;
-                let chord_scale = need("rotor.chord_scale", r.chord_scale)?;
-                let pitch_delta_deg = need("rotor.pitch_delta_deg", r.pitch_delta_deg)?;
-                let blades = r
-                    .blades
-                    .ok_or_else(|| bad("rotor.blades", "required with blade = \"parametric\"".into()))?;
-                positive("rotor.radius_m", radius_m)?;
-                positive("rotor.chord_scale", chord_scale)?;
-                if !pitch_delta_deg.is_finite() || pitch_delta_deg.abs() > 30.0 {
-                    return Err(bad(
-                        "rotor.pitch_delta_deg",
-                        format!("must lie in [-30, 30] (got {pitch_delta_deg})"),
-                    ));
-                }
-                if !(2..=4).contains(&blades) {
-                    return Err(bad("rotor.blades", format!("must lie in 2..=4 (got {blades})")));
-                }
-                Rotor::parametric(&ParametricBlade {
-                    radius_m,
-                    chord_scale,
-                    pitch_delta_deg,
-                    blades,
-                })
-                .map_err(|source| SimError::Rotor {
-                    origin: origin.to_string(),
-                    source,
-                })?
-            }
-        };
-        let radius = rotor.radius();
-        let chord_scale = r.chord_scale.unwrap_or(1.0);
-        let blades = rotor.blades();
-
-        // rotors must not overlap their neighbours
-        let gap = spec.layout.neighbour_distance(spec.arm_length_m);
-        if gap <= 2.0 * radius {
-            return Err(bad(
-                "arm_length_m",
-                format!(
-                    "rotors overlap: neighbouring hubs are {gap:.4} m apart but two rotors of radius {radius:.4} m need more than {:.4} m (arm_length_m > {:.4})",
-                    2.0 * radius,
-                    2.0 * radius / std::f64::consts::SQRT_2
-                ),
-            ));
-        }
-
-        let rotor_xy = spec.layout.rotor_xy(spec.arm_length_m);
-        let mass = mass::mass_properties(&mass::MassInputs {
-            central_kg: m.hub_kg + m.avionics_kg + m.battery_kg + m.payload_kg,
-            body_size_m: m.body_size_m,
-            arm_kg_per_m: m.arm_kg_per_m,
-            arm_length_m: spec.arm_length_m,
-            motor_kg_ref: m.motor_kg,
-            rotor_kg_ref: m.rotor_kg,
-            reference_radius_m: m.reference_radius_m,
-            radius_m: radius,
-            chord_scale,
-            blades,
-            rotor_xy: &rotor_xy,
-        });
-        if mass.total_kg <= 0.0 {
-            return Err(bad("mass", "total mass must be > 0".into()));
-        }
-
-        let (table, sim_table) = cached_tables(&rotor).map_err(|e| match e {
+        let ((table, sim_table), table_hash) = tables.tables_for(&rotor).map_err(|e| match e {
             Some(source) => SimError::Rotor {
                 origin: origin.to_string(),
                 source,
@@ -329,30 +454,12 @@ impl Vehicle {
             None => bad("rotor", "the rotor table's grid is inconsistent".into()),
         })?;
         let table_wmax = f64::from(table.omega_max());
-        if mo.max_speed_rad_s > table_wmax * (1.0 + 1e-6) {
-            return Err(bad(
-                "motor.max_speed_rad_s",
-                format!("must not exceed the rotor table's top speed {table_wmax:.1} rad/s (tip Mach 0.7)"),
-            ));
-        }
         let static_thrust = |w: f64| f64::from(table.lookup(0.0, w as f32).0);
-        let t_max = static_thrust(mo.max_speed_rad_s);
+        let t_max = static_thrust(w_top);
         let weight = mass.total_kg * GRAVITY;
         let tw = 4.0 * t_max / weight;
-        if tw.is_nan() || tw < 1.0 {
-            return Err(bad(
-                "thrust_to_weight",
-                format!(
-                    "must be >= 1: 4 x {t_max:.3} N static thrust at motor.max_speed_rad_s vs weight {weight:.3} N gives {tw:.3}"
-                ),
-            ));
-        }
         let t_hover = weight / 4.0;
-        let w_hover = bisect(
-            |w| static_thrust(w) - t_hover,
-            mo.min_speed_rad_s,
-            mo.max_speed_rad_s,
-        );
+        let w_hover = bisect(|w| static_thrust(w) - t_hover, mo.min_speed_rad_s, w_top);
         let (t_h, q_h) = table.lookup(0.0, w_hover as f32);
         let (t_h, q_h) = (f64::from(t_h), f64::from(q_h));
         if !(t_h > 0.0 && q_h > 0.0) {
@@ -379,11 +486,15 @@ impl Vehicle {
             .map(|j| {
                 let u = j as f64 / INV_SEGMENTS as f64;
                 let target = u * u * t_max;
-                let w = bisect(|w| static_thrust(w) - target, 0.0, mo.max_speed_rad_s);
-                w.clamp(mo.min_speed_rad_s, mo.max_speed_rad_s) as f32
+                let w = bisect(|w| static_thrust(w) - target, 0.0, w_top);
+                w.clamp(mo.min_speed_rad_s, w_top) as f32
             })
             .collect();
 
+        let (motor, battery) = match drive {
+            feasibility::Drive::Electric { motor, battery } => (Some(motor), Some(battery)),
+            feasibility::Drive::Fixed { .. } => (None, None),
+        };
         let derived = Derived {
             max_thrust_per_rotor_n: t_max,
             torque_to_thrust_m: kappa,
@@ -394,6 +505,13 @@ impl Vehicle {
             torque_max_xy_nm,
             torque_max_z_nm,
             table_omega_max_rad_s: table_wmax,
+            loaded_max_speed_rad_s: w_top,
+            tip_mach: feas.tip_mach,
+            hover_electrical_power_w: feas.hover_electrical_power_w,
+            hover_current_a: feas.hover_current_a,
+            hover_endurance_min: feas.hover_endurance_min,
+            full_throttle_current_a: feas.full_throttle_current_a,
+            feasibility: feas,
         };
         tracing::debug!(origin, ?derived, "vehicle built");
         Ok(Vehicle {
@@ -407,8 +525,32 @@ impl Vehicle {
             rotor: Arc::new(rotor),
             sim_table,
             table,
+            table_hash,
+            motor,
+            battery,
             inverse_omega: inverse_omega.into(),
         })
+    }
+
+    /// The bytes of this vehicle's rotor table ([`RotorTable::to_bytes`]), e.g. for a store
+    /// to persist a table it had to build; [`TableCache::insert_bytes`] takes them back.
+    pub fn table_bytes(&self) -> Vec<u8> {
+        self.table.to_bytes()
+    }
+
+    /// Content hash of the rotor table ([`RotorTable::content_hash`]).
+    pub fn table_hash(&self) -> &str {
+        &self.table_hash
+    }
+
+    /// The electrical motor (`None` for a fixed-speed motor).
+    pub fn motor(&self) -> Option<&MotorModel> {
+        self.motor.as_ref()
+    }
+
+    /// The battery (`None` without `[battery]` or with a fixed-speed motor).
+    pub fn battery(&self) -> Option<&BatteryModel> {
+        self.battery.as_ref()
     }
 
     /// The rotor (blade + airfoil) the tables were built from.
@@ -428,31 +570,6 @@ impl Vehicle {
             thrust_n * (1.0 / self.derived.max_thrust_per_rotor_n as f32),
         )
     }
-}
-
-type Tables = (Arc<RotorTable>, Arc<crate::dynamics::table::SimTable>);
-
-/// BEM tables by rotor geometry hash and grid: co-design builds many vehicles that share a
-/// rotor, and a table takes about a second to solve. At most 32 entries are kept.
-fn cached_tables(rotor: &Rotor) -> Result<Tables, Option<flyby_rotor::RotorError>> {
-    use std::collections::HashMap;
-    use std::sync::{Mutex, OnceLock};
-    static CACHE: OnceLock<Mutex<HashMap<String, Tables>>> = OnceLock::new();
-    let spec = TableSpec::for_rotor(rotor);
-    let key = format!("{}|{spec:?}", rotor.geometry_hash());
-    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
-    if let Some(t) = cache.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
-        return Ok(t.clone());
-    }
-    let table = RotorTable::build(rotor, &spec).map_err(Some)?;
-    let sim = crate::dynamics::table::SimTable::new(&table).ok_or(None)?;
-    let entry = (Arc::new(table), Arc::new(sim));
-    let mut map = cache.lock().unwrap_or_else(|e| e.into_inner());
-    if map.len() >= 32 {
-        map.clear();
-    }
-    map.insert(key, entry.clone());
-    Ok(entry)
 }
 
 /// omega(u) with u = sqrt(T / T_max), linear in u between grid points.
