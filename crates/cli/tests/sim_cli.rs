@@ -36,6 +36,14 @@ fn vehicle_show_json_reports_consistent_derived_quantities() {
     let w = f("hover_omega_rad_s");
     assert!(w > 0.0 && w < f("motor_max_speed_rad_s"));
     assert!((f("hover_rpm") - w * 60.0 / std::f64::consts::TAU).abs() < 1e-6);
+    // the electrical model: loaded top speed, hover power and endurance
+    assert_eq!(f("loaded_max_speed_rad_s"), f("motor_max_speed_rad_s"));
+    let p_el = f("hover_electrical_power_w");
+    assert!(p_el > f("hover_power_w"), "electrical {p_el} W above shaft power");
+    // endurance = usable energy (3000 mAh x 3 x 3.7 V x 0.8) / power
+    let e = 3.0 * 3.0 * 3.7 * 3600.0 * 0.8;
+    assert!((f("hover_endurance_min") - e / p_el / 60.0).abs() < 1e-9, "{j}");
+    assert_eq!(j["battery"]["name"], "3s-3000");
     assert!(f("hover_power_w") > 0.0 && f("torque_to_thrust_m") > 0.0);
     let i = j["inertia_kg_m2"].as_array().unwrap();
     assert_eq!(i.len(), 3);
@@ -47,6 +55,12 @@ fn vehicle_show_json_reports_consistent_derived_quantities() {
         .unwrap();
     let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(j["mass_kg"].as_f64().unwrap() < 0.05);
+    // a fixed-speed (legacy) motor has no electrical figures
+    assert!(
+        j["hover_electrical_power_w"].is_null() && j["hover_endurance_min"].is_null(),
+        "{j}"
+    );
+    assert!(j["loaded_max_speed_rad_s"].as_f64().unwrap() > 0.0);
 }
 
 #[test]
@@ -54,14 +68,23 @@ fn vehicle_show_rejects_a_bad_file_naming_the_field() {
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(format!("{}/quad450.toml", vehicles())).unwrap();
     let bad = dir.path().join("bad.toml");
-    std::fs::write(&bad, text.replace("battery_kg = 0.35", "battery_kg = -1.0")).unwrap();
+    assert!(text.contains("payload_kg = 0.15"));
+    std::fs::write(&bad, text.replace("payload_kg = 0.15", "payload_kg = -1.0")).unwrap();
     let out = flyby()
         .args(["vehicle", "show", bad.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("mass.battery_kg") && err.contains(">= 0"), "{err}");
+    assert!(err.contains("mass.payload_kg") && err.contains(">= 0"), "{err}");
+    // an unknown preset lists the known ones
+    let out = flyby().args(["vehicle", "show", "quad999"]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("quad999") && err.contains("quad450") && err.contains("crazyflie"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -1,7 +1,5 @@
 //! `flyby vehicle ...`
 
-use std::path::Path;
-
 use anyhow::Context;
 use clap::Subcommand;
 use flyby_sim::Vehicle;
@@ -14,20 +12,16 @@ pub enum VehicleCommand {
 
 #[derive(clap::Args)]
 pub struct ShowArgs {
-    /// Vehicle TOML file (configs/vehicles/*.toml), or `default` / `crazyflie` for the bundled presets
+    /// Vehicle TOML file (configs/vehicles/*.toml), or a bundled preset: `quad450` (= `default`), `crazyflie`
     pub file: String,
     /// Print one JSON object to stdout
     #[arg(long)]
     pub json: bool,
 }
 
-/// Loads a vehicle file, or a bundled preset by name.
+/// Loads a vehicle file, or a bundled preset by name ([`Vehicle::load`]).
 pub fn load_vehicle(file: &str) -> anyhow::Result<Vehicle> {
-    match file {
-        "default" | "quad450" => Ok(Vehicle::default_450()),
-        "crazyflie" => Ok(Vehicle::crazyflie()),
-        _ => Vehicle::from_file(Path::new(file)).with_context(|| format!("loading vehicle {file}")),
-    }
+    Vehicle::load(file).with_context(|| format!("loading vehicle {file}"))
 }
 
 pub fn run(command: VehicleCommand) -> anyhow::Result<()> {
@@ -66,9 +60,18 @@ fn show(args: ShowArgs) -> anyhow::Result<()> {
             "thrust_to_weight": d.thrust_to_weight,
             "torque_max_xy_nm": d.torque_max_xy_nm,
             "torque_max_z_nm": d.torque_max_z_nm,
-            "motor_max_speed_rad_s": v.spec.motor.max_speed_rad_s,
+            "motor_max_speed_rad_s": d.loaded_max_speed_rad_s,
             "motor_time_constant_s": v.spec.motor.time_constant_s,
             "table_omega_max_rad_s": d.table_omega_max_rad_s,
+            "loaded_max_speed_rad_s": d.loaded_max_speed_rad_s,
+            "tip_mach": d.tip_mach,
+            "hover_electrical_power_w": d.hover_electrical_power_w,
+            "hover_current_a": d.hover_current_a,
+            "hover_endurance_min": d.hover_endurance_min,
+            "full_throttle_current_a": d.full_throttle_current_a,
+            "motor": v.motor(),
+            "battery": v.battery(),
+            "margins": d.feasibility.margins,
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
         return Ok(());
@@ -92,12 +95,34 @@ fn show(args: ShowArgs) -> anyhow::Result<()> {
         "  inertia               Ixx {:.4e}  Iyy {:.4e}  Izz {:.4e} kg m^2",
         i[0], i[1], i[2]
     );
+    match (v.motor(), v.battery()) {
+        (Some(mo), Some(b)) => {
+            println!(
+                "  motor                 {} ({:.0} KV, {:.3} ohm, i0 {:.2} A, max {:.1} A, {:.3} kg)",
+                mo.name,
+                mo.kv_rpm_per_v,
+                mo.resistance_ohm,
+                mo.no_load_current_a,
+                mo.max_current_a,
+                mo.mass_kg
+            );
+            println!(
+                "  battery               {} ({}S {:.0} mAh, {:.3} ohm, {:.3} kg)",
+                b.name, b.cells, b.capacity_mah, b.internal_resistance_ohm, b.mass_kg
+            );
+        }
+        _ => println!("  motor                 fixed top speed (no electrical model)"),
+    }
     println!(
-        "  max thrust per rotor  {:.3} N at {:.0} rad/s ({:.0} rpm)",
+        "  max thrust per rotor  {:.3} N at {:.0} rad/s ({:.0} rpm, tip Mach {:.3})",
         d.max_thrust_per_rotor_n,
-        v.spec.motor.max_speed_rad_s,
-        rpm(v.spec.motor.max_speed_rad_s)
+        d.loaded_max_speed_rad_s,
+        rpm(d.loaded_max_speed_rad_s),
+        d.tip_mach
     );
+    if let Some(i) = d.full_throttle_current_a {
+        println!("  full throttle         {i:.2} A per motor");
+    }
     println!("  thrust-to-weight      {:.3}", d.thrust_to_weight);
     println!("  torque-to-thrust      {:.5} m", d.torque_to_thrust_m);
     println!(
@@ -107,6 +132,13 @@ fn show(args: ShowArgs) -> anyhow::Result<()> {
         d.hover_thrust_per_rotor_n,
         d.hover_power_w
     );
+    if let (Some(p), Some(i), Some(t)) = (
+        d.hover_electrical_power_w,
+        d.hover_current_a,
+        d.hover_endurance_min,
+    ) {
+        println!("  hover electrical      {p:.1} W from the battery ({i:.2} A), endurance {t:.1} min");
+    }
     println!(
         "  torque limits         roll/pitch {:.4} N m, yaw {:.5} N m",
         d.torque_max_xy_nm, d.torque_max_z_nm
