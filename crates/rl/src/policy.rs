@@ -747,7 +747,10 @@ fn json<T: Serialize>(v: &T) -> String {
 pub struct EvalReport {
     pub success_rate: f64,
     pub mean_return: f64,
+    /// Mean episode length over all episodes, steps.
     pub mean_length: f64,
+    /// Mean length of the successful episodes, steps (`None` when none succeeded).
+    pub mean_success_length: Option<f64>,
     pub episodes: usize,
 }
 
@@ -791,7 +794,7 @@ pub fn evaluate(policy: &Policy, env: &mut dyn VecEnv, max_steps: usize) -> Resu
     env.observe(&mut obs);
     let mut out = VecStep::default();
     let mut done = vec![false; n];
-    let (mut left, mut succ, mut ret, mut len) = (n, 0usize, 0.0f64, 0.0f64);
+    let (mut left, mut succ, mut ret, mut len, mut succ_len) = (n, 0usize, 0.0f64, 0.0f64, 0.0f64);
     for _ in 0..max_steps {
         if left == 0 {
             break;
@@ -808,6 +811,9 @@ pub fn evaluate(policy: &Policy, env: &mut dyn VecEnv, max_steps: usize) -> Resu
                 succ += ep.success as usize;
                 ret += ep.episode_return as f64;
                 len += ep.length as f64;
+                if ep.success {
+                    succ_len += ep.length as f64;
+                }
             }
         }
         std::mem::swap(&mut obs, &mut out.obs);
@@ -822,6 +828,7 @@ pub fn evaluate(policy: &Policy, env: &mut dyn VecEnv, max_steps: usize) -> Resu
         success_rate: succ as f64 / nf,
         mean_return: ret / nf,
         mean_length: len / nf,
+        mean_success_length: (succ > 0).then(|| succ_len / succ as f64),
         episodes: n,
     })
 }

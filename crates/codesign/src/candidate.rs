@@ -1,0 +1,300 @@
+//! One candidate's life after its genome has been mapped: build the vehicle (rotor tables
+//! through a cache the caller owns), train a policy per training seed, score each on held-out
+//! evaluation episodes at the task's hardest level, and average the training objectives.
+//!
+//! A [`CandidateSpec`] is self-contained and serialisable: it is the job a worker receives.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use flyby_rl::{EvalReport, Policy, TrainConfig, UpdateMetrics};
+use flyby_sim::{EnvConfig, TableCache, Task, Vehicle, VehicleSpec};
+use serde::{Deserialize, Serialize};
+
+use crate::error::CodesignError;
+use crate::objective::ObjectiveKind;
+use crate::training::{PeriodicEval, RunSpec, StopReason, TrainHooks, train};
+
+/// Everything needed to train and score one candidate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CandidateSpec {
+    pub vehicle: VehicleSpec,
+    /// A built-in task name.
+    pub task: String,
+    pub env: EnvConfig,
+    pub train: TrainConfig,
+    /// One training run per seed.
+    pub seeds: Vec<u64>,
+    pub periodic_eval: PeriodicEval,
+    /// Held-out evaluation episodes per trained policy, and their seed.
+    pub eval_episodes: usize,
+    pub eval_seed: u64,
+    /// The training-based objectives to report.
+    pub objectives: Vec<ObjectiveKind>,
+}
+
+/// What one training seed gave.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SeedOutcome {
+    pub seed: u64,
+    pub steps: u64,
+    pub updates: usize,
+    pub wall_s: f64,
+    pub stop: StopReason,
+    /// Curriculum level reached in training.
+    pub level: usize,
+    /// The held-out evaluation at the task's hardest level.
+    pub eval: EvalReport,
+}
+
+/// A trained and scored candidate.
+#[derive(Clone, Debug)]
+pub struct CandidateResult {
+    /// The training-based objectives asked for, averaged over the seeds.
+    pub objectives: BTreeMap<String, f64>,
+    pub seeds: Vec<SeedOutcome>,
+    /// The policy of the seed with the highest held-out mean return.
+    pub policy: Policy,
+    pub policy_seed: u64,
+    /// Training curve: one JSON object per update of every seed (key `seed` added).
+    pub metrics: Vec<String>,
+    pub wall_s: f64,
+}
+
+/// Progress of a candidate's training, for a progress bar or a worker's heartbeat.
+pub trait CandidateHooks {
+    /// After every update of seed number `seed_index`.
+    fn update(&mut self, _seed_index: usize, _m: &UpdateMetrics) {}
+    /// Polled before every update: `true` abandons the candidate ([`CodesignError::Cancelled`]).
+    fn cancelled(&mut self) -> bool {
+        false
+    }
+}
+
+/// Hooks that do nothing.
+pub struct Quiet;
+impl CandidateHooks for Quiet {}
+
+struct SeedHooks<'a> {
+    index: usize,
+    inner: &'a mut dyn CandidateHooks,
+}
+
+impl TrainHooks for SeedHooks<'_> {
+    fn update(&mut self, m: &UpdateMetrics, _line: &serde_json::Value, _eval: Option<&EvalReport>) {
+        self.inner.update(self.index, m);
+    }
+    fn cancelled(&mut self) -> bool {
+        self.inner.cancelled()
+    }
+}
+
+impl CandidateSpec {
+    /// Builds the candidate's vehicle, taking rotor tables from `tables` (and adding the ones
+    /// it had to build).
+    pub fn vehicle(&self, tables: &TableCache) -> Result<Vehicle, CodesignError> {
+        Ok(Vehicle::from_spec_with(
+            self.vehicle.clone(),
+            "candidate",
+            tables,
+        )?)
+    }
+
+    /// The task.
+    pub fn task(&self) -> Result<Task, CodesignError> {
+        Ok(Task::from_name(&self.task)?)
+    }
+}
+
+/// Trains and scores one candidate: a pure function of the spec (same spec, same result, any
+/// thread count).
+pub fn train_candidate(
+    spec: &CandidateSpec,
+    tables: &TableCache,
+    hooks: &mut dyn CandidateHooks,
+) -> Result<CandidateResult, CodesignError> {
+    let started = Instant::now();
+    if spec.seeds.is_empty() {
+        return Err(CodesignError::invalid("candidate", "seeds", "must not be empty"));
+    }
+    let vehicle = spec.vehicle(tables)?;
+    let task = spec.task()?;
+    let top_level = task.num_levels() - 1;
+    let mut seeds = Vec::new();
+    let mut metrics = Vec::new();
+    let mut best: Option<(f64, u64, Policy)> = None;
+    for (index, &seed) in spec.seeds.iter().enumerate() {
+        let run = RunSpec {
+            task_name: &spec.task,
+            task: &task,
+            vehicle: &vehicle,
+            env_cfg: &spec.env,
+            cfg: spec.train.clone(),
+            seed,
+            checkpoint_every: 0,
+            eval: Some(spec.periodic_eval),
+        };
+        let mut h = SeedHooks {
+            index,
+            inner: &mut *hooks,
+        };
+        let out = train(&run, &mut h)?;
+        if out.stop == StopReason::Cancelled {
+            return Err(CodesignError::Cancelled);
+        }
+        let eval = crate::training::evaluate_policy(
+            &out.policy,
+            &vehicle,
+            &task,
+            &spec.env,
+            spec.eval_episodes,
+            spec.eval_seed,
+            top_level,
+        )?;
+        for mut line in out.lines {
+            line["seed"] = seed.into();
+            metrics.push(line.to_string());
+        }
+        let last = out.metrics.last();
+        seeds.push(SeedOutcome {
+            seed,
+            steps: last.map_or(0, |m| m.steps),
+            updates: out.metrics.len(),
+            wall_s: out.wall_s,
+            stop: out.stop,
+            level: out.policy.info.level,
+            eval,
+        });
+        if best.as_ref().is_none_or(|(r, _, _)| eval.mean_return > *r) {
+            best = Some((eval.mean_return, seed, out.policy));
+        }
+    }
+    let dt = spec.env.dt;
+    let time_limit_s = f64::from(spec.env.episode_steps.unwrap_or(task.spec.episode_steps)) * dt;
+    let n = seeds.len() as f64;
+    let mut objectives = BTreeMap::new();
+    for kind in &spec.objectives {
+        let value = match kind {
+            ObjectiveKind::SuccessRate => seeds.iter().map(|s| s.eval.success_rate).sum::<f64>() / n,
+            ObjectiveKind::MeanReturn => seeds.iter().map(|s| s.eval.mean_return).sum::<f64>() / n,
+            ObjectiveKind::LapTime => {
+                seeds
+                    .iter()
+                    .map(|s| lap_time_s(&s.eval, dt, time_limit_s))
+                    .sum::<f64>()
+                    / n
+            }
+            other => {
+                return Err(CodesignError::invalid(
+                    "candidate",
+                    "objectives",
+                    format!("{} does not come from training", other.name()),
+                ));
+            }
+        };
+        objectives.insert(kind.name().to_string(), value);
+    }
+    let (_, policy_seed, policy) = best.expect("at least one seed");
+    Ok(CandidateResult {
+        objectives,
+        seeds,
+        policy,
+        policy_seed,
+        metrics,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Mean completion time with failures counted at the time limit: success_rate x (mean length of
+/// the successful episodes) + (1 - success_rate) x the limit.
+fn lap_time_s(e: &EvalReport, dt: f64, time_limit_s: f64) -> f64 {
+    match e.mean_success_length {
+        Some(len) => e.success_rate * len * dt + (1.0 - e.success_rate) * time_limit_s,
+        None => time_limit_s,
+    }
+}
+
+/// Spread of each objective over training seeds for one genome.
+#[derive(Clone, Debug, Serialize)]
+pub struct NoiseReport {
+    pub genome: serde_json::Map<String, serde_json::Value>,
+    pub seeds: Vec<u64>,
+    /// Per objective: the value of each seed, mean, sample standard deviation, and the standard
+    /// error of a mean over k seeds for k = 1, 2, 3, 5.
+    pub objectives: BTreeMap<String, ObjectiveSpread>,
+    pub wall_s: f64,
+}
+
+/// One objective's spread over seeds.
+#[derive(Clone, Debug, Serialize)]
+pub struct ObjectiveSpread {
+    pub values: Vec<f64>,
+    pub mean: f64,
+    pub std: f64,
+    /// std / sqrt(k) for k = 1, 2, 3, 5 training seeds per candidate.
+    pub std_error_of_mean: BTreeMap<String, f64>,
+}
+
+/// Trains one genome once per seed (each seed alone, as a one-seed study would) and reports
+/// the spread of every training objective, so seeds per candidate and evaluation episodes can
+/// be chosen from a measurement.
+pub fn objective_noise(
+    study: &crate::Study,
+    x: &[f64],
+    seeds: &[u64],
+    tables: &TableCache,
+    hooks: &mut dyn CandidateHooks,
+) -> Result<NoiseReport, CodesignError> {
+    let started = Instant::now();
+    let p = study.prepare(x);
+    let job = p.job.ok_or_else(|| {
+        CodesignError::invalid(
+            &study.origin,
+            "genome",
+            format!("the genome is not trained: {}", p.reason.unwrap_or_default()),
+        )
+    })?;
+    let mut values: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for &seed in seeds {
+        let one = CandidateSpec {
+            seeds: vec![seed],
+            ..job.clone()
+        };
+        let r = train_candidate(&one, tables, hooks)?;
+        for (k, v) in r.objectives {
+            values.entry(k).or_default().push(v);
+        }
+    }
+    let objectives = values
+        .into_iter()
+        .map(|(k, v)| {
+            let n = v.len() as f64;
+            let mean = v.iter().sum::<f64>() / n;
+            let std = if v.len() > 1 {
+                (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+            } else {
+                0.0
+            };
+            let sem = [1u32, 2, 3, 5]
+                .iter()
+                .map(|k| (k.to_string(), std / f64::from(*k).sqrt()))
+                .collect();
+            (
+                k,
+                ObjectiveSpread {
+                    values: v,
+                    mean,
+                    std,
+                    std_error_of_mean: sem,
+                },
+            )
+        })
+        .collect();
+    Ok(NoiseReport {
+        genome: p.genome,
+        seeds: seeds.to_vec(),
+        objectives,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,208 @@
+//! Study files: every bundled one is valid, bad input names the key and the rule, a genome maps
+//! onto the vehicle as documented, and an infeasible genome gets margins instead of a job.
+
+use flyby_codesign::{Gene, Margins, Recipe, Study, bundled_config};
+
+const BASE: &str = r#"
+name = "t"
+[search]
+population = 4
+generations = 2
+seed = 3
+[vehicle]
+base = "quad450"
+[training]
+task = "hover"
+steps = 4096
+envs = 64
+[evaluation]
+episodes = 16
+seed = 9
+[[genome]]
+name = "arm_length_m"
+lower = 0.2
+upper = 0.3
+[[genome]]
+name = "rotor_radius_m"
+lower = 0.10
+upper = 0.13
+[[genome]]
+name = "blades"
+lower = 2
+upper = 3
+[[objective]]
+name = "mass_kg"
+direction = "minimize"
+[[objective]]
+name = "success_rate"
+direction = "maximize"
+"#;
+
+fn err(text: &str) -> String {
+    match Study::from_toml_str(text, "study.toml") {
+        Ok(_) => panic!("accepted:\n{text}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn bundled_studies_are_valid() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/studies");
+    let mut n = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let s = Study::from_path(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert!(s.file.search.population >= 4);
+            n += 1;
+        }
+    }
+    assert!(n >= 2, "expected the quickstart and the larger example");
+}
+
+#[test]
+fn bad_input_names_the_key_and_the_rule() {
+    let cases: Vec<(String, &[&str])> = vec![
+        (BASE.replace("seed = 3", "seed = 3\nfoo = 1"), &["foo"]),
+        (
+            BASE.replace("lower = 0.2\nupper = 0.3", "lower = 0.3\nupper = 0.2"),
+            &["genome[0]", "above"],
+        ),
+        (
+            BASE.replace("name = \"mass_kg\"", "name = \"speed\""),
+            &["objective[0].name", "speed", "mass_kg"],
+        ),
+        (
+            BASE.replace("population = 4", "population = 3"),
+            &["search.population", "4"],
+        ),
+        (
+            BASE.replace(
+                "name = \"blades\"\nlower = 2\nupper = 3",
+                "name = \"motor\"\nlower = 0\nupper = 999",
+            ),
+            &["genome[2]", "motor", "catalogue"],
+        ),
+        (
+            BASE.replace(
+                "name = \"blades\"\nlower = 2\nupper = 3",
+                "name = \"blades\"\nlower = 2\nupper = 9",
+            ),
+            &["genome[2]", "blades"],
+        ),
+        (
+            BASE.replace(
+                "name = \"blades\"\nlower = 2\nupper = 3",
+                "name = \"blades\"\nlower = 2.5\nupper = 3",
+            ),
+            &["integral"],
+        ),
+        (
+            BASE.replace("name = \"blades\"", "name = \"arm_length_m\""),
+            &["appears twice"],
+        ),
+        (
+            BASE.replace("task = \"hover\"", "task = \"moon\""),
+            &["training.task", "moon"],
+        ),
+        (
+            BASE.replace("base = \"quad450\"", "base = \"zeppelin\""),
+            &["vehicle.base", "zeppelin"],
+        ),
+        (
+            BASE.replace("episodes = 16", "episodes = 0"),
+            &["evaluation.episodes"],
+        ),
+        (
+            BASE.replace("steps = 4096", "steps = 4096\nseeds = 0"),
+            &["training.seeds"],
+        ),
+        (
+            format!("{BASE}[constraints]\nthrust_to_weight_min = 0.5\n"),
+            &["thrust_to_weight_min", ">= 1"],
+        ),
+        (
+            format!("{BASE}[constraints]\ntip_mach_max = 0.9\n"),
+            &["tip_mach_max"],
+        ),
+        (
+            BASE.replace("name = \"success_rate\"", "name = \"lap_time_s\""),
+            &["lap_time_s", "hover"],
+        ),
+    ];
+    for (text, needles) in cases {
+        let e = err(&text);
+        for n in needles {
+            assert!(e.contains(n), "error `{e}` lacks `{n}`");
+        }
+    }
+    // An empty genome and no objective at all.
+    let no_genes: String = {
+        let start = BASE.find("[[genome]]").unwrap();
+        let end = BASE.find("[[objective]]").unwrap();
+        format!("genome = []\n{}{}", &BASE[..start], &BASE[end..])
+    };
+    let e = err(&no_genes);
+    assert!(e.contains("`genome`") && e.contains("at least one"), "{e}");
+}
+
+#[test]
+fn recipes_are_the_bundled_configs() {
+    let hover = flyby_sim::Task::from_name("hover").unwrap();
+    let r = Recipe::for_task(&hover);
+    assert_eq!(r.config, bundled_config("hover").unwrap());
+    assert_eq!(r.config.rollout_steps, 32);
+    let f8 = flyby_sim::Task::from_name("figure8").unwrap();
+    assert!(Recipe::for_task(&f8).config.curriculum);
+    assert!(bundled_config("nope").is_err());
+}
+
+#[test]
+fn genome_maps_onto_the_vehicle() {
+    let s = Study::from_toml_str(BASE, "t").unwrap();
+    let spec = s.evo_spec();
+    assert_eq!(spec.variables.len(), 3);
+    assert!(spec.variables[2].is_integer());
+    assert_eq!(spec.n_constraints, Margins::NAMES.len());
+    let p = s.prepare(&[0.25, 0.115, 3.0]);
+    assert_eq!(p.genome["arm_length_m"], 0.25);
+    assert_eq!(p.genome["blades"], 3);
+    let job = p.job.expect("a 0.25 m arm with 0.115 m rotors is feasible");
+    assert_eq!(job.vehicle.arm_length_m, 0.25);
+    assert_eq!(job.vehicle.rotor.radius_m, Some(0.115));
+    assert_eq!(job.vehicle.rotor.blades, Some(3));
+    let v = p.vehicle.unwrap();
+    assert!(
+        (v.span_m - 2.0 * (0.25 + 0.115)).abs() < 1e-9,
+        "span {}",
+        v.span_m
+    );
+    assert!(p.margins.unwrap().feasible());
+    // Every gene name round-trips.
+    for g in Gene::ALL {
+        assert_eq!(Gene::from_name(g.name()), Some(g));
+    }
+}
+
+#[test]
+fn overlapping_rotors_are_not_trained_and_keep_their_margins() {
+    let text = BASE.replace("lower = 0.2\nupper = 0.3", "lower = 0.05\nupper = 0.3");
+    let s = Study::from_toml_str(&text, "t").unwrap();
+    // 0.06 m arms with 0.13 m rotors: neighbouring disks overlap by far.
+    let p = s.prepare(&[0.06, 0.13, 2.0]);
+    assert!(p.job.is_none());
+    let m = p.margins.expect("margins even when infeasible");
+    assert!(m.rotor_clearance > 0.5, "{m:?}");
+    assert!(p.reason.unwrap().contains("rotor_clearance"));
+    // The margin grows with the overlap, so the search has a direction.
+    let q = s.prepare(&[0.09, 0.13, 2.0]).margins.unwrap();
+    assert!(
+        q.rotor_clearance < m.rotor_clearance && q.rotor_clearance > 0.0,
+        "{q:?} vs {m:?}"
+    );
+    let r = s.eval_result(7, None, Some(&m), None);
+    match r.outcome {
+        flyby_evo::Outcome::Evaluated { constraints, .. } => assert_eq!(constraints, m.to_array().to_vec()),
+        other => panic!("{other:?}"),
+    }
+}
