@@ -1,0 +1,17 @@
+//! flyby-study: co-design studies over the store. The orchestrator turns NSGA-II's generations
+//! into candidate rows and queued jobs and finishes each generation in one transaction; the
+//! local runner trains the jobs in this process (`flyby study run`); the reports are what the
+//! CLI prints and the server will serve. Numeric work is `flyby-codesign`'s, SQL the store's.
+
+mod error;
+mod orchestrator;
+pub mod report;
+mod runner;
+
+pub use error::StudyError;
+pub use orchestrator::{
+    GenerationDone, MAX_ATTEMPTS, best_values, create_study, feasible_points, finish_generation, load_study,
+    minimization_vector, now_ms, reference_point, running_generation, start_first_generation, stored_margins,
+    stored_objectives, stored_vehicle,
+};
+pub use runner::{CandidateEnd, MAX_LOCAL_WORKERS, NoProgress, Progress, RunOptions, run_study};

@@ -1,0 +1,317 @@
+//! The local runner: the whole study in one process. K local workers claim the study's jobs
+//! from the store exactly as remote workers would (leases, attempts, heartbeats), train them
+//! through `flyby-codesign` on the blocking pool, and store each result in one transaction; the
+//! orchestrator finishes each generation once every candidate has a result.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use flyby_codesign::{CandidateHooks, CandidateSpec, CodesignError, Study, train_candidate};
+use flyby_sim::TableCache;
+use flyby_store::{ClaimedJob, JobOutcome, Store, StoreError, StudyRow};
+
+use crate::error::StudyError;
+use crate::orchestrator::{
+    GenerationDone, finish_generation, load_study, now_ms, running_generation, start_first_generation,
+    stored_vehicle,
+};
+
+/// How the local runner works.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Candidates trained at once (each trainer also uses the rayon pool).
+    pub workers: usize,
+    /// Lease length, ms; heartbeats renew it every third of it.
+    pub lease_ms: i64,
+    /// Lease owner name prefix (a worker number is appended).
+    pub owner: String,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            workers: 1,
+            lease_ms: 60_000,
+            owner: format!("local-{}", std::process::id()),
+        }
+    }
+}
+
+/// Most local workers.
+pub const MAX_LOCAL_WORKERS: usize = 64;
+
+/// What a candidate's job ended with.
+#[derive(Clone, Debug)]
+pub enum CandidateEnd {
+    /// Trained and stored; the objectives by name.
+    Evaluated(std::collections::BTreeMap<String, f64>),
+    /// Failed for good (or will be retried, `retry`), with the reason.
+    Failed { reason: String, retry: bool },
+    /// Given back because the run was interrupted.
+    Interrupted,
+}
+
+/// Progress callbacks of a study run (a progress bar, a log). All default to nothing.
+pub trait Progress: Send + Sync {
+    /// A generation is being worked on: `finished` of `candidates` already have results.
+    fn generation_started(&self, _generation: u32, _generations: u32, _candidates: usize, _finished: usize) {}
+    /// A worker took a candidate.
+    fn candidate_started(&self, _worker: usize, _candidate: i64, _genome: &str) {}
+    /// Training progress of a worker's candidate (samples of the current seed).
+    fn candidate_steps(
+        &self,
+        _worker: usize,
+        _candidate: i64,
+        _seed_index: usize,
+        _steps: u64,
+        _budget: u64,
+    ) {
+    }
+    /// A worker's candidate ended.
+    fn candidate_finished(&self, _worker: usize, _candidate: i64, _end: &CandidateEnd) {}
+    /// A generation was finished and stored.
+    fn generation_done(&self, _done: &GenerationDone) {}
+}
+
+/// Progress that reports nothing.
+pub struct NoProgress;
+impl Progress for NoProgress {}
+
+struct Ctx {
+    store: Store,
+    id: i64,
+    study: Study,
+    opts: RunOptions,
+    tables: TableCache,
+    progress: Arc<dyn Progress>,
+    cancel: Arc<AtomicBool>,
+}
+
+struct Hooks {
+    worker: usize,
+    candidate: i64,
+    budget: u64,
+    progress: Arc<dyn Progress>,
+    cancel: Arc<AtomicBool>,
+    lost: Arc<AtomicBool>,
+}
+
+impl CandidateHooks for Hooks {
+    fn update(&mut self, seed_index: usize, m: &flyby_rl::UpdateMetrics) {
+        self.progress
+            .candidate_steps(self.worker, self.candidate, seed_index, m.steps, self.budget);
+    }
+    fn cancelled(&mut self) -> bool {
+        self.cancel.load(Ordering::Relaxed) || self.lost.load(Ordering::Relaxed)
+    }
+}
+
+/// Runs (or resumes) a study to its end. `cancel` set from another thread (a signal handler)
+/// stops claiming, abandons the running candidates (their jobs go back to the queue) and
+/// returns [`StudyError::Interrupted`]; nothing stored is lost.
+pub async fn run_study(
+    store: &Store,
+    id: i64,
+    opts: &RunOptions,
+    tables: TableCache,
+    progress: Arc<dyn Progress>,
+    cancel: Arc<AtomicBool>,
+) -> Result<StudyRow, StudyError> {
+    if opts.workers == 0 || opts.workers > MAX_LOCAL_WORKERS {
+        return Err(StudyError::NotAvailable(format!(
+            "--workers must lie in 1..={MAX_LOCAL_WORKERS} (got {})",
+            opts.workers
+        )));
+    }
+    let (row, study) = load_study(store, id).await?;
+    if row.status.is_terminal() {
+        return Ok(row);
+    }
+    start_first_generation(store, id, &study, now_ms()).await?;
+    // Leases held by a local run of this study that died are handed back at once (a local
+    // resume assumes nothing else works on this study).
+    store.release_leases(id, now_ms()).await?;
+    let ctx = Arc::new(Ctx {
+        store: store.clone(),
+        id,
+        study,
+        opts: opts.clone(),
+        tables,
+        progress,
+        cancel,
+    });
+    let generations = row.generations;
+    while let Some(g) = running_generation(store, id).await? {
+        let cands = store.candidates(id, Some(g)).await?;
+        let finished = cands.iter().filter(|c| c.status.is_finished()).count();
+        ctx.progress
+            .generation_started(g, generations, cands.len(), finished);
+        let handles: Vec<_> = (0..ctx.opts.workers)
+            .map(|k| tokio::spawn(worker_loop(ctx.clone(), k)))
+            .collect();
+        let mut first_err = None;
+        for h in handles {
+            match h.await {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => {
+                    first_err.get_or_insert(e);
+                }
+                Err(e) => {
+                    first_err.get_or_insert(StudyError::Join(e.to_string()));
+                }
+            }
+        }
+        if let Some(e) = first_err {
+            return Err(e);
+        }
+        if ctx.cancel.load(Ordering::Relaxed) {
+            return Err(StudyError::Interrupted { study: id });
+        }
+        match finish_generation(store, id, &ctx.study, g, now_ms()).await? {
+            Some(done) => ctx.progress.generation_done(&done),
+            None => {
+                // Jobs still leased elsewhere or queued for a retry: wait, hand back expired
+                // leases, try again.
+                tokio::time::sleep(Duration::from_millis(200)).await;
+                store.expire_leases(now_ms()).await?;
+            }
+        }
+    }
+    Ok(store.study(id).await?)
+}
+
+async fn worker_loop(ctx: Arc<Ctx>, k: usize) -> Result<(), StudyError> {
+    let owner = format!("{}/{k}", ctx.opts.owner);
+    loop {
+        if ctx.cancel.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        let Some(job) = ctx
+            .store
+            .claim_job(&owner, Some(ctx.id), now_ms(), ctx.opts.lease_ms)
+            .await?
+        else {
+            return Ok(());
+        };
+        run_job(&ctx, k, job).await?;
+    }
+}
+
+/// Trains one claimed job and stores its result (or its failure).
+async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyError> {
+    let store = &ctx.store;
+    let spec: CandidateSpec = match serde_json::from_str(&job.payload_json) {
+        Ok(s) => s,
+        Err(e) => {
+            let reason = format!("job payload unreadable: {e}");
+            store
+                .fail_job(job.job_id, job.attempt, &reason, false, now_ms())
+                .await?;
+            return Ok(());
+        }
+    };
+    let row = store.candidate(job.candidate_id).await?;
+    ctx.progress
+        .candidate_started(k, job.candidate_id, &row.genome_json);
+    let lost = Arc::new(AtomicBool::new(false));
+    let heartbeat = {
+        let (store, lost) = (store.clone(), lost.clone());
+        let (job_id, attempt, lease_ms) = (job.job_id, job.attempt, ctx.opts.lease_ms);
+        tokio::spawn(async move {
+            let every = Duration::from_millis((lease_ms / 3).max(1) as u64);
+            loop {
+                tokio::time::sleep(every).await;
+                match store.heartbeat(job_id, attempt, now_ms(), lease_ms).await {
+                    Ok(()) => {}
+                    Err(StoreError::LeaseLost { .. }) => {
+                        lost.store(true, Ordering::Relaxed);
+                        return;
+                    }
+                    Err(e) => tracing::warn!(job = job_id, "heartbeat failed: {e}"),
+                }
+            }
+        })
+    };
+    let mut hooks = Hooks {
+        worker: k,
+        candidate: job.candidate_id,
+        budget: spec.train.total_steps,
+        progress: ctx.progress.clone(),
+        cancel: ctx.cancel.clone(),
+        lost: lost.clone(),
+    };
+    let tables = ctx.tables.clone();
+    let trained = tokio::task::spawn_blocking(move || train_candidate(&spec, &tables, &mut hooks)).await;
+    heartbeat.abort();
+    let now = now_ms();
+    let end = match trained {
+        Ok(Ok(result)) => {
+            let vehicle = stored_vehicle(&row).ok_or_else(|| StudyError::Corrupt {
+                study: ctx.id,
+                detail: format!("candidate {} has no vehicle summary", row.id),
+            })?;
+            match ctx.study.objective_values(&result.objectives, &vehicle) {
+                Ok(objectives) => {
+                    let summary = serde_json::json!({
+                        "seeds": result.seeds,
+                        "policy_seed": result.policy_seed,
+                        "wall_s": result.wall_s,
+                    });
+                    let outcome = JobOutcome {
+                        objectives_json: serde_json::to_string(&objectives)
+                            .map_err(|e| StudyError::Json(e.to_string()))?,
+                        vehicle_json: None,
+                        margins_json: None,
+                        metrics_summary_json: Some(summary.to_string()),
+                        policy: Some(result.policy.to_bytes()?),
+                        metrics: result.metrics,
+                    };
+                    match store.complete_job(job.job_id, job.attempt, &outcome, now).await {
+                        Ok(()) => CandidateEnd::Evaluated(objectives),
+                        // Another attempt owns the job now: this result is dropped, theirs counts.
+                        Err(StoreError::LeaseLost { .. }) => CandidateEnd::Interrupted,
+                        Err(e) => return Err(e.into()),
+                    }
+                }
+                Err(reason) => {
+                    fail(store, &job, &reason, false, now).await?;
+                    CandidateEnd::Failed { reason, retry: false }
+                }
+            }
+        }
+        Ok(Err(CodesignError::Cancelled)) => {
+            if !lost.load(Ordering::Relaxed) {
+                // Hand the job back without using up an attempt's worth of work elsewhere.
+                fail(store, &job, "interrupted", true, now).await?;
+            }
+            CandidateEnd::Interrupted
+        }
+        Ok(Err(e)) => {
+            // Training is deterministic: a failure would repeat, so it is final.
+            let reason = e.to_string();
+            fail(store, &job, &reason, false, now).await?;
+            CandidateEnd::Failed { reason, retry: false }
+        }
+        Err(join) => {
+            let reason = format!("training panicked: {join}");
+            fail(store, &job, &reason, true, now).await?;
+            CandidateEnd::Failed { reason, retry: true }
+        }
+    };
+    ctx.progress.candidate_finished(k, job.candidate_id, &end);
+    Ok(())
+}
+
+async fn fail(
+    store: &Store,
+    job: &ClaimedJob,
+    reason: &str,
+    retry: bool,
+    now: i64,
+) -> Result<(), StudyError> {
+    match store.fail_job(job.job_id, job.attempt, reason, retry, now).await {
+        Ok(()) | Err(StoreError::LeaseLost { .. }) => Ok(()),
+        Err(e) => Err(e.into()),
+    }
+}
