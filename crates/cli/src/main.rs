@@ -1,8 +1,11 @@
 //! `flyby`: the one user-facing binary. Each subcommand lives in `cmd/`; this
 //! file only parses arguments, sets up logging and dispatches.
 
+mod args;
 mod cmd;
+mod output;
 mod plot;
+mod signals;
 
 use clap::{Parser, Subcommand};
 
@@ -37,6 +40,15 @@ enum Command {
     Eval(cmd::rl::EvalArgs),
     /// Reproduce one of the paper's training studies, with plots
     Experiment(cmd::rl::ExperimentArgs),
+    /// Co-design studies on the embedded SQLite store: run, resume, list, show
+    #[command(subcommand)]
+    Study(cmd::study::StudyCommand),
+    /// A study's Pareto front: export (JSON or CSV) or plot
+    #[command(subcommand)]
+    Pareto(cmd::study::ParetoCommand),
+    /// Trained policies stored in a study
+    #[command(subcommand)]
+    Policy(cmd::study::PolicyCommand),
     /// Throughput benchmarks
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -67,6 +79,9 @@ fn main() -> std::process::ExitCode {
         Command::Train(a) => cmd::rl::train(a),
         Command::Eval(a) => cmd::rl::eval(a),
         Command::Experiment(a) => cmd::rl::experiment(a),
+        Command::Study(c) => cmd::study::run(c),
+        Command::Pareto(c) => cmd::study::pareto(c),
+        Command::Policy(c) => cmd::study::policy(c),
         Command::Bench(BenchCommand::Sim(a)) => cmd::sim::bench(a),
         Command::Bench(BenchCommand::Train(a)) => cmd::rl::bench(a),
     };

@@ -106,8 +106,28 @@ fn ensure_font() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Draws `panels` in a grid of `cols` columns into `path` (SVG or PNG by extension).
+/// The formats `draw` writes, by file extension.
+pub const FORMATS: [&str; 2] = ["svg", "png"];
+
+/// Checks a plot path before any work: a known extension and a writable folder.
+pub fn check_path(path: &Path) -> anyhow::Result<()> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    if !ext.as_deref().is_some_and(|e| FORMATS.contains(&e)) {
+        bail!(
+            "plot {}: unknown format; the file name must end in .svg or .png",
+            path.display()
+        );
+    }
+    crate::output::check_writable(path, "plot")
+}
+
+/// Draws `panels` in a grid of `cols` columns into `path` (SVG or PNG by extension), written
+/// under a temporary name and renamed, so a failed plot leaves no partial file.
 pub fn draw(path: &Path, panels: &[Panel], cols: usize) -> anyhow::Result<()> {
+    check_path(path)?;
     ensure_font()?;
     if panels.is_empty() {
         bail!("nothing to plot");
@@ -119,21 +139,20 @@ pub fn draw(path: &Path, panels: &[Panel], cols: usize) -> anyhow::Result<()> {
         .extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case("svg"));
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-    }
+    let staged = crate::output::Staged::new(path)?;
+    let tmp = staged.path().to_path_buf();
     if is_svg {
-        let root = SVGBackend::new(path, size).into_drawing_area();
+        let root = SVGBackend::new(&tmp, size).into_drawing_area();
         draw_on(&root, panels, rows, cols)?;
         root.present()
             .with_context(|| format!("writing {}", path.display()))?;
     } else {
-        let root = BitMapBackend::new(path, size).into_drawing_area();
+        let root = BitMapBackend::new(&tmp, size).into_drawing_area();
         draw_on(&root, panels, rows, cols)?;
         root.present()
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    Ok(())
+    staged.commit()
 }
 
 fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {

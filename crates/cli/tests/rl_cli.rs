@@ -44,7 +44,10 @@ fn train_then_eval_round_trip() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    assert_eq!(lines.len(), 1); // 16 envs x 128 steps = one update
+    // No --config: the hover recipe (configs/train/hover.toml, 32-step rollouts), so
+    // 16 envs x 32 steps = 512 samples an update, four updates.
+    assert_eq!(lines.len(), 4);
+    assert!(summary["config"].as_str().unwrap().contains("hover"));
     assert_eq!(lines[0]["level"], 0);
     assert!(lines[0]["loss"].as_f64().unwrap().is_finite());
 
@@ -129,9 +132,9 @@ fn bad_input_gives_clear_errors() {
     ]);
     assert!(text(&out.stderr).contains("`clip`"), "{}", text(&out.stderr));
 
-    let out = flyby(&["train", "--task", "hover", "--lr=-1", "--out", pol_s]);
+    let out = flyby(&["train", "--task", "hover", "--lr", "-1", "--out", pol_s]);
     assert!(
-        text(&out.stderr).contains("`learning_rate`"),
+        text(&out.stderr).contains("--lr") && text(&out.stderr).contains("> 0"),
         "{}",
         text(&out.stderr)
     );
@@ -240,4 +243,140 @@ fn experiment_runs_every_variant_and_plots() {
     assert_eq!(runs, 8);
     let out = flyby(&["experiment", "nope"]);
     assert!(!out.status.success() && text(&out.stderr).contains("unknown experiment"));
+}
+
+/// Output files are checked before training and never clobbered by a failed or interrupted run.
+#[test]
+fn failed_or_interrupted_training_leaves_existing_files_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let pol = dir.path().join("keep.safetensors");
+    let pol_s = pol.to_str().unwrap();
+    let good = b"an existing policy the user wants to keep";
+    std::fs::write(&pol, good).unwrap();
+    let metrics = dir.path().join("keep.safetensors.metrics.jsonl");
+    std::fs::write(&metrics, b"old metrics\n").unwrap();
+
+    // An unknown plot format is refused before any training.
+    let t = std::time::Instant::now();
+    let out = flyby(&[
+        "train",
+        "--task",
+        "hover",
+        "--out",
+        pol_s,
+        "--plot",
+        dir.path().join("c.gif").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains(".svg or .png"),
+        "{}",
+        text(&out.stderr)
+    );
+    assert!(
+        t.elapsed().as_secs_f64() < 20.0,
+        "the check must come before training"
+    );
+    assert_eq!(std::fs::read(&pol).unwrap(), good);
+    assert!(!dir.path().join("c.gif").exists());
+
+    // --out naming a directory: refused, nothing left behind.
+    let sub = dir.path().join("adir");
+    std::fs::create_dir(&sub).unwrap();
+    let out = flyby(&[
+        "train",
+        "--task",
+        "hover",
+        "--steps",
+        "512",
+        "--envs",
+        "16",
+        "--out",
+        sub.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains("is a directory"),
+        "{}",
+        text(&out.stderr)
+    );
+    assert_eq!(std::fs::read_dir(&sub).unwrap().count(), 0);
+
+    // SIGTERM mid-training: exit non-zero, the old policy and metrics stay as they were, no
+    // temporary file is left.
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_flyby"))
+        .args([
+            "train",
+            "--task",
+            "hover",
+            "--steps",
+            "50000000",
+            "--envs",
+            "32",
+            "--checkpoint-every",
+            "1",
+            "--out",
+            pol_s,
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let ckpt = dir.path().join("keep.safetensors.checkpoint.safetensors");
+    let start = std::time::Instant::now();
+    while !ckpt.exists() && start.elapsed().as_secs() < 120 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let pid = child.id().to_string();
+    let killed = std::process::Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success(), "an interrupted run must not exit 0");
+    let err = text(&out.stderr);
+    assert!(err.contains("interrupted") && err.contains("checkpoint"), "{err}");
+    assert_eq!(std::fs::read(&pol).unwrap(), good, "SIGTERM replaced the policy");
+    assert_eq!(std::fs::read(&metrics).unwrap(), b"old metrics\n");
+    assert!(ckpt.exists(), "the checkpoint is kept under its own name");
+    flyby_rl::Policy::load(&ckpt).expect("the checkpoint is a whole policy file");
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp-"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+/// Two runs writing into one folder at once do not share temporary files.
+#[test]
+fn concurrent_runs_in_one_folder_both_succeed() {
+    let dir = tempfile::tempdir().unwrap();
+    let spawn = |name: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_flyby"))
+            .args([
+                "train",
+                "--task",
+                "hover",
+                "--steps",
+                "4096",
+                "--envs",
+                "16",
+                "--checkpoint-every",
+                "1",
+                "--out",
+                name,
+            ])
+            .current_dir(dir.path())
+            .output()
+    };
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(|| spawn("run.safetensors").unwrap());
+        let b = s.spawn(|| spawn("run.safetensors").unwrap());
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    assert!(a.status.success(), "{}", text(&a.stderr));
+    assert!(b.status.success(), "{}", text(&b.stderr));
+    flyby_rl::Policy::load(&dir.path().join("run.safetensors")).unwrap();
 }

@@ -8,8 +8,19 @@ fn flyby() -> Command {
     Command::new(env!("CARGO_BIN_EXE_flyby"))
 }
 
+/// The reference data: `../shared/data` beside the checkout when it is there (CI), else the
+/// copy in the repo's `tests/data` (a fresh clone).
+fn data_root() -> PathBuf {
+    let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+    if shared.is_dir() {
+        shared
+    } else {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/data")
+    }
+}
+
 fn props() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/props")
+    data_root().join("props")
 }
 
 fn find(contains: &[&str]) -> Vec<PathBuf> {

@@ -35,8 +35,17 @@ fn dependencies(manifest: &Path) -> Vec<String> {
 /// Numeric crates never depend on async runtimes, HTTP or SQL.
 #[test]
 fn numeric_crates_have_no_service_dependencies() {
-    const NUMERIC: [&str; 4] = ["rotor", "sim", "rl", "evo"];
-    const FORBIDDEN: [&str; 6] = ["tokio", "axum", "sqlx", "hyper", "reqwest", "tower"];
+    const NUMERIC: [&str; 5] = ["rotor", "sim", "rl", "evo", "codesign"];
+    const FORBIDDEN: [&str; 8] = [
+        "tokio",
+        "axum",
+        "sqlx",
+        "hyper",
+        "reqwest",
+        "tower",
+        "flyby-store",
+        "flyby-study",
+    ];
     let mut checked = 0;
     for dir in crate_dirs() {
         let name = dir.file_name().unwrap().to_str().unwrap().to_string();
@@ -81,5 +90,49 @@ fn architecture_names_every_crate() {
             arch.contains(&format!("(crates/{name})")),
             "ARCHITECTURE.md has no section for crates/{name}"
         );
+    }
+}
+
+fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            rust_files(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+/// Only the store crate holds SQL: no other crate depends on sqlx or writes a statement.
+#[test]
+fn only_the_store_holds_sql() {
+    let statements = [
+        "sqlx::",
+        "SELECT ",
+        "INSERT INTO",
+        "UPDATE jobs",
+        "DELETE FROM",
+        "CREATE TABLE",
+    ];
+    for dir in crate_dirs() {
+        let name = dir.file_name().unwrap().to_str().unwrap().to_string();
+        if name == "store" {
+            continue;
+        }
+        let deps = dependencies(&dir.join("Cargo.toml"));
+        assert!(!deps.iter().any(|d| d == "sqlx"), "crates/{name} depends on sqlx");
+        let mut files = Vec::new();
+        rust_files(&dir.join("src"), &mut files);
+        for f in files {
+            let text = std::fs::read_to_string(&f).unwrap();
+            for st in statements {
+                assert!(
+                    !text.contains(st),
+                    "{} contains `{st}`: SQL belongs in crates/store",
+                    f.display()
+                );
+            }
+        }
     }
 }

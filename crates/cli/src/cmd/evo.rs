@@ -1,5 +1,6 @@
 //! `flyby evo ...`: multi-objective evolution (NSGA-II) on the standard test problems.
 
+use crate::args::int_in;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -53,20 +54,6 @@ pub struct BenchArgs {
 
 /// Most evaluations (pop x generations) of one seed.
 const MAX_EVALUATIONS: u64 = 1_000_000_000;
-
-/// An integer in `lo..=hi` (clap value parser: clap's error names the flag, this the rule).
-fn int_in(s: &str, lo: u64, hi: u64) -> Result<u64, String> {
-    let rule = if hi == u64::MAX {
-        format!("must be an integer >= {lo}")
-    } else {
-        format!("must be an integer in {lo}..={hi}")
-    };
-    match s.trim().parse::<i128>() {
-        Ok(v) if v >= i128::from(lo) && v <= i128::from(hi) => Ok(v as u64),
-        Ok(v) => Err(format!("{rule} (got {v})")),
-        Err(_) => Err(format!("{rule} (got `{s}`)")),
-    }
-}
 
 fn parse_pop(s: &str) -> Result<usize, String> {
     int_in(s, 2, flyby_evo::MAX_POPULATION as u64).map(|v| v as usize)

@@ -4,4 +4,5 @@ pub mod evo;
 pub mod rl;
 pub mod rotor;
 pub mod sim;
+pub mod study;
 pub mod vehicle;

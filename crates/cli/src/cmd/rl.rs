@@ -2,14 +2,21 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use flyby_rl::{PointMass, Policy, SimVecEnv, TrainConfig, Trainer, UpdateMetrics, VecEnv, evaluate};
+use flyby_codesign::{
+    self as codesign, CodesignError, PeriodicEval, Recipe, RunSpec, StopReason, TrainHooks,
+};
+use flyby_rl::{EvalReport, PointMass, Policy, SimVecEnv, TrainConfig, Trainer, UpdateMetrics, VecEnv};
 use flyby_sim::{EnvConfig, Model, Task, Vehicle, VehicleSpec};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::vehicle::load_vehicle;
+use crate::args::{int_in, non_negative_f64, positive_f64, positive_usize, seed, unit_f64};
+use crate::output::Staged;
 use crate::plot::{self, Panel, Series};
 
 /// Environment options shared by train and eval.
@@ -22,7 +29,7 @@ pub struct EnvArgs {
     #[arg(long, value_parser = ["bem", "ideal"])]
     pub model: Option<String>,
     /// Override the task's episode length (steps)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 1, u32::MAX as u64).map(|v| v as u32))]
     pub episode_steps: Option<u32>,
 }
 
@@ -34,26 +41,28 @@ pub struct TrainArgs {
     pub task: String,
     #[command(flatten)]
     pub env: EnvArgs,
-    /// Training configuration TOML (see configs/train/); flags override it
+    /// Training configuration TOML (see configs/train/); flags override it. Default: the
+    /// task's recommended configuration and stop rule (hover: configs/train/hover.toml,
+    /// evaluate every 10 updates, stop at 0.95)
     #[arg(long)]
     pub config: Option<PathBuf>,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = seed)]
     pub seed: u64,
     /// Total environment steps (samples)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 1, flyby_rl::config::MAX_TOTAL_STEPS))]
     pub steps: Option<u64>,
     /// Advance through the task's curriculum levels (`--curriculum=false` turns a config's off)
     #[arg(long, num_args = 0..=1, default_missing_value = "true")]
     pub curriculum: Option<bool>,
     /// Start at this curriculum level
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 0, 1024).map(|v| v as usize))]
     pub level: Option<usize>,
     /// Parallel environments
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = positive_usize)]
     pub envs: Option<usize>,
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = positive_f64)]
     pub lr: Option<f64>,
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = non_negative_f64)]
     pub ent_coef: Option<f64>,
     /// Normalise observations (running mean / variance)
     #[arg(long)]
@@ -61,25 +70,27 @@ pub struct TrainArgs {
     /// Scale rewards by the running std of the discounted return
     #[arg(long)]
     pub normalize_reward: Option<bool>,
-    /// Output policy file (.safetensors); metrics go to <out>.metrics.jsonl
+    /// Output policy file (.safetensors); metrics go to <out>.metrics.jsonl, checkpoints to
+    /// <out>.checkpoint.safetensors. Written only when training ends well.
     #[arg(long)]
     pub out: PathBuf,
     /// Draw the training curves (PNG or SVG by extension)
     #[arg(long)]
     pub plot: Option<PathBuf>,
     /// Save a checkpoint every N updates
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 0, u32::MAX as u64).map(|v| v as usize))]
     pub checkpoint_every: usize,
     /// Evaluate (mean action, at the current level) every N updates and stop once the success
-    /// rate reaches --stop-at (with --curriculum: at the last level)
-    #[arg(long)]
+    /// rate reaches --stop-at (with --curriculum: at the last level); 0 turns it off. Default:
+    /// the task's recipe without --config, none with it
+    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 0, u32::MAX as u64).map(|v| v as usize))]
     pub eval_every: Option<usize>,
-    /// Success rate at which periodic evaluation stops training
-    #[arg(long, default_value_t = 0.95)]
-    pub stop_at: f64,
-    /// Episodes of each periodic evaluation
-    #[arg(long, default_value_t = 100)]
-    pub eval_episodes: usize,
+    /// Success rate at which periodic evaluation stops training (default: the task's recipe)
+    #[arg(long, allow_negative_numbers = true, value_parser = unit_f64)]
+    pub stop_at: Option<f64>,
+    /// Episodes of each periodic evaluation (default 100)
+    #[arg(long, allow_negative_numbers = true, value_parser = positive_usize)]
+    pub eval_episodes: Option<usize>,
     /// Print the final summary as one JSON object on stdout
     #[arg(long)]
     pub json: bool,
@@ -95,12 +106,12 @@ pub struct EvalArgs {
     /// Vehicle, model and episode length; default: those stored in the policy file
     #[command(flatten)]
     pub env: EnvArgs,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, allow_negative_numbers = true, value_parser = positive_usize)]
     pub episodes: usize,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = seed)]
     pub seed: u64,
     /// Curriculum level to evaluate at (default: the level the policy reached)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 0, 1024).map(|v| v as usize))]
     pub level: Option<usize>,
     #[arg(long)]
     pub json: bool,
@@ -112,10 +123,10 @@ pub struct ExperimentArgs {
     /// lr-schedule, episode-length, target-distance, entropy, curriculum
     pub name: String,
     /// Seeds per variant
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 1, 1000))]
     pub seeds: u64,
     /// Environment steps per run (default depends on the study)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 1, flyby_rl::config::MAX_TOTAL_STEPS))]
     pub steps: Option<u64>,
     /// Output directory for metrics, policies and the plot
     #[arg(long, default_value = "out/experiments")]
@@ -130,13 +141,13 @@ pub struct ExperimentArgs {
 /// Arguments of `flyby bench train`.
 #[derive(clap::Args)]
 pub struct BenchTrainArgs {
-    #[arg(long, default_value_t = 160)]
+    #[arg(long, default_value_t = 160, allow_negative_numbers = true, value_parser = positive_usize)]
     pub envs: usize,
     /// Steps per env per rollout
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = 128, allow_negative_numbers = true, value_parser = positive_usize)]
     pub rollout_steps: usize,
     /// Timed updates (after one warm-up update)
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, allow_negative_numbers = true, value_parser = positive_usize)]
     pub updates: usize,
     /// Environment: a task name (simulator, BEM model) or `point-mass` (the learner's analytic env)
     #[arg(long, default_value = "hover")]
@@ -178,6 +189,7 @@ fn env_config_from(args: &EnvArgs, stored: Option<&str>) -> anyhow::Result<EnvCo
     if let Some(s) = args.episode_steps {
         cfg.episode_steps = Some(s);
     }
+    cfg.validate("--model / --episode-steps / the policy's env_config")?;
     Ok(cfg)
 }
 
@@ -187,10 +199,18 @@ fn metrics_path(out: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
-fn build_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
+/// Where periodic checkpoints of a run writing `out` go: beside it, under their own name.
+pub fn checkpoint_path(out: &Path) -> PathBuf {
+    let mut s = out.as_os_str().to_owned();
+    s.push(".checkpoint.safetensors");
+    PathBuf::from(s)
+}
+
+/// The configuration: `--config` if given, else the task's recommended one; flags override.
+fn build_config(args: &TrainArgs, recipe: &Recipe) -> anyhow::Result<TrainConfig> {
     let mut cfg = match &args.config {
         Some(p) => TrainConfig::load(p)?,
-        None => TrainConfig::default(),
+        None => recipe.config.clone(),
     };
     if let Some(v) = args.steps {
         cfg.total_steps = v;
@@ -220,62 +240,75 @@ fn build_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     Ok(cfg)
 }
 
-/// One training run with progress, metrics, checkpoints and optional early stop.
-struct RunSpec<'a> {
-    task_name: &'a str,
-    task: &'a Task,
-    vehicle: &'a Vehicle,
-    env_cfg: &'a EnvConfig,
-    cfg: TrainConfig,
-    seed: u64,
-    out: &'a Path,
-    checkpoint_every: usize,
-    eval_every: Option<usize>,
-    stop_at: f64,
-    eval_episodes: usize,
-    progress: bool,
+/// The CLI's side of a training run: progress bar, metrics lines to a staged file, checkpoints
+/// beside the output, and SIGINT / SIGTERM as cancellation.
+struct CliHooks {
+    bar: ProgressBar,
+    metrics: Option<Staged>,
+    checkpoint: Option<PathBuf>,
+    stop: Arc<AtomicBool>,
+    started: Instant,
+    last_ret: Option<f64>,
+    error: Option<anyhow::Error>,
 }
 
-struct RunResult {
-    metrics: Vec<UpdateMetrics>,
-    wall_s: f64,
-    eval: Option<flyby_rl::EvalReport>,
-    stopped_early: bool,
-}
-
-fn make_policy(t: &Trainer<SimVecEnv>, spec: &RunSpec<'_>) -> anyhow::Result<Policy> {
-    let mut p = Policy::from_trainer(t, &serde_json::to_string(&spec.vehicle.spec)?, spec.task_name);
-    p.info.env_config = serde_json::to_string(spec.env_cfg)?;
-    Ok(p)
-}
-
-fn eval_policy(
-    p: &Policy,
-    vehicle: &Vehicle,
-    task: &Task,
-    env_cfg: &EnvConfig,
-    episodes: usize,
-    seed: u64,
-    level: usize,
-) -> anyhow::Result<flyby_rl::EvalReport> {
-    let mut env =
-        SimVecEnv::new(vehicle, task, env_cfg, episodes, seed).context("building the evaluation env")?;
-    if level > 0 {
-        env.set_level(level);
-        env.inner_mut().reset_all();
+impl TrainHooks for CliHooks {
+    fn update(&mut self, m: &UpdateMetrics, line: &serde_json::Value, eval: Option<&EvalReport>) {
+        self.last_ret = m.mean_return.or(self.last_ret);
+        self.bar.set_position(m.steps);
+        self.bar.set_message(format!(
+            "{:.0} steps/s | return {} | success {:.2} | level {}",
+            m.steps_per_s,
+            self.last_ret.map_or("-".into(), |r: f64| format!("{r:.1}")),
+            m.success_rate,
+            m.next_level
+        ));
+        if let Some(r) = eval {
+            let msg = format!(
+                "update {} ({} steps, {:.1} s): eval success {:.2}, return {:.1}",
+                m.update,
+                m.steps,
+                self.started.elapsed().as_secs_f64(),
+                r.success_rate,
+                r.mean_return
+            );
+            if self.bar.is_hidden() {
+                eprintln!("{msg}");
+            } else {
+                self.bar.println(msg);
+            }
+        }
+        if let Some(f) = &mut self.metrics
+            && self.error.is_none()
+        {
+            let w = f.writer();
+            // whole lines, so the file can be followed while training runs
+            if let Err(e) = serde_json::to_writer(&mut *w, line)
+                .map_err(std::io::Error::from)
+                .and_then(|_| w.write_all(b"\n"))
+                .and_then(|_| w.flush())
+            {
+                self.error = Some(anyhow::Error::new(e).context("writing the metrics file"));
+            }
+        }
     }
-    let max = env.inner().episode_steps() as usize + 10;
-    Ok(evaluate(p, &mut env, max)?)
+
+    fn checkpoint(&mut self, policy: &Policy) -> Result<(), CodesignError> {
+        match &self.checkpoint {
+            Some(path) => policy
+                .save(path)
+                .map_err(|e| CodesignError::Checkpoint(e.to_string())),
+            None => Ok(()),
+        }
+    }
+
+    fn cancelled(&mut self) -> bool {
+        self.stop.load(Ordering::Relaxed) || self.error.is_some()
+    }
 }
 
-fn run_training(spec: &RunSpec<'_>) -> anyhow::Result<RunResult> {
-    let started = Instant::now();
-    let n = spec.cfg.num_envs;
-    let env = SimVecEnv::new(spec.vehicle, spec.task, spec.env_cfg, n, spec.seed)
-        .context("building the training environment")?;
-    let mut t = Trainer::new(env, spec.cfg.clone(), spec.seed)?;
-    let total = spec.cfg.num_updates() as u64 * spec.cfg.batch_size() as u64;
-    let bar = if spec.progress {
+fn progress_bar(total: u64, show: bool) -> ProgressBar {
+    let bar = if show {
         ProgressBar::new(total)
     } else {
         ProgressBar::hidden()
@@ -285,102 +318,7 @@ fn run_training(spec: &RunSpec<'_>) -> anyhow::Result<RunResult> {
             .expect("valid template")
             .progress_chars("=> "),
     );
-    let mpath = metrics_path(spec.out);
-    if let Some(parent) = spec.out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-    }
-    let mut mfile = std::io::BufWriter::new(
-        std::fs::File::create(&mpath).with_context(|| format!("creating {}", mpath.display()))?,
-    );
-    let mut metrics = Vec::new();
-    let mut last_ret = None;
-    let mut eval = None;
-    let mut stopped_early = false;
-    while !t.is_done() {
-        let m = match t.iterate() {
-            Ok(m) => m,
-            Err(e) => {
-                bar.abandon();
-                // The trainer restored the last good parameters: keep them as the checkpoint.
-                if t.updates_done() > 0 {
-                    make_policy(&t, spec)?.save(spec.out)?;
-                }
-                return Err(e).with_context(|| {
-                    format!(
-                        "training stopped; the last good policy is in {}",
-                        spec.out.display()
-                    )
-                });
-            }
-        };
-        last_ret = m.mean_return.or(last_ret);
-        bar.set_position(m.steps);
-        bar.set_message(format!(
-            "{:.0} steps/s | return {} | success {:.2} | level {}",
-            m.steps_per_s,
-            last_ret.map_or("-".into(), |r: f64| format!("{r:.1}")),
-            m.success_rate,
-            m.next_level
-        ));
-        let upd = m.update;
-        let mut line = serde_json::to_value(&m)?;
-        let mut stop = false;
-        if let Some(k) = spec.eval_every
-            && k > 0
-            && upd % k == 0
-        {
-            let p = make_policy(&t, spec)?;
-            let r = eval_policy(
-                &p,
-                spec.vehicle,
-                spec.task,
-                spec.env_cfg,
-                spec.eval_episodes,
-                spec.seed ^ 0xE7A1,
-                t.level(),
-            )?;
-            let msg = format!(
-                "update {upd} ({} steps, {:.1} s): eval success {:.2}, return {:.1}",
-                m.steps,
-                started.elapsed().as_secs_f64(),
-                r.success_rate,
-                r.mean_return
-            );
-            if bar.is_hidden() && spec.progress {
-                eprintln!("{msg}");
-            } else {
-                bar.println(msg);
-            }
-            line["eval_success_rate"] = r.success_rate.into();
-            line["eval_mean_return"] = r.mean_return.into();
-            line["eval_wall_s"] = started.elapsed().as_secs_f64().into();
-            eval = Some(r);
-            // Stop only once the curriculum (if any) is at its last level.
-            let top = t.level() + 1 >= t.env().num_levels() || !t.config().curriculum;
-            stop = top && r.success_rate >= spec.stop_at;
-        }
-        serde_json::to_writer(&mut mfile, &line)?;
-        mfile.write_all(b"\n")?;
-        mfile.flush()?; // whole lines, so the file can be followed while training runs
-        metrics.push(m);
-        if spec.checkpoint_every > 0 && upd % spec.checkpoint_every == 0 {
-            make_policy(&t, spec)?.save(spec.out)?;
-        }
-        if stop {
-            stopped_early = true;
-            break;
-        }
-    }
-    mfile.flush()?;
-    make_policy(&t, spec)?.save(spec.out)?;
-    let wall_s = started.elapsed().as_secs_f64();
-    bar.finish_and_clear();
-    Ok(RunResult {
-        metrics,
-        wall_s,
-        eval,
-        stopped_early,
-    })
+    bar
 }
 
 fn curves(metrics: &[UpdateMetrics]) -> (Curve, Curve, Curve) {
@@ -399,10 +337,52 @@ fn curves(metrics: &[UpdateMetrics]) -> (Curve, Curve, Curve) {
 // ----------------------------------------------------------------------------- train
 
 pub fn train(args: TrainArgs) -> anyhow::Result<()> {
-    let cfg = build_config(&args)?;
     let task = Task::from_name(&args.task).with_context(|| format!("task `{}`", args.task))?;
+    let recipe = Recipe::for_task(&task);
+    let cfg = build_config(&args, &recipe)?;
     let vehicle = vehicle_from(&args.env, None)?;
     let env_cfg = env_config_from(&args.env, None)?;
+    let eval = match args.eval_every {
+        Some(0) => None,
+        Some(every) => Some(PeriodicEval {
+            every,
+            episodes: args.eval_episodes.unwrap_or(recipe.eval.episodes),
+            stop_at: args.stop_at.unwrap_or(recipe.eval.stop_at),
+        }),
+        // No --config: the task's recipe, stop rule included. With a config of one's own the
+        // run evaluates only when asked.
+        None if args.config.is_none() => Some(PeriodicEval {
+            episodes: args.eval_episodes.unwrap_or(recipe.eval.episodes),
+            stop_at: args.stop_at.unwrap_or(recipe.eval.stop_at),
+            ..recipe.eval
+        }),
+        None => {
+            if args.stop_at.is_some() || args.eval_episodes.is_some() {
+                bail!("--stop-at and --eval-episodes need --eval-every (they apply to periodic evaluation)");
+            }
+            None
+        }
+    };
+    if let Some(e) = &eval {
+        e.validate("command-line flags")?;
+    }
+    // Everything that can be checked is checked before training starts.
+    crate::output::check_writable(&args.out, "--out")?;
+    if let Some(p) = &args.plot {
+        crate::plot::check_path(p).context("--plot")?;
+    }
+    let mpath = metrics_path(&args.out);
+    let ckpt = checkpoint_path(&args.out);
+    let stop = crate::signals::stop_flag()?;
+    let mut hooks = CliHooks {
+        bar: progress_bar(cfg.num_updates() as u64 * cfg.batch_size() as u64, true),
+        metrics: Some(Staged::new(&mpath)?),
+        checkpoint: (args.checkpoint_every > 0).then(|| ckpt.clone()),
+        stop,
+        started: Instant::now(),
+        last_ret: None,
+        error: None,
+    };
     let spec = RunSpec {
         task_name: &args.task,
         task: &task,
@@ -410,14 +390,55 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         env_cfg: &env_cfg,
         cfg,
         seed: args.seed,
-        out: &args.out,
         checkpoint_every: args.checkpoint_every,
-        eval_every: args.eval_every,
-        stop_at: args.stop_at,
-        eval_episodes: args.eval_episodes,
-        progress: true,
+        eval,
     };
-    let r = run_training(&spec)?;
+    let r = match codesign::train(&spec, &mut hooks) {
+        Ok(r) => r,
+        Err(CodesignError::Diverged(d)) => {
+            hooks.bar.abandon();
+            let source = &d.source;
+            let kept = match &d.last_good {
+                Some(p) => {
+                    p.save(&ckpt)?;
+                    format!("; the last good policy is in {}", ckpt.display())
+                }
+                None => String::new(),
+            };
+            bail!(
+                "training stopped: {source}{kept} ({} left unchanged)",
+                args.out.display()
+            );
+        }
+        Err(e) => {
+            hooks.bar.abandon();
+            return Err(e.into());
+        }
+    };
+    hooks.bar.finish_and_clear();
+    if let Some(e) = hooks.error.take() {
+        return Err(e);
+    }
+    if r.stop == StopReason::Cancelled {
+        let ck = if ckpt.exists() {
+            format!("; the latest checkpoint is in {}", ckpt.display())
+        } else {
+            String::new()
+        };
+        bail!(
+            "interrupted after {} updates{ck} ({} left unchanged)",
+            r.metrics.len(),
+            args.out.display()
+        );
+    }
+    // Output files only now, each atomically.
+    r.policy.save(&args.out)?;
+    if let Some(m) = hooks.metrics.take() {
+        m.commit()?;
+    }
+    if ckpt.exists() {
+        std::fs::remove_file(&ckpt).with_context(|| format!("removing the checkpoint {}", ckpt.display()))?;
+    }
     let last = r.metrics.last();
     if let Some(path) = &args.plot {
         let (ret, succ, lvl) = curves(&r.metrics);
@@ -438,7 +459,8 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     }
     let summary = serde_json::json!({
         "policy": args.out,
-        "metrics": metrics_path(&args.out),
+        "metrics": mpath,
+        "config": args.config.as_ref().map_or_else(|| format!("embedded:{}", recipe.config_name), |p| p.display().to_string()),
         "steps": last.map_or(0, |m| m.steps),
         "updates": r.metrics.len(),
         "wall_s": r.wall_s,
@@ -446,7 +468,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         "success_rate": last.map(|m| m.success_rate),
         "level": last.map(|m| m.next_level),
         "eval_success_rate": r.eval.map(|e| e.success_rate),
-        "stopped_early": r.stopped_early,
+        "stopped_early": r.stop == StopReason::Target,
     });
     if args.json {
         println!("{summary}");
@@ -468,24 +490,18 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
 // ----------------------------------------------------------------------------- eval
 
 pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
-    if args.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
     let policy = Policy::load(&args.policy)?;
     let task = Task::from_name(&args.task).with_context(|| format!("task `{}`", args.task))?;
     let vehicle = vehicle_from(&args.env, Some(&policy.info.vehicle))?;
     let env_cfg = env_config_from(&args.env, Some(&policy.info.env_config))?;
     policy.check_dims(flyby_sim::OBS_DIM, flyby_sim::ACT_DIM, &args.policy)?;
-    let level = args.level.unwrap_or(policy.info.level);
-    let probe = SimVecEnv::new(&vehicle, &task, &env_cfg, 1, 0)?;
-    if level >= probe.num_levels() {
-        bail!(
-            "--level {level}: task `{}` has {} levels",
-            args.task,
-            probe.num_levels()
-        );
-    }
-    let r = eval_policy(
+    let level = policy.eval_level(
+        args.level.map(|l| (l, "--level")),
+        task.num_levels(),
+        &args.task,
+        &args.policy,
+    )?;
+    let r = codesign::evaluate_policy(
         &policy,
         &vehicle,
         &task,
@@ -710,14 +726,18 @@ pub fn experiment(args: ExperimentArgs) -> anyhow::Result<()> {
                 env_cfg: &env_cfg,
                 cfg: var.cfg.clone(),
                 seed,
-                out: &out,
                 checkpoint_every: 0,
-                eval_every: None,
-                stop_at: 2.0,
-                eval_episodes: 0,
-                progress: false,
+                eval: None,
             };
-            runs.push(run_training(&spec)?.metrics);
+            let r = codesign::train(&spec, &mut codesign::NoHooks)?;
+            r.policy.save(&out)?;
+            let mut lines = String::new();
+            for l in &r.lines {
+                lines.push_str(&l.to_string());
+                lines.push('\n');
+            }
+            crate::output::write_atomic(&metrics_path(&out), lines.as_bytes())?;
+            runs.push(r.metrics);
             bar.inc(1);
         }
         results.push((var.label.clone(), runs));

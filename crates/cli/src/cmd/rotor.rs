@@ -1,6 +1,7 @@
 //! `flyby rotor ...`: BEM solves, lookup tables and validation against measured
 //! UIUC propeller data.
 
+use crate::args::{finite_f64, int_in, non_negative_f64, positive_f64};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -229,47 +230,6 @@ pub struct ValidateArgs {
 /// Most nodes (V rows x omega columns) of a table built by `flyby rotor table`: each node is
 /// one BEM solve (about 0.15 ms), so 10^6 nodes take a few CPU minutes.
 pub const MAX_TABLE_NODES: f64 = 1e6;
-
-/// A finite number (clap value parser: clap's error names the flag, this the rule).
-fn finite_f64(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() => Ok(v),
-        Ok(v) => Err(format!("must be a finite number (got {v})")),
-        Err(_) => Err(format!("must be a finite number (got `{s}`)")),
-    }
-}
-
-/// A finite number > 0.
-fn positive_f64(s: &str) -> Result<f64, String> {
-    match finite_f64(s) {
-        Ok(v) if v > 0.0 => Ok(v),
-        Ok(v) => Err(format!("must be a finite number > 0 (got {v})")),
-        Err(_) => Err(format!("must be a finite number > 0 (got `{s}`)")),
-    }
-}
-
-/// A finite number >= 0.
-fn non_negative_f64(s: &str) -> Result<f64, String> {
-    match finite_f64(s) {
-        Ok(v) if v >= 0.0 => Ok(v),
-        Ok(v) => Err(format!("must be a finite number >= 0 (got {v})")),
-        Err(_) => Err(format!("must be a finite number >= 0 (got `{s}`)")),
-    }
-}
-
-/// An integer in `lo..=hi`.
-fn int_in(s: &str, lo: u64, hi: u64) -> Result<u64, String> {
-    let rule = if hi == u64::MAX {
-        format!("must be an integer >= {lo}")
-    } else {
-        format!("must be an integer in {lo}..={hi}")
-    };
-    match s.trim().parse::<i128>() {
-        Ok(v) if v >= i128::from(lo) && v <= i128::from(hi) => Ok(v as u64),
-        Ok(v) => Err(format!("{rule} (got {v})")),
-        Err(_) => Err(format!("{rule} (got `{s}`)")),
-    }
-}
 
 pub fn run(command: RotorCommand) -> anyhow::Result<()> {
     match command {

@@ -1,5 +1,6 @@
 //! `flyby sim ...` and `flyby bench sim`.
 
+use crate::args::{positive_f64, positive_usize};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -39,25 +40,6 @@ pub struct RolloutArgs {
     /// Time step, s, in (0, 0.1]
     #[arg(long, default_value_t = 0.02, allow_negative_numbers = true, value_parser = positive_f64)]
     pub dt: f64,
-}
-
-/// A finite number > 0 (clap value parser: the error names the flag and this rule).
-pub(crate) fn positive_f64(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        Ok(v) => Err(format!("must be a finite number > 0 (got {v})")),
-        Err(_) => Err(format!("must be a finite number > 0 (got `{s}`)")),
-    }
-}
-
-/// An integer >= 1 (clap value parser).
-pub(crate) fn positive_usize(s: &str) -> Result<usize, String> {
-    match s.trim().parse::<i128>() {
-        Ok(v) if v >= 1 => usize::try_from(v)
-            .map_err(|_| format!("must be a positive integer up to {} (got {v})", usize::MAX)),
-        Ok(v) => Err(format!("must be a positive integer (got {v})")),
-        Err(_) => Err(format!("must be a positive integer (got `{s}`)")),
-    }
 }
 
 pub fn run(command: SimCommand) -> anyhow::Result<()> {

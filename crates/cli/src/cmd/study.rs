@@ -1,0 +1,547 @@
+//! `flyby study run|resume|list|show`, `flyby pareto export|plot`, `flyby policy export`:
+//! co-design studies on the embedded SQLite store. Logic is in `flyby-study` and
+//! `flyby-codesign`; this module parses, calls and prints.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use flyby_sim::TableCache;
+use flyby_store::Store;
+use flyby_study::report;
+use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::plot::{self, Panel, Series};
+
+/// Default database file, in the working directory.
+pub const DEFAULT_DB: &str = "flyby.db";
+
+#[derive(clap::Args, Clone, Debug)]
+pub struct DbArg {
+    /// SQLite database file (created if missing)
+    #[arg(long, default_value = DEFAULT_DB)]
+    pub db: PathBuf,
+}
+
+#[derive(clap::Subcommand)]
+pub enum StudyCommand {
+    /// Run a whole study in this process, with progress, and print a summary
+    Run(RunArgs),
+    /// Carry on with a study that was interrupted
+    Resume(ResumeArgs),
+    /// List the studies of a database
+    List(ListArgs),
+    /// Show one study's status and progress
+    Show(ShowArgs),
+    /// Measure objective noise: train the study's centre genome once per seed and report each
+    /// objective's spread (to choose seeds per candidate and evaluation episodes)
+    Noise(NoiseArgs),
+}
+
+#[derive(clap::Args)]
+pub struct NoiseArgs {
+    /// Study file (its training, evaluation and objectives are used)
+    pub file: PathBuf,
+    /// Training seeds
+    #[arg(long, default_value_t = 5)]
+    pub seeds: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// Study file (TOML; see configs/studies/)
+    pub file: PathBuf,
+    #[command(flatten)]
+    pub db: DbArg,
+    /// Candidates trained at once
+    #[arg(long, default_value_t = 1)]
+    pub workers: usize,
+    /// Print the final summary as JSON (the `study show --json` object)
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct ResumeArgs {
+    pub id: i64,
+    #[command(flatten)]
+    pub db: DbArg,
+    #[arg(long, default_value_t = 1)]
+    pub workers: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct ListArgs {
+    #[command(flatten)]
+    pub db: DbArg,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct ShowArgs {
+    pub id: i64,
+    #[command(flatten)]
+    pub db: DbArg,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Subcommand)]
+pub enum ParetoCommand {
+    /// The non-dominated set with genome, derived vehicle, objectives, margins, rank, policy id
+    Export(ExportArgs),
+    /// The front (objective pairs) and hypervolume by generation
+    Plot(PlotArgs),
+}
+
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    pub id: i64,
+    #[arg(long, value_parser = ["csv", "json"], default_value = "json")]
+    pub format: String,
+    /// Output file (default: standard output)
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub db: DbArg,
+}
+
+#[derive(clap::Args)]
+pub struct PlotArgs {
+    pub id: i64,
+    /// Output image (.svg or .png)
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub db: DbArg,
+}
+
+#[derive(clap::Subcommand)]
+pub enum PolicyCommand {
+    /// Write a candidate's trained policy to a file that `flyby eval` accepts
+    Export(PolicyExportArgs),
+}
+
+#[derive(clap::Args)]
+pub struct PolicyExportArgs {
+    /// Candidate id (from `flyby pareto export`)
+    pub candidate: i64,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub db: DbArg,
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+async fn open(db: &Path, announce: bool) -> anyhow::Result<Store> {
+    let store = Store::open(db).await?;
+    if announce {
+        eprintln!("database: {}", db.display());
+    }
+    Ok(store)
+}
+
+/// An existing database (reading commands never create one).
+async fn open_existing(db: &Path) -> anyhow::Result<Store> {
+    if !db.exists() {
+        bail!("database {} does not exist (give --db)", db.display());
+    }
+    open(db, false).await
+}
+
+pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
+    if let StudyCommand::Noise(a) = cmd {
+        return noise(a);
+    }
+    let rt = runtime()?;
+    rt.block_on(async move {
+        match cmd {
+            StudyCommand::Run(a) => {
+                let text = std::fs::read_to_string(&a.file)
+                    .with_context(|| format!("reading {}", a.file.display()))?;
+                // The whole file is validated before the database is touched.
+                flyby_codesign::Study::from_toml_str(&text, &a.file.display().to_string())?;
+                let store = open(&a.db.db, true).await?;
+                let (id, _) = flyby_study::create_study(
+                    &store,
+                    &text,
+                    &a.file.display().to_string(),
+                    flyby_study::now_ms(),
+                )
+                .await?;
+                eprintln!(
+                    "study {id} created; resume with `flyby study resume {id} --db {}`",
+                    a.db.db.display()
+                );
+                drive(&store, id, a.workers, a.json).await
+            }
+            StudyCommand::Resume(a) => {
+                let store = open_existing(&a.db.db).await?;
+                drive(&store, a.id, a.workers, a.json).await
+            }
+            StudyCommand::List(a) => {
+                let store = open_existing(&a.db.db).await?;
+                let l = report::list(&store).await?;
+                if a.json {
+                    println!("{}", serde_json::to_string(&l)?);
+                } else {
+                    for s in &l.studies {
+                        println!("{:>5}  {:<10}  {}", s.id, s.status, s.name);
+                    }
+                }
+                Ok(())
+            }
+            StudyCommand::Noise(_) => unreachable!("handled above"),
+            StudyCommand::Show(a) => {
+                let store = open_existing(&a.db.db).await?;
+                let s = report::show(&store, a.id).await?;
+                if a.json {
+                    println!("{}", serde_json::to_string(&s)?);
+                } else {
+                    print_show(&s);
+                }
+                Ok(())
+            }
+        }
+    })
+}
+
+fn noise(a: NoiseArgs) -> anyhow::Result<()> {
+    if !(2..=flyby_codesign::MAX_TRAINING_SEEDS as u64).contains(&a.seeds) {
+        bail!(
+            "--seeds must lie in 2..={} (got {})",
+            flyby_codesign::MAX_TRAINING_SEEDS,
+            a.seeds
+        );
+    }
+    let study = flyby_codesign::Study::from_path(&a.file)?;
+    let x = study.center_genome();
+    let seeds: Vec<u64> = (1..=a.seeds).collect();
+    struct Bar(ProgressBar);
+    impl flyby_codesign::CandidateHooks for Bar {
+        fn update(&mut self, _seed: usize, m: &flyby_rl::UpdateMetrics) {
+            self.0.set_position(m.steps);
+        }
+    }
+    let bar = ProgressBar::new(study.train_config.total_steps);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {human_pos}/{human_len} steps (one seed)")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let r =
+        flyby_codesign::objective_noise(&study, &x, &seeds, &TableCache::default(), &mut Bar(bar.clone()))?;
+    bar.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "genome {} over seeds {:?} ({:.0} s)",
+            serde_json::Value::Object(r.genome.clone()),
+            r.seeds,
+            r.wall_s
+        );
+        for (k, o) in &r.objectives {
+            println!(
+                "  {k}: mean {:.4}, std {:.4} (values {:?}); std error of a {}-seed mean {:.4}",
+                o.mean, o.std, o.values, 3, o.std_error_of_mean["3"]
+            );
+        }
+    }
+    Ok(())
+}
+
+fn print_show(s: &report::StudyShow) {
+    println!("study {} `{}`: {}", s.id, s.name, s.status);
+    if let Some(r) = &s.failure_reason {
+        println!("  reason: {r}");
+    }
+    println!(
+        "  generations {}/{}, candidates finished {} (population {}), task {}",
+        s.generations_completed, s.generations, s.candidates_evaluated, s.population, s.task
+    );
+    let counts: Vec<String> = s.candidates.iter().map(|(k, v)| format!("{v} {k}")).collect();
+    println!("  candidates: {}", counts.join(", "));
+    for g in &s.generation_log {
+        println!(
+            "  generation {:>3}: {:<9} {} candidates, hypervolume {}",
+            g.generation,
+            g.status,
+            g.candidates,
+            g.hypervolume.map_or("-".into(), |h| format!("{h:.6}"))
+        );
+    }
+    for o in &s.objectives {
+        println!(
+            "  best {} ({}): {}",
+            o.name,
+            o.direction,
+            s.best.get(&o.name).map_or("-".into(), |v| format!("{v:.4}"))
+        );
+    }
+}
+
+/// Progress bars: the generation's candidates and one line per worker.
+struct Bars {
+    multi: MultiProgress,
+    generation: ProgressBar,
+    workers: Vec<ProgressBar>,
+    started: Instant,
+    log: Mutex<Vec<String>>,
+}
+
+impl Bars {
+    fn new(workers: usize) -> Bars {
+        let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stderr());
+        let generation = multi.add(ProgressBar::new(0));
+        generation.set_style(
+            ProgressStyle::with_template(
+                "{elapsed_precise} {prefix} [{bar:30}] {pos}/{len} candidates {msg}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        let workers = (0..workers)
+            .map(|k| {
+                let b = multi.add(ProgressBar::new(1));
+                b.set_style(
+                    ProgressStyle::with_template(
+                        "  worker {prefix}: [{bar:20}] {human_pos}/{human_len} steps {msg}",
+                    )
+                    .expect("valid template")
+                    .progress_chars("=> "),
+                );
+                b.set_prefix(k.to_string());
+                b.set_message("idle");
+                b
+            })
+            .collect();
+        Bars {
+            multi,
+            generation,
+            workers,
+            started: Instant::now(),
+            log: Mutex::new(Vec::new()),
+        }
+    }
+}
+
+fn fmt_objectives(o: &std::collections::BTreeMap<String, f64>) -> String {
+    o.iter()
+        .map(|(k, v)| format!("{k} {v:.3}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+impl Progress for Bars {
+    fn generation_started(&self, generation: u32, generations: u32, candidates: usize, finished: usize) {
+        self.generation
+            .set_prefix(format!("generation {}/{}", generation + 1, generations));
+        self.generation.set_length(candidates as u64);
+        self.generation.set_position(finished as u64);
+    }
+    fn candidate_started(&self, worker: usize, candidate: i64, genome: &str) {
+        if let Some(b) = self.workers.get(worker) {
+            b.set_position(0);
+            b.set_message(format!("candidate {candidate} {genome}"));
+        }
+    }
+    fn candidate_steps(&self, worker: usize, _candidate: i64, seed: usize, steps: u64, budget: u64) {
+        if let Some(b) = self.workers.get(worker) {
+            b.set_length(budget);
+            b.set_position(steps);
+            if seed > 0 {
+                b.set_prefix(format!("{worker} seed {}", seed + 1));
+            }
+        }
+    }
+    fn candidate_finished(&self, worker: usize, candidate: i64, end: &CandidateEnd) {
+        if let Some(b) = self.workers.get(worker) {
+            b.set_prefix(worker.to_string());
+            b.set_message("idle");
+            b.set_position(0);
+        }
+        let line = match end {
+            CandidateEnd::Evaluated(o) => {
+                self.generation.inc(1);
+                format!("candidate {candidate}: {}", fmt_objectives(o))
+            }
+            CandidateEnd::Failed { reason, retry } => {
+                if !retry {
+                    self.generation.inc(1);
+                }
+                format!(
+                    "candidate {candidate} failed{}: {reason}",
+                    if *retry { " (will retry)" } else { "" }
+                )
+            }
+            CandidateEnd::Interrupted => format!("candidate {candidate} interrupted"),
+        };
+        let _ = self.multi.println(&line);
+        self.log.lock().unwrap_or_else(|e| e.into_inner()).push(line);
+    }
+    fn generation_done(&self, d: &GenerationDone) {
+        let _ = self.multi.println(format!(
+            "generation {} done after {:.0} s: hypervolume {}, front {}, best {}",
+            d.generation + 1,
+            self.started.elapsed().as_secs_f64(),
+            d.hypervolume.map_or("-".into(), |h| format!("{h:.6}")),
+            d.front_size,
+            fmt_objectives(&d.best)
+        ));
+        self.generation.set_message(format!(
+            "| HV {}",
+            d.hypervolume.map_or("-".into(), |h| format!("{h:.4}"))
+        ));
+    }
+}
+
+async fn drive(store: &Store, id: i64, workers: usize, json: bool) -> anyhow::Result<()> {
+    let stop = crate::signals::stop_flag()?;
+    let bars = Arc::new(Bars::new(workers));
+    let opts = RunOptions {
+        workers,
+        ..RunOptions::default()
+    };
+    let started = Instant::now();
+    let cancel: Arc<AtomicBool> = stop;
+    let res = flyby_study::run_study(store, id, &opts, TableCache::default(), bars.clone(), cancel).await;
+    bars.generation.finish_and_clear();
+    for b in &bars.workers {
+        b.finish_and_clear();
+    }
+    match res {
+        Ok(_) => {}
+        Err(e @ StudyError::Interrupted { .. }) => bail!("{e}"),
+        Err(e) => return Err(e.into()),
+    }
+    let s = report::show(store, id).await?;
+    if json {
+        println!("{}", serde_json::to_string(&s)?);
+    } else {
+        eprintln!("finished in {:.1} s", started.elapsed().as_secs_f64());
+        print_show(&s);
+        let p = report::pareto(store, id).await?;
+        println!(
+            "  Pareto front: {} designs (flyby pareto export {id})",
+            p.front.len()
+        );
+        for m in &p.front {
+            println!(
+                "    candidate {:>4}: {}",
+                m.candidate,
+                fmt_objectives(&m.objectives)
+            );
+        }
+    }
+    Ok(())
+}
+
+pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
+    let rt = runtime()?;
+    rt.block_on(async move {
+        match cmd {
+            ParetoCommand::Export(a) => {
+                if let Some(o) = &a.out {
+                    crate::output::check_writable(o, "--out")?;
+                }
+                let store = open_existing(&a.db.db).await?;
+                let p = report::pareto(&store, a.id).await?;
+                let text = match a.format.as_str() {
+                    "csv" => p.to_csv(),
+                    _ => {
+                        let mut s = serde_json::to_string_pretty(&p)?;
+                        s.push('\n');
+                        s
+                    }
+                };
+                match &a.out {
+                    Some(path) => crate::output::write_atomic(path, text.as_bytes())?,
+                    None => print!("{text}"),
+                }
+                Ok(())
+            }
+            ParetoCommand::Plot(a) => {
+                plot::check_path(&a.out)?;
+                let store = open_existing(&a.db.db).await?;
+                plot_front(&store, a.id, &a.out).await
+            }
+        }
+    })
+}
+
+async fn plot_front(store: &Store, id: i64, out: &Path) -> anyhow::Result<()> {
+    let p = report::pareto(store, id).await?;
+    let (_, study) = flyby_study::load_study(store, id).await?;
+    let cands = store.candidates(id, None).await?;
+    let all: Vec<std::collections::BTreeMap<String, f64>> = cands
+        .iter()
+        .filter(|c| c.status == flyby_store::CandidateStatus::Evaluated)
+        .filter_map(flyby_study::stored_objectives)
+        .collect();
+    let names: Vec<&str> = study.objectives.iter().map(|(k, _)| k.name()).collect();
+    let mut panels = Vec::new();
+    let pairs: Vec<(usize, usize)> = if names.len() == 1 {
+        Vec::new()
+    } else {
+        (0..names.len())
+            .flat_map(|i| ((i + 1)..names.len()).map(move |j| (i, j)))
+            .collect()
+    };
+    for (i, j) in pairs {
+        let pts =
+            |set: &mut dyn Iterator<Item = &std::collections::BTreeMap<String, f64>>| -> Vec<(f64, f64)> {
+                set.filter_map(|o| Some((*o.get(names[i])?, *o.get(names[j])?)))
+                    .collect()
+            };
+        let mut panel = Panel::new(format!("{} vs {}", names[j], names[i]), names[i], names[j]);
+        panel.push(Series::markers("evaluated", pts(&mut all.iter()), 7));
+        let mut front = pts(&mut p.front.iter().map(|m| &m.objectives));
+        front.sort_by(|a, b| a.0.total_cmp(&b.0));
+        panel.push(Series::markers("Pareto front", front, 0));
+        panels.push(panel);
+    }
+    let hv = report::hypervolume_by_generation(store, id).await?;
+    let mut hv_panel = Panel::new("hypervolume by generation", "generation", "hypervolume");
+    hv_panel.push(Series::line(
+        "hypervolume",
+        hv.iter().map(|(g, h)| (f64::from(*g + 1), *h)).collect(),
+        1,
+    ));
+    panels.push(hv_panel);
+    let cols = panels.len().min(2);
+    plot::draw(out, &panels, cols)?;
+    eprintln!("wrote {} ({} front members)", out.display(), p.front.len());
+    Ok(())
+}
+
+pub fn policy(cmd: PolicyCommand) -> anyhow::Result<()> {
+    let rt = runtime()?;
+    rt.block_on(async move {
+        match cmd {
+            PolicyCommand::Export(a) => {
+                crate::output::check_writable(&a.out, "--out")?;
+                let store = open_existing(&a.db.db).await?;
+                let bytes = report::policy(&store, a.candidate).await?;
+                crate::output::write_atomic(&a.out, &bytes)?;
+                eprintln!("wrote {} ({} bytes)", a.out.display(), bytes.len());
+                Ok(())
+            }
+        }
+    })
+}

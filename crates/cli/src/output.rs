@@ -1,0 +1,109 @@
+//! Output files: checked before work starts, written under a unique temporary name in the
+//! target's folder and renamed into place, so an interrupted or failed command leaves every
+//! existing file as it was and two commands writing into one folder never share a temporary.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+
+/// Checks that `path` can be written: not a directory, its folder exists (or can be created)
+/// and accepts a new file. Creates the folder.
+pub fn check_writable(path: &Path, what: &str) -> anyhow::Result<()> {
+    if path.as_os_str().is_empty() {
+        bail!("{what}: empty path");
+    }
+    if path.is_dir() {
+        bail!("{what} {}: is a directory; give a file name", path.display());
+    }
+    let dir = folder(path);
+    std::fs::create_dir_all(&dir).with_context(|| format!("{what}: creating folder {}", dir.display()))?;
+    tempfile::Builder::new()
+        .prefix(".flyby-probe-")
+        .tempfile_in(&dir)
+        .with_context(|| {
+            format!(
+                "{what} {}: folder {} is not writable",
+                path.display(),
+                dir.display()
+            )
+        })?;
+    Ok(())
+}
+
+fn folder(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// A file being written under a temporary name beside its target; [`Staged::commit`] renames
+/// it into place, dropping it removes it.
+pub struct Staged {
+    file: tempfile::NamedTempFile,
+    target: PathBuf,
+}
+
+impl Staged {
+    /// Starts writing `target` (the temporary keeps the target's extension, so format-by-
+    /// extension writers such as the plotting layer see the right one).
+    pub fn new(target: &Path) -> anyhow::Result<Staged> {
+        let dir = folder(target);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating folder {}", dir.display()))?;
+        let suffix = target
+            .extension()
+            .map(|e| format!(".{}", e.to_string_lossy()))
+            .unwrap_or_default();
+        let stem = target
+            .file_name()
+            .map_or("out".into(), |n| n.to_string_lossy().into_owned());
+        let file = tempfile::Builder::new()
+            .prefix(&format!(".{stem}.tmp-"))
+            .suffix(&suffix)
+            .tempfile_in(&dir)
+            .with_context(|| {
+                format!(
+                    "creating a temporary file for {} in {}",
+                    target.display(),
+                    dir.display()
+                )
+            })?;
+        Ok(Staged {
+            file,
+            target: target.to_path_buf(),
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        self.file.path()
+    }
+
+    pub fn writer(&mut self) -> &mut std::fs::File {
+        self.file.as_file_mut()
+    }
+
+    /// Flushes, syncs and renames into place.
+    pub fn commit(mut self) -> anyhow::Result<()> {
+        self.file
+            .as_file_mut()
+            .flush()
+            .and_then(|_| self.file.as_file().sync_all())
+            .with_context(|| format!("writing {}", self.target.display()))?;
+        let target = self.target.clone();
+        self.file
+            .persist(&target)
+            .map_err(|e| e.error)
+            .with_context(|| format!("renaming into {}", target.display()))?;
+        Ok(())
+    }
+}
+
+/// Writes `bytes` to `path` atomically.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let mut s = Staged::new(path)?;
+    s.writer()
+        .write_all(bytes)
+        .with_context(|| format!("writing {}", path.display()))?;
+    s.commit()
+}

@@ -1,0 +1,239 @@
+//! `flyby study`, `flyby pareto`, `flyby policy` as a user runs them: a real process killed with
+//! SIGKILL mid-generation resumes to the same front as an uninterrupted run, with every
+//! candidate evaluated exactly once; exports, plots and policies come out of the database.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const TINY: &str = r#"
+name = "tiny-cli"
+[search]
+population = 4
+generations = 2
+seed = 21
+[vehicle]
+base = "quad450"
+[training]
+task = "hover"
+steps = 4096
+envs = 32
+eval_every = 2
+[evaluation]
+episodes = 12
+seed = 5
+[[genome]]
+name = "arm_length_m"
+lower = 0.17
+upper = 0.32
+[[genome]]
+name = "battery"
+lower = 0
+upper = 3
+[[objective]]
+name = "mean_return"
+direction = "maximize"
+[[objective]]
+name = "hover_endurance_min"
+direction = "maximize"
+"#;
+
+fn flyby(args: &[&str], dir: &Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_flyby"))
+        .args(args)
+        .current_dir(dir)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run flyby")
+}
+
+fn ok(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "flyby failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null)
+}
+
+/// The front without policy ids (those follow completion order).
+fn front_key(v: &serde_json::Value) -> Vec<String> {
+    v["front"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| {
+            format!(
+                "{} {} {} {}",
+                m["candidate"], m["genome"], m["objectives"], m["vehicle"]
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn sigkill_mid_generation_then_resume_gives_the_same_front() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("tiny.toml"), TINY).unwrap();
+
+    // Uninterrupted reference run (default database name in the working directory).
+    let done = ok(&flyby(&["study", "run", "tiny.toml", "--json"], d));
+    assert_eq!(done["status"], "completed");
+    assert_eq!(done["generations_completed"], 2);
+    assert_eq!(done["population"], 4);
+    assert!(d.join("flyby.db").exists());
+    let reference = ok(&flyby(&["pareto", "export", "1", "--format", "json"], d));
+    assert!(!reference["front"].as_array().unwrap().is_empty());
+
+    // The same study, killed with SIGKILL once a candidate of the first generation is stored.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flyby"))
+        .args(["study", "run", "tiny.toml", "--db", "cut.db"])
+        .current_dir(d)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let mut killed_at = None;
+    while start.elapsed() < Duration::from_secs(300) {
+        std::thread::sleep(Duration::from_millis(100));
+        if !d.join("cut.db").exists() {
+            continue;
+        }
+        let out = flyby(&["study", "show", "1", "--db", "cut.db", "--json"], d);
+        if !out.status.success() {
+            continue; // not created yet
+        }
+        let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        if s["candidates"]["evaluated"].as_u64().unwrap_or(0) >= 1 {
+            killed_at = Some(s);
+            break;
+        }
+    }
+    child.kill().unwrap(); // SIGKILL (also on a timeout, so no process is left behind)
+    child.wait().unwrap();
+    let at = killed_at.expect("the run never stored a candidate");
+    assert_eq!(at["status"], "running", "killed too late: {at}");
+    assert!(at["generations_completed"].as_u64().unwrap() < 2);
+
+    let resumed = ok(&flyby(&["study", "resume", "1", "--db", "cut.db", "--json"], d));
+    assert_eq!(resumed["status"], "completed");
+    assert_eq!(resumed["candidates_evaluated"], 8);
+    let after = ok(&flyby(
+        &["pareto", "export", "1", "--db", "cut.db", "--format", "json"],
+        d,
+    ));
+    assert_eq!(front_key(&after), front_key(&reference));
+
+    // Every candidate evaluated exactly once: 8 rows, one policy for each evaluated one, and no
+    // completed job claimed more than twice (the killed one: once before, once after).
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    rt.block_on(async {
+        let store = flyby_store::Store::open(&d.join("cut.db")).await.unwrap();
+        let rows = store.candidates(1, None).await.unwrap();
+        assert_eq!(rows.len(), 8);
+        let mut evo_ids: Vec<u64> = rows.iter().map(|r| r.evo_id).collect();
+        evo_ids.dedup();
+        assert_eq!(evo_ids.len(), 8);
+        for r in &rows {
+            assert_eq!(
+                r.policy_id.is_some(),
+                r.status == flyby_store::CandidateStatus::Evaluated,
+                "{r:?}"
+            );
+            assert!(r.attempt.unwrap_or(0) <= 2, "{r:?}");
+        }
+    });
+
+    // Listing, CSV, plot and a stored policy that `flyby eval` accepts.
+    let list = ok(&flyby(&["study", "list", "--db", "cut.db", "--json"], d));
+    assert_eq!(list["studies"][0]["name"], "tiny-cli");
+    let csv = flyby(
+        &[
+            "pareto",
+            "export",
+            "1",
+            "--db",
+            "cut.db",
+            "--format",
+            "csv",
+            "--out",
+            "front.csv",
+        ],
+        d,
+    );
+    ok(&csv);
+    let text = std::fs::read_to_string(d.join("front.csv")).unwrap();
+    assert_eq!(text.lines().count(), 1 + after["front"].as_array().unwrap().len());
+    ok(&flyby(
+        &["pareto", "plot", "1", "--db", "cut.db", "--out", "front.svg"],
+        d,
+    ));
+    assert!(
+        std::fs::read_to_string(d.join("front.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
+    let cand = after["front"][0]["candidate"].as_i64().unwrap().to_string();
+    ok(&flyby(
+        &[
+            "policy",
+            "export",
+            &cand,
+            "--db",
+            "cut.db",
+            "--out",
+            "p.safetensors",
+        ],
+        d,
+    ));
+    let ev = ok(&flyby(
+        &[
+            "eval",
+            "--policy",
+            "p.safetensors",
+            "--task",
+            "hover",
+            "--episodes",
+            "4",
+            "--json",
+        ],
+        d,
+    ));
+    assert!(ev["success_rate"].as_f64().is_some());
+}
+
+#[test]
+fn bad_study_input_is_refused_before_the_database_is_touched() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(
+        d.join("bad.toml"),
+        TINY.replace("population = 4", "population = 2"),
+    )
+    .unwrap();
+    let out = flyby(&["study", "run", "bad.toml", "--db", "x.db"], d);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("search.population"), "{err}");
+    assert!(
+        !d.join("x.db").exists(),
+        "a refused study must not create a database"
+    );
+    // A file that is not a FlyBy database is refused and left as it was.
+    std::fs::write(d.join("notes.db"), b"just some text, not sqlite at all").unwrap();
+    std::fs::write(d.join("ok.toml"), TINY).unwrap();
+    let out = flyby(&["study", "run", "ok.toml", "--db", "notes.db"], d);
+    assert!(!out.status.success());
+    assert_eq!(
+        std::fs::read(d.join("notes.db")).unwrap(),
+        b"just some text, not sqlite at all"
+    );
+    // Reading commands never create a database.
+    let out = flyby(&["study", "list", "--db", "none.db"], d);
+    assert!(!out.status.success());
+    assert!(!d.join("none.db").exists());
+}
