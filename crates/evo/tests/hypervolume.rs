@@ -5,6 +5,7 @@ use flyby_evo::{hypervolume, non_dominated};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
+use std::path::PathBuf;
 
 #[derive(Deserialize)]
 struct Case {
@@ -16,12 +17,20 @@ struct Case {
     hv: f64,
 }
 
+/// The reference data: `../shared/data` beside the checkout when it is there (CI), else the
+/// copy in the repo's `tests/data` (a fresh clone).
+fn data_root() -> PathBuf {
+    let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+    if shared.is_dir() {
+        shared
+    } else {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/data")
+    }
+}
+
 fn vectors() -> Vec<Case> {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/data/hv_test_vectors.json"
-    );
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let path = data_root().join("hv_test_vectors.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).expect("hv_test_vectors.json parses")
 }
 

@@ -1,7 +1,7 @@
 //! Effect of each optional model correction on the UIUC validation of both
 //! measured propellers (APC 10x4.7 SF, DA4002 5x3.75): the table in
-//! BENCHMARKS.md ("Rotor", model corrections). Needs `../shared/data` beside
-//! the checkout. Run: `cargo run --release -p flyby-rotor --example model_study`.
+//! BENCHMARKS.md ("Rotor", model corrections). Reads `../shared/data` beside
+//! the checkout, else the repo's `tests/data`. Run: `cargo run --release -p flyby-rotor --example model_study`.
 
 use std::path::PathBuf;
 
@@ -10,13 +10,24 @@ use flyby_rotor::{
     Airfoil, BladeGeometry, LowReynolds, RotationalAugmentation, Rotor, SolverOptions, geometry,
 };
 
+/// The reference data: `../shared/data` beside the checkout when it is there (CI), else the
+/// copy in the repo's `tests/data` (a fresh clone).
+fn data_root() -> PathBuf {
+    let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+    if shared.is_dir() {
+        shared
+    } else {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/data")
+    }
+}
+
 fn props_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/props")
+    data_root().join("props")
 }
 
 fn files(prefix: &str, contains: &str) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(props_dir())
-        .expect("shared/data/props")
+        .expect("reference data: props/")
         .map(|e| e.unwrap().path())
         .filter(|p| {
             let n = p.file_name().unwrap().to_string_lossy().into_owned();

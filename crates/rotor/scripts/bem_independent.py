@@ -271,8 +271,11 @@ def main():
     import pathlib
 
     root = pathlib.Path(__file__).resolve().parents[3]
-    geom = str(next((root.parent / "shared/data/props").glob("apcsf_10x4.7__uiuc-geometry__*")))
-    e63 = sorted(glob.glob(str(root.parent / "shared/data/airfoils/e63__xfoil-polar-Ncrit9__*")))
+    data = root.parent / "shared/data"
+    if not data.is_dir():
+        data = root / "tests/data"  # the repo's copy, in a fresh clone
+    geom = str(next((data / "props").glob("apcsf_10x4.7__uiuc-geometry__*")))
+    e63 = sorted(glob.glob(str(data / "airfoils/e63__xfoil-polar-Ncrit9__*")))
     # flyby multiplies Buhl's F = 1 curve by F (ARCHITECTURE.md); the same convention here.
     models = {
         "analytic": BEM(geom, 0.127, 2, analytic_polar(), buhl_F=False),

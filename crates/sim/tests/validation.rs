@@ -51,16 +51,20 @@ fn unknown_field_is_named_with_its_line() {
 
 #[test]
 fn missing_field_is_named() {
-    let e = err(&edit("battery_kg = 0.35", ""));
-    assert!(e.contains("missing field") && e.contains("battery_kg"), "{e}");
+    // Without its [battery] the quad's battery mass must come from mass.battery_kg.
+    let e = err(&edit("[battery]\ncatalogue = \"3s-3000\"", ""));
+    assert!(
+        e.contains("mass.battery_kg") && e.contains("missing field"),
+        "{e}"
+    );
     let e = err(&edit("layout = \"x\"", ""));
     assert!(e.contains("missing field") && e.contains("layout"), "{e}");
 }
 
 #[test]
 fn negative_masses_and_lengths_are_rejected() {
-    let e = err(&edit("battery_kg = 0.35", "battery_kg = -0.35"));
-    assert!(e.contains("mass.battery_kg") && e.contains(">= 0"), "{e}");
+    let e = err(&edit("payload_kg = 0.15", "payload_kg = -0.15"));
+    assert!(e.contains("mass.payload_kg") && e.contains(">= 0"), "{e}");
     let e = err(&edit("arm_length_m = 0.225", "arm_length_m = -0.225"));
     assert!(e.contains("arm_length_m") && e.contains("> 0"), "{e}");
     let e = err(&edit(
@@ -97,7 +101,7 @@ fn inconsistent_rotor_and_motor_fields_are_rejected() {
     assert!(e.contains("rotor.radius_m") && e.contains("parametric"), "{e}");
     let e = err(&CRAZYFLIE_TOML.replacen("blades = 2\n", "", 1));
     assert!(e.contains("rotor.blades") && e.contains("required"), "{e}");
-    let e = err(&edit("max_speed_rad_s = 785.0", "max_speed_rad_s = 5000.0"));
+    let e = err(&CRAZYFLIE_TOML.replacen("max_speed_rad_s = 3400.0", "max_speed_rad_s = 20000.0", 1));
     assert!(e.contains("motor.max_speed_rad_s") && e.contains("exceed"), "{e}");
     let e = err(&edit("min_speed_rad_s = 80.0", "min_speed_rad_s = 900.0"));
     assert!(e.contains("motor.min_speed_rad_s"), "{e}");

@@ -3,10 +3,19 @@
 
 use std::path::PathBuf;
 
+/// The reference data: `../shared/data` beside the checkout when it is there (CI), else the
+/// copy in the repo's `tests/data` (a fresh clone).
+fn data_root() -> PathBuf {
+    let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+    if shared.is_dir() {
+        shared
+    } else {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/data")
+    }
+}
+
 pub fn data(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data")
-        .join(rel)
+    data_root().join(rel)
 }
 
 pub fn prop_file(prefix: &str, contains: &str) -> PathBuf {
