@@ -214,6 +214,30 @@ async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyE
     let row = store.candidate(job.candidate_id).await?;
     ctx.progress
         .candidate_started(k, job.candidate_id, &row.genome_json);
+    // The rotor table: from this process's cache, else from the store, else built (and then
+    // stored, so no worker builds it again).
+    let table_key = match spec.vehicle.table_key() {
+        Ok(key) => key,
+        Err(e) => {
+            let reason = format!("vehicle: {e}");
+            fail(store, &job, &reason, false, now_ms()).await?;
+            let end = CandidateEnd::Failed { reason, retry: false };
+            ctx.progress.candidate_finished(k, job.candidate_id, &end);
+            return Ok(());
+        }
+    };
+    let stored_table = ctx.tables.contains_key(&table_key) || {
+        match store.rotor_table(&table_key).await? {
+            Some(bytes) => match ctx.tables.insert_bytes(&bytes) {
+                Ok(_) => true,
+                Err(e) => {
+                    tracing::warn!("stored rotor table {table_key} refused, rebuilding: {e}");
+                    false
+                }
+            },
+            None => false,
+        }
+    };
     let lost = Arc::new(AtomicBool::new(false));
     let heartbeat = {
         let (store, lost) = (store.clone(), lost.clone());
@@ -244,6 +268,9 @@ async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyE
     let tables = ctx.tables.clone();
     let trained = tokio::task::spawn_blocking(move || train_candidate(&spec, &tables, &mut hooks)).await;
     heartbeat.abort();
+    if !stored_table && let Some(bytes) = ctx.tables.bytes_for_key(&table_key) {
+        store.put_rotor_table(&table_key, &bytes, now_ms()).await?;
+    }
     let now = now_ms();
     let end = match trained {
         Ok(Ok(result)) => {

@@ -137,6 +137,22 @@ async fn tiny_study_completes_and_the_front_matches_the_database() {
         }
     }
     assert!(!feasible.is_empty(), "no feasible candidate in {cands:?}");
+    // Every trained candidate's rotor table was stored, so no worker has to build it again.
+    let (_, study) = flyby_study::load_study(&store, id).await.unwrap();
+    for c in cands.iter().filter(|c| c.status == CandidateStatus::Evaluated) {
+        let genome: serde_json::Map<String, serde_json::Value> =
+            serde_json::from_str(&c.genome_json).unwrap();
+        let x: Vec<f64> = study
+            .genes
+            .iter()
+            .map(|(g, _, _)| genome[g.name()].as_f64().unwrap())
+            .collect();
+        let job = study.prepare(&x).job.unwrap();
+        let key = job.vehicle.table_key().unwrap();
+        let bytes = store.rotor_table(&key).await.unwrap().expect("table stored");
+        let table = flyby_sim::rotor::RotorTable::from_bytes(&bytes, None).unwrap();
+        assert!(table.max_abs_thrust() > 0.0);
+    }
     let export = report::pareto(&store, id).await.unwrap();
     let mut exported: Vec<i64> = export.front.iter().map(|m| m.candidate).collect();
     exported.sort();

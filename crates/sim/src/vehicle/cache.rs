@@ -63,6 +63,12 @@ fn key(geometry_hash: &str, spec: &TableSpec) -> String {
     format!("{geometry_hash}|{spec:?}")
 }
 
+/// The key a rotor's default-grid table is kept under (its geometry hash and grid): known
+/// before the table is built, so a store can be asked for it first.
+pub fn table_key(rotor: &Rotor) -> String {
+    key(rotor.geometry_hash(), &TableSpec::for_rotor(rotor))
+}
+
 impl TableCache {
     /// An empty cache holding at most `capacity` tables (at least 1).
     pub fn new(capacity: usize) -> TableCache {
@@ -159,6 +165,22 @@ impl TableCache {
             .find(|e| e.content_hash == content_hash)
             .map(|e| e.table.clone())?;
         Some(t.to_bytes())
+    }
+
+    /// The bytes of the table kept under `key` ([`table_key`]), if held.
+    pub fn bytes_for_key(&self, key: &str) -> Option<Vec<u8>> {
+        let t = self
+            .lock()
+            .entries
+            .iter()
+            .find(|e| e.key == key)
+            .map(|e| e.table.clone())?;
+        Some(t.to_bytes())
+    }
+
+    /// Whether a table is kept under `key` ([`table_key`]).
+    pub fn contains_key(&self, key: &str) -> bool {
+        self.lock().entries.iter().any(|e| e.key == key)
     }
 
     /// The default-grid table ([`TableSpec::for_rotor`]) of `rotor`, if held.

@@ -196,6 +196,12 @@ impl VehicleSpec {
         VehicleSpec::from_toml_str(text, &format!("embedded:{name}"))
     }
 
+    /// The key its rotor's table is kept under in a [`TableCache`] (and a store), without
+    /// building the table.
+    pub fn table_key(&self) -> Result<String, SimError> {
+        Ok(cache::table_key(&feasibility::resolve(self, "vehicle")?.rotor))
+    }
+
     /// Replaces the motor by motor catalogue entry `index` (a genome's integer), keeping the
     /// speed response (`min_speed_rad_s`, `time_constant_s`); clears `mass.motor_kg` (the
     /// catalogue motor has its own mass). Errors name the index and the catalogue size.
