@@ -58,9 +58,13 @@ impl Staged {
         let stem = target
             .file_name()
             .map_or("out".into(), |n| n.to_string_lossy().into_owned());
-        let file = tempfile::Builder::new()
-            .prefix(&format!(".{stem}.tmp-"))
-            .suffix(&suffix)
+        let prefix = format!(".{stem}.tmp-");
+        let mut builder = tempfile::Builder::new();
+        builder.prefix(&prefix).suffix(&suffix);
+        // An ordinary file once renamed (tempfile's default is owner-only).
+        #[cfg(unix)]
+        builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o644));
+        let file = builder
             .tempfile_in(&dir)
             .with_context(|| {
                 format!(

@@ -220,25 +220,53 @@ fn lap_time_s(e: &EvalReport, dt: f64, time_limit_s: f64) -> f64 {
 pub struct NoiseReport {
     pub genome: serde_json::Map<String, serde_json::Value>,
     pub seeds: Vec<u64>,
-    /// Per objective: the value of each seed, mean, sample standard deviation, and the standard
-    /// error of a mean over k seeds for k = 1, 2, 3, 5.
+    pub eval_episodes: usize,
+    /// Per training objective: the spread over training seeds (each seed's policy scored on
+    /// the study's evaluation episodes).
     pub objectives: BTreeMap<String, ObjectiveSpread>,
+    /// Per training objective: the spread over evaluation seeds alone (the first training
+    /// seed's policy scored on as many fresh sets of evaluation episodes), i.e. the part of the
+    /// noise that more evaluation episodes would remove.
+    pub evaluation_only: BTreeMap<String, ObjectiveSpread>,
     pub wall_s: f64,
 }
 
-/// One objective's spread over seeds.
+/// One objective's spread.
 #[derive(Clone, Debug, Serialize)]
 pub struct ObjectiveSpread {
     pub values: Vec<f64>,
     pub mean: f64,
+    /// Sample standard deviation.
     pub std: f64,
-    /// std / sqrt(k) for k = 1, 2, 3, 5 training seeds per candidate.
+    /// std / sqrt(k) for k = 1, 2, 3, 5 (seeds per candidate, or evaluation sets).
     pub std_error_of_mean: BTreeMap<String, f64>,
 }
 
+fn spread(values: Vec<f64>) -> ObjectiveSpread {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let std = if values.len() > 1 {
+        (values.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+    } else {
+        0.0
+    };
+    let std_error_of_mean = [1u32, 2, 3, 5]
+        .iter()
+        .map(|k| (k.to_string(), std / f64::from(*k).sqrt()))
+        .collect();
+    ObjectiveSpread {
+        values,
+        mean,
+        std,
+        std_error_of_mean,
+    }
+}
+
 /// Trains one genome once per seed (each seed alone, as a one-seed study would) and reports
-/// the spread of every training objective, so seeds per candidate and evaluation episodes can
-/// be chosen from a measurement.
+/// the spread of every training objective the task has (success rate, mean return, and lap
+/// time for tasks with a goal), over training seeds and over evaluation seeds alone, so seeds
+/// per candidate and evaluation episodes can be chosen from a measurement. The physical
+/// objectives are deterministic (no spread).
 pub fn objective_noise(
     study: &crate::Study,
     x: &[f64],
@@ -255,46 +283,56 @@ pub fn objective_noise(
             format!("the genome is not trained: {}", p.reason.unwrap_or_default()),
         )
     })?;
+    let mut kinds = vec![ObjectiveKind::SuccessRate, ObjectiveKind::MeanReturn];
+    if study.task.spec.kind != flyby_sim::TaskKind::Hover {
+        kinds.push(ObjectiveKind::LapTime);
+    }
     let mut values: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    let mut first_policy = None;
     for &seed in seeds {
         let one = CandidateSpec {
             seeds: vec![seed],
+            objectives: kinds.clone(),
             ..job.clone()
         };
         let r = train_candidate(&one, tables, hooks)?;
         for (k, v) in r.objectives {
             values.entry(k).or_default().push(v);
         }
+        first_policy.get_or_insert(r.policy);
     }
-    let objectives = values
-        .into_iter()
-        .map(|(k, v)| {
-            let n = v.len() as f64;
-            let mean = v.iter().sum::<f64>() / n;
-            let std = if v.len() > 1 {
-                (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
-            } else {
-                0.0
+    // The same policy on fresh evaluation episodes.
+    let policy = first_policy.expect("at least one seed");
+    let vehicle = job.vehicle(tables)?;
+    let task = job.task()?;
+    let dt = job.env.dt;
+    let limit_s = f64::from(job.env.episode_steps.unwrap_or(task.spec.episode_steps)) * dt;
+    let mut eval_values: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for k in 0..seeds.len() as u64 {
+        let e = crate::training::evaluate_policy(
+            &policy,
+            &vehicle,
+            &task,
+            &job.env,
+            job.eval_episodes,
+            job.eval_seed.wrapping_add(1 + k),
+            task.num_levels() - 1,
+        )?;
+        for kind in &kinds {
+            let v = match kind {
+                ObjectiveKind::SuccessRate => e.success_rate,
+                ObjectiveKind::MeanReturn => e.mean_return,
+                _ => lap_time_s(&e, dt, limit_s),
             };
-            let sem = [1u32, 2, 3, 5]
-                .iter()
-                .map(|k| (k.to_string(), std / f64::from(*k).sqrt()))
-                .collect();
-            (
-                k,
-                ObjectiveSpread {
-                    values: v,
-                    mean,
-                    std,
-                    std_error_of_mean: sem,
-                },
-            )
-        })
-        .collect();
+            eval_values.entry(kind.name().to_string()).or_default().push(v);
+        }
+    }
     Ok(NoiseReport {
         genome: p.genome,
         seeds: seeds.to_vec(),
-        objectives,
+        eval_episodes: job.eval_episodes,
+        objectives: values.into_iter().map(|(k, v)| (k, spread(v))).collect(),
+        evaluation_only: eval_values.into_iter().map(|(k, v)| (k, spread(v))).collect(),
         wall_s: started.elapsed().as_secs_f64(),
     })
 }

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
@@ -58,12 +58,47 @@ pub struct RunArgs {
     pub file: PathBuf,
     #[command(flatten)]
     pub db: DbArg,
-    /// Candidates trained at once
-    #[arg(long, default_value_t = 1)]
+    /// Candidates trained at once (2 measured 1.15x faster than 1 on 2 cores: BENCHMARKS.md)
+    #[arg(long, default_value_t = 2)]
     pub workers: usize,
     /// Print the final summary as JSON (the `study show --json` object)
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub outputs: FinalOutputs,
+}
+
+/// What a finished run also writes.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct FinalOutputs {
+    /// Write the Pareto front here when the study completes (CSV or JSON by extension)
+    #[arg(long)]
+    pub export: Option<PathBuf>,
+    /// Plot the front and the hypervolume here when the study completes (.svg or .png)
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+impl FinalOutputs {
+    /// Checked before the study starts.
+    fn check(&self) -> anyhow::Result<()> {
+        if let Some(p) = &self.export {
+            export_format(p)?;
+            crate::output::check_writable(p, "--export")?;
+        }
+        if let Some(p) = &self.plot {
+            plot::check_path(p).context("--plot")?;
+        }
+        Ok(())
+    }
+}
+
+fn export_format(path: &Path) -> anyhow::Result<&'static str> {
+    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("csv") => Ok("csv"),
+        Some("json") => Ok("json"),
+        _ => bail!("--export {}: the file name must end in .csv or .json", path.display()),
+    }
 }
 
 #[derive(clap::Args)]
@@ -71,10 +106,12 @@ pub struct ResumeArgs {
     pub id: i64,
     #[command(flatten)]
     pub db: DbArg,
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 2)]
     pub workers: usize,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub outputs: FinalOutputs,
 }
 
 #[derive(clap::Args)]
@@ -174,8 +211,9 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
             StudyCommand::Run(a) => {
                 let text = std::fs::read_to_string(&a.file)
                     .with_context(|| format!("reading {}", a.file.display()))?;
-                // The whole file is validated before the database is touched.
+                // The whole file and the outputs are checked before the database is touched.
                 flyby_codesign::Study::from_toml_str(&text, &a.file.display().to_string())?;
+                a.outputs.check()?;
                 let store = open(&a.db.db, true).await?;
                 let (id, _) = flyby_study::create_study(
                     &store,
@@ -188,11 +226,12 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                     "study {id} created; resume with `flyby study resume {id} --db {}`",
                     a.db.db.display()
                 );
-                drive(&store, id, a.workers, a.json).await
+                drive(&store, id, a.workers, a.json, &a.outputs).await
             }
             StudyCommand::Resume(a) => {
+                a.outputs.check()?;
                 let store = open_existing(&a.db.db).await?;
-                drive(&store, a.id, a.workers, a.json).await
+                drive(&store, a.id, a.workers, a.json, &a.outputs).await
             }
             StudyCommand::List(a) => {
                 let store = open_existing(&a.db.db).await?;
@@ -256,11 +295,16 @@ fn noise(a: NoiseArgs) -> anyhow::Result<()> {
             r.seeds,
             r.wall_s
         );
+        println!("  over training seeds (each scored on {} episodes):", r.eval_episodes);
         for (k, o) in &r.objectives {
             println!(
-                "  {k}: mean {:.4}, std {:.4} (values {:?}); std error of a {}-seed mean {:.4}",
-                o.mean, o.std, o.values, 3, o.std_error_of_mean["3"]
+                "    {k}: mean {:.4}, std {:.4}; std error of a 3-seed mean {:.4} (values {:?})",
+                o.mean, o.std, o.std_error_of_mean["3"], o.values
             );
+        }
+        println!("  over evaluation seeds alone (one policy):");
+        for (k, o) in &r.evaluation_only {
+            println!("    {k}: mean {:.4}, std {:.4} (values {:?})", o.mean, o.std, o.values);
         }
     }
     Ok(())
@@ -302,7 +346,6 @@ struct Bars {
     generation: ProgressBar,
     workers: Vec<ProgressBar>,
     started: Instant,
-    log: Mutex<Vec<String>>,
 }
 
 impl Bars {
@@ -336,7 +379,6 @@ impl Bars {
             generation,
             workers,
             started: Instant::now(),
-            log: Mutex::new(Vec::new()),
         }
     }
 }
@@ -346,6 +388,17 @@ fn fmt_objectives(o: &std::collections::BTreeMap<String, f64>) -> String {
         .map(|(k, v)| format!("{k} {v:.3}"))
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+impl Bars {
+    /// A log line above the bars, or on its own line when stderr is not a terminal.
+    fn say(&self, line: &str) {
+        if self.multi.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            let _ = self.multi.println(line);
+        }
+    }
 }
 
 impl Progress for Bars {
@@ -392,11 +445,10 @@ impl Progress for Bars {
             }
             CandidateEnd::Interrupted => format!("candidate {candidate} interrupted"),
         };
-        let _ = self.multi.println(&line);
-        self.log.lock().unwrap_or_else(|e| e.into_inner()).push(line);
+        self.say(&line);
     }
     fn generation_done(&self, d: &GenerationDone) {
-        let _ = self.multi.println(format!(
+        self.say(&format!(
             "generation {} done after {:.0} s: hypervolume {}, front {}, best {}",
             d.generation + 1,
             self.started.elapsed().as_secs_f64(),
@@ -411,7 +463,7 @@ impl Progress for Bars {
     }
 }
 
-async fn drive(store: &Store, id: i64, workers: usize, json: bool) -> anyhow::Result<()> {
+async fn drive(store: &Store, id: i64, workers: usize, json: bool, outputs: &FinalOutputs) -> anyhow::Result<()> {
     let stop = crate::signals::stop_flag()?;
     let bars = Arc::new(Bars::new(workers));
     let opts = RunOptions {
@@ -449,7 +501,31 @@ async fn drive(store: &Store, id: i64, workers: usize, json: bool) -> anyhow::Re
             );
         }
     }
+    if let Some(path) = &outputs.export {
+        write_export(store, id, path, export_format(path)?).await?;
+        eprintln!("wrote {}", path.display());
+    }
+    if let Some(path) = &outputs.plot {
+        plot_front(store, id, path).await?;
+    }
     Ok(())
+}
+
+async fn write_export(store: &Store, id: i64, path: &Path, format: &str) -> anyhow::Result<()> {
+    let text = export_text(store, id, format).await?;
+    crate::output::write_atomic(path, text.as_bytes())
+}
+
+async fn export_text(store: &Store, id: i64, format: &str) -> anyhow::Result<String> {
+    let p = report::pareto(store, id).await?;
+    Ok(match format {
+        "csv" => p.to_csv(),
+        _ => {
+            let mut s = serde_json::to_string_pretty(&p)?;
+            s.push('\n');
+            s
+        }
+    })
 }
 
 pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
@@ -461,15 +537,7 @@ pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
                     crate::output::check_writable(o, "--out")?;
                 }
                 let store = open_existing(&a.db.db).await?;
-                let p = report::pareto(&store, a.id).await?;
-                let text = match a.format.as_str() {
-                    "csv" => p.to_csv(),
-                    _ => {
-                        let mut s = serde_json::to_string_pretty(&p)?;
-                        s.push('\n');
-                        s
-                    }
-                };
+                let text = export_text(&store, a.id, &a.format).await?;
                 match &a.out {
                     Some(path) => crate::output::write_atomic(path, text.as_bytes())?,
                     None => print!("{text}"),
