@@ -64,15 +64,13 @@ impl Staged {
         // An ordinary file once renamed (tempfile's default is owner-only).
         #[cfg(unix)]
         builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o644));
-        let file = builder
-            .tempfile_in(&dir)
-            .with_context(|| {
-                format!(
-                    "creating a temporary file for {} in {}",
-                    target.display(),
-                    dir.display()
-                )
-            })?;
+        let file = builder.tempfile_in(&dir).with_context(|| {
+            format!(
+                "creating a temporary file for {} in {}",
+                target.display(),
+                dir.display()
+            )
+        })?;
         Ok(Staged {
             file,
             target: target.to_path_buf(),

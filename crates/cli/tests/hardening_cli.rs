@@ -197,6 +197,12 @@ fn rotor_flags_take_negative_numbers_and_refuse_non_finite_ones() {
     );
     fails_with(&["rotor", "table", "--seed", "-1"], &["--seed", "integer >= 0"]);
     fails_with(&["rotor", "table", "--dv-fine", "1e-300"], &["nodes", "limit"]);
+    fails_with(
+        &["rotor", "table", "--omega-cells", "4096", "--dv-fine", "0.0025"],
+        &["nodes", "limit"],
+    );
+    // An operating point outside the model: refused, not reported as 2.6e17 N.
+    fails_with(&["rotor", "solve", "--rpm", "1e12"], &["omega", "Mach"]);
     fails_with(&["rotor", "table", "--dv-coarse", "0"], &["--dv-coarse", "> 0"]);
     fails_with(&["rotor", "table", "--omega-cells", "-3"], &["--omega-cells"]);
 }

@@ -54,8 +54,9 @@ impl Polar {
     }
 }
 
-fn header_reynolds(header: &[(usize, String)]) -> Option<f64> {
-    for (_, line) in header {
+/// The Reynolds number a polar's header states, with its line.
+fn header_reynolds(header: &[(usize, String)]) -> Option<(usize, f64)> {
+    for (no, line) in header {
         let lower = line.to_ascii_lowercase();
         // XFOIL: "Mach =   0.000     Re =     0.100 e 6     Ncrit =   9.000"
         if let Some(pos) = line.find("Re =") {
@@ -66,7 +67,7 @@ fn header_reynolds(header: &[(usize, String)]) -> Option<f64> {
                 } else {
                     0
                 };
-                return Some(m * 10f64.powi(exp));
+                return Some((*no, m * 10f64.powi(exp)));
             }
         }
         // airfoiltools / pyBEMT: "Reynolds number    500000"
@@ -76,7 +77,7 @@ fn header_reynolds(header: &[(usize, String)]) -> Option<f64> {
                 .split_whitespace()
                 .find_map(|t| t.trim_matches(':').parse::<f64>().ok())
             {
-                return Some(v);
+                return Some((*no, v));
             }
         }
     }
@@ -108,7 +109,15 @@ pub fn parse_polar(text: &str, source: &str) -> Result<Polar, RotorError> {
         && single_number(nonblank[1].1)
         && single_number(nonblank[2].1);
     let (rows, reynolds, radians) = if ccblade {
-        let re: f64 = nonblank[1].1.trim().parse().unwrap_or(0.0);
+        let re: f64 = nonblank[1].1.trim().parse().unwrap_or(f64::NAN);
+        if !(re.is_finite() && re > 0.0) {
+            return Err(RotorError::parse(
+                source,
+                nonblank[1].0,
+                "Reynolds number",
+                format!("must be a finite number > 0 (got `{}`)", nonblank[1].1.trim()),
+            ));
+        }
         let skip_to = nonblank[2].0;
         let body: String = text
             .lines()
@@ -117,10 +126,20 @@ pub fn parse_polar(text: &str, source: &str) -> Result<Polar, RotorError> {
             .collect::<Vec<_>>()
             .join("\n");
         let r = parse_numeric_rows(&body, source, 3, &["alpha (rad)", "cl", "cd"], false)?;
-        (r.rows, (re > 0.0).then_some(re), true)
+        (r.rows, Some(re), true)
     } else {
         let r = parse_numeric_rows(text, source, 3, &["alpha (deg)", "cl", "cd"], false)?;
-        let re = header_reynolds(&r.header);
+        let re = match header_reynolds(&r.header) {
+            Some((line, re)) if !(re.is_finite() && re > 0.0) => {
+                return Err(RotorError::parse(
+                    source,
+                    line,
+                    "Reynolds number",
+                    format!("must be a finite number > 0 (got {re})"),
+                ));
+            }
+            found => found.map(|(_, re)| re),
+        };
         (r.rows, re, false)
     };
     let mut alpha = Vec::with_capacity(rows.len());

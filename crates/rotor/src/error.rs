@@ -16,8 +16,8 @@ pub enum RotorError {
         source: std::io::Error,
     },
     /// A text input (geometry, polar, measurement) broke a rule at one line.
-    /// `line` is 1-based; 0 means the file as a whole.
-    #[error("{file}:{line}: {field}: {rule}")]
+    /// `line` is 1-based; 0 means the file as a whole (and then no line is printed).
+    #[error("{file}{}: {field}: {rule}", if *line == 0 { String::new() } else { format!(":{line}") })]
     Parse {
         file: String,
         line: usize,

@@ -69,3 +69,13 @@ pub fn omega_at_tip_mach(radius_m: f64, mach: f64) -> f64 {
 pub fn tip_mach(radius_m: f64, omega_rad_s: f64) -> f64 {
     omega_rad_s * radius_m / crate::geometry::SPEED_OF_SOUND
 }
+
+/// Most nodes (V rows x omega columns) of a lookup table: each node is one BEM solve (about
+/// 0.15 ms), so 10^6 nodes take a few CPU minutes. The default grid has 13,545.
+pub const MAX_TABLE_NODES: usize = 1_000_000;
+
+/// Highest tip Mach number of an operating point the solve accepts: the relative speed at the
+/// tip, `sqrt(V^2 + (omega R)^2)`, against the speed of sound. Prandtl-Glauert is capped at
+/// Mach 0.9 and transonic sections are outside the model, so faster points are refused
+/// instead of being reported (`rotor solve --rpm 1e12` gave 2.6e17 N before).
+pub const SOLVE_TIP_MACH_MAX: f64 = 0.95;

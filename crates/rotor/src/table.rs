@@ -75,6 +75,16 @@ impl TableSpec {
     fn cells(span: f64, step: f64, what: &'static str) -> Result<usize, RotorError> {
         let n = span / step;
         let r = n.round();
+        if !(r.is_finite() && r <= crate::limits::MAX_TABLE_NODES as f64) {
+            return Err(RotorError::invalid(
+                what,
+                format!("{span} / {step}"),
+                format!(
+                    "would need {r:.3e} cells, above the limit of {} table nodes (one BEM solve each)",
+                    crate::limits::MAX_TABLE_NODES
+                ),
+            ));
+        }
         if span < 0.0 || (n - r).abs() > 1e-6 {
             return Err(RotorError::invalid(
                 what,
@@ -144,7 +154,22 @@ impl TableSpec {
             "zero-inflow row (V = 0 must be a node)",
         )?;
         if a + b + c + 1 > 20_000 {
-            return Err(RotorError::invalid("v grid", a + b + c + 1, "at most 20000 rows"));
+            return Err(RotorError::invalid(
+                "v grid",
+                a + b + c + 1,
+                "V rows above the limit of 20000",
+            ));
+        }
+        let nodes = (a + b + c + 1) * (self.omega_cells + 1);
+        if nodes > crate::limits::MAX_TABLE_NODES {
+            return Err(RotorError::invalid(
+                "table grid",
+                format!("{} V rows x {} omega nodes", a + b + c + 1, self.omega_cells + 1),
+                format!(
+                    "{nodes} nodes (one BEM solve each) exceed the limit of {}",
+                    crate::limits::MAX_TABLE_NODES
+                ),
+            ));
         }
         Ok([a, b, c])
     }

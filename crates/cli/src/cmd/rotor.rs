@@ -227,10 +227,6 @@ pub struct ValidateArgs {
     pub plot: Option<PathBuf>,
 }
 
-/// Most nodes (V rows x omega columns) of a table built by `flyby rotor table`: each node is
-/// one BEM solve (about 0.15 ms), so 10^6 nodes take a few CPU minutes.
-pub const MAX_TABLE_NODES: f64 = 1e6;
-
 pub fn run(command: RotorCommand) -> anyhow::Result<()> {
     match command {
         RotorCommand::Solve(a) => solve(a),
@@ -304,21 +300,7 @@ fn table(a: TableArgs) -> anyhow::Result<()> {
                 dv_fine: a.dv_fine.unwrap_or(d.dv_fine),
                 ..d
             };
-            // the grid's size, computed before anything is allocated
-            let rows = (spec.v_fine_lo - spec.v_min) / spec.dv_coarse
-                + (spec.v_fine_hi - spec.v_fine_lo) / spec.dv_fine
-                + (spec.v_max - spec.v_fine_hi) / spec.dv_coarse
-                + 1.0;
-            let nodes = rows * (spec.omega_cells as f64 + 1.0);
-            if !(nodes.is_finite() && nodes <= MAX_TABLE_NODES) {
-                bail!(
-                    "--dv-coarse {} / --dv-fine {} / --omega-cells {}: the grid would have {nodes:.3e} nodes \
-                     (one BEM solve each), above the limit of {MAX_TABLE_NODES:e}",
-                    spec.dv_coarse,
-                    spec.dv_fine,
-                    spec.omega_cells
-                );
-            }
+            // TableSpec::validate (inside build) refuses an oversized grid before allocating
             RotorTable::build(&rotor, &spec).context("building the table")?
         }
     };

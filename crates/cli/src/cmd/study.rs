@@ -3,8 +3,8 @@
 //! `flyby-codesign`; this module parses, calls and prints.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
@@ -94,10 +94,18 @@ impl FinalOutputs {
 }
 
 fn export_format(path: &Path) -> anyhow::Result<&'static str> {
-    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
         Some("csv") => Ok("csv"),
         Some("json") => Ok("json"),
-        _ => bail!("--export {}: the file name must end in .csv or .json", path.display()),
+        _ => bail!(
+            "--export {}: the file name must end in .csv or .json",
+            path.display()
+        ),
     }
 }
 
@@ -295,7 +303,10 @@ fn noise(a: NoiseArgs) -> anyhow::Result<()> {
             r.seeds,
             r.wall_s
         );
-        println!("  over training seeds (each scored on {} episodes):", r.eval_episodes);
+        println!(
+            "  over training seeds (each scored on {} episodes):",
+            r.eval_episodes
+        );
         for (k, o) in &r.objectives {
             println!(
                 "    {k}: mean {:.4}, std {:.4}; std error of a 3-seed mean {:.4} (values {:?})",
@@ -304,7 +315,10 @@ fn noise(a: NoiseArgs) -> anyhow::Result<()> {
         }
         println!("  over evaluation seeds alone (one policy):");
         for (k, o) in &r.evaluation_only {
-            println!("    {k}: mean {:.4}, std {:.4} (values {:?})", o.mean, o.std, o.values);
+            println!(
+                "    {k}: mean {:.4}, std {:.4} (values {:?})",
+                o.mean, o.std, o.values
+            );
         }
     }
     Ok(())
@@ -463,7 +477,13 @@ impl Progress for Bars {
     }
 }
 
-async fn drive(store: &Store, id: i64, workers: usize, json: bool, outputs: &FinalOutputs) -> anyhow::Result<()> {
+async fn drive(
+    store: &Store,
+    id: i64,
+    workers: usize,
+    json: bool,
+    outputs: &FinalOutputs,
+) -> anyhow::Result<()> {
     let stop = crate::signals::stop_flag()?;
     let bars = Arc::new(Bars::new(workers));
     let opts = RunOptions {

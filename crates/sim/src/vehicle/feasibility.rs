@@ -458,13 +458,20 @@ pub(crate) fn resolve(spec: &VehicleSpec, origin: &str) -> Result<Resolved, SimE
     })
 }
 
-/// Static thrust and torque of the rotor at `omega` (direct BEM solve, V = 0).
+/// Static thrust and torque of the rotor at `omega` (direct BEM solve, V = 0). Beyond the
+/// solve's range (tip Mach [`limits::SOLVE_TIP_MACH_MAX`]) the curve is continued as
+/// `omega^2` from the last point the model holds (constant CT and CQ): only a design whose tip
+/// Mach margin is already violated gets there, and the continuation keeps its other margins
+/// finite and monotone for the search, instead of turning the genome into an error.
 fn static_tq(rotor: &Rotor, omega: f64, origin: &str) -> Result<(f64, f64), SimError> {
-    let p = rotor.solve(0.0, omega, RHO).map_err(|source| SimError::Rotor {
+    let w_model = limits::omega_at_tip_mach(rotor.radius(), limits::SOLVE_TIP_MACH_MAX) * (1.0 - 1e-9);
+    let w = omega.min(w_model);
+    let p = rotor.solve(0.0, w, RHO).map_err(|source| SimError::Rotor {
         origin: origin.to_string(),
         source,
     })?;
-    Ok((p.thrust_n, p.torque_nm))
+    let k = if omega > w { (omega / w).powi(2) } else { 1.0 };
+    Ok((p.thrust_n * k, p.torque_nm * k))
 }
 
 /// Wraps a root-finder message as an error of the spec.
