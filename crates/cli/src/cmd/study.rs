@@ -14,7 +14,17 @@ use flyby_study::report;
 use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
+use crate::args::int_in;
 use crate::plot::{self, Panel, Series};
+
+fn workers(s: &str) -> Result<usize, String> {
+    int_in(s, 1, flyby_study::MAX_LOCAL_WORKERS as u64).map(|v| v as usize)
+}
+
+/// A database id (>= 1).
+fn id(s: &str) -> Result<i64, String> {
+    int_in(s, 1, i64::MAX as u64).map(|v| v as i64)
+}
 
 /// Default database file, in the working directory.
 pub const DEFAULT_DB: &str = "flyby.db";
@@ -46,7 +56,8 @@ pub struct NoiseArgs {
     /// Study file (its training, evaluation and objectives are used)
     pub file: PathBuf,
     /// Training seeds
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, allow_negative_numbers = true,
+          value_parser = |s: &str| int_in(s, 2, flyby_codesign::MAX_TRAINING_SEEDS as u64))]
     pub seeds: u64,
     #[arg(long)]
     pub json: bool,
@@ -59,7 +70,7 @@ pub struct RunArgs {
     #[command(flatten)]
     pub db: DbArg,
     /// Candidates trained at once (2 measured 1.15x faster than 1 on 2 cores: BENCHMARKS.md)
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, allow_negative_numbers = true, value_parser = workers)]
     pub workers: usize,
     /// Print the final summary as JSON (the `study show --json` object)
     #[arg(long)]
@@ -111,10 +122,11 @@ fn export_format(path: &Path) -> anyhow::Result<&'static str> {
 
 #[derive(clap::Args)]
 pub struct ResumeArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
     pub id: i64,
     #[command(flatten)]
     pub db: DbArg,
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, allow_negative_numbers = true, value_parser = workers)]
     pub workers: usize,
     #[arg(long)]
     pub json: bool,
@@ -132,6 +144,7 @@ pub struct ListArgs {
 
 #[derive(clap::Args)]
 pub struct ShowArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
     pub id: i64,
     #[command(flatten)]
     pub db: DbArg,
@@ -149,6 +162,7 @@ pub enum ParetoCommand {
 
 #[derive(clap::Args)]
 pub struct ExportArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
     pub id: i64,
     #[arg(long, value_parser = ["csv", "json"], default_value = "json")]
     pub format: String,
@@ -161,6 +175,7 @@ pub struct ExportArgs {
 
 #[derive(clap::Args)]
 pub struct PlotArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
     pub id: i64,
     /// Output image (.svg or .png)
     #[arg(long)]
@@ -178,6 +193,7 @@ pub enum PolicyCommand {
 #[derive(clap::Args)]
 pub struct PolicyExportArgs {
     /// Candidate id (from `flyby pareto export`)
+    #[arg(allow_negative_numbers = true, value_parser = id)]
     pub candidate: i64,
     #[arg(long)]
     pub out: PathBuf,
