@@ -148,11 +148,16 @@ pub fn parse_polar(text: &str, source: &str) -> Result<Polar, RotorError> {
     for (line, v) in &rows {
         let a = if radians { v[0].to_degrees() } else { v[0] };
         if !(-180.0 - 1e-6..=180.0 + 1e-6).contains(&a) {
+            let given = if radians {
+                format!("{} rad (the file's unit; {a:.1} deg)", v[0])
+            } else {
+                format!("{a} deg")
+            };
             return Err(RotorError::parse(
                 source,
                 *line,
                 "alpha",
-                format!("{a} deg outside [-180, 180]"),
+                format!("{given} outside [-180, 180] deg"),
             ));
         }
         if let Some(&p) = alpha.last()

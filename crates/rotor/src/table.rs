@@ -128,18 +128,28 @@ impl TableSpec {
                 "need v_min <= v_fine_lo < 0 < v_fine_hi <= v_max",
             ));
         }
-        if !(self.dv_fine > 0.0 && self.dv_coarse >= self.dv_fine) {
+        if self.dv_fine <= 0.0 {
+            return Err(RotorError::invalid("dv_fine", self.dv_fine, "must be > 0 m/s"));
+        }
+        if self.dv_coarse < self.dv_fine {
             return Err(RotorError::invalid(
-                "dv",
-                self.dv_fine,
-                "need 0 < dv_fine <= dv_coarse",
+                "dv_coarse",
+                self.dv_coarse,
+                format!("must be >= dv_fine ({} m/s)", self.dv_fine),
             ));
         }
-        if !(self.omega_max > 0.0 && (2..=4096).contains(&self.omega_cells)) {
+        if self.omega_max <= 0.0 {
             return Err(RotorError::invalid(
-                "omega grid",
+                "omega_max",
                 self.omega_max,
-                "need omega_max > 0, 2..=4096 cells",
+                "must be > 0 rad/s",
+            ));
+        }
+        if !(2..=4096).contains(&self.omega_cells) {
+            return Err(RotorError::invalid(
+                "omega_cells",
+                self.omega_cells,
+                "must lie in 2..=4096",
             ));
         }
         if self.rho <= 0.0 {

@@ -68,6 +68,13 @@ pub struct RunArgs {
     /// Study file (TOML; see configs/studies/)
     pub file: PathBuf,
     #[command(flatten)]
+    pub drive: DriveArgs,
+}
+
+/// How `study run` and `study resume` run a study, and what they write at the end.
+#[derive(clap::Args)]
+pub struct DriveArgs {
+    #[command(flatten)]
     pub db: DbArg,
     /// Candidates trained at once (2 measured 1.15x faster than 1 on 2 cores: BENCHMARKS.md)
     #[arg(long, default_value_t = 2, allow_negative_numbers = true, value_parser = workers)]
@@ -125,13 +132,7 @@ pub struct ResumeArgs {
     #[arg(allow_negative_numbers = true, value_parser = id)]
     pub id: i64,
     #[command(flatten)]
-    pub db: DbArg,
-    #[arg(long, default_value_t = 2, allow_negative_numbers = true, value_parser = workers)]
-    pub workers: usize,
-    #[arg(long)]
-    pub json: bool,
-    #[command(flatten)]
-    pub outputs: FinalOutputs,
+    pub drive: DriveArgs,
 }
 
 #[derive(clap::Args)]
@@ -212,7 +213,8 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 async fn open(db: &Path, announce: bool) -> anyhow::Result<Store> {
     let store = Store::open(db).await?;
     if announce {
-        eprintln!("database: {}", db.display());
+        let shown = std::path::absolute(db).unwrap_or_else(|_| db.to_path_buf());
+        eprintln!("database: {}", shown.display());
     }
     Ok(store)
 }
@@ -237,8 +239,8 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                     .with_context(|| format!("reading {}", a.file.display()))?;
                 // The whole file and the outputs are checked before the database is touched.
                 flyby_codesign::Study::from_toml_str(&text, &a.file.display().to_string())?;
-                a.outputs.check()?;
-                let store = open(&a.db.db, true).await?;
+                a.drive.outputs.check()?;
+                let store = open(&a.drive.db.db, true).await?;
                 let (id, _) = flyby_study::create_study(
                     &store,
                     &text,
@@ -248,14 +250,14 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                 .await?;
                 eprintln!(
                     "study {id} created; resume with `flyby study resume {id} --db {}`",
-                    a.db.db.display()
+                    a.drive.db.db.display()
                 );
-                drive(&store, id, a.workers, a.json, &a.outputs).await
+                drive(&store, id, &a.drive).await
             }
             StudyCommand::Resume(a) => {
-                a.outputs.check()?;
-                let store = open_existing(&a.db.db).await?;
-                drive(&store, a.id, a.workers, a.json, &a.outputs).await
+                a.drive.outputs.check()?;
+                let store = open_existing(&a.drive.db.db).await?;
+                drive(&store, a.id, &a.drive).await
             }
             StudyCommand::List(a) => {
                 let store = open_existing(&a.db.db).await?;
@@ -493,13 +495,8 @@ impl Progress for Bars {
     }
 }
 
-async fn drive(
-    store: &Store,
-    id: i64,
-    workers: usize,
-    json: bool,
-    outputs: &FinalOutputs,
-) -> anyhow::Result<()> {
+async fn drive(store: &Store, id: i64, args: &DriveArgs) -> anyhow::Result<()> {
+    let (workers, json, outputs) = (args.workers, args.json, &args.outputs);
     let stop = crate::signals::stop_flag()?;
     let bars = Arc::new(Bars::new(workers));
     let opts = RunOptions {
