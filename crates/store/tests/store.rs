@@ -79,22 +79,26 @@ async fn migration_rows(path: &Path) -> Vec<i64> {
 }
 
 /// Every file of the directory with the sha256 of its bytes (the db and any
-/// -wal / -shm), so a failed comparison prints something readable.
+/// -wal), so a failed comparison prints something readable. A `-shm` file is
+/// recorded by name and size only: it is SQLite's shared-memory WAL index, not
+/// data, and every reader (the refusing inspection included) may rewrite its
+/// read marks.
 fn snapshot(dir: &Path) -> Vec<(String, u64, String)> {
     let mut files: Vec<_> = std::fs::read_dir(dir)
         .unwrap()
         .map(|e| {
             let e = e.unwrap();
             let bytes = std::fs::read(e.path()).unwrap();
-            let sha: String = Sha256::digest(&bytes)
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect();
-            (
-                e.file_name().to_string_lossy().into_owned(),
-                bytes.len() as u64,
-                sha,
-            )
+            let name = e.file_name().to_string_lossy().into_owned();
+            let sha: String = if name.ends_with("-shm") {
+                "(wal index)".into()
+            } else {
+                Sha256::digest(&bytes)
+                    .iter()
+                    .map(|b| format!("{b:02x}"))
+                    .collect()
+            };
+            (name, bytes.len() as u64, sha)
         })
         .collect();
     files.sort();
