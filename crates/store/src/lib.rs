@@ -1118,65 +1118,54 @@ impl Store {
     pub async fn fail_job(&self, job: i64, attempt: u32, reason: &str, retry: bool, now: i64) -> Result<()> {
         let mut tx = self.begin().await?;
         let (candidate, max_attempts) = self.fence(&mut tx, job, attempt).await?;
-        if retry && attempt < max_attempts {
-            self.requeue(&mut tx, job, candidate, reason, now).await?;
-        } else {
-            self.fail(&mut tx, job, candidate, reason, now).await?;
-        }
+        self.end_job(
+            &mut tx,
+            job,
+            candidate,
+            retry && attempt < max_attempts,
+            reason,
+            now,
+        )
+        .await?;
         tx.commit().await.map_err(self.e())
     }
 
-    async fn requeue(
+    /// Ends a job's lease: back to the queue (`retry`: candidate queued again, `reason` kept
+    /// as the job's `last_error`) or failed for good (candidate failed with `reason`).
+    async fn end_job(
         &self,
         conn: &mut SqliteConnection,
         job: i64,
         candidate: i64,
+        retry: bool,
         reason: &str,
         now: i64,
     ) -> Result<()> {
+        let state = if retry { JobState::Queued } else { JobState::Failed };
         sqlx::query(
-            "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL, \
+            "UPDATE jobs SET state = ?4, lease_owner = NULL, lease_expires_at = NULL, \
              last_error = ?2, updated_at = ?3 WHERE id = ?1",
         )
         .bind(job)
         .bind(reason)
         .bind(now)
+        .bind(state.as_str())
         .execute(&mut *conn)
         .await
         .map_err(self.e())?;
-        sqlx::query("UPDATE candidates SET status = 'queued', updated_at = ?2 WHERE id = ?1")
-            .bind(candidate)
-            .bind(now)
-            .execute(&mut *conn)
-            .await
-            .map_err(self.e())?;
-        Ok(())
-    }
-
-    async fn fail(
-        &self,
-        conn: &mut SqliteConnection,
-        job: i64,
-        candidate: i64,
-        reason: &str,
-        now: i64,
-    ) -> Result<()> {
+        let (status, failure) = if retry {
+            (CandidateStatus::Queued, None)
+        } else {
+            (CandidateStatus::Failed, Some(reason))
+        };
         sqlx::query(
-            "UPDATE jobs SET state = 'failed', lease_owner = NULL, lease_expires_at = NULL, \
-             last_error = ?2, updated_at = ?3 WHERE id = ?1",
-        )
-        .bind(job)
-        .bind(reason)
-        .bind(now)
-        .execute(&mut *conn)
-        .await
-        .map_err(self.e())?;
-        sqlx::query(
-            "UPDATE candidates SET status = 'failed', failure_reason = ?2, updated_at = ?3 WHERE id = ?1",
+            "UPDATE candidates SET status = ?4, failure_reason = COALESCE(?2, failure_reason), \
+             updated_at = ?3 WHERE id = ?1",
         )
         .bind(candidate)
-        .bind(reason)
+        .bind(failure)
         .bind(now)
+        .bind(status.as_str())
         .execute(&mut *conn)
         .await
         .map_err(self.e())?;
@@ -1230,11 +1219,11 @@ impl Store {
                     "lease of attempt {attempt} {verb} (owner {})",
                     owner.as_deref().unwrap_or("?")
                 );
-                self.requeue(&mut tx, job, candidate, &reason, now).await?;
+                self.end_job(&mut tx, job, candidate, true, &reason, now).await?;
                 report.requeued.push(job);
             } else {
                 let reason = format!("lease {verb} after {attempt} attempts");
-                self.fail(&mut tx, job, candidate, &reason, now).await?;
+                self.end_job(&mut tx, job, candidate, false, &reason, now).await?;
                 report.failed.push(job);
             }
         }
