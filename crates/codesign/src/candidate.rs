@@ -72,10 +72,6 @@ pub trait CandidateHooks {
     }
 }
 
-/// Hooks that do nothing.
-pub struct Quiet;
-impl CandidateHooks for Quiet {}
-
 struct SeedHooks<'a> {
     index: usize,
     inner: &'a mut dyn CandidateHooks,

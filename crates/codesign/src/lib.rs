@@ -24,7 +24,7 @@ mod study;
 mod training;
 
 pub use candidate::{
-    CandidateHooks, CandidateResult, CandidateSpec, NoiseReport, ObjectiveSpread, Quiet, SeedOutcome,
+    CandidateHooks, CandidateResult, CandidateSpec, NoiseReport, ObjectiveSpread, SeedOutcome,
     objective_noise, train_candidate,
 };
 pub use error::{CodesignError, DivergedRun};

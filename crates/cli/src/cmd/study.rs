@@ -228,9 +228,6 @@ async fn open_existing(db: &Path) -> anyhow::Result<Store> {
 }
 
 pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
-    if let StudyCommand::Noise(a) = cmd {
-        return noise(a);
-    }
     let rt = runtime()?;
     rt.block_on(async move {
         match cmd {
@@ -271,7 +268,8 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                 }
                 Ok(())
             }
-            StudyCommand::Noise(_) => unreachable!("handled above"),
+            // Synchronous training on this thread; no store involved.
+            StudyCommand::Noise(a) => noise(a),
             StudyCommand::Show(a) => {
                 let store = open_existing(&a.db.db).await?;
                 let s = report::show(&store, a.id).await?;
