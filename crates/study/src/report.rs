@@ -4,21 +4,23 @@
 use std::collections::BTreeMap;
 
 use flyby_store::{CandidateRow, Store, StudyStatus};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
 
 use crate::error::StudyError;
 use crate::orchestrator::{feasible_points, load_study, stored_margins, stored_objectives, stored_vehicle};
 
 /// One line of `flyby study list --json`.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 pub struct StudyLine {
     pub id: i64,
     pub name: String,
+    #[schema(value_type = String)]
     pub status: StudyStatus,
 }
 
 /// `flyby study list --json`: `{"studies": [{"id", "name", "status"}]}`.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 pub struct StudyList {
     pub studies: Vec<StudyLine>,
 }
@@ -39,14 +41,14 @@ pub async fn list(store: &Store) -> Result<StudyList, StudyError> {
 }
 
 /// An objective as exported.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 pub struct ObjectiveInfo {
     pub name: String,
     pub direction: String,
 }
 
 /// One generation in `flyby study show`.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 pub struct GenerationInfo {
     pub generation: u32,
     pub status: String,
@@ -55,11 +57,12 @@ pub struct GenerationInfo {
 }
 
 /// `flyby study show --json`.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 pub struct StudyShow {
     pub id: i64,
     pub name: String,
     /// running, completed, failed, cancelled.
+    #[schema(value_type = String)]
     pub status: StudyStatus,
     pub failure_reason: Option<String>,
     pub generations_completed: u32,
@@ -85,17 +88,7 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
     for c in &cands {
         *by_status.entry(c.status.to_string()).or_insert(0) += 1;
     }
-    let generation_log = store
-        .generations(id)
-        .await?
-        .into_iter()
-        .map(|g| GenerationInfo {
-            generation: g.idx,
-            status: g.status.to_string(),
-            candidates: g.candidates,
-            hypervolume: g.hypervolume,
-        })
-        .collect();
+    let generation_log = generation_infos(store.generations(id).await?);
     Ok(StudyShow {
         id,
         name: row.name,
@@ -116,6 +109,103 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
     })
 }
 
+/// `GET /v1/studies/{id}/generations`: `{"generations": [...]}`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct GenerationList {
+    pub generations: Vec<GenerationInfo>,
+}
+
+fn generation_infos(rows: Vec<flyby_store::GenerationRow>) -> Vec<GenerationInfo> {
+    rows.into_iter()
+        .map(|g| GenerationInfo {
+            generation: g.idx,
+            status: g.status.to_string(),
+            candidates: g.candidates,
+            hypervolume: g.hypervolume,
+        })
+        .collect()
+}
+
+/// The study's generations (`NotFound` for an unknown study).
+pub async fn generations(store: &Store, id: i64) -> Result<GenerationList, StudyError> {
+    store.study(id).await?;
+    Ok(GenerationList {
+        generations: generation_infos(store.generations(id).await?),
+    })
+}
+
+/// One candidate as listed: what was bred, what it became, and where its job stands.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct CandidateInfo {
+    pub id: i64,
+    pub generation: u32,
+    pub evo_id: u64,
+    /// queued, running, evaluated, infeasible, failed, cancelled.
+    pub status: String,
+    #[schema(value_type = Object)]
+    pub genome: serde_json::Value,
+    #[schema(value_type = Object)]
+    pub vehicle: serde_json::Value,
+    pub objectives: Option<BTreeMap<String, f64>>,
+    #[schema(value_type = Object)]
+    pub margins: serde_json::Value,
+    pub rank: Option<u32>,
+    pub crowding: Option<f64>,
+    pub failure_reason: Option<String>,
+    pub policy_id: Option<i64>,
+    /// queued, leased, done, failed, cancelled; null for an infeasible candidate (no job).
+    pub job_state: Option<String>,
+    pub attempt: Option<u32>,
+    pub max_attempts: Option<u32>,
+    pub lease_owner: Option<String>,
+    pub lease_expires_at: Option<i64>,
+    /// The last error a worker reported (kept when the job was retried).
+    pub last_error: Option<String>,
+}
+
+/// `GET /v1/studies/{id}/candidates`: `{"candidates": [...]}`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct CandidateList {
+    pub candidates: Vec<CandidateInfo>,
+}
+
+fn json_or_null(s: &Option<String>) -> serde_json::Value {
+    s.as_deref()
+        .and_then(|t| serde_json::from_str(t).ok())
+        .unwrap_or(serde_json::Value::Null)
+}
+
+/// The study's candidates, of one generation or all (`NotFound` for an unknown study).
+pub async fn candidates(store: &Store, id: i64, generation: Option<u32>) -> Result<CandidateList, StudyError> {
+    store.study(id).await?;
+    let rows = store.candidates(id, generation).await?;
+    Ok(CandidateList {
+        candidates: rows
+            .into_iter()
+            .map(|c| CandidateInfo {
+                id: c.id,
+                generation: c.generation,
+                evo_id: c.evo_id,
+                status: c.status.to_string(),
+                genome: serde_json::from_str(&c.genome_json).unwrap_or(serde_json::Value::Null),
+                vehicle: json_or_null(&c.vehicle_json),
+                objectives: c.objectives_json.as_deref().and_then(|t| serde_json::from_str(t).ok()),
+                margins: json_or_null(&c.margins_json),
+                rank: c.rank,
+                crowding: c.crowding,
+                failure_reason: c.failure_reason,
+                policy_id: c.policy_id,
+                job_state: c.job_state.map(|s| s.to_string()),
+                attempt: c.attempt,
+                max_attempts: c.max_attempts,
+                lease_owner: c.lease_owner,
+                lease_expires_at: c.lease_expires_at,
+                last_error: c.last_error,
+            })
+            .collect(),
+    })
+}
+
 fn objectives_of(study: &flyby_codesign::Study) -> Vec<ObjectiveInfo> {
     study
         .objectives
@@ -128,13 +218,16 @@ fn objectives_of(study: &flyby_codesign::Study) -> Vec<ObjectiveInfo> {
 }
 
 /// One member of the exported front.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 pub struct FrontMember {
     pub candidate: i64,
     pub generation: u32,
+    #[schema(value_type = Object)]
     pub genome: serde_json::Value,
+    #[schema(value_type = Object)]
     pub vehicle: serde_json::Value,
     pub objectives: BTreeMap<String, f64>,
+    #[schema(value_type = Object)]
     pub margins: serde_json::Value,
     /// NSGA-II rank in the population when last ranked (0 = first front); null once it left
     /// the population.
@@ -143,10 +236,11 @@ pub struct FrontMember {
 }
 
 /// `flyby pareto export --format json`.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 pub struct ParetoExport {
     pub study: i64,
     pub name: String,
+    #[schema(value_type = String)]
     pub status: StudyStatus,
     pub objectives: Vec<ObjectiveInfo>,
     pub front: Vec<FrontMember>,

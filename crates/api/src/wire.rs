@@ -1,0 +1,422 @@
+//! Request and response bodies of `/v1`, with their rules.
+
+use std::collections::BTreeMap;
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use serde_json::value::RawValue;
+use utoipa::ToSchema;
+
+use crate::error::{ApiError, ErrorCode};
+
+/// Longest worker name, GPU name or version string, in characters.
+pub const MAX_NAME_CHARS: usize = 128;
+/// Longest failure reason, in characters.
+pub const MAX_REASON_CHARS: usize = 4096;
+/// Longest a claim may wait for a job, ms.
+pub const MAX_CLAIM_WAIT_MS: u64 = 30_000;
+/// Most training-metric lines in one completion.
+pub const MAX_METRIC_LINES: usize = 200_000;
+/// Most per-seed outcomes in one completion.
+pub const MAX_SEEDS: usize = 64;
+/// Most cores a worker may report.
+const MAX_CORES: u32 = 65_536;
+
+/// A request body's rules, checked after it decoded.
+pub trait Validate {
+    fn validate(&self) -> Result<(), ApiError>;
+}
+
+/// Decodes a JSON body into `T` and checks its rules. Not JSON: `malformed_body`; a field `T`
+/// does not have: `unknown_field`; a missing field, a wrong type or a value out of range:
+/// `invalid_value`; each with the field's path.
+pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, ApiError> {
+    let de = &mut serde_json::Deserializer::from_slice(bytes);
+    let value: T = match serde_path_to_error::deserialize(de) {
+        Ok(v) => v,
+        Err(e) => {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            let message = inner.to_string();
+            return Err(match inner.classify() {
+                serde_json::error::Category::Data => {
+                    if let Some(name) = message
+                        .strip_prefix("unknown field `")
+                        .and_then(|r| r.split('`').next())
+                    {
+                        let field = join_path(&path, name);
+                        ApiError {
+                            code: ErrorCode::UnknownField,
+                            message: format!("unknown field `{field}`: {message}"),
+                            field: Some(field),
+                        }
+                    } else {
+                        let field = match message
+                            .strip_prefix("missing field `")
+                            .and_then(|r| r.split('`').next())
+                        {
+                            Some(name) => join_path(&path, name),
+                            None => path,
+                        };
+                        ApiError {
+                            code: ErrorCode::InvalidValue,
+                            message: format!("`{field}`: {message}"),
+                            field: Some(field),
+                        }
+                    }
+                }
+                _ => ApiError::new(ErrorCode::MalformedBody, format!("the body is not valid JSON: {message}")),
+            });
+        }
+    };
+    value.validate()?;
+    Ok(value)
+}
+
+/// `path` is serde_path_to_error's (`.` at the top, else `a.b`); the path of field `name` in it.
+fn join_path(path: &str, name: &str) -> String {
+    if path.is_empty() || path == "." {
+        name.to_string()
+    } else {
+        format!("{path}.{name}")
+    }
+}
+
+fn text(field: &str, s: &str, min: usize, max: usize) -> Result<(), ApiError> {
+    let n = s.chars().count();
+    if n < min || n > max {
+        return Err(ApiError::invalid(
+            field,
+            format!("must have {min}..={max} characters (has {n})"),
+        ));
+    }
+    if s.chars().any(char::is_control) {
+        return Err(ApiError::invalid(field, "must not contain control characters"));
+    }
+    Ok(())
+}
+
+fn id(field: &str, v: i64) -> Result<(), ApiError> {
+    if v < 1 {
+        return Err(ApiError::invalid(field, format!("must be >= 1 (got {v})")));
+    }
+    Ok(())
+}
+
+fn attempt(v: u32) -> Result<(), ApiError> {
+    if v < 1 {
+        return Err(ApiError::invalid("attempt", "must be >= 1 (the attempt number the claim returned)"));
+    }
+    Ok(())
+}
+
+/// The training backend a worker runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    Cpu,
+    Gpu,
+}
+
+impl Backend {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Backend::Cpu => "cpu",
+            Backend::Gpu => "gpu",
+        }
+    }
+}
+
+/// `POST /v1/workers/register`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RegisterRequest {
+    /// Unique per worker process (host name and pid by default): letters, digits, `.`, `-`,
+    /// `_`, `:`, `/`; 1..=128 characters. Registering a known name again re-uses its id.
+    pub name: String,
+    /// CPU cores the worker may use (1..=65536).
+    pub cores: u32,
+    /// The GPU's name, if the worker has one.
+    #[serde(default)]
+    pub gpu: Option<String>,
+    pub backend: Backend,
+    /// The worker's `flyby` version.
+    pub version: String,
+}
+
+impl Validate for RegisterRequest {
+    fn validate(&self) -> Result<(), ApiError> {
+        text("name", &self.name, 1, MAX_NAME_CHARS)?;
+        if let Some(c) = self
+            .name
+            .chars()
+            .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_' | ':' | '/')))
+        {
+            return Err(ApiError::invalid(
+                "name",
+                format!("may hold only letters, digits and . - _ : / (found {c:?})"),
+            ));
+        }
+        if !(1..=MAX_CORES).contains(&self.cores) {
+            return Err(ApiError::invalid(
+                "cores",
+                format!("must lie in 1..={MAX_CORES} (got {})", self.cores),
+            ));
+        }
+        if let Some(g) = &self.gpu {
+            text("gpu", g, 1, MAX_NAME_CHARS)?;
+        }
+        text("version", &self.version, 1, MAX_NAME_CHARS)
+    }
+}
+
+/// The server's answer to a registration: the worker's id and the lease timing to follow.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RegisterResponse {
+    pub worker_id: i64,
+    pub name: String,
+    /// A claimed job's lease lasts this long unless a heartbeat renews it.
+    pub lease_ms: u64,
+    /// Send a heartbeat at least this often while training.
+    pub heartbeat_ms: u64,
+    /// The longest `wait_ms` a claim may ask for.
+    pub max_claim_wait_ms: u64,
+}
+
+/// `POST /v1/jobs/claim`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ClaimRequest {
+    pub worker_id: i64,
+    /// With no job queued, wait up to this long for one (0..=30000 ms; 0 answers at once).
+    #[serde(default)]
+    pub wait_ms: u64,
+}
+
+impl Validate for ClaimRequest {
+    fn validate(&self) -> Result<(), ApiError> {
+        id("worker_id", self.worker_id)?;
+        if self.wait_ms > MAX_CLAIM_WAIT_MS {
+            return Err(ApiError::invalid(
+                "wait_ms",
+                format!("must lie in 0..={MAX_CLAIM_WAIT_MS} (got {})", self.wait_ms),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A claimed job (`200` from a claim; `204` when there is none).
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct Job {
+    pub job_id: i64,
+    pub candidate_id: i64,
+    pub study_id: i64,
+    pub generation: u32,
+    pub evo_id: u64,
+    /// The fencing token: heartbeats, completions and failures carry it.
+    pub attempt: u32,
+    pub max_attempts: u32,
+    /// Unix ms.
+    pub lease_expires_at: i64,
+    pub lease_ms: u64,
+    pub heartbeat_ms: u64,
+    /// The candidate's training job (`flyby_codesign::CandidateSpec`): vehicle, task, training
+    /// configuration, seeds, evaluation, objectives. Self-contained.
+    #[schema(value_type = Object)]
+    pub spec: Box<RawValue>,
+}
+
+/// `POST /v1/jobs/{id}/heartbeat`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HeartbeatRequest {
+    pub worker_id: i64,
+    pub attempt: u32,
+    /// Training samples done so far in the current seed (for progress).
+    #[serde(default)]
+    pub steps: Option<u64>,
+}
+
+impl Validate for HeartbeatRequest {
+    fn validate(&self) -> Result<(), ApiError> {
+        id("worker_id", self.worker_id)?;
+        attempt(self.attempt)
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct HeartbeatResponse {
+    /// The lease's new expiry, unix ms.
+    pub lease_expires_at: i64,
+}
+
+/// `POST /v1/jobs/{id}/complete`: what training gave.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CompleteRequest {
+    pub worker_id: i64,
+    pub attempt: u32,
+    /// The training-based objectives the job asked for (`flyby_codesign::CandidateResult`),
+    /// averaged over its seeds. The server adds the vehicle's own objectives.
+    pub objectives: BTreeMap<String, f64>,
+    /// One outcome object per training seed (stored as given).
+    #[schema(value_type = Vec<Object>)]
+    pub seeds: Vec<serde_json::Value>,
+    pub policy_seed: u64,
+    /// Training wall time, s.
+    pub wall_s: f64,
+    /// The training curve: one JSON object per update or evaluation, in order.
+    #[schema(value_type = Vec<Object>)]
+    pub metrics: Vec<Box<RawValue>>,
+    /// The trained policy's file (safetensors, flyby policy format), base64 (standard alphabet,
+    /// padded).
+    pub policy: String,
+}
+
+impl Validate for CompleteRequest {
+    fn validate(&self) -> Result<(), ApiError> {
+        id("worker_id", self.worker_id)?;
+        attempt(self.attempt)?;
+        for (k, v) in &self.objectives {
+            if !v.is_finite() {
+                return Err(ApiError::invalid(format!("objectives.{k}"), "must be finite"));
+            }
+        }
+        if self.seeds.is_empty() || self.seeds.len() > MAX_SEEDS {
+            return Err(ApiError::invalid(
+                "seeds",
+                format!("must hold 1..={MAX_SEEDS} outcomes (has {})", self.seeds.len()),
+            ));
+        }
+        if let Some(i) = self.seeds.iter().position(|s| !s.is_object()) {
+            return Err(ApiError::invalid(format!("seeds[{i}]"), "must be an object"));
+        }
+        if !(self.wall_s.is_finite() && self.wall_s >= 0.0) {
+            return Err(ApiError::invalid("wall_s", format!("must be finite and >= 0 (got {})", self.wall_s)));
+        }
+        if self.metrics.len() > MAX_METRIC_LINES {
+            return Err(ApiError::invalid(
+                "metrics",
+                format!("at most {MAX_METRIC_LINES} lines (has {})", self.metrics.len()),
+            ));
+        }
+        if let Some(i) = self.metrics.iter().position(|m| !m.get().trim_start().starts_with('{')) {
+            return Err(ApiError::invalid(format!("metrics[{i}]"), "must be an object"));
+        }
+        if self.policy.is_empty() {
+            return Err(ApiError::invalid("policy", "must hold the policy file, base64"));
+        }
+        Ok(())
+    }
+}
+
+/// The stored result: the study's objectives as they will be compared.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct CompleteResponse {
+    pub candidate_id: i64,
+    pub objectives: BTreeMap<String, f64>,
+}
+
+/// `POST /v1/jobs/{id}/fail`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FailRequest {
+    pub worker_id: i64,
+    pub attempt: u32,
+    /// Why (1..=4096 characters); kept with the candidate.
+    pub reason: String,
+    /// `true`: the failure is the worker's (shutting down, out of memory, device lost), so the
+    /// job goes back to the queue while it has attempts left. `false`: it would fail anywhere
+    /// (training diverged), so the candidate fails now.
+    pub retry: bool,
+}
+
+impl Validate for FailRequest {
+    fn validate(&self) -> Result<(), ApiError> {
+        id("worker_id", self.worker_id)?;
+        attempt(self.attempt)?;
+        text("reason", &self.reason, 1, MAX_REASON_CHARS)
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct FailResponse {
+    /// Whether the job went back to the queue (else the candidate failed for good).
+    pub requeued: bool,
+}
+
+/// `201` from `POST /v1/studies`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SubmitResponse {
+    pub id: i64,
+    pub name: String,
+    pub status: String,
+}
+
+/// `POST /v1/studies/{id}/cancel`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct CancelResponse {
+    pub id: i64,
+    pub status: String,
+}
+
+/// `PUT /v1/rotor-tables/{key}`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TableStored {
+    pub key: String,
+    /// `false` when the server already had it.
+    pub stored: bool,
+}
+
+/// `GET /healthz`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    /// `ok` (else the server answers 503 with an error body).
+    pub status: String,
+    pub version: String,
+    pub schema_version: i64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decode_names_the_field_of_each_kind_of_error() {
+        let e = decode::<ClaimRequest>(b"{\"worker_id\": 1, \"wait\": 5}").unwrap_err();
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::UnknownField, Some("wait")));
+        let e = decode::<ClaimRequest>(b"{\"worker_id\": 1, \"wait_ms\": 60000}").unwrap_err();
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::InvalidValue, Some("wait_ms")));
+        let e = decode::<ClaimRequest>(b"{\"worker_id\": \"x\"}").unwrap_err();
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::InvalidValue, Some("worker_id")));
+        let e = decode::<ClaimRequest>(b"{}").unwrap_err();
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::InvalidValue, Some("worker_id")));
+        let e = decode::<ClaimRequest>(b"{\"worker_id\": 1,").unwrap_err();
+        assert_eq!(e.code, ErrorCode::MalformedBody);
+        let e = decode::<RegisterRequest>(
+            br#"{"name": "a b", "cores": 2, "backend": "cpu", "version": "0.1"}"#,
+        )
+        .unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("name"));
+        let e = decode::<RegisterRequest>(
+            br#"{"name": "a", "cores": 2, "backend": "tpu", "version": "0.1"}"#,
+        )
+        .unwrap_err();
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::InvalidValue, Some("backend")));
+        let ok: ClaimRequest = decode(b"{\"worker_id\": 3}").unwrap();
+        assert_eq!(ok.wait_ms, 0);
+    }
+
+    #[test]
+    fn every_code_has_a_distinct_name_and_an_error_status() {
+        let mut names: Vec<&str> = ErrorCode::ALL.iter().map(|c| c.as_str()).collect();
+        for c in ErrorCode::ALL {
+            assert_eq!(serde_json::to_value(c).unwrap(), serde_json::Value::from(c.as_str()));
+            assert!((400..600).contains(&c.status()), "{c}");
+        }
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), ErrorCode::ALL.len());
+    }
+}
