@@ -65,7 +65,10 @@ pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, ApiErro
                         }
                     }
                 }
-                _ => ApiError::new(ErrorCode::MalformedBody, format!("the body is not valid JSON: {message}")),
+                _ => ApiError::new(
+                    ErrorCode::MalformedBody,
+                    format!("the body is not valid JSON: {message}"),
+                ),
             });
         }
     };
@@ -105,7 +108,10 @@ fn id(field: &str, v: i64) -> Result<(), ApiError> {
 
 fn attempt(v: u32) -> Result<(), ApiError> {
     if v < 1 {
-        return Err(ApiError::invalid("attempt", "must be >= 1 (the attempt number the claim returned)"));
+        return Err(ApiError::invalid(
+            "attempt",
+            "must be >= 1 (the attempt number the claim returned)",
+        ));
     }
     Ok(())
 }
@@ -293,7 +299,10 @@ impl Validate for CompleteRequest {
             return Err(ApiError::invalid(format!("seeds[{i}]"), "must be an object"));
         }
         if !(self.wall_s.is_finite() && self.wall_s >= 0.0) {
-            return Err(ApiError::invalid("wall_s", format!("must be finite and >= 0 (got {})", self.wall_s)));
+            return Err(ApiError::invalid(
+                "wall_s",
+                format!("must be finite and >= 0 (got {})", self.wall_s),
+            ));
         }
         if self.metrics.len() > MAX_METRIC_LINES {
             return Err(ApiError::invalid(
@@ -301,7 +310,11 @@ impl Validate for CompleteRequest {
                 format!("at most {MAX_METRIC_LINES} lines (has {})", self.metrics.len()),
             ));
         }
-        if let Some(i) = self.metrics.iter().position(|m| !m.get().trim_start().starts_with('{')) {
+        if let Some(i) = self
+            .metrics
+            .iter()
+            .position(|m| !m.get().trim_start().starts_with('{'))
+        {
             return Err(ApiError::invalid(format!("metrics[{i}]"), "must be an object"));
         }
         if self.policy.is_empty() {
@@ -385,25 +398,38 @@ mod tests {
     #[test]
     fn decode_names_the_field_of_each_kind_of_error() {
         let e = decode::<ClaimRequest>(b"{\"worker_id\": 1, \"wait\": 5}").unwrap_err();
-        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::UnknownField, Some("wait")));
+        assert_eq!(
+            (e.code, e.field.as_deref()),
+            (ErrorCode::UnknownField, Some("wait"))
+        );
         let e = decode::<ClaimRequest>(b"{\"worker_id\": 1, \"wait_ms\": 60000}").unwrap_err();
-        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::InvalidValue, Some("wait_ms")));
+        assert_eq!(
+            (e.code, e.field.as_deref()),
+            (ErrorCode::InvalidValue, Some("wait_ms"))
+        );
         let e = decode::<ClaimRequest>(b"{\"worker_id\": \"x\"}").unwrap_err();
-        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::InvalidValue, Some("worker_id")));
+        assert_eq!(
+            (e.code, e.field.as_deref()),
+            (ErrorCode::InvalidValue, Some("worker_id"))
+        );
         let e = decode::<ClaimRequest>(b"{}").unwrap_err();
-        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::InvalidValue, Some("worker_id")));
+        assert_eq!(
+            (e.code, e.field.as_deref()),
+            (ErrorCode::InvalidValue, Some("worker_id"))
+        );
         let e = decode::<ClaimRequest>(b"{\"worker_id\": 1,").unwrap_err();
         assert_eq!(e.code, ErrorCode::MalformedBody);
-        let e = decode::<RegisterRequest>(
-            br#"{"name": "a b", "cores": 2, "backend": "cpu", "version": "0.1"}"#,
-        )
-        .unwrap_err();
+        let e =
+            decode::<RegisterRequest>(br#"{"name": "a b", "cores": 2, "backend": "cpu", "version": "0.1"}"#)
+                .unwrap_err();
         assert_eq!(e.field.as_deref(), Some("name"));
-        let e = decode::<RegisterRequest>(
-            br#"{"name": "a", "cores": 2, "backend": "tpu", "version": "0.1"}"#,
-        )
-        .unwrap_err();
-        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::InvalidValue, Some("backend")));
+        let e =
+            decode::<RegisterRequest>(br#"{"name": "a", "cores": 2, "backend": "tpu", "version": "0.1"}"#)
+                .unwrap_err();
+        assert_eq!(
+            (e.code, e.field.as_deref()),
+            (ErrorCode::InvalidValue, Some("backend"))
+        );
         let ok: ClaimRequest = decode(b"{\"worker_id\": 3}").unwrap();
         assert_eq!(ok.wait_ms, 0);
     }
@@ -412,7 +438,10 @@ mod tests {
     fn every_code_has_a_distinct_name_and_an_error_status() {
         let mut names: Vec<&str> = ErrorCode::ALL.iter().map(|c| c.as_str()).collect();
         for c in ErrorCode::ALL {
-            assert_eq!(serde_json::to_value(c).unwrap(), serde_json::Value::from(c.as_str()));
+            assert_eq!(
+                serde_json::to_value(c).unwrap(),
+                serde_json::Value::from(c.as_str())
+            );
             assert!((400..600).contains(&c.status()), "{c}");
         }
         names.sort();

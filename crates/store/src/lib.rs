@@ -52,7 +52,8 @@
 //! - `training_metrics` (PK `candidate_id, seq`): `json`, one row per training
 //!   update or evaluation of the attempt that completed.
 //! - `rotor_tables`: `hash` PK, `bytes`, `created_at`.
-//! - `workers`: `id`, `name` UNIQUE, `registered_at`, `last_seen`.
+//! - `workers`: `id`, `name` UNIQUE, `registered_at`, `last_seen`; schema 2
+//!   (migrations/0002_service.sql) adds `cores`, `gpu`, `backend`, `version`.
 //!
 //! Every `*_json` column is CHECKed with `json_valid` and holds the text the
 //! caller gave, byte for byte (SQL never re-encodes it), so floats survive
@@ -74,8 +75,9 @@
 //!   taking the lowest queued job id of a running study, or a leased job whose
 //!   lease has expired (`lease_expires_at < now`) and that has attempts left.
 //! - **Fencing.** `heartbeat`, `complete_job` and `fail_job` carry the attempt
-//!   number from the claim and act only while the job is leased by that
-//!   attempt; otherwise [`StoreError::LeaseLost`] and nothing changes.
+//!   number from the claim (and, when given, the lease owner's name) and act
+//!   only while the job is leased by that attempt (of that owner); otherwise
+//!   [`StoreError::LeaseLost`] and nothing changes.
 //! - **Generations.** At most one generation per study is running;
 //!   generation indices only grow; a generation completes only when none of
 //!   its candidates is queued or running; the study completes in the same
@@ -991,10 +993,42 @@ impl Store {
         Ok(Some(job))
     }
 
-    /// Extends the lease of `job` to `now + lease_ms` if `attempt` still holds
-    /// it (even past its expiry, as long as no one re-claimed it);
-    /// `LeaseLost` otherwise, `NotFound` for an unknown job.
-    pub async fn heartbeat(&self, job: i64, attempt: u32, now: i64, lease_ms: i64) -> Result<()> {
+    /// One job; `NotFound` if there is none.
+    pub async fn job(&self, id: i64) -> Result<JobRow> {
+        let row = sqlx::query(
+            "SELECT id, candidate_id, study_id, state, attempt, max_attempts, lease_owner, \
+             lease_expires_at, payload_json FROM jobs WHERE id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(self.e())?
+        .ok_or(StoreError::NotFound { what: "job", id })?;
+        Ok(JobRow {
+            id,
+            candidate_id: self.get(&row, "candidate_id")?,
+            study_id: self.get(&row, "study_id")?,
+            state: self.parse("jobs.state", &self.get::<String>(&row, "state")?)?,
+            attempt: self.get_u32(&row, "attempt")?,
+            max_attempts: self.get_u32(&row, "max_attempts")?,
+            lease_owner: self.get(&row, "lease_owner")?,
+            lease_expires_at: self.get(&row, "lease_expires_at")?,
+            payload_json: self.get(&row, "payload_json")?,
+        })
+    }
+
+    /// Extends the lease of `job` to `now + lease_ms` if `attempt` (of `owner`,
+    /// when given) still holds it (even past its expiry, as long as no one
+    /// re-claimed it); `LeaseLost` otherwise, `NotFound` for an unknown job.
+    /// Returns the new expiry.
+    pub async fn heartbeat(
+        &self,
+        job: i64,
+        attempt: u32,
+        owner: Option<&str>,
+        now: i64,
+        lease_ms: i64,
+    ) -> Result<i64> {
         if lease_ms <= 0 {
             return Err(invalid(
                 "heartbeat",
@@ -1003,17 +1037,18 @@ impl Store {
         }
         let done = sqlx::query(
             "UPDATE jobs SET lease_expires_at = ?3 + ?4, updated_at = ?3 \
-             WHERE id = ?1 AND attempt = ?2 AND state = 'leased'",
+             WHERE id = ?1 AND attempt = ?2 AND state = 'leased' AND (?5 IS NULL OR lease_owner = ?5)",
         )
         .bind(job)
         .bind(i64::from(attempt))
         .bind(now)
         .bind(lease_ms)
+        .bind(owner)
         .execute(&self.pool)
         .await
         .map_err(self.e())?;
         if done.rows_affected() == 1 {
-            return Ok(());
+            return Ok(now + lease_ms);
         }
         let exists: Option<i64> = sqlx::query_scalar("SELECT id FROM jobs WHERE id = ?1")
             .bind(job)
@@ -1026,18 +1061,28 @@ impl Store {
         }
     }
 
-    /// Inside a transaction: `job` must be leased by `attempt`. Returns
-    /// (candidate id, max_attempts).
-    async fn fence(&self, conn: &mut SqliteConnection, job: i64, attempt: u32) -> Result<(i64, u32)> {
-        let row = sqlx::query("SELECT candidate_id, state, attempt, max_attempts FROM jobs WHERE id = ?1")
-            .bind(job)
-            .fetch_optional(&mut *conn)
-            .await
-            .map_err(self.e())?
-            .ok_or(StoreError::NotFound { what: "job", id: job })?;
+    /// Inside a transaction: `job` must be leased by `attempt` (and by `owner`,
+    /// when given). Returns (candidate id, max_attempts).
+    async fn fence(
+        &self,
+        conn: &mut SqliteConnection,
+        job: i64,
+        attempt: u32,
+        owner: Option<&str>,
+    ) -> Result<(i64, u32)> {
+        let row = sqlx::query(
+            "SELECT candidate_id, state, attempt, max_attempts, lease_owner FROM jobs WHERE id = ?1",
+        )
+        .bind(job)
+        .fetch_optional(&mut *conn)
+        .await
+        .map_err(self.e())?
+        .ok_or(StoreError::NotFound { what: "job", id: job })?;
         let state: JobState = self.parse("jobs.state", &self.get::<String>(&row, "state")?)?;
         let current = self.get_u32(&row, "attempt")?;
-        if state != JobState::Leased || current != attempt {
+        let holder: Option<String> = self.get(&row, "lease_owner")?;
+        let owner_ok = owner.is_none_or(|o| holder.as_deref() == Some(o));
+        if state != JobState::Leased || current != attempt || !owner_ok {
             return Err(StoreError::LeaseLost { job, attempt });
         }
         Ok((
@@ -1050,9 +1095,16 @@ impl Store {
     /// evaluated with the objectives, metrics summary and policy (vehicle and
     /// margins replaced only when given); policy bytes stored with their
     /// sha256; the training metric lines replace any stored for the candidate.
-    pub async fn complete_job(&self, job: i64, attempt: u32, r: &JobOutcome, now: i64) -> Result<()> {
+    pub async fn complete_job(
+        &self,
+        job: i64,
+        attempt: u32,
+        owner: Option<&str>,
+        r: &JobOutcome,
+        now: i64,
+    ) -> Result<()> {
         let mut tx = self.begin().await?;
-        let (candidate, _) = self.fence(&mut tx, job, attempt).await?;
+        let (candidate, _) = self.fence(&mut tx, job, attempt, owner).await?;
         sqlx::query(
             "UPDATE jobs SET state = 'done', lease_owner = NULL, lease_expires_at = NULL, \
              updated_at = ?2 WHERE id = ?1",
@@ -1115,19 +1167,23 @@ impl Store {
     /// Fenced by `attempt`. With `retry` and attempts left, the job goes back
     /// to the queue (candidate queued, reason kept as the job's `last_error`);
     /// otherwise job failed and candidate failed with `reason`.
-    pub async fn fail_job(&self, job: i64, attempt: u32, reason: &str, retry: bool, now: i64) -> Result<()> {
+    /// Returns whether the job went back to the queue.
+    pub async fn fail_job(
+        &self,
+        job: i64,
+        attempt: u32,
+        owner: Option<&str>,
+        reason: &str,
+        retry: bool,
+        now: i64,
+    ) -> Result<bool> {
         let mut tx = self.begin().await?;
-        let (candidate, max_attempts) = self.fence(&mut tx, job, attempt).await?;
-        self.end_job(
-            &mut tx,
-            job,
-            candidate,
-            retry && attempt < max_attempts,
-            reason,
-            now,
-        )
-        .await?;
-        tx.commit().await.map_err(self.e())
+        let (candidate, max_attempts) = self.fence(&mut tx, job, attempt, owner).await?;
+        let requeued = retry && attempt < max_attempts;
+        self.end_job(&mut tx, job, candidate, requeued, reason, now)
+            .await?;
+        tx.commit().await.map_err(self.e())?;
+        Ok(requeued)
     }
 
     /// Ends a job's lease: back to the queue (`retry`: candidate queued again, `reason` kept
@@ -1297,18 +1353,89 @@ impl Store {
             .map_err(self.e())
     }
 
-    /// Registers a worker by name (or updates `last_seen` of a known one);
-    /// returns its id.
-    pub async fn register_worker(&self, name: &str, now: i64) -> Result<i64> {
+    /// Registers a worker by name (a known name keeps its id and gets the new
+    /// description and `last_seen`); returns its id.
+    pub async fn register_worker(&self, w: &WorkerInfo, now: i64) -> Result<i64> {
+        if w.cores == Some(0) {
+            return Err(invalid("register worker", "cores must be >= 1"));
+        }
         sqlx::query_scalar(
-            "INSERT INTO workers (name, registered_at, last_seen) VALUES (?1, ?2, ?2) \
-             ON CONFLICT (name) DO UPDATE SET last_seen = excluded.last_seen RETURNING id",
+            "INSERT INTO workers (name, registered_at, last_seen, cores, gpu, backend, version) \
+             VALUES (?1, ?2, ?2, ?3, ?4, ?5, ?6) \
+             ON CONFLICT (name) DO UPDATE SET last_seen = excluded.last_seen, cores = excluded.cores, \
+             gpu = excluded.gpu, backend = excluded.backend, version = excluded.version RETURNING id",
         )
-        .bind(name)
+        .bind(&w.name)
         .bind(now)
+        .bind(w.cores.map(i64::from))
+        .bind(&w.gpu)
+        .bind(&w.backend)
+        .bind(&w.version)
         .fetch_one(&self.pool)
         .await
         .map_err(self.e())
+    }
+
+    /// A registered worker by id, if any.
+    pub async fn worker(&self, id: i64) -> Result<Option<WorkerRow>> {
+        let row = sqlx::query(
+            "SELECT id, name, registered_at, last_seen, cores, gpu, backend, version FROM workers WHERE id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(self.e())?;
+        row.map(|r| {
+            Ok(WorkerRow {
+                id: self.get(&r, "id")?,
+                info: WorkerInfo {
+                    name: self.get(&r, "name")?,
+                    cores: self.get::<Option<i64>>(&r, "cores")?.map(|c| c as u32),
+                    gpu: self.get(&r, "gpu")?,
+                    backend: self.get(&r, "backend")?,
+                    version: self.get(&r, "version")?,
+                },
+                registered_at: self.get(&r, "registered_at")?,
+                last_seen: self.get(&r, "last_seen")?,
+            })
+        })
+        .transpose()
+    }
+
+    /// Moves a worker's `last_seen` on (no-op for an unknown id).
+    pub async fn touch_worker(&self, id: i64, now: i64) -> Result<()> {
+        sqlx::query("UPDATE workers SET last_seen = MAX(last_seen, ?2) WHERE id = ?1")
+            .bind(id)
+            .bind(now)
+            .execute(&self.pool)
+            .await
+            .map_err(self.e())?;
+        Ok(())
+    }
+
+    /// Workers seen at or after `since`.
+    pub async fn workers_seen_since(&self, since: i64) -> Result<i64> {
+        sqlx::query_scalar("SELECT count(*) FROM workers WHERE last_seen >= ?1")
+            .bind(since)
+            .fetch_one(&self.pool)
+            .await
+            .map_err(self.e())
+    }
+
+    /// Jobs by state, over every study (every state listed, zeros included).
+    pub async fn job_counts(&self) -> Result<Vec<(JobState, i64)>> {
+        let rows: Vec<(String, i64)> = sqlx::query_as("SELECT state, count(*) FROM jobs GROUP BY state")
+            .fetch_all(&self.pool)
+            .await
+            .map_err(self.e())?;
+        let mut out: Vec<(JobState, i64)> = JobState::ALL.iter().map(|s| (*s, 0)).collect();
+        for (state, n) in rows {
+            let st: JobState = self.parse("jobs.state", &state)?;
+            if let Some(e) = out.iter_mut().find(|(s, _)| *s == st) {
+                e.1 = n;
+            }
+        }
+        Ok(out)
     }
 }
 

@@ -279,3 +279,48 @@ pub struct StoreInfo {
     pub schema_version: i64,
     pub sqlite_version: String,
 }
+
+/// What a worker says of itself when it registers.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize)]
+pub struct WorkerInfo {
+    /// Unique; the lease owner of the jobs it claims.
+    pub name: String,
+    pub cores: Option<u32>,
+    pub gpu: Option<String>,
+    /// `cpu` or `gpu` (CHECKed).
+    pub backend: Option<String>,
+    pub version: Option<String>,
+}
+
+/// A registered worker.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct WorkerRow {
+    pub id: i64,
+    pub info: WorkerInfo,
+    pub registered_at: i64,
+    pub last_seen: i64,
+}
+
+/// A job row.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct JobRow {
+    pub id: i64,
+    pub candidate_id: i64,
+    pub study_id: i64,
+    pub state: JobState,
+    pub attempt: u32,
+    pub max_attempts: u32,
+    pub lease_owner: Option<String>,
+    pub lease_expires_at: Option<i64>,
+    pub payload_json: String,
+}
+
+impl JobRow {
+    /// Whether `attempt` (of `owner`, when given) holds the lease now. The store's writes
+    /// check this again inside their transaction; this is for refusing early.
+    pub fn leased_by(&self, attempt: u32, owner: Option<&str>) -> bool {
+        self.state == JobState::Leased
+            && self.attempt == attempt
+            && owner.is_none_or(|o| self.lease_owner.as_deref() == Some(o))
+    }
+}

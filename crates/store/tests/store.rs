@@ -126,8 +126,11 @@ async fn open_creates_reopen_keeps_data_and_migrates_once() {
         assert_eq!(studies[0].status, StudyStatus::Running);
         store.close().await;
     }
-    assert_eq!(migration_rows(&path).await, vec![known_schema_version()]);
-    assert_eq!(known_schema_version(), 1);
+    assert_eq!(
+        migration_rows(&path).await,
+        (1..=known_schema_version()).collect::<Vec<_>>()
+    );
+    assert_eq!(known_schema_version(), 2);
 }
 
 #[tokio::test]
@@ -141,7 +144,7 @@ async fn connections_have_wal_foreign_keys_normal_sync_and_busy_timeout() {
         assert!(info.foreign_keys);
         assert_eq!(info.synchronous, 1, "NORMAL");
         assert_eq!(info.busy_timeout_ms, 10_000);
-        assert_eq!(info.schema_version, 1);
+        assert_eq!(info.schema_version, known_schema_version());
     }
     // WAL is a property of the file: a plain connection sees it too.
     let mut conn = raw(&path).await;
@@ -172,7 +175,7 @@ async fn empty_file_is_initialised() {
     std::fs::write(&path, b"").unwrap();
     let store = Store::open(&path).await.unwrap();
     assert!(store.list_studies().await.unwrap().is_empty());
-    assert_eq!(store.info().await.unwrap().schema_version, 1);
+    assert_eq!(store.info().await.unwrap().schema_version, known_schema_version());
 }
 
 #[tokio::test]
@@ -287,17 +290,17 @@ async fn newer_migration_is_refused_before_anything_is_written() {
             known,
         } => {
             assert_eq!(p, &path);
-            assert_eq!((*found, *known), (7, 1));
+            assert_eq!((*found, *known), (7, 2));
         }
         other => panic!("expected NewerSchema, got {other:?}"),
     }
     let msg = err.to_string();
     assert!(
-        msg.contains("was written by a newer flyby: schema 7, this build knows up to 1"),
+        msg.contains("was written by a newer flyby: schema 7, this build knows up to 2"),
         "{msg}"
     );
     assert_eq!(snapshot(dir.path()), before, "the newer database was modified");
-    assert_eq!(migration_rows(&path).await, vec![1, 7]);
+    assert_eq!(migration_rows(&path).await, vec![1, 2, 7]);
 }
 
 #[tokio::test]
@@ -317,7 +320,7 @@ async fn newer_app_meta_version_is_refused() {
             err,
             StoreError::NewerSchema {
                 found: 3,
-                known: 1,
+                known: 2,
                 ..
             }
         ),
@@ -333,18 +336,24 @@ async fn a_failing_migration_leaves_the_database_at_the_previous_schema() {
     let id = store.create_study(&new_study("kept", 3)).await.unwrap();
     store.close().await;
 
-    // The embedded migration plus a broken second one that first does work
+    // The embedded migrations plus a broken next one that first does work
     // (a new table, an update) and then fails.
     let mig = dir.path().join("migrations");
     std::fs::create_dir(&mig).unwrap();
-    let first = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../migrations/0001_initial.sql");
-    std::fs::copy(first, mig.join("0001_initial.sql")).unwrap();
+    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../migrations");
+    for entry in std::fs::read_dir(&real).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, mig.join(p.file_name().unwrap())).unwrap();
+    }
+    let next = known_schema_version() + 1;
     std::fs::write(
-        mig.join("0002_broken.sql"),
-        "CREATE TABLE half_done (x INTEGER);\n\
-         UPDATE app_meta SET schema_version = 2;\n\
+        mig.join(format!("{next:04}_broken.sql")),
+        format!(
+            "CREATE TABLE half_done (x INTEGER);\n\
+         UPDATE app_meta SET schema_version = {next};\n\
          UPDATE studies SET name = 'changed';\n\
-         INSERT INTO no_such_table VALUES (1);\n",
+         INSERT INTO no_such_table VALUES (1);\n"
+        ),
     )
     .unwrap();
     let migrator = sqlx::migrate::Migrator::new(mig.as_path()).await.unwrap();
@@ -360,9 +369,10 @@ async fn a_failing_migration_leaves_the_database_at_the_previous_schema() {
         .fetch_one(&mut conn)
         .await
         .unwrap();
-    assert_eq!(version, 1);
+    assert_eq!(version, known_schema_version());
     conn.close().await.unwrap();
-    assert_eq!(migration_rows(&path).await, vec![1]);
+    let all: Vec<i64> = (1..=known_schema_version()).collect();
+    assert_eq!(migration_rows(&path).await, all);
 
     let store = Store::open(&path).await.unwrap();
     assert_eq!(store.study(id).await.unwrap().name, "kept");
@@ -381,7 +391,7 @@ async fn memory_store_works() {
     let clone = store.clone();
     let job = clone.claim_job("w", None, 20, 1000).await.unwrap().unwrap();
     assert_eq!(job.evo_id, 1);
-    assert_eq!(store.info().await.unwrap().schema_version, 1);
+    assert_eq!(store.info().await.unwrap().schema_version, known_schema_version());
 }
 
 // ----- the study life cycle -----
@@ -459,7 +469,7 @@ async fn generation_claim_complete_finish_round_trip() {
         .unwrap_err();
     assert!(matches!(early, StoreError::InvalidState { .. }), "{early:?}");
 
-    store.heartbeat(j0.job_id, 1, 4_000, 60_000).await.unwrap();
+    store.heartbeat(j0.job_id, 1, None, 4_000, 60_000).await.unwrap();
     assert_eq!(
         store.candidate(j0.candidate_id).await.unwrap().lease_expires_at,
         Some(64_000)
@@ -468,13 +478,13 @@ async fn generation_claim_complete_finish_round_trip() {
     for (i, job) in claimed.iter().enumerate() {
         let pol = (i == 0).then(|| policy.clone());
         store
-            .complete_job(job.job_id, job.attempt, &outcome(i as u32, pol), 5_000)
+            .complete_job(job.job_id, job.attempt, None, &outcome(i as u32, pol), 5_000)
             .await
             .unwrap();
     }
     // Completing twice is a lost lease (the job is done).
     assert!(matches!(
-        store.complete_job(j0.job_id, 1, &outcome(0, None), 5_100).await,
+        store.complete_job(j0.job_id, 1, None, &outcome(0, None), 5_100).await,
         Err(StoreError::LeaseLost { job, attempt: 1 }) if job == j0.job_id
     ));
     let c0 = store.candidate(j0.candidate_id).await.unwrap();
@@ -556,7 +566,7 @@ async fn generation_claim_complete_finish_round_trip() {
         assert_eq!(job.generation, 1);
         assert_eq!(job.max_attempts, 2);
         store
-            .complete_job(job.job_id, job.attempt, &outcome(9, None), 8_500)
+            .complete_job(job.job_id, job.attempt, None, &outcome(9, None), 8_500)
             .await
             .unwrap();
     }
@@ -642,14 +652,24 @@ async fn fencing_rejects_a_stale_attempt_and_exhausted_jobs_fail() {
         Err(StoreError::LeaseLost { job: j, attempt: 1 }) if j == job => {}
         other => panic!("expected LeaseLost, got {other:?}"),
     };
-    lost(store.heartbeat(job, 1, 1_100, 1_000).await);
+    lost(store.heartbeat(job, 1, None, 1_100, 1_000).await.map(drop));
     lost(
         store
-            .complete_job(job, 1, &outcome(1, Some(vec![1, 2, 3])), 1_100)
+            .complete_job(job, 1, None, &outcome(1, Some(vec![1, 2, 3])), 1_100)
             .await,
     );
-    lost(store.fail_job(job, 1, "stale worker", false, 1_100).await);
-    lost(store.fail_job(job, 1, "stale worker", true, 1_100).await);
+    lost(
+        store
+            .fail_job(job, 1, None, "stale worker", false, 1_100)
+            .await
+            .map(drop),
+    );
+    lost(
+        store
+            .fail_job(job, 1, None, "stale worker", true, 1_100)
+            .await
+            .map(drop),
+    );
     assert_eq!(
         store.candidate(cand).await.unwrap(),
         before,
@@ -657,14 +677,14 @@ async fn fencing_rejects_a_stale_attempt_and_exhausted_jobs_fail() {
     );
     assert!(store.training_metrics(cand).await.unwrap().is_empty());
     assert!(matches!(
-        store.heartbeat(9_999, 1, 0, 10).await,
+        store.heartbeat(9_999, 1, None, 0, 10).await,
         Err(StoreError::NotFound {
             what: "job",
             id: 9_999
         })
     ));
 
-    store.heartbeat(job, 2, 1_500, 1_000).await.unwrap();
+    store.heartbeat(job, 2, None, 1_500, 1_000).await.unwrap();
     assert_eq!(store.candidate(cand).await.unwrap().lease_expires_at, Some(2_500));
     // B goes silent; attempts exhausted: nobody can claim it, expiry fails it.
     assert!(store.claim_job("C", None, 3_000, 1_000).await.unwrap().is_none());
@@ -684,7 +704,10 @@ async fn fencing_rejects_a_stale_attempt_and_exhausted_jobs_fail() {
     );
     assert_eq!(c.job_state, Some(JobState::Failed));
     assert_eq!(c.lease_owner, None);
-    lost_2(store.complete_job(job, 2, &outcome(1, None), 3_100).await, job);
+    lost_2(
+        store.complete_job(job, 2, None, &outcome(1, None), 3_100).await,
+        job,
+    );
     assert_eq!(
         store.expire_leases(4_000).await.unwrap(),
         ExpiredReport::default()
@@ -715,12 +738,15 @@ async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain(
     assert_eq!(c.job_state, Some(JobState::Queued));
     assert_eq!(c.attempt, Some(1));
     assert!(c.last_error.unwrap().contains("expired"));
-    lost_1(store.heartbeat(a.job_id, 1, 102, 100).await, a.job_id);
+    lost_1(
+        store.heartbeat(a.job_id, 1, None, 102, 100).await.map(drop),
+        a.job_id,
+    );
 
     let a2 = store.claim_job("A", None, 200, 100).await.unwrap().unwrap();
     assert_eq!((a2.job_id, a2.attempt), (a.job_id, 2));
     store
-        .fail_job(a2.job_id, 2, "NaN in the loss", true, 210)
+        .fail_job(a2.job_id, 2, None, "NaN in the loss", true, 210)
         .await
         .unwrap();
     let c = store.candidate(a.candidate_id).await.unwrap();
@@ -730,7 +756,7 @@ async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain(
     assert_eq!(a3.attempt, 3);
     // Last attempt: a retry request still fails it for good.
     store
-        .fail_job(a3.job_id, 3, "NaN again", true, 310)
+        .fail_job(a3.job_id, 3, None, "NaN again", true, 310)
         .await
         .unwrap();
     let c = store.candidate(a.candidate_id).await.unwrap();
@@ -742,7 +768,7 @@ async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain(
     let b = store.claim_job("B", None, 400, 100).await.unwrap().unwrap();
     assert_eq!(b.candidate_id, refs[1].candidate_id);
     store
-        .fail_job(b.job_id, 1, "unstable airframe", false, 410)
+        .fail_job(b.job_id, 1, None, "unstable airframe", false, 410)
         .await
         .unwrap();
     let c = store.candidate(b.candidate_id).await.unwrap();
@@ -858,7 +884,7 @@ async fn a_failing_statement_inside_finish_generation_changes_nothing() {
         .unwrap();
     let job = store.claim_job("w", None, 1, 100).await.unwrap().unwrap();
     store
-        .complete_job(job.job_id, 1, &outcome(1, None), 2)
+        .complete_job(job.job_id, 1, None, &outcome(1, None), 2)
         .await
         .unwrap();
 
@@ -989,7 +1015,7 @@ async fn a_corrupted_policy_blob_is_detected_on_read() {
     let job = store.claim_job("w", None, 0, 100).await.unwrap().unwrap();
     let policy: Vec<u8> = (0..=255u8).cycle().take(10_000).collect();
     store
-        .complete_job(job.job_id, 1, &outcome(1, Some(policy.clone())), 1)
+        .complete_job(job.job_id, 1, None, &outcome(1, Some(policy.clone())), 1)
         .await
         .unwrap();
     assert_eq!(store.policy_bytes(refs[0].candidate_id).await.unwrap().2, policy);
@@ -1041,7 +1067,7 @@ async fn cancel_study_cancels_open_jobs_in_one_go() {
         .unwrap();
     let done = store.claim_job("w", Some(study), 1, 100).await.unwrap().unwrap();
     store
-        .complete_job(done.job_id, 1, &outcome(1, None), 2)
+        .complete_job(done.job_id, 1, None, &outcome(1, None), 2)
         .await
         .unwrap();
     let leased = store.claim_job("w", Some(study), 3, 100).await.unwrap().unwrap();
@@ -1061,7 +1087,9 @@ async fn cancel_study_cancels_open_jobs_in_one_go() {
         ]
     );
     assert!(matches!(
-        store.complete_job(leased.job_id, 1, &outcome(1, None), 11).await,
+        store
+            .complete_job(leased.job_id, 1, None, &outcome(1, None), 11)
+            .await,
         Err(StoreError::LeaseLost { .. })
     ));
     assert!(
@@ -1123,8 +1151,89 @@ async fn rotor_tables_insert_or_ignore() {
         store.rotor_table("abc").await.unwrap().as_deref(),
         Some(&b"first"[..])
     );
-    let w = store.register_worker("gpu-1", 5).await.unwrap();
-    assert_eq!(store.register_worker("gpu-1", 9).await.unwrap(), w);
+}
+
+#[tokio::test]
+async fn workers_register_once_by_name_and_are_seen() {
+    let store = Store::open_memory().await.unwrap();
+    let info = |gpu: Option<&str>| WorkerInfo {
+        name: "gpu-1".into(),
+        cores: Some(16),
+        gpu: gpu.map(String::from),
+        backend: Some("cpu".into()),
+        version: Some("0.1.0".into()),
+    };
+    let w = store.register_worker(&info(None), 5).await.unwrap();
+    assert_eq!(store.register_worker(&info(Some("H100")), 9).await.unwrap(), w);
+    let row = store.worker(w).await.unwrap().unwrap();
+    assert_eq!((row.registered_at, row.last_seen), (5, 9));
+    assert_eq!(row.info, info(Some("H100")));
+    assert_eq!(store.worker(w + 1).await.unwrap(), None);
+    store.touch_worker(w, 20).await.unwrap();
+    store.touch_worker(w, 15).await.unwrap();
+    assert_eq!(store.worker(w).await.unwrap().unwrap().last_seen, 20);
+    assert_eq!(store.workers_seen_since(20).await.unwrap(), 1);
+    assert_eq!(store.workers_seen_since(21).await.unwrap(), 0);
+    // The schema's CHECKs hold: a backend that is not cpu or gpu is refused.
+    let mut bad = info(None);
+    bad.name = "x".into();
+    bad.backend = Some("tpu".into());
+    assert!(store.register_worker(&bad, 30).await.is_err());
+    assert_eq!(store.workers_seen_since(0).await.unwrap(), 1);
+}
+
+#[tokio::test]
+async fn a_lease_is_fenced_by_its_owner_as_well_as_its_attempt() {
+    let store = Store::open_memory().await.unwrap();
+    let id = store.create_study(&new_study("o", 5)).await.unwrap();
+    store
+        .start_generation(id, 0, "{}", &[queued(1), queued(2)], 3, 10)
+        .await
+        .unwrap();
+    let job = store.claim_job("alice", None, 20, 1000).await.unwrap().unwrap();
+    let before = store.candidates(id, None).await.unwrap();
+    // Bob presents alice's job id and attempt: refused, nothing changes.
+    let lost = |r: Result<(), StoreError>| assert!(matches!(r, Err(StoreError::LeaseLost { .. })), "{r:?}");
+    lost(
+        store
+            .heartbeat(job.job_id, job.attempt, Some("bob"), 30, 1000)
+            .await
+            .map(drop)
+            .map(drop),
+    );
+    lost(
+        store
+            .complete_job(job.job_id, job.attempt, Some("bob"), &outcome(1, None), 30)
+            .await,
+    );
+    lost(
+        store
+            .fail_job(job.job_id, job.attempt, Some("bob"), "x", false, 30)
+            .await
+            .map(drop)
+            .map(drop),
+    );
+    assert_eq!(store.candidates(id, None).await.unwrap(), before);
+    let counts = store.job_counts().await.unwrap();
+    assert_eq!(counts.iter().find(|(s, _)| *s == JobState::Leased).unwrap().1, 1);
+    assert_eq!(counts.iter().find(|(s, _)| *s == JobState::Queued).unwrap().1, 1);
+    assert_eq!(counts.len(), JobState::ALL.len());
+    // Alice's own calls go through.
+    assert_eq!(
+        store
+            .heartbeat(job.job_id, job.attempt, Some("alice"), 40, 1000)
+            .await
+            .unwrap(),
+        1040
+    );
+    assert!(
+        !store
+            .fail_job(job.job_id, job.attempt, Some("alice"), "diverged", false, 50)
+            .await
+            .unwrap()
+    );
+    let counts = store.job_counts().await.unwrap();
+    assert_eq!(counts.iter().find(|(s, _)| *s == JobState::Failed).unwrap().1, 1);
 }
 
 #[test]
@@ -1210,8 +1319,11 @@ async fn release_leases_hands_back_one_studys_live_leases_only() {
     );
     assert!(c.last_error.unwrap().contains("released"));
     // The old attempt is fenced off; the other study's lease is untouched.
-    lost_1(store.heartbeat(a.job_id, 1, 11, 100).await, a.job_id);
-    store.heartbeat(b.job_id, 1, 11, 1_000_000).await.unwrap();
+    lost_1(
+        store.heartbeat(a.job_id, 1, None, 11, 100).await.map(drop),
+        a.job_id,
+    );
+    store.heartbeat(b.job_id, 1, None, 11, 1_000_000).await.unwrap();
     let a2 = store.claim_job("A", Some(s1), 20, 100).await.unwrap().unwrap();
     assert_eq!((a2.job_id, a2.attempt), (a.job_id, 2));
     // Released at its last attempt, the job fails for good with the reason kept.
@@ -1220,4 +1332,34 @@ async fn release_leases_hands_back_one_studys_live_leases_only() {
     let c = store.candidate(a.candidate_id).await.unwrap();
     assert_eq!(c.status, CandidateStatus::Failed);
     assert!(c.failure_reason.unwrap().contains("released after 2 attempts"));
+}
+
+#[tokio::test]
+async fn a_schema_1_database_is_migrated_with_its_rows_kept() {
+    let (dir, path) = tmp();
+    // A database as a schema-1 build left it, with a worker row.
+    let mig = dir.path().join("v1");
+    std::fs::create_dir(&mig).unwrap();
+    let first = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../migrations/0001_initial.sql");
+    std::fs::copy(first, mig.join("0001_initial.sql")).unwrap();
+    let migrator = sqlx::migrate::Migrator::new(mig.as_path()).await.unwrap();
+    let opts = SqliteConnectOptions::new()
+        .filename(&path)
+        .create_if_missing(true);
+    let mut conn = SqliteConnection::connect_with(&opts).await.unwrap();
+    migrator.run(&mut conn).await.unwrap();
+    sqlx::query("INSERT INTO workers (name, registered_at, last_seen) VALUES ('old-node', 1, 2)")
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    conn.close().await.unwrap();
+    assert_eq!(migration_rows(&path).await, vec![1]);
+
+    let store = Store::open(&path).await.unwrap();
+    assert_eq!(store.info().await.unwrap().schema_version, known_schema_version());
+    let w = store.worker(1).await.unwrap().unwrap();
+    assert_eq!(
+        (w.info.name.as_str(), w.info.cores, w.last_seen),
+        ("old-node", None, 2)
+    );
 }

@@ -20,6 +20,9 @@ pub enum StudyError {
     /// A candidate or policy the caller asked for does not exist or has no policy.
     #[error("{0}")]
     NotAvailable(String),
+    /// A worker's result that breaks a rule; nothing was stored.
+    #[error("result: `{field}`: {rule}")]
+    InvalidResult { field: String, rule: String },
     #[error("serialising: {0}")]
     Json(String),
     #[error("worker task: {0}")]

@@ -6,6 +6,7 @@
 mod error;
 mod orchestrator;
 pub mod report;
+mod result;
 mod runner;
 
 pub use error::StudyError;
@@ -14,4 +15,5 @@ pub use orchestrator::{
     minimization_vector, now_ms, reference_point, running_generation, start_first_generation, stored_margins,
     stored_objectives, stored_vehicle,
 };
+pub use result::{TrainedResult, accept_result};
 pub use runner::{CandidateEnd, MAX_LOCAL_WORKERS, NoProgress, Progress, RunOptions, run_study};

@@ -176,7 +176,11 @@ fn json_or_null(s: &Option<String>) -> serde_json::Value {
 }
 
 /// The study's candidates, of one generation or all (`NotFound` for an unknown study).
-pub async fn candidates(store: &Store, id: i64, generation: Option<u32>) -> Result<CandidateList, StudyError> {
+pub async fn candidates(
+    store: &Store,
+    id: i64,
+    generation: Option<u32>,
+) -> Result<CandidateList, StudyError> {
     store.study(id).await?;
     let rows = store.candidates(id, generation).await?;
     Ok(CandidateList {
@@ -189,7 +193,10 @@ pub async fn candidates(store: &Store, id: i64, generation: Option<u32>) -> Resu
                 status: c.status.to_string(),
                 genome: serde_json::from_str(&c.genome_json).unwrap_or(serde_json::Value::Null),
                 vehicle: json_or_null(&c.vehicle_json),
-                objectives: c.objectives_json.as_deref().and_then(|t| serde_json::from_str(t).ok()),
+                objectives: c
+                    .objectives_json
+                    .as_deref()
+                    .and_then(|t| serde_json::from_str(t).ok()),
                 margins: json_or_null(&c.margins_json),
                 rank: c.rank,
                 crowding: c.crowding,

@@ -9,13 +9,13 @@ use std::time::Duration;
 
 use flyby_codesign::{CandidateHooks, CandidateSpec, CodesignError, Study, train_candidate};
 use flyby_sim::TableCache;
-use flyby_store::{ClaimedJob, JobOutcome, Store, StoreError, StudyRow};
+use flyby_store::{ClaimedJob, Store, StoreError, StudyRow};
 
 use crate::error::StudyError;
 use crate::orchestrator::{
     GenerationDone, finish_generation, load_study, now_ms, running_generation, start_first_generation,
-    stored_vehicle,
 };
+use crate::result::{TrainedResult, accept_result};
 
 /// How the local runner works.
 #[derive(Clone, Debug)]
@@ -206,7 +206,7 @@ async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyE
         Err(e) => {
             let reason = format!("job payload unreadable: {e}");
             store
-                .fail_job(job.job_id, job.attempt, &reason, false, now_ms())
+                .fail_job(job.job_id, job.attempt, None, &reason, false, now_ms())
                 .await?;
             return Ok(());
         }
@@ -246,8 +246,8 @@ async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyE
             let every = Duration::from_millis((lease_ms / 3).max(1) as u64);
             loop {
                 tokio::time::sleep(every).await;
-                match store.heartbeat(job_id, attempt, now_ms(), lease_ms).await {
-                    Ok(()) => {}
+                match store.heartbeat(job_id, attempt, None, now_ms(), lease_ms).await {
+                    Ok(_) => {}
                     Err(StoreError::LeaseLost { .. }) => {
                         lost.store(true, Ordering::Relaxed);
                         return;
@@ -274,37 +274,20 @@ async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyE
     let now = now_ms();
     let end = match trained {
         Ok(Ok(result)) => {
-            let vehicle = stored_vehicle(&row).ok_or_else(|| StudyError::Corrupt {
-                study: ctx.id,
-                detail: format!("candidate {} has no vehicle summary", row.id),
-            })?;
-            match ctx.study.objective_values(&result.objectives, &vehicle) {
-                Ok(objectives) => {
-                    let summary = serde_json::json!({
-                        "seeds": result.seeds,
-                        "policy_seed": result.policy_seed,
-                        "wall_s": result.wall_s,
-                    });
-                    let outcome = JobOutcome {
-                        objectives_json: serde_json::to_string(&objectives)
-                            .map_err(|e| StudyError::Json(e.to_string()))?,
-                        vehicle_json: None,
-                        margins_json: None,
-                        metrics_summary_json: Some(summary.to_string()),
-                        policy: Some(result.policy.to_bytes()?),
-                        metrics: result.metrics,
-                    };
-                    match store.complete_job(job.job_id, job.attempt, &outcome, now).await {
-                        Ok(()) => CandidateEnd::Evaluated(objectives),
-                        // Another attempt owns the job now: this result is dropped, theirs counts.
-                        Err(StoreError::LeaseLost { .. }) => CandidateEnd::Interrupted,
-                        Err(e) => return Err(e.into()),
-                    }
-                }
-                Err(reason) => {
+            let accepted = match TrainedResult::from_candidate(result) {
+                Ok(r) => accept_result(store, &ctx.study, job.job_id, job.attempt, None, &r, now).await,
+                Err(e) => Err(e),
+            };
+            match accepted {
+                Ok(objectives) => CandidateEnd::Evaluated(objectives),
+                // Another attempt owns the job now: this result is dropped, theirs counts.
+                Err(StudyError::Store(StoreError::LeaseLost { .. })) => CandidateEnd::Interrupted,
+                Err(StudyError::InvalidResult { field, rule }) => {
+                    let reason = format!("result refused: `{field}`: {rule}");
                     fail(store, &job, &reason, false, now).await?;
                     CandidateEnd::Failed { reason, retry: false }
                 }
+                Err(e) => return Err(e),
             }
         }
         Ok(Err(CodesignError::Cancelled)) => {
@@ -337,8 +320,11 @@ async fn fail(
     retry: bool,
     now: i64,
 ) -> Result<(), StudyError> {
-    match store.fail_job(job.job_id, job.attempt, reason, retry, now).await {
-        Ok(()) | Err(StoreError::LeaseLost { .. }) => Ok(()),
+    match store
+        .fail_job(job.job_id, job.attempt, None, reason, retry, now)
+        .await
+    {
+        Ok(_) | Err(StoreError::LeaseLost { .. }) => Ok(()),
         Err(e) => Err(e.into()),
     }
 }

@@ -1,0 +1,163 @@
+//! Accepting a trained candidate's result: the one place that checks what a worker (local or
+//! remote) reports and stores it, fenced by the job's lease.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use flyby_codesign::{CandidateResult, CandidateSpec, Study};
+use flyby_rl::Policy;
+use flyby_store::{JobOutcome, Store, StoreError};
+
+use crate::error::StudyError;
+use crate::orchestrator::stored_vehicle;
+
+/// What training a candidate gave, as a worker reports it.
+#[derive(Clone, Debug)]
+pub struct TrainedResult {
+    /// The training-based objectives the job asked for, by name.
+    pub objectives: BTreeMap<String, f64>,
+    /// One outcome object per training seed.
+    pub seeds: Vec<serde_json::Value>,
+    pub policy_seed: u64,
+    pub wall_s: f64,
+    /// The training curve, one JSON object text per line.
+    pub metrics: Vec<String>,
+    /// The policy file.
+    pub policy: Vec<u8>,
+}
+
+impl TrainedResult {
+    /// The report of a candidate trained in this process.
+    pub fn from_candidate(r: CandidateResult) -> Result<TrainedResult, StudyError> {
+        Ok(TrainedResult {
+            objectives: r.objectives,
+            seeds: r
+                .seeds
+                .iter()
+                .map(serde_json::to_value)
+                .collect::<Result<_, _>>()
+                .map_err(|e| StudyError::Json(e.to_string()))?,
+            policy_seed: r.policy_seed,
+            wall_s: r.wall_s,
+            metrics: r.metrics,
+            policy: r.policy.to_bytes()?,
+        })
+    }
+}
+
+fn invalid(field: impl Into<String>, rule: impl Into<String>) -> StudyError {
+    StudyError::InvalidResult {
+        field: field.into(),
+        rule: rule.into(),
+    }
+}
+
+/// Checks `r` against job `job`'s spec and stores it, if `attempt` (of `owner`, when given)
+/// still holds the job's lease: the objectives must be exactly the training objectives the
+/// job asked for, finite; the policy must load as a flyby policy for the simulator's
+/// observation and action sizes; the policy seed must be one of the job's seeds. The study's
+/// objectives (training ones plus the vehicle's own) are computed here and returned.
+///
+/// Errors: [`StudyError::InvalidResult`] naming the field (nothing stored),
+/// `StoreError::LeaseLost` (the lease moved on; nothing stored), `StoreError::NotFound`.
+pub async fn accept_result(
+    store: &Store,
+    study: &Study,
+    job: i64,
+    attempt: u32,
+    owner: Option<&str>,
+    r: &TrainedResult,
+    now: i64,
+) -> Result<BTreeMap<String, f64>, StudyError> {
+    let row = store.job(job).await?;
+    if !row.leased_by(attempt, owner) {
+        return Err(StoreError::LeaseLost { job, attempt }.into());
+    }
+    let spec: CandidateSpec = serde_json::from_str(&row.payload_json).map_err(|e| StudyError::Corrupt {
+        study: row.study_id,
+        detail: format!("job {job} payload: {e}"),
+    })?;
+    let asked: Vec<&str> = spec.objectives.iter().map(|k| k.name()).collect();
+    for k in r.objectives.keys() {
+        if !asked.contains(&k.as_str()) {
+            return Err(invalid(
+                format!("objectives.{k}"),
+                format!(
+                    "not an objective this job asked for (asked: {})",
+                    asked.join(", ")
+                ),
+            ));
+        }
+    }
+    for (k, v) in &r.objectives {
+        if !v.is_finite() {
+            return Err(invalid(
+                format!("objectives.{k}"),
+                format!("must be finite (got {v})"),
+            ));
+        }
+    }
+    if let Some(missing) = asked.iter().find(|k| !r.objectives.contains_key(**k)) {
+        return Err(invalid(
+            format!("objectives.{missing}"),
+            "missing: the job asked for it",
+        ));
+    }
+    if !spec.seeds.contains(&r.policy_seed) {
+        return Err(invalid(
+            "policy_seed",
+            format!("{} is not one of the job's seeds {:?}", r.policy_seed, spec.seeds),
+        ));
+    }
+    if r.seeds.len() != spec.seeds.len() {
+        return Err(invalid(
+            "seeds",
+            format!(
+                "the job trains {} seeds; {} outcomes given",
+                spec.seeds.len(),
+                r.seeds.len()
+            ),
+        ));
+    }
+    if !(r.wall_s.is_finite() && r.wall_s >= 0.0) {
+        return Err(invalid(
+            "wall_s",
+            format!("must be finite and >= 0 (got {})", r.wall_s),
+        ));
+    }
+    let label = format!("policy of job {job}");
+    let policy =
+        Policy::from_bytes(&r.policy, Path::new(&label)).map_err(|e| invalid("policy", e.to_string()))?;
+    policy
+        .check_dims(flyby_sim::OBS_DIM, flyby_sim::ACT_DIM, Path::new(&label))
+        .map_err(|e| invalid("policy", e.to_string()))?;
+    for (i, line) in r.metrics.iter().enumerate() {
+        match serde_json::from_str::<serde_json::Value>(line) {
+            Ok(v) if v.is_object() => {}
+            _ => return Err(invalid(format!("metrics[{i}]"), "must be a JSON object")),
+        }
+    }
+    let cand = store.candidate(row.candidate_id).await?;
+    let vehicle = stored_vehicle(&cand).ok_or_else(|| StudyError::Corrupt {
+        study: row.study_id,
+        detail: format!("candidate {} has no vehicle summary", cand.id),
+    })?;
+    let objectives = study
+        .objective_values(&r.objectives, &vehicle)
+        .map_err(|rule| invalid("objectives", rule))?;
+    let summary = serde_json::json!({
+        "seeds": r.seeds,
+        "policy_seed": r.policy_seed,
+        "wall_s": r.wall_s,
+    });
+    let outcome = JobOutcome {
+        objectives_json: serde_json::to_string(&objectives).map_err(|e| StudyError::Json(e.to_string()))?,
+        vehicle_json: None,
+        margins_json: None,
+        metrics_summary_json: Some(summary.to_string()),
+        policy: Some(r.policy.clone()),
+        metrics: r.metrics.clone(),
+    };
+    store.complete_job(job, attempt, owner, &outcome, now).await?;
+    Ok(objectives)
+}
