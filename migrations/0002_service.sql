@@ -1,7 +1,7 @@
 -- FlyBy store, schema 2: what the service knows of its workers.
 --
 -- A worker registers with its cores, GPU and training backend; `last_seen` moves on each
--- registration and claim. Lease owners (jobs.lease_owner) are worker names.
+-- registration and each claim of a job. Lease owners (jobs.lease_owner) are worker names.
 
 ALTER TABLE workers ADD COLUMN cores INTEGER CHECK (cores IS NULL OR cores >= 1);
 ALTER TABLE workers ADD COLUMN gpu TEXT;

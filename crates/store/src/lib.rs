@@ -900,6 +900,19 @@ impl Store {
         rows.iter().map(|row| self.candidate_row(row)).collect()
     }
 
+    /// Candidates of `study`'s generation `generation` still queued or running.
+    pub async fn unfinished_candidates(&self, study: i64, generation: u32) -> Result<i64> {
+        sqlx::query_scalar(
+            "SELECT count(*) FROM candidates WHERE study_id = ?1 AND generation = ?2 \
+             AND status IN ('queued', 'running')",
+        )
+        .bind(study)
+        .bind(i64::from(generation))
+        .fetch_one(&self.pool)
+        .await
+        .map_err(self.e())
+    }
+
     /// One candidate; `NotFound` if there is none.
     pub async fn candidate(&self, id: i64) -> Result<CandidateRow> {
         let sql = format!("{SELECT_CANDIDATE} WHERE c.id = ?1");
@@ -978,6 +991,13 @@ impl Store {
         .fetch_one(&mut *tx)
         .await
         .map_err(self.e())?;
+        // The owner's liveness, when it is a registered worker (no-op otherwise).
+        sqlx::query("UPDATE workers SET last_seen = MAX(last_seen, ?2) WHERE name = ?1")
+            .bind(owner)
+            .bind(now)
+            .execute(&mut *tx)
+            .await
+            .map_err(self.e())?;
         let job = ClaimedJob {
             job_id: self.get(&row, "id")?,
             candidate_id,

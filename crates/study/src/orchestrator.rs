@@ -265,6 +265,10 @@ pub async fn finish_generation(
     idx: u32,
     now: i64,
 ) -> Result<Option<GenerationDone>, StudyError> {
+    // The cheap check first: the orchestrator asks after every result.
+    if store.unfinished_candidates(id, idx).await? > 0 {
+        return Ok(None);
+    }
     let row = store.study(id).await?;
     let all = store.candidates(id, None).await?;
     let this: Vec<&CandidateRow> = all.iter().filter(|c| c.generation == idx).collect();

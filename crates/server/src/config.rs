@@ -1,0 +1,249 @@
+//! The server's configuration: `configs/server.toml`, then the token environment variables,
+//! then the command-line flags, each overriding the one before. Tokens are kept only as their
+//! SHA-256.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::auth::{Tokens, hash_token, parse_hash};
+use crate::error::ServerError;
+
+/// Default listen address: loopback only (a deployment names its address).
+pub const DEFAULT_LISTEN: &str = "127.0.0.1:8080";
+/// Default database file.
+pub const DEFAULT_DB: &str = "flyby.db";
+/// Environment variable with comma-separated user tokens.
+pub const USER_TOKEN_ENV: &str = "FLYBY_USER_TOKEN";
+/// Environment variable with comma-separated worker tokens.
+pub const WORKER_TOKEN_ENV: &str = "FLYBY_WORKER_TOKEN";
+
+/// Bounds of each setting: (min, max). One home for them.
+const LEASE_MS: (u64, u64) = (1_000, 3_600_000);
+const BODY_BYTES: (u64, u64) = (64 * 1024, 1 << 30);
+const TIMEOUT_MS: (u64, u64) = (1_000, 600_000);
+const TICK_MS: (u64, u64) = (10, 60_000);
+
+/// How logs are written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    #[default]
+    Text,
+    Json,
+}
+
+impl std::str::FromStr for LogFormat {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "text" => Ok(LogFormat::Text),
+            "json" => Ok(LogFormat::Json),
+            other => Err(format!("log format must be text or json (got {other:?})")),
+        }
+    }
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct File {
+    listen: Option<String>,
+    db: Option<PathBuf>,
+    #[serde(default)]
+    auth: AuthSection,
+    #[serde(default)]
+    leases: LeaseSection,
+    #[serde(default)]
+    limits: LimitSection,
+    #[serde(default)]
+    log: LogSection,
+    #[serde(default)]
+    orchestrator: OrchestratorSection,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AuthSection {
+    #[serde(default)]
+    user_tokens: Vec<String>,
+    #[serde(default)]
+    worker_tokens: Vec<String>,
+    #[serde(default)]
+    user_token_sha256: Vec<String>,
+    #[serde(default)]
+    worker_token_sha256: Vec<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LeaseSection {
+    lease_ms: Option<u64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LimitSection {
+    max_body_bytes: Option<u64>,
+    request_timeout_ms: Option<u64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LogSection {
+    format: Option<LogFormat>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct OrchestratorSection {
+    tick_ms: Option<u64>,
+}
+
+/// The validated configuration.
+#[derive(Clone, Debug)]
+pub struct Config {
+    pub listen: SocketAddr,
+    pub db: PathBuf,
+    pub tokens: Tokens,
+    /// A claimed job's lease, ms (heartbeats are asked for every third of it).
+    pub lease_ms: u64,
+    /// Largest request body, bytes (a completion carries the policy file).
+    pub max_body_bytes: u64,
+    /// Longest a request may take, ms (a claim's long poll comes on top).
+    pub request_timeout_ms: u64,
+    /// How often the orchestrator expires leases and looks for finished generations, ms (it
+    /// also runs at once after every completion or failure).
+    pub tick_ms: u64,
+    pub log_format: LogFormat,
+}
+
+fn bounded(key: &str, v: Option<u64>, default: u64, (lo, hi): (u64, u64)) -> Result<u64, ServerError> {
+    let v = v.unwrap_or(default);
+    if v < lo || v > hi {
+        return Err(ServerError::Config(format!(
+            "`{key}` must lie in {lo}..={hi} (got {v})"
+        )));
+    }
+    Ok(v)
+}
+
+fn env_tokens(var: &str) -> Result<Vec<String>, ServerError> {
+    match std::env::var(var) {
+        Ok(v) => Ok(v
+            .split(',')
+            .map(str::trim)
+            .filter(|t| !t.is_empty())
+            .map(String::from)
+            .collect()),
+        Err(std::env::VarError::NotPresent) => Ok(Vec::new()),
+        Err(std::env::VarError::NotUnicode(_)) => {
+            Err(ServerError::Config(format!("{var} is not valid UTF-8")))
+        }
+    }
+}
+
+impl Config {
+    /// Reads `config` (if given), the token variables, then applies the flags.
+    pub fn from_sources(
+        config: Option<&Path>,
+        listen: Option<&str>,
+        db: Option<&Path>,
+    ) -> Result<Config, ServerError> {
+        let file: File = match config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .map_err(|e| ServerError::Config(format!("{}: cannot read: {e}", p.display())))?;
+                toml::from_str(&text)
+                    .map_err(|e| ServerError::Config(format!("{}: {}", p.display(), e.message())))?
+            }
+            None => File::default(),
+        };
+        let origin = config.map_or("the configuration".to_string(), |p| p.display().to_string());
+        let listen_text = listen
+            .map(String::from)
+            .or(file.listen)
+            .unwrap_or_else(|| DEFAULT_LISTEN.to_string());
+        let listen: SocketAddr = listen_text.parse().map_err(|_| {
+            ServerError::Config(format!(
+                "listen address {listen_text:?} is not IP:PORT (e.g. 127.0.0.1:8080 or 0.0.0.0:8080)"
+            ))
+        })?;
+        let db = db
+            .map(Path::to_path_buf)
+            .or(file.db)
+            .unwrap_or_else(|| PathBuf::from(DEFAULT_DB));
+        let mut user = Vec::new();
+        let mut worker = Vec::new();
+        for (list, plain, hashed, var, key) in [
+            (
+                &mut user,
+                &file.auth.user_tokens,
+                &file.auth.user_token_sha256,
+                USER_TOKEN_ENV,
+                "user",
+            ),
+            (
+                &mut worker,
+                &file.auth.worker_tokens,
+                &file.auth.worker_token_sha256,
+                WORKER_TOKEN_ENV,
+                "worker",
+            ),
+        ] {
+            for t in plain.iter().cloned().chain(env_tokens(var)?) {
+                if t.len() < 16 {
+                    return Err(ServerError::Config(format!(
+                        "a {key} token (from `auth.{key}_tokens` or {var}) has {} characters; use at least 16",
+                        t.len()
+                    )));
+                }
+                list.push(hash_token(&t));
+            }
+            for h in hashed {
+                list.push(parse_hash(h).map_err(|rule| {
+                    ServerError::Config(format!("{origin}: `auth.{key}_token_sha256`: {rule}"))
+                })?);
+            }
+        }
+        if user.is_empty() || worker.is_empty() {
+            return Err(ServerError::Config(format!(
+                "no {} tokens: set {} (comma-separated) or `auth.{}_tokens` / `auth.{}_token_sha256` in \
+                 the configuration file; the server never runs without authentication",
+                if user.is_empty() { "user" } else { "worker" },
+                if user.is_empty() {
+                    USER_TOKEN_ENV
+                } else {
+                    WORKER_TOKEN_ENV
+                },
+                if user.is_empty() { "user" } else { "worker" },
+                if user.is_empty() { "user" } else { "worker" },
+            )));
+        }
+        Ok(Config {
+            listen,
+            db,
+            tokens: Tokens::new(user, worker),
+            lease_ms: bounded("leases.lease_ms", file.leases.lease_ms, 60_000, LEASE_MS)?,
+            max_body_bytes: bounded(
+                "limits.max_body_bytes",
+                file.limits.max_body_bytes,
+                64 << 20,
+                BODY_BYTES,
+            )?,
+            request_timeout_ms: bounded(
+                "limits.request_timeout_ms",
+                file.limits.request_timeout_ms,
+                30_000,
+                TIMEOUT_MS,
+            )?,
+            tick_ms: bounded("orchestrator.tick_ms", file.orchestrator.tick_ms, 250, TICK_MS)?,
+            log_format: file.log.format.unwrap_or_default(),
+        })
+    }
+
+    /// Heartbeat interval asked of workers.
+    pub fn heartbeat_ms(&self) -> u64 {
+        (self.lease_ms / 3).max(1)
+    }
+}

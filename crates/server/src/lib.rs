@@ -1,0 +1,236 @@
+//! flyby-server: the FlyBy service. One process owns the SQLite store and serves the `/v1`
+//! HTTP API (axum on tokio): users submit studies, read progress and fronts, download
+//! policies and cancel; workers register, claim jobs under fenced leases, heartbeat, and
+//! report results or failures. The orchestrator task (in this process) turns results into
+//! NSGA-II generations. Workers never touch the database.
+//!
+//! - [`Config::from_sources`]: `configs/server.toml`, `FLYBY_USER_TOKEN` / `FLYBY_WORKER_TOKEN`,
+//!   then flags.
+//! - [`run`]: bind, serve until SIGTERM / SIGINT, shut down gracefully.
+//! - [`serve`]: the same on a listener the caller bound, until `shutdown` resolves (tests,
+//!   benchmarks).
+//! - [`openapi`]: the OpenAPI document, generated from the same route table the server uses.
+//!
+//! Every error is `{"error": {"code", "message", "field"?}}` with a code from
+//! [`flyby_api::ErrorCode`].
+
+mod auth;
+mod config;
+mod error;
+mod extract;
+mod metrics;
+mod orchestrator;
+mod routes;
+mod state;
+
+use std::future::Future;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::Router;
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use flyby_api::ErrorCode;
+use flyby_store::Store;
+use tokio::net::TcpListener;
+use utoipa::OpenApi;
+use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+pub use auth::{Role, Tokens, hash_token};
+pub use config::{Config, DEFAULT_DB, DEFAULT_LISTEN, LogFormat, USER_TOKEN_ENV, WORKER_TOKEN_ENV};
+pub use error::ServerError;
+
+use crate::error::AppError;
+use crate::metrics::RequestLabels;
+use crate::state::AppState;
+
+#[derive(OpenApi)]
+#[openapi(
+    info(title = "FlyBy", description = "Co-design studies of multirotor drones: submit studies, follow them, \
+        export Pareto fronts; workers claim and train candidates under fenced leases. Every error is \
+        `{\"error\": {\"code\", \"message\", \"field\"?}}`; `ErrorCode` lists the stable codes."),
+    modifiers(&Security),
+    components(schemas(flyby_api::ErrorCode, flyby_api::ErrorBody, flyby_api::ApiError)),
+    tags((name = "studies", description = "User role"), (name = "workers", description = "Worker role"),
+        (name = "operations", description = "No token"))
+)]
+struct ApiDoc;
+
+struct Security;
+
+impl utoipa::Modify for Security {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        let components = openapi.components.get_or_insert_with(Default::default);
+        for (name, what) in [
+            ("user", "a user token (submit, read, cancel)"),
+            ("worker", "a worker token"),
+        ] {
+            components.add_security_scheme(
+                name,
+                SecurityScheme::Http(
+                    HttpBuilder::new()
+                        .scheme(HttpAuthScheme::Bearer)
+                        .description(Some(format!("Bearer: {what}")))
+                        .build(),
+                ),
+            );
+        }
+    }
+}
+
+fn route_table() -> OpenApiRouter<Arc<AppState>> {
+    OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .routes(routes!(routes::submit_study, routes::list_studies))
+        .routes(routes!(routes::show_study))
+        .routes(routes!(routes::study_generations))
+        .routes(routes!(routes::study_candidates))
+        .routes(routes!(routes::study_pareto))
+        .routes(routes!(routes::cancel_study))
+        .routes(routes!(routes::candidate_policy))
+        .routes(routes!(routes::register_worker))
+        .routes(routes!(routes::claim_job))
+        .routes(routes!(routes::heartbeat))
+        .routes(routes!(routes::complete_job))
+        .routes(routes!(routes::fail_job))
+        .routes(routes!(routes::get_table, routes::put_table))
+        .routes(routes!(routes::healthz))
+        .routes(routes!(routes::metrics))
+}
+
+/// The OpenAPI document of every route the server serves (and `/openapi.json` itself).
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    let (_, mut doc) = route_table().split_for_parts();
+    doc.paths.paths.insert(
+        "/openapi.json".into(),
+        utoipa::openapi::path::PathItem::new(
+            utoipa::openapi::HttpMethod::Get,
+            utoipa::openapi::path::OperationBuilder::new()
+                .tag("operations")
+                .summary(Some("This document"))
+                .response("200", utoipa::openapi::Response::new("OpenAPI 3.1 JSON")),
+        ),
+    );
+    doc
+}
+
+/// Times each request (by matched route), and answers `timeout` when it takes too long.
+async fn track(State(st): State<Arc<AppState>>, req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or("unmatched".to_string(), |m| m.as_str().to_string());
+    let method = req.method().to_string();
+    let mut limit = Duration::from_millis(st.config.request_timeout_ms);
+    if route == "/v1/jobs/claim" {
+        limit += Duration::from_millis(flyby_api::MAX_CLAIM_WAIT_MS);
+    }
+    let started = Instant::now();
+    let resp = match tokio::time::timeout(limit, next.run(req)).await {
+        Ok(r) => r,
+        Err(_) => AppError::new(
+            ErrorCode::Timeout,
+            format!("the request took longer than {} ms", limit.as_millis()),
+        )
+        .into_response(),
+    };
+    st.metrics
+        .requests
+        .get_or_create(&RequestLabels {
+            route,
+            method,
+            status: resp.status().as_u16(),
+        })
+        .observe(started.elapsed().as_secs_f64());
+    resp
+}
+
+fn router(st: Arc<AppState>) -> Router {
+    let doc = Arc::new(openapi());
+    let (router, _) = route_table().split_for_parts();
+    router
+        .route(
+            "/openapi.json",
+            axum::routing::get(move || {
+                let doc = doc.clone();
+                async move { axum::Json((*doc).clone()) }
+            }),
+        )
+        .route_layer(axum::middleware::from_fn_with_state(st.clone(), track))
+        .fallback(|| async { AppError::new(ErrorCode::NotFound, "no such route (see /openapi.json)") })
+        .method_not_allowed_fallback(|| async {
+            AppError::new(
+                ErrorCode::MethodNotAllowed,
+                "this route does not take that method (see /openapi.json)",
+            )
+        })
+        .layer(DefaultBodyLimit::max(st.config.max_body_bytes as usize))
+        .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(
+            |req: &Request| tracing::info_span!("request", method = %req.method(), path = %req.uri().path()),
+        ))
+        .with_state(st)
+}
+
+/// Serves on `listener` until `shutdown` resolves, then stops taking requests, lets the ones in
+/// flight finish (waiting claims answer at once) and closes the store.
+pub async fn serve(
+    listener: TcpListener,
+    config: Config,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServerError> {
+    let store = Store::open(&config.db).await?;
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    let st = Arc::new(AppState::new(store.clone(), config, rx));
+    let orchestrator = tokio::spawn(orchestrator::run(st.clone()));
+    let addr = listener.local_addr()?;
+    tracing::info!(%addr, db = %st.config.db.display(), lease_ms = st.config.lease_ms, "serving");
+    let app = router(st.clone());
+    let signal = async move {
+        shutdown.await;
+        tracing::info!("shutting down");
+        let _ = tx.send(true);
+    };
+    axum::serve(listener, app).with_graceful_shutdown(signal).await?;
+    let _ = orchestrator.await;
+    store.close().await;
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// Resolves on SIGTERM or SIGINT.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::error!("cannot listen for SIGTERM: {e}");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {}
+        _ = term => {}
+    }
+}
+
+/// Binds `config.listen` and serves until SIGTERM or SIGINT.
+pub async fn run(config: Config) -> Result<(), ServerError> {
+    let listener = TcpListener::bind(config.listen)
+        .await
+        .map_err(|source| ServerError::Bind {
+            addr: config.listen,
+            source,
+        })?;
+    serve(listener, config, shutdown_signal()).await
+}

@@ -1,0 +1,582 @@
+//! The handlers of `/v1`, `/healthz`, `/metrics` and `/openapi.json`. Each parses, calls the
+//! store / `flyby-study`, and answers; the rules live in `flyby-api` and below.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Json;
+use axum::extract::{Query, State};
+use axum::http::header::{ACCEPT, CONTENT_TYPE, LOCATION};
+use axum::http::{HeaderMap, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use base64::Engine;
+use flyby_api::{
+    ApiError, CancelResponse, ClaimRequest, CompleteRequest, CompleteResponse, ErrorBody, ErrorCode,
+    FailRequest, FailResponse, Health, HeartbeatRequest, HeartbeatResponse, Job, RegisterRequest,
+    RegisterResponse, SHA256_HEADER, SubmitResponse, TableStored,
+};
+use flyby_codesign::StudyFile;
+use flyby_store::{StoreError, WorkerInfo};
+use flyby_study::report::{CandidateList, GenerationList, ParetoExport, StudyList, StudyShow};
+use flyby_study::{TrainedResult, now_ms};
+use sha2::{Digest, Sha256};
+
+use crate::error::AppError;
+use crate::extract::{Id, JsonBody, RawBody, UserAuth, WorkerAuth, media_type};
+use crate::metrics::{OutcomeLabels, StateLabels};
+use crate::state::AppState;
+
+type St = State<Arc<AppState>>;
+type Res<T> = Result<T, AppError>;
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn octets(bytes: Vec<u8>) -> Response {
+    let sha = sha256_hex(&bytes);
+    let mut r = bytes.into_response();
+    r.headers_mut()
+        .insert(CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"));
+    if let Ok(v) = HeaderValue::from_str(&sha) {
+        r.headers_mut().insert(SHA256_HEADER, v);
+    }
+    r
+}
+
+// ----- studies (user role) -----
+
+/// The study file's text from a TOML or JSON body. Errors name the key: the file is decoded
+/// key by key first (unknown keys, wrong types), then every rule is checked when the study is
+/// created.
+fn study_text(headers: &HeaderMap, body: &[u8]) -> Res<String> {
+    let text = std::str::from_utf8(body)
+        .map_err(|e| AppError::new(ErrorCode::MalformedBody, format!("the body is not UTF-8: {e}")))?;
+    match media_type(headers).as_deref() {
+        Some("application/toml" | "application/x-toml" | "text/toml" | "text/x-toml" | "text/plain") => {
+            let de = toml::Deserializer::new(text);
+            match serde_path_to_error::deserialize::<_, StudyFile>(de) {
+                Ok(_) => Ok(text.to_string()),
+                Err(e) => {
+                    let path = e.path().to_string();
+                    let inner = e.into_inner();
+                    let message = inner.message().to_string();
+                    if inner.span().is_some() && path == "." && !message.contains("field") {
+                        return Err(AppError::new(
+                            ErrorCode::MalformedBody,
+                            format!("the body is not valid TOML: {message}"),
+                        ));
+                    }
+                    Err(AppError(file_error(&path, &message)))
+                }
+            }
+        }
+        Some("application/json") => {
+            let value: serde_json::Value = serde_json::from_str(text).map_err(|e| {
+                AppError::new(
+                    ErrorCode::MalformedBody,
+                    format!("the body is not valid JSON: {e}"),
+                )
+            })?;
+            if let Err(e) = serde_path_to_error::deserialize::<_, StudyFile>(&value) {
+                let path = e.path().to_string();
+                return Err(AppError(file_error(&path, &e.into_inner().to_string())));
+            }
+            let table = toml::Value::try_from(&value).map_err(|e| {
+                AppError(ApiError::invalid(
+                    "study",
+                    format!("cannot be written as a study file: {e}"),
+                ))
+            })?;
+            toml::to_string(&table).map_err(|e| {
+                AppError(ApiError::invalid(
+                    "study",
+                    format!("cannot be written as a study file: {e}"),
+                ))
+            })
+        }
+        other => Err(AppError::new(
+            ErrorCode::UnsupportedMediaType,
+            format!(
+                "a study is submitted as `Content-Type: application/toml` (the study file) or \
+                 `application/json` (the same keys as a JSON object); got {}",
+                other.map_or("none".to_string(), |t| format!("`{t}`"))
+            ),
+        )),
+    }
+}
+
+/// A study-file decoding error at `path` (serde_path_to_error's, `.` at the top).
+fn file_error(path: &str, message: &str) -> ApiError {
+    let join = |name: &str| {
+        if path.is_empty() || path == "." {
+            name.to_string()
+        } else {
+            format!("{path}.{name}")
+        }
+    };
+    let named = |prefix: &str| {
+        message
+            .find(prefix)
+            .and_then(|i| message[i + prefix.len()..].split('`').next())
+            .map(join)
+    };
+    if let Some(field) = named("unknown field `") {
+        return ApiError {
+            code: ErrorCode::UnknownField,
+            message: format!("unknown key `{field}`: {message}"),
+            field: Some(field),
+        };
+    }
+    let field = named("missing field `").unwrap_or_else(|| path.to_string());
+    ApiError::invalid(field, message.to_string())
+}
+
+#[utoipa::path(post, path = "/v1/studies", tag = "studies",
+    request_body(description = "The study file: TOML (`application/toml`) or the same keys as a JSON object (`application/json`)",
+        content((String = "application/toml"), (Object = "application/json"))),
+    responses((status = 201, body = SubmitResponse), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody), (status = 413, body = ErrorBody), (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)),
+    security(("user" = [])))]
+pub async fn submit_study(
+    State(st): St,
+    _: UserAuth,
+    headers: HeaderMap,
+    RawBody(body): RawBody,
+) -> Res<Response> {
+    let text = study_text(&headers, &body)?;
+    let (id, study) = flyby_study::create_study(&st.store, &text, "submitted study", now_ms()).await?;
+    let name = study.file.name.clone();
+    st.remember_study(id, study);
+    st.jobs_ready.notify_waiters();
+    st.results_arrived.notify_one();
+    tracing::info!(study = id, name = %name, "study submitted");
+    let mut r = (
+        StatusCode::CREATED,
+        Json(SubmitResponse {
+            id,
+            name,
+            status: "running".into(),
+        }),
+    )
+        .into_response();
+    if let Ok(v) = HeaderValue::from_str(&format!("/v1/studies/{id}")) {
+        r.headers_mut().insert(LOCATION, v);
+    }
+    Ok(r)
+}
+
+#[utoipa::path(get, path = "/v1/studies", tag = "studies",
+    responses((status = 200, body = StudyList), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)),
+    security(("user" = [])))]
+pub async fn list_studies(State(st): St, _: UserAuth) -> Res<Json<StudyList>> {
+    Ok(Json(flyby_study::report::list(&st.store).await?))
+}
+
+#[utoipa::path(get, path = "/v1/studies/{id}", tag = "studies", params(("id" = i64, Path)),
+    responses((status = 200, body = StudyShow), (status = 404, body = ErrorBody)), security(("user" = [])))]
+pub async fn show_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<StudyShow>> {
+    Ok(Json(flyby_study::report::show(&st.store, id).await?))
+}
+
+#[utoipa::path(get, path = "/v1/studies/{id}/generations", tag = "studies", params(("id" = i64, Path)),
+    responses((status = 200, body = GenerationList), (status = 404, body = ErrorBody)), security(("user" = [])))]
+pub async fn study_generations(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<GenerationList>> {
+    Ok(Json(flyby_study::report::generations(&st.store, id).await?))
+}
+
+#[derive(serde::Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct CandidateQuery {
+    /// Only this generation's candidates.
+    generation: Option<u32>,
+}
+
+#[utoipa::path(get, path = "/v1/studies/{id}/candidates", tag = "studies", params(("id" = i64, Path), CandidateQuery),
+    responses((status = 200, body = CandidateList), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)),
+    security(("user" = [])))]
+pub async fn study_candidates(
+    State(st): St,
+    _: UserAuth,
+    Id(id): Id,
+    q: Result<Query<CandidateQuery>, axum::extract::rejection::QueryRejection>,
+) -> Res<Json<CandidateList>> {
+    let Query(q) = q.map_err(|e| {
+        let m = e.body_text();
+        let code = if m.contains("unknown field") {
+            ErrorCode::UnknownField
+        } else {
+            ErrorCode::InvalidValue
+        };
+        AppError(ApiError {
+            code,
+            message: format!("query: {m}"),
+            field: Some("generation".into()).filter(|_| code == ErrorCode::InvalidValue),
+        })
+    })?;
+    Ok(Json(
+        flyby_study::report::candidates(&st.store, id, q.generation).await?,
+    ))
+}
+
+#[utoipa::path(get, path = "/v1/studies/{id}/pareto", tag = "studies", params(("id" = i64, Path)),
+    responses((status = 200, description = "The non-dominated set of every feasible evaluated candidate; CSV with `Accept: text/csv`",
+        content((ParetoExport = "application/json"), (String = "text/csv"))),
+        (status = 404, body = ErrorBody), (status = 406, body = ErrorBody)),
+    security(("user" = [])))]
+pub async fn study_pareto(State(st): St, _: UserAuth, Id(id): Id, headers: HeaderMap) -> Res<Response> {
+    let accept = headers
+        .get(ACCEPT)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("*/*")
+        .to_ascii_lowercase();
+    let kinds: Vec<&str> = accept
+        .split(',')
+        .map(|p| p.split(';').next().unwrap_or("").trim())
+        .collect();
+    let csv = kinds.contains(&"text/csv");
+    if !csv
+        && !kinds
+            .iter()
+            .any(|k| matches!(*k, "application/json" | "*/*" | "application/*" | ""))
+    {
+        return Err(AppError::new(
+            ErrorCode::NotAcceptable,
+            format!("the front is served as application/json or text/csv (Accept: {accept})"),
+        ));
+    }
+    let p = flyby_study::report::pareto(&st.store, id).await?;
+    // Byte for byte what `flyby pareto export` writes locally.
+    Ok(if csv {
+        ([(CONTENT_TYPE, "text/csv; charset=utf-8")], p.to_csv()).into_response()
+    } else {
+        let mut text = serde_json::to_string_pretty(&p)
+            .map_err(|e| AppError::new(ErrorCode::Internal, e.to_string()))?;
+        text.push('\n');
+        ([(CONTENT_TYPE, "application/json")], text).into_response()
+    })
+}
+
+#[utoipa::path(post, path = "/v1/studies/{id}/cancel", tag = "studies", params(("id" = i64, Path)),
+    responses((status = 200, body = CancelResponse), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody, description = "The study already completed or failed")),
+    security(("user" = [])))]
+pub async fn cancel_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<CancelResponse>> {
+    st.store.cancel_study(id, now_ms()).await?;
+    tracing::info!(study = id, "study cancelled");
+    let row = st.store.study(id).await?;
+    Ok(Json(CancelResponse {
+        id,
+        status: row.status.to_string(),
+    }))
+}
+
+#[utoipa::path(get, path = "/v1/candidates/{id}/policy", tag = "studies", params(("id" = i64, Path)),
+    responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>,
+        description = "The policy file (safetensors); its SHA-256 in `x-flyby-sha256`"),
+        (status = 404, body = ErrorBody)),
+    security(("user" = [])))]
+pub async fn candidate_policy(State(st): St, _: UserAuth, Id(id): Id) -> Res<Response> {
+    Ok(octets(flyby_study::report::policy(&st.store, id).await?))
+}
+
+// ----- workers (worker role) -----
+
+#[utoipa::path(post, path = "/v1/workers/register", tag = "workers", request_body = RegisterRequest,
+    responses((status = 200, body = RegisterResponse), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 422, body = ErrorBody)),
+    security(("worker" = [])))]
+pub async fn register_worker(
+    State(st): St,
+    _: WorkerAuth,
+    JsonBody(r): JsonBody<RegisterRequest>,
+) -> Res<Json<RegisterResponse>> {
+    let now = now_ms();
+    let id = st
+        .store
+        .register_worker(
+            &WorkerInfo {
+                name: r.name.clone(),
+                cores: Some(r.cores),
+                gpu: r.gpu.clone(),
+                backend: Some(r.backend.as_str().to_string()),
+                version: Some(r.version.clone()),
+            },
+            now,
+        )
+        .await?;
+    st.remember_worker(id, &r.name, now);
+    tracing::info!(worker = id, name = %r.name, cores = r.cores, gpu = ?r.gpu, backend = r.backend.as_str(), "worker registered");
+    Ok(Json(RegisterResponse {
+        worker_id: id,
+        name: r.name,
+        lease_ms: st.config.lease_ms,
+        heartbeat_ms: st.config.heartbeat_ms(),
+        max_claim_wait_ms: flyby_api::MAX_CLAIM_WAIT_MS,
+    }))
+}
+
+#[utoipa::path(post, path = "/v1/jobs/claim", tag = "workers", request_body = ClaimRequest,
+    responses((status = 200, body = Job), (status = 204, description = "No job is queued (after waiting `wait_ms`)"),
+        (status = 404, body = ErrorBody, description = "`unknown_worker`"), (status = 422, body = ErrorBody)),
+    security(("worker" = [])))]
+pub async fn claim_job(State(st): St, _: WorkerAuth, JsonBody(r): JsonBody<ClaimRequest>) -> Res<Response> {
+    let owner = st.worker_name(r.worker_id, now_ms()).await?;
+    let deadline = tokio::time::Instant::now() + Duration::from_millis(r.wait_ms);
+    let mut shutdown = st.shutdown.clone();
+    loop {
+        if st.shutting_down() {
+            return Ok(StatusCode::NO_CONTENT.into_response());
+        }
+        // Registered before the claim, so a job queued in between is not missed.
+        let ready = st.jobs_ready.notified();
+        let now = now_ms();
+        let lease_ms = st.config.lease_ms as i64;
+        if let Some(j) = st.store.claim_job(&owner, None, now, lease_ms).await? {
+            st.metrics.claims.inc();
+            tracing::info!(job = j.job_id, candidate = j.candidate_id, attempt = j.attempt, worker = %owner, "job claimed");
+            let spec = serde_json::value::RawValue::from_string(j.payload_json).map_err(|e| {
+                AppError::new(
+                    ErrorCode::Internal,
+                    format!("job {} payload is not JSON: {e}", j.job_id),
+                )
+            })?;
+            return Ok(Json(Job {
+                job_id: j.job_id,
+                candidate_id: j.candidate_id,
+                study_id: j.study_id,
+                generation: j.generation,
+                evo_id: j.evo_id,
+                attempt: j.attempt,
+                max_attempts: j.max_attempts,
+                lease_expires_at: j.lease_expires_at,
+                lease_ms: st.config.lease_ms,
+                heartbeat_ms: st.config.heartbeat_ms(),
+                spec,
+            })
+            .into_response());
+        }
+        let now_i = tokio::time::Instant::now();
+        if now_i >= deadline {
+            st.metrics.empty_claims.inc();
+            return Ok(StatusCode::NO_CONTENT.into_response());
+        }
+        // Also wake now and then: an expired lease of another worker is claimable without
+        // any notification.
+        let nap = (deadline - now_i).min(Duration::from_millis(st.config.tick_ms.max(100)));
+        tokio::select! {
+            _ = ready => {}
+            _ = tokio::time::sleep(nap) => {}
+            _ = shutdown.changed() => {}
+        }
+    }
+}
+
+#[utoipa::path(post, path = "/v1/jobs/{id}/heartbeat", tag = "workers", params(("id" = i64, Path)),
+    request_body = HeartbeatRequest,
+    responses((status = 200, body = HeartbeatResponse), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody, description = "`lease_lost`: stop working on this job")),
+    security(("worker" = [])))]
+pub async fn heartbeat(
+    State(st): St,
+    _: WorkerAuth,
+    Id(job): Id,
+    JsonBody(r): JsonBody<HeartbeatRequest>,
+) -> Res<Json<HeartbeatResponse>> {
+    let now = now_ms();
+    let owner = st.worker_name(r.worker_id, now).await?;
+    let expires = st
+        .store
+        .heartbeat(job, r.attempt, Some(&owner), now, st.config.lease_ms as i64)
+        .await?;
+    Ok(Json(HeartbeatResponse {
+        lease_expires_at: expires,
+    }))
+}
+
+#[utoipa::path(post, path = "/v1/jobs/{id}/complete", tag = "workers", params(("id" = i64, Path)),
+    request_body = CompleteRequest,
+    responses((status = 200, body = CompleteResponse), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody, description = "`lease_lost`: the result is refused, nothing changes"),
+        (status = 413, body = ErrorBody), (status = 422, body = ErrorBody)),
+    security(("worker" = [])))]
+pub async fn complete_job(
+    State(st): St,
+    _: WorkerAuth,
+    Id(job): Id,
+    JsonBody(r): JsonBody<CompleteRequest>,
+) -> Res<Json<CompleteResponse>> {
+    let now = now_ms();
+    let owner = st.worker_name(r.worker_id, now).await?;
+    let row = st.store.job(job).await?;
+    if !row.leased_by(r.attempt, Some(&owner)) {
+        return Err(StoreError::LeaseLost {
+            job,
+            attempt: r.attempt,
+        }
+        .into());
+    }
+    let policy = base64::engine::general_purpose::STANDARD
+        .decode(r.policy.as_bytes())
+        .map_err(|e| AppError(ApiError::invalid("policy", format!("is not base64: {e}"))))?;
+    let study = st.study(row.study_id).await?;
+    let result = TrainedResult {
+        objectives: r.objectives,
+        seeds: r.seeds,
+        policy_seed: r.policy_seed,
+        wall_s: r.wall_s,
+        metrics: r.metrics.into_iter().map(|m| m.get().to_string()).collect(),
+        policy,
+    };
+    let objectives =
+        flyby_study::accept_result(&st.store, &study, job, r.attempt, Some(&owner), &result, now).await?;
+    st.metrics.completions.inc();
+    st.results_arrived.notify_one();
+    tracing::info!(job, candidate = row.candidate_id, worker = %owner, ?objectives, "result accepted");
+    Ok(Json(CompleteResponse {
+        candidate_id: row.candidate_id,
+        objectives,
+    }))
+}
+
+#[utoipa::path(post, path = "/v1/jobs/{id}/fail", tag = "workers", params(("id" = i64, Path)),
+    request_body = FailRequest,
+    responses((status = 200, body = FailResponse), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody),
+        (status = 422, body = ErrorBody)),
+    security(("worker" = [])))]
+pub async fn fail_job(
+    State(st): St,
+    _: WorkerAuth,
+    Id(job): Id,
+    JsonBody(r): JsonBody<FailRequest>,
+) -> Res<Json<FailResponse>> {
+    let now = now_ms();
+    let owner = st.worker_name(r.worker_id, now).await?;
+    let requeued = st
+        .store
+        .fail_job(job, r.attempt, Some(&owner), &r.reason, r.retry, now)
+        .await?;
+    st.metrics.failures.inc();
+    if requeued {
+        st.jobs_ready.notify_waiters();
+    }
+    st.results_arrived.notify_one();
+    tracing::warn!(job, worker = %owner, requeued, reason = %r.reason, "job failed");
+    Ok(Json(FailResponse { requeued }))
+}
+
+fn table_key(key: &str) -> Res<()> {
+    if key.is_empty()
+        || key.len() > 200
+        || !key
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
+    {
+        return Err(AppError(ApiError::invalid(
+            "key",
+            "a rotor table key has 1..=200 letters, digits, `-`, `_` or `.`",
+        )));
+    }
+    Ok(())
+}
+
+#[utoipa::path(get, path = "/v1/rotor-tables/{key}", tag = "workers", params(("key" = String, Path)),
+    responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>), (status = 404, body = ErrorBody)),
+    security(("worker" = [])))]
+pub async fn get_table(
+    State(st): St,
+    _: WorkerAuth,
+    axum::extract::Path(key): axum::extract::Path<String>,
+) -> Res<Response> {
+    table_key(&key)?;
+    match st.store.rotor_table(&key).await? {
+        Some(bytes) => Ok(octets(bytes)),
+        None => Err(AppError::new(
+            ErrorCode::NotFound,
+            format!("no rotor table `{key}`"),
+        )),
+    }
+}
+
+#[utoipa::path(put, path = "/v1/rotor-tables/{key}", tag = "workers", params(("key" = String, Path)),
+    request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "The table's bytes (`RotorTable::to_bytes`)"),
+    responses((status = 200, body = TableStored), (status = 413, body = ErrorBody), (status = 422, body = ErrorBody)),
+    security(("worker" = [])))]
+pub async fn put_table(
+    State(st): St,
+    _: WorkerAuth,
+    axum::extract::Path(key): axum::extract::Path<String>,
+    RawBody(body): RawBody,
+) -> Res<Json<TableStored>> {
+    table_key(&key)?;
+    // The bytes must be a table, and the table the one the key names.
+    let actual = flyby_sim::TableCache::default()
+        .insert_bytes(&body)
+        .map_err(|e| AppError(ApiError::invalid("body", e.to_string())))?;
+    if actual != key {
+        return Err(AppError(ApiError::invalid(
+            "key",
+            format!("the table's own key is `{actual}`, not `{key}`"),
+        )));
+    }
+    let stored = st.store.rotor_table(&key).await?.is_none();
+    if stored {
+        st.store.put_rotor_table(&key, &body, now_ms()).await?;
+    }
+    Ok(Json(TableStored { key, stored }))
+}
+
+// ----- operations (no token) -----
+
+#[utoipa::path(get, path = "/healthz", tag = "operations",
+    responses((status = 200, body = Health), (status = 503, body = ErrorBody)))]
+pub async fn healthz(State(st): St) -> Res<Json<Health>> {
+    if st.shutting_down() {
+        return Err(AppError::new(ErrorCode::Unavailable, "shutting down"));
+    }
+    let info = st
+        .store
+        .info()
+        .await
+        .map_err(|e| AppError::new(ErrorCode::Unavailable, format!("database: {e}")))?;
+    Ok(Json(Health {
+        status: "ok".into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        schema_version: info.schema_version,
+    }))
+}
+
+#[utoipa::path(get, path = "/metrics", tag = "operations",
+    responses((status = 200, content_type = "text/plain", body = String, description = "Prometheus text format")))]
+pub async fn metrics(State(st): St) -> Res<Response> {
+    let counts = st.store.job_counts().await?;
+    for (state, n) in counts {
+        st.metrics
+            .jobs
+            .get_or_create(&StateLabels {
+                state: state.as_str().to_string(),
+            })
+            .set(n);
+    }
+    let since = now_ms() - 3 * st.config.lease_ms as i64;
+    st.metrics.workers_alive.set(st.workers_seen_since(since) as i64);
+    Ok((
+        [(CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")],
+        st.metrics.encode(),
+    )
+        .into_response())
+}
+
+/// Counts what the orchestrator's lease expiry did.
+pub fn count_expiries(st: &AppState, requeued: usize, failed: usize) {
+    for (outcome, n) in [("requeued", requeued), ("failed", failed)] {
+        if n > 0 {
+            st.metrics
+                .lease_expiries
+                .get_or_create(&OutcomeLabels {
+                    outcome: outcome.into(),
+                })
+                .inc_by(n as u64);
+        }
+    }
+}

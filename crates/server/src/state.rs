@@ -1,0 +1,95 @@
+//! The state every request shares.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use flyby_codesign::Study;
+use flyby_store::Store;
+use tokio::sync::{Notify, watch};
+
+use crate::config::Config;
+use crate::error::AppError;
+use crate::metrics::Metrics;
+
+pub struct AppState {
+    pub store: Store,
+    pub config: Config,
+    pub metrics: Metrics,
+    /// Validated study files by id (a study's file never changes once stored).
+    studies: Mutex<HashMap<i64, Arc<Study>>>,
+    /// Registered workers: id -> (name, last request, unix ms).
+    workers: Mutex<HashMap<i64, (Arc<str>, i64)>>,
+    /// Woken when jobs are queued (new study, next generation, requeue): waiting claims retry.
+    pub jobs_ready: Notify,
+    /// Woken when a result or failure arrives: the orchestrator looks for finished generations.
+    pub results_arrived: Notify,
+    /// `true` once the server is shutting down.
+    pub shutdown: watch::Receiver<bool>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+impl AppState {
+    pub fn new(store: Store, config: Config, shutdown: watch::Receiver<bool>) -> AppState {
+        AppState {
+            store,
+            config,
+            metrics: Metrics::new(),
+            studies: Mutex::new(HashMap::new()),
+            workers: Mutex::new(HashMap::new()),
+            jobs_ready: Notify::new(),
+            results_arrived: Notify::new(),
+            shutdown,
+        }
+    }
+
+    /// The study's validated file, loaded once.
+    pub async fn study(&self, id: i64) -> Result<Arc<Study>, flyby_study::StudyError> {
+        if let Some(s) = lock(&self.studies).get(&id) {
+            return Ok(s.clone());
+        }
+        let (_, study) = flyby_study::load_study(&self.store, id).await?;
+        let study = Arc::new(study);
+        lock(&self.studies).insert(id, study.clone());
+        Ok(study)
+    }
+
+    pub fn remember_study(&self, id: i64, study: Study) {
+        lock(&self.studies).insert(id, Arc::new(study));
+    }
+
+    pub fn remember_worker(&self, id: i64, name: &str, now: i64) {
+        lock(&self.workers).insert(id, (Arc::from(name), now));
+    }
+
+    /// The name (the lease owner) of registered worker `id`, noting that it was seen `now`;
+    /// `unknown_worker` if it never registered.
+    pub async fn worker_name(&self, id: i64, now: i64) -> Result<Arc<str>, AppError> {
+        if let Some(e) = lock(&self.workers).get_mut(&id) {
+            e.1 = now;
+            return Ok(e.0.clone());
+        }
+        match self.store.worker(id).await? {
+            Some(w) => {
+                let name: Arc<str> = Arc::from(w.info.name.as_str());
+                lock(&self.workers).insert(id, (name.clone(), now));
+                Ok(name)
+            }
+            None => Err(AppError::new(
+                flyby_api::ErrorCode::UnknownWorker,
+                format!("worker {id} is not registered (POST /v1/workers/register first)"),
+            )),
+        }
+    }
+
+    /// Workers that made a request at or after `since` (unix ms).
+    pub fn workers_seen_since(&self, since: i64) -> usize {
+        lock(&self.workers).values().filter(|(_, t)| *t >= since).count()
+    }
+
+    pub fn shutting_down(&self) -> bool {
+        *self.shutdown.borrow()
+    }
+}
