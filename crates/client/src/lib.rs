@@ -1,0 +1,24 @@
+//! flyby-client: FlyBy's HTTP client. It talks to a FlyBy server over HTTP only (no store, no
+//! SQL); the wire types are `flyby-api`'s, the study reports `flyby-study`'s.
+//!
+//! - [`Client`]: one typed async method per endpoint (`/v1` user and worker routes,
+//!   `/healthz`, `/metrics`, `/openapi.json`), bearer-token auth, timeouts on every request
+//!   (connect [`CONNECT_TIMEOUT`], request [`REQUEST_TIMEOUT`], a claim its wait plus
+//!   [`CLAIM_SLACK`]); errors are [`ClientError`]s that say whether a retry may help
+//!   ([`ClientError::is_transient`]).
+//! - [`Retry`] and [`Backoff`]: capped exponential backoff with seeded jitter, bounded by a
+//!   deadline or a stop flag; used by the worker and the CLI.
+//! - [`run_worker`]: the worker daemon behind `flyby worker` (see [`worker`'s docs](WorkerOptions)).
+
+mod client;
+mod error;
+mod retry;
+mod worker;
+
+pub use client::{CLAIM_SLACK, CONNECT_TIMEOUT, Client, ParetoFormat, REQUEST_TIMEOUT, validate_server_url};
+pub use error::{ClientError, TransportError, TransportKind};
+pub use retry::{BACKOFF_BASE, BACKOFF_CAP, Backoff, Retry, seed_from_name, sleep_unless};
+pub use worker::{
+    BackendChoice, CLAIM_WAIT_MS, GPU_NOT_BUILT, HAND_BACK_BUDGET, MAX_CONCURRENCY, WorkerError,
+    WorkerOptions, WorkerReport, complete_request, default_worker_name, run_worker,
+};

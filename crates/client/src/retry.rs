@@ -1,0 +1,356 @@
+//! Retries of transient failures: capped exponential backoff with jitter drawn from a seeded
+//! generator (two workers started together do not retry in lockstep, and a given seed always
+//! gives the same schedule), bounded by a deadline or a stop flag.
+
+use std::future::Future;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use crate::error::ClientError;
+
+/// First retry's delay envelope.
+pub const BACKOFF_BASE: Duration = Duration::from_millis(250);
+/// Longest delay between two tries.
+pub const BACKOFF_CAP: Duration = Duration::from_secs(10);
+
+/// Capped exponential backoff with "equal jitter": try n waits a delay drawn uniformly from
+/// `[e/2, e]` with `e = min(cap, base * 2^n)`.
+#[derive(Clone, Debug)]
+pub struct Backoff {
+    base: Duration,
+    cap: Duration,
+    tries: u32,
+    rng: StdRng,
+}
+
+impl Backoff {
+    /// [`BACKOFF_BASE`] doubling up to [`BACKOFF_CAP`], jitter from `seed`.
+    pub fn new(seed: u64) -> Backoff {
+        Backoff::with_limits(BACKOFF_BASE, BACKOFF_CAP, seed)
+    }
+
+    /// Delays from `base` doubling up to `cap` (`cap` at least `base`), jitter from `seed`.
+    pub fn with_limits(base: Duration, cap: Duration, seed: u64) -> Backoff {
+        Backoff {
+            base,
+            cap: cap.max(base),
+            tries: 0,
+            rng: StdRng::seed_from_u64(seed),
+        }
+    }
+
+    /// The delay before the next try.
+    pub fn next_delay(&mut self) -> Duration {
+        let envelope = self
+            .base
+            .checked_mul(1u32 << self.tries.min(20))
+            .map_or(self.cap, |d| d.min(self.cap));
+        self.tries = self.tries.saturating_add(1);
+        let half = envelope / 2;
+        half + envelope
+            .mul_f64(self.rng.random::<f64>() * 0.5)
+            .min(envelope - half)
+    }
+
+    /// Back to the first delay (after a success); the jitter stream goes on.
+    pub fn reset(&mut self) {
+        self.tries = 0;
+    }
+
+    /// Delays handed out since the last reset.
+    pub fn tries(&self) -> u32 {
+        self.tries
+    }
+}
+
+/// A stable 64-bit hash of a name (FNV-1a), to seed a worker's jitter from its name.
+pub fn seed_from_name(name: &str) -> u64 {
+    name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// Sleeps `d`, waking early (returning `false`) when `stop` is set.
+pub async fn sleep_unless(d: Duration, stop: Option<&AtomicBool>) -> bool {
+    let Some(stop) = stop else {
+        tokio::time::sleep(d).await;
+        return true;
+    };
+    let end = Instant::now() + d;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return false;
+        }
+        let now = Instant::now();
+        if now >= end {
+            return true;
+        }
+        tokio::time::sleep((end - now).min(Duration::from_millis(100))).await;
+    }
+}
+
+/// Runs a request again while it fails transiently, with [`Backoff`] between tries, until it
+/// succeeds, fails for good, the deadline would pass, or the stop flag is set (then the last
+/// error is returned). Each give-up and retry is logged.
+#[derive(Debug)]
+pub struct Retry {
+    backoff: Backoff,
+    deadline: Option<Instant>,
+    stop: Option<Arc<AtomicBool>>,
+}
+
+impl Retry {
+    /// Retries forever (until success or a final error) with this backoff.
+    pub fn new(backoff: Backoff) -> Retry {
+        Retry {
+            backoff,
+            deadline: None,
+            stop: None,
+        }
+    }
+
+    /// Gives up when the next try would start after `deadline`.
+    pub fn until(mut self, deadline: Instant) -> Retry {
+        self.deadline = Some(deadline);
+        self
+    }
+
+    /// Gives up when the next try would start more than `budget` from now.
+    pub fn within(self, budget: Duration) -> Retry {
+        self.until(Instant::now() + budget)
+    }
+
+    /// Gives up as soon as `stop` is set (also while waiting).
+    pub fn stop_on(mut self, stop: Arc<AtomicBool>) -> Retry {
+        self.stop = Some(stop);
+        self
+    }
+
+    /// `f` until it succeeds or fails with an error that is not [`ClientError::is_transient`].
+    pub async fn run<T, F, Fut>(&mut self, what: &str, f: F) -> Result<T, ClientError>
+    where
+        F: FnMut() -> Fut,
+        Fut: Future<Output = Result<T, ClientError>>,
+    {
+        self.run_if(what, ClientError::is_transient, f).await
+    }
+
+    /// `f` until it succeeds or fails with an error for which `retry_if` is false (e.g.
+    /// [`ClientError::is_safe_to_resend`] for a request that must not be repeated once the
+    /// server may have seen it).
+    pub async fn run_if<T, F, Fut, P>(&mut self, what: &str, retry_if: P, mut f: F) -> Result<T, ClientError>
+    where
+        F: FnMut() -> Fut,
+        Fut: Future<Output = Result<T, ClientError>>,
+        P: Fn(&ClientError) -> bool,
+    {
+        loop {
+            let err = match f().await {
+                Ok(v) => {
+                    self.backoff.reset();
+                    return Ok(v);
+                }
+                Err(e) => e,
+            };
+            if !retry_if(&err) {
+                return Err(err);
+            }
+            let delay = self.backoff.next_delay();
+            if self.deadline.is_some_and(|d| Instant::now() + delay > d) {
+                tracing::warn!("{what}: {err}; giving up after {} tries", self.backoff.tries());
+                return Err(err);
+            }
+            tracing::warn!(
+                "{what}: {err}; retrying in {:.1} s (try {})",
+                delay.as_secs_f64(),
+                self.backoff.tries() + 1
+            );
+            if !sleep_unless(delay, self.stop.as_deref()).await {
+                return Err(err);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::error::{TransportError, TransportKind};
+    use std::sync::atomic::AtomicU32;
+
+    #[test]
+    fn the_schedule_doubles_up_to_the_cap_with_bounded_jitter() {
+        let mut b = Backoff::with_limits(Duration::from_millis(100), Duration::from_secs(2), 7);
+        let delays: Vec<Duration> = (0..12).map(|_| b.next_delay()).collect();
+        for (n, d) in delays.iter().enumerate() {
+            let envelope = (Duration::from_millis(100) * (1 << n)).min(Duration::from_secs(2));
+            assert!(
+                *d >= envelope / 2 && *d <= envelope,
+                "try {n}: {d:?} outside [{:?}, {envelope:?}]",
+                envelope / 2
+            );
+        }
+        assert!(delays.iter().all(|d| *d <= Duration::from_secs(2)));
+        // The later ones sit at the cap's band.
+        assert!(delays[8..].iter().all(|d| *d >= Duration::from_secs(1)));
+        b.reset();
+        assert!(b.next_delay() <= Duration::from_millis(100));
+    }
+
+    #[test]
+    fn the_default_caps_at_ten_seconds_even_after_many_tries() {
+        let mut b = Backoff::new(1);
+        for _ in 0..100 {
+            assert!(b.next_delay() <= BACKOFF_CAP);
+        }
+        assert_eq!(b.tries(), 100);
+    }
+
+    #[test]
+    fn a_seed_gives_one_schedule_and_other_seeds_others() {
+        let run = |seed| {
+            let mut b = Backoff::new(seed);
+            (0..10).map(|_| b.next_delay()).collect::<Vec<_>>()
+        };
+        assert_eq!(run(42), run(42));
+        assert_ne!(run(42), run(43));
+        assert_eq!(seed_from_name("host-1"), seed_from_name("host-1"));
+        assert_ne!(seed_from_name("host-1"), seed_from_name("host-2"));
+        // FNV-1a of the empty string is its offset basis: the hash is the documented one.
+        assert_eq!(seed_from_name(""), 0xcbf2_9ce4_8422_2325);
+    }
+
+    fn refused() -> ClientError {
+        ClientError::Transport(TransportError {
+            method: "GET".into(),
+            url: "http://127.0.0.1:9/v1/studies".into(),
+            kind: TransportKind::Connect,
+            message: "connection refused".into(),
+        })
+    }
+
+    #[tokio::test]
+    async fn transient_errors_are_retried_until_success() {
+        let calls = AtomicU32::new(0);
+        let mut r = Retry::new(Backoff::with_limits(
+            Duration::from_millis(1),
+            Duration::from_millis(4),
+            3,
+        ));
+        let v = r
+            .run("test", || async {
+                if calls.fetch_add(1, Ordering::Relaxed) < 3 {
+                    Err(refused())
+                } else {
+                    Ok(5)
+                }
+            })
+            .await
+            .unwrap();
+        assert_eq!((v, calls.load(Ordering::Relaxed)), (5, 4));
+    }
+
+    #[tokio::test]
+    async fn final_errors_are_not_retried() {
+        let calls = AtomicU32::new(0);
+        let mut r = Retry::new(Backoff::new(3));
+        let e = r
+            .run("test", || async {
+                calls.fetch_add(1, Ordering::Relaxed);
+                Err::<(), _>(ClientError::Api {
+                    status: 401,
+                    error: flyby_api::ApiError::new(flyby_api::ErrorCode::Unauthorized, "no"),
+                    url: "u".into(),
+                })
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.status(), Some(401));
+        assert_eq!(calls.load(Ordering::Relaxed), 1);
+    }
+
+    #[tokio::test]
+    async fn a_deadline_bounds_the_retries() {
+        let calls = AtomicU32::new(0);
+        let started = Instant::now();
+        let mut r = Retry::new(Backoff::with_limits(
+            Duration::from_millis(10),
+            Duration::from_millis(40),
+            3,
+        ))
+        .within(Duration::from_millis(300));
+        let e = r
+            .run("test", || async {
+                calls.fetch_add(1, Ordering::Relaxed);
+                Err::<(), _>(refused())
+            })
+            .await
+            .unwrap_err();
+        assert!(e.is_transient());
+        assert!(
+            started.elapsed() < Duration::from_millis(300),
+            "{:?}",
+            started.elapsed()
+        );
+        assert!(
+            calls.load(Ordering::Relaxed) >= 4,
+            "{}",
+            calls.load(Ordering::Relaxed)
+        );
+    }
+
+    #[tokio::test]
+    async fn the_stop_flag_ends_a_wait_at_once() {
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        tokio::spawn(async move {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            s.store(true, Ordering::Relaxed);
+        });
+        let started = Instant::now();
+        let mut r = Retry::new(Backoff::with_limits(
+            Duration::from_secs(5),
+            Duration::from_secs(10),
+            3,
+        ))
+        .stop_on(stop);
+        let e = r
+            .run("test", || async { Err::<(), _>(refused()) })
+            .await
+            .unwrap_err();
+        assert!(e.is_transient());
+        assert!(
+            started.elapsed() < Duration::from_secs(2),
+            "{:?}",
+            started.elapsed()
+        );
+    }
+
+    #[tokio::test]
+    async fn run_if_keeps_requests_that_may_have_arrived_from_being_resent() {
+        let calls = AtomicU32::new(0);
+        let mut r = Retry::new(Backoff::with_limits(
+            Duration::from_millis(1),
+            Duration::from_millis(2),
+            3,
+        ));
+        let e = r
+            .run_if("submit", ClientError::is_safe_to_resend, || async {
+                calls.fetch_add(1, Ordering::Relaxed);
+                Err::<(), _>(ClientError::Transport(TransportError {
+                    method: "POST".into(),
+                    url: "u".into(),
+                    kind: TransportKind::Timeout,
+                    message: "timed out".into(),
+                }))
+            })
+            .await
+            .unwrap_err();
+        assert!(e.is_transient());
+        assert_eq!(calls.load(Ordering::Relaxed), 1);
+    }
+}
