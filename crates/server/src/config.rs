@@ -247,3 +247,52 @@ impl Config {
         (self.lease_ms / 3).max(1)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with(text: &str) -> Result<Config, ServerError> {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("server.toml");
+        std::fs::write(&p, text).unwrap();
+        Config::from_sources(Some(&p), None, None)
+    }
+
+    const TOKENS: &str = "[auth]\nuser_tokens = [\"u-0123456789abcdef\"]\nworker_token_sha256 = \
+        [\"ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad\"]\n";
+
+    fn err(r: Result<Config, ServerError>) -> String {
+        r.unwrap_err().to_string()
+    }
+
+    #[test]
+    fn the_file_then_the_flags_and_every_rule_names_its_key() {
+        // These tests assume the token variables are not set in the test environment.
+        if std::env::var_os(USER_TOKEN_ENV).is_some() || std::env::var_os(WORKER_TOKEN_ENV).is_some() {
+            return;
+        }
+        let c = with(TOKENS).unwrap();
+        assert_eq!(c.listen.to_string(), DEFAULT_LISTEN);
+        assert_eq!((c.lease_ms, c.heartbeat_ms()), (60_000, 20_000));
+        assert_eq!(c.tokens.role_of("u-0123456789abcdef"), Some(crate::Role::User));
+        assert_eq!(c.tokens.role_of("abc"), Some(crate::Role::Worker));
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.toml");
+        std::fs::write(&p, format!("listen = \"0.0.0.0:9\"\ndb = \"a.db\"\n{TOKENS}")).unwrap();
+        let c = Config::from_sources(Some(&p), Some("127.0.0.1:7"), Some(Path::new("b.db"))).unwrap();
+        assert_eq!((c.listen.to_string().as_str(), c.db.to_str()), ("127.0.0.1:7", Some("b.db")));
+
+        assert!(err(Config::from_sources(None, None, None)).contains("no user tokens"));
+        assert!(err(with("[auth]\nuser_tokens = [\"short\"]")).contains("at least 16"));
+        assert!(err(with(&format!("{TOKENS}[leases]\nlease_ms = 10\n"))).contains("`leases.lease_ms` must lie in"));
+        assert!(err(with(&format!("{TOKENS}[limits]\nmax_body_bytes = 1\n"))).contains("limits.max_body_bytes"));
+        assert!(err(with(&format!("{TOKENS}[leases]\nlease = 10\n"))).contains("unknown field `lease`"));
+        assert!(err(with(&format!("listen = \"localhost\"\n{TOKENS}"))).contains("is not IP:PORT"));
+        assert!(
+            err(with("[auth]\nuser_tokens = [\"u-0123456789abcdef\"]\nworker_token_sha256 = [\"12\"]"))
+                .contains("`auth.worker_token_sha256`: must be 64 hex digits")
+        );
+        assert!(err(with(&format!("{TOKENS}[log]\nformat = \"xml\"\n"))).contains("xml"));
+    }
+}
