@@ -224,8 +224,29 @@ pub async fn shutdown_signal() {
     }
 }
 
+/// Raises the soft limit on open files to the hard limit: each worker keeps a connection, and
+/// a default soft limit of 1,024 would refuse the 1,025th.
+fn raise_open_files_limit() {
+    #[cfg(unix)]
+    // SAFETY: getrlimit/setrlimit with a valid pointer to a local struct.
+    unsafe {
+        let mut l = libc::rlimit {
+            rlim_cur: 0,
+            rlim_max: 0,
+        };
+        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut l) == 0 && l.rlim_cur < l.rlim_max {
+            let want = l.rlim_max;
+            l.rlim_cur = want;
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &l) != 0 {
+                tracing::warn!("cannot raise the open-files limit to {want}");
+            }
+        }
+    }
+}
+
 /// Binds `config.listen` and serves until SIGTERM or SIGINT.
 pub async fn run(config: Config) -> Result<(), ServerError> {
+    raise_open_files_limit();
     let listener = TcpListener::bind(config.listen)
         .await
         .map_err(|source| ServerError::Bind {

@@ -330,6 +330,8 @@ pub async fn claim_job(State(st): St, _: WorkerAuth, JsonBody(r): JsonBody<Claim
         }
         // Registered before the claim, so a job queued in between is not missed.
         let ready = st.jobs_ready.notified();
+        tokio::pin!(ready);
+        ready.as_mut().enable();
         let now = now_ms();
         let lease_ms = st.config.lease_ms as i64;
         if let Some(j) = st.store.claim_job(&owner, None, now, lease_ms).await? {
