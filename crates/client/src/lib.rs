@@ -9,12 +9,16 @@
 //! - [`Retry`] and [`Backoff`]: capped exponential backoff with seeded jitter, bounded by a
 //!   deadline or a stop flag; used by the worker and the CLI.
 //! - [`run_worker`]: the worker daemon behind `flyby worker` (see [`worker`'s docs](WorkerOptions)).
+//! - [`service_level`]: `flyby bench service`, a load generator of simulated workers against a
+//!   real server process.
 
+mod bench;
 mod client;
 mod error;
 mod retry;
 mod worker;
 
+pub use bench::{BenchError, EndpointLatency, ServiceBenchLevel, ServiceBenchOptions, service_level};
 pub use client::{CLAIM_SLACK, CONNECT_TIMEOUT, Client, ParetoFormat, REQUEST_TIMEOUT, validate_server_url};
 pub use error::{ClientError, TransportError, TransportKind};
 pub use retry::{BACKOFF_BASE, BACKOFF_CAP, Backoff, Retry, seed_from_name, sleep_unless};
