@@ -101,6 +101,7 @@ pub struct Retry {
     backoff: Backoff,
     deadline: Option<Instant>,
     stop: Option<Arc<AtomicBool>>,
+    quiet: bool,
 }
 
 impl Retry {
@@ -110,7 +111,15 @@ impl Retry {
             backoff,
             deadline: None,
             stop: None,
+            quiet: false,
         }
+    }
+
+    /// Logs each retry at `debug` instead of `warn` (a command that reports the final error
+    /// itself and should not print a line per try).
+    pub fn quiet(mut self) -> Retry {
+        self.quiet = true;
+        self
     }
 
     /// Gives up when the next try would start after `deadline`.
@@ -160,15 +169,21 @@ impl Retry {
                 return Err(err);
             }
             let delay = self.backoff.next_delay();
+            let tries = self.backoff.tries();
             if self.deadline.is_some_and(|d| Instant::now() + delay > d) {
-                tracing::warn!("{what}: {err}; giving up after {} tries", self.backoff.tries());
+                if self.quiet {
+                    tracing::debug!("{what}: {err}; giving up after {tries} tries");
+                } else {
+                    tracing::warn!("{what}: {err}; giving up after {tries} tries");
+                }
                 return Err(err);
             }
-            tracing::warn!(
-                "{what}: {err}; retrying in {:.1} s (try {})",
-                delay.as_secs_f64(),
-                self.backoff.tries() + 1
-            );
+            let secs = delay.as_secs_f64();
+            if self.quiet {
+                tracing::debug!("{what}: {err}; retrying in {secs:.1} s (try {})", tries + 1);
+            } else {
+                tracing::warn!("{what}: {err}; retrying in {secs:.1} s (try {})", tries + 1);
+            }
             if !sleep_unless(delay, self.stop.as_deref()).await {
                 return Err(err);
             }
