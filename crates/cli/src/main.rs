@@ -3,6 +3,7 @@
 
 mod args;
 mod cmd;
+mod logging;
 mod output;
 mod plot;
 mod signals;
@@ -40,7 +41,8 @@ enum Command {
     Eval(cmd::rl::EvalArgs),
     /// Reproduce one of the paper's training studies, with plots
     Experiment(cmd::rl::ExperimentArgs),
-    /// Co-design studies on the embedded SQLite store: run, resume, list, show
+    /// Co-design studies: run, resume on the embedded SQLite store; submit, list, show, watch,
+    /// cancel locally or on a server
     #[command(subcommand)]
     Study(cmd::study::StudyCommand),
     /// A study's Pareto front: export (JSON or CSV) or plot
@@ -52,6 +54,12 @@ enum Command {
     /// Throughput benchmarks
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Serve the HTTP API over a SQLite database, for workers and remote study commands
+    #[command(long_about = cmd::service::SERVE_LONG_ABOUT)]
+    Serve(cmd::service::ServeArgs),
+    /// Train candidates for a FlyBy server (claims jobs over HTTP)
+    #[command(long_about = cmd::service::WORKER_LONG_ABOUT)]
+    Worker(cmd::service::WorkerArgs),
 }
 
 #[derive(Subcommand)]
@@ -70,14 +78,11 @@ fn main() -> std::process::ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("FLYBY_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
     let cli = Cli::parse();
+    // `serve` and `worker` set up their own logging (default `info`, a chosen format).
+    if !matches!(cli.command, Command::Serve(_) | Command::Worker(_)) {
+        logging::init("warn", logging::LogFormat::Text);
+    }
     let result = match cli.command {
         Command::Rotor(c) => cmd::rotor::run(c),
         Command::Evo(c) => cmd::evo::run(c),
@@ -91,6 +96,8 @@ fn main() -> std::process::ExitCode {
         Command::Policy(c) => cmd::study::policy(c),
         Command::Bench(BenchCommand::Sim(a)) => cmd::sim::bench(a),
         Command::Bench(BenchCommand::Train(a)) => cmd::rl::bench(a),
+        Command::Serve(a) => cmd::service::serve(a),
+        Command::Worker(a) => cmd::service::worker(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,8 +1,10 @@
 //! One module per subcommand family. Each owns its argument types and a `run`.
 
 pub mod evo;
+pub mod remote;
 pub mod rl;
 pub mod rotor;
+pub mod service;
 pub mod sim;
 pub mod study;
 pub mod vehicle;

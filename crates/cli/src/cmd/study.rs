@@ -1,11 +1,13 @@
-//! `flyby study run|resume|list|show`, `flyby pareto export|plot`, `flyby policy export`:
-//! co-design studies on the embedded SQLite store. Logic is in `flyby-study` and
-//! `flyby-codesign`; this module parses, calls and prints.
+//! `flyby study run|resume|submit|list|show|watch|cancel`, `flyby pareto export|plot`,
+//! `flyby policy export`: co-design studies on the embedded SQLite store, or on a FlyBy server
+//! (`--server`). Logic is in `flyby-study`, `flyby-codesign` and `flyby-client`; this module
+//! parses, calls and prints.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use flyby_sim::TableCache;
@@ -14,6 +16,7 @@ use flyby_study::report;
 use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
+use super::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
 use crate::args::int_in;
 use crate::plot::{self, Panel, Series};
 
@@ -42,10 +45,17 @@ pub enum StudyCommand {
     Run(RunArgs),
     /// Carry on with a study that was interrupted
     Resume(ResumeArgs),
-    /// List the studies of a database
+    /// Submit a study file to a FlyBy server (its workers train it); prints the study's id
+    Submit(SubmitArgs),
+    /// List the studies of a database or a server
     List(ListArgs),
     /// Show one study's status and progress
     Show(ShowArgs),
+    /// Follow a study until it ends: progress bar, each generation's hypervolume; exit status
+    /// 0 when it completed, non-zero when it failed or was cancelled
+    Watch(WatchArgs),
+    /// Cancel a running study (its queued and running candidates stop)
+    Cancel(CancelArgs),
     /// Measure objective noise: train the study's centre genome once per seed and report each
     /// objective's spread (to choose seeds per candidate and evaluation episodes)
     Noise(NoiseArgs),
@@ -136,9 +146,24 @@ pub struct ResumeArgs {
 }
 
 #[derive(clap::Args)]
+pub struct SubmitArgs {
+    /// Study file (TOML; see configs/studies/), checked here before it is sent
+    pub file: PathBuf,
+    /// The FlyBy server (http://HOST:PORT)
+    #[arg(long, value_name = "URL", value_parser = server_url)]
+    pub server: String,
+    /// The user role's bearer token
+    #[arg(long, env = "FLYBY_USER_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Print `{"id": N}`
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
 pub struct ListArgs {
     #[command(flatten)]
-    pub db: DbArg,
+    pub source: SourceArgs,
     #[arg(long)]
     pub json: bool,
 }
@@ -148,7 +173,40 @@ pub struct ShowArgs {
     #[arg(allow_negative_numbers = true, value_parser = id)]
     pub id: i64,
     #[command(flatten)]
-    pub db: DbArg,
+    pub source: SourceArgs,
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn interval(s: &str) -> Result<f64, String> {
+    let v = crate::args::positive_f64(s)?;
+    if !(0.1..=3600.0).contains(&v) {
+        return Err(format!("must lie in 0.1..=3600 seconds (got {v})"));
+    }
+    Ok(v)
+}
+
+#[derive(clap::Args)]
+pub struct WatchArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub id: i64,
+    #[command(flatten)]
+    pub source: SourceArgs,
+    /// Seconds between two looks at the study
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true, value_parser = interval)]
+    pub interval_s: f64,
+    /// Print the final `study show --json` object
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct CancelArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub id: i64,
+    #[command(flatten)]
+    pub source: SourceArgs,
+    /// Print `{"id", "status"}`
     #[arg(long)]
     pub json: bool,
 }
@@ -171,7 +229,7 @@ pub struct ExportArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     #[command(flatten)]
-    pub db: DbArg,
+    pub source: SourceArgs,
 }
 
 #[derive(clap::Args)]
@@ -182,7 +240,7 @@ pub struct PlotArgs {
     #[arg(long)]
     pub out: PathBuf,
     #[command(flatten)]
-    pub db: DbArg,
+    pub source: SourceArgs,
 }
 
 #[derive(clap::Subcommand)]
@@ -199,7 +257,7 @@ pub struct PolicyExportArgs {
     #[arg(long)]
     pub out: PathBuf,
     #[command(flatten)]
-    pub db: DbArg,
+    pub source: SourceArgs,
 }
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
@@ -256,9 +314,12 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                 let store = open_existing(&a.drive.db.db).await?;
                 drive(&store, a.id, &a.drive).await
             }
+            StudyCommand::Submit(a) => submit(a).await,
             StudyCommand::List(a) => {
-                let store = open_existing(&a.db.db).await?;
-                let l = report::list(&store).await?;
+                let l = match a.source.source()? {
+                    Source::Local(db) => report::list(&open_existing(&db).await?).await?,
+                    Source::Remote(r) => r.call("listing the studies", || r.client.list_studies()).await?,
+                };
                 if a.json {
                     println!("{}", serde_json::to_string(&l)?);
                 } else {
@@ -271,8 +332,7 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
             // Synchronous training on this thread; no store involved.
             StudyCommand::Noise(a) => noise(a),
             StudyCommand::Show(a) => {
-                let store = open_existing(&a.db.db).await?;
-                let s = report::show(&store, a.id).await?;
+                let s = Reader::new(&a.source).await?.show(a.id).await?;
                 if a.json {
                     println!("{}", serde_json::to_string(&s)?);
                 } else {
@@ -280,8 +340,238 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                 }
                 Ok(())
             }
+            StudyCommand::Watch(a) => watch(a).await,
+            StudyCommand::Cancel(a) => cancel(a).await,
         }
     })
+}
+
+/// A study's reports, from a local database or a server.
+enum Reader {
+    Local(Store),
+    Remote(super::remote::Remote),
+}
+
+impl Reader {
+    async fn new(source: &SourceArgs) -> anyhow::Result<Reader> {
+        Ok(match source.source()? {
+            Source::Local(db) => Reader::Local(open_existing(&db).await?),
+            Source::Remote(r) => Reader::Remote(r),
+        })
+    }
+
+    async fn show(&self, id: i64) -> anyhow::Result<report::StudyShow> {
+        Ok(match self {
+            Reader::Local(store) => report::show(store, id).await?,
+            Reader::Remote(r) => r.call(&format!("study {id}"), || r.client.study(id)).await?,
+        })
+    }
+
+    /// One look for `study watch`: a server that restarts is waited for.
+    async fn poll(&self, id: i64) -> anyhow::Result<report::StudyShow> {
+        match self {
+            Reader::Local(_) => self.show(id).await,
+            Reader::Remote(r) => {
+                r.call_with(
+                    &format!("study {id}"),
+                    WATCH_RETRY_BUDGET,
+                    flyby_client::ClientError::is_transient,
+                    || r.client.study(id),
+                )
+                .await
+            }
+        }
+    }
+
+    async fn export_text(&self, id: i64, format: &str) -> anyhow::Result<String> {
+        match self {
+            Reader::Local(store) => export_text(store, id, format).await,
+            Reader::Remote(r) => {
+                let f = if format == "csv" {
+                    flyby_client::ParetoFormat::Csv
+                } else {
+                    flyby_client::ParetoFormat::Json
+                };
+                r.call(&format!("the Pareto front of study {id}"), || {
+                    r.client.pareto_text(id, f)
+                })
+                .await
+            }
+        }
+    }
+
+    /// What the plot shows: the front, every evaluated candidate's objectives, and the
+    /// hypervolume by generation.
+    async fn plot_data(&self, id: i64) -> anyhow::Result<PlotData> {
+        Ok(match self {
+            Reader::Local(store) => {
+                let pareto = report::pareto(store, id).await?;
+                let evaluated = store
+                    .candidates(id, None)
+                    .await?
+                    .iter()
+                    .filter(|c| c.status == flyby_store::CandidateStatus::Evaluated)
+                    .filter_map(flyby_study::stored_objectives)
+                    .collect();
+                let hypervolume = report::hypervolume_by_generation(store, id).await?;
+                PlotData {
+                    pareto,
+                    evaluated,
+                    hypervolume,
+                }
+            }
+            Reader::Remote(r) => {
+                let what = format!("study {id}");
+                let pareto = r.call(&what, || r.client.pareto(id)).await?;
+                let evaluated = r
+                    .call(&what, || r.client.candidates(id, None))
+                    .await?
+                    .candidates
+                    .into_iter()
+                    .filter(|c| c.status == flyby_store::CandidateStatus::Evaluated.as_str())
+                    .filter_map(|c| c.objectives)
+                    .collect();
+                let hypervolume = r
+                    .call(&what, || r.client.generations(id))
+                    .await?
+                    .generations
+                    .into_iter()
+                    .filter_map(|g| g.hypervolume.map(|h| (g.generation, h)))
+                    .collect();
+                PlotData {
+                    pareto,
+                    evaluated,
+                    hypervolume,
+                }
+            }
+        })
+    }
+}
+
+async fn submit(a: SubmitArgs) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(&a.file).with_context(|| format!("reading {}", a.file.display()))?;
+    // A fast, clear error for a bad file before anything is sent (the server checks again).
+    flyby_codesign::Study::from_toml_str(&text, &a.file.display().to_string())?;
+    let r = super::remote::Remote::new(&a.server, a.token.as_deref())?;
+    let resp = r
+        .call_once(&format!("submitting {}", a.file.display()), || {
+            r.client.submit_study_toml(&text)
+        })
+        .await?;
+    if a.json {
+        println!("{}", serde_json::json!({ "id": resp.id }));
+    } else {
+        eprintln!(
+            "study {} `{}` submitted ({}); follow it with `flyby study watch {} --server {}`",
+            resp.id, resp.name, resp.status, resp.id, a.server
+        );
+        println!("{}", resp.id);
+    }
+    Ok(())
+}
+
+async fn cancel(a: CancelArgs) -> anyhow::Result<()> {
+    let resp = match a.source.source()? {
+        Source::Local(db) => {
+            let store = open_existing(&db).await?;
+            store.cancel_study(a.id, flyby_study::now_ms()).await?;
+            flyby_api::CancelResponse {
+                id: a.id,
+                status: store.study(a.id).await?.status.to_string(),
+            }
+        }
+        Source::Remote(r) => {
+            r.call(&format!("cancelling study {}", a.id), || {
+                r.client.cancel_study(a.id)
+            })
+            .await?
+        }
+    };
+    if a.json {
+        println!("{}", serde_json::to_string(&resp)?);
+    } else {
+        println!("study {}: {}", resp.id, resp.status);
+    }
+    Ok(())
+}
+
+/// Candidates counted as done for a study's progress.
+fn finished(s: &report::StudyShow) -> u64 {
+    ["evaluated", "infeasible", "failed"]
+        .iter()
+        .map(|k| s.candidates.get(*k).copied().unwrap_or(0) as u64)
+        .sum()
+}
+
+async fn watch(a: WatchArgs) -> anyhow::Result<()> {
+    let reader = Reader::new(&a.source).await?;
+    let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} {prefix} [{bar:30}] {pos}/{len} candidates {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let say = |line: String| {
+        if bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            bar.println(line);
+        }
+    };
+    let mut reported: BTreeSet<u32> = BTreeSet::new();
+    let mut first = true;
+    let s = loop {
+        let s = reader.poll(a.id).await?;
+        if first {
+            say(format!(
+                "study {} `{}`: {} generations of {} candidates, task {}",
+                s.id, s.name, s.generations, s.population, s.task
+            ));
+            first = false;
+        }
+        bar.set_length(u64::from(s.population) * u64::from(s.generations));
+        bar.set_position(finished(&s));
+        bar.set_prefix(format!(
+            "generation {}/{}",
+            (s.generations_completed + 1).min(s.generations),
+            s.generations
+        ));
+        for g in &s.generation_log {
+            if g.status == "completed" && reported.insert(g.generation) {
+                say(format!(
+                    "generation {} done: hypervolume {}",
+                    g.generation + 1,
+                    g.hypervolume.map_or("-".into(), |h| format!("{h:.6}"))
+                ));
+                bar.set_message(format!(
+                    "| HV {}",
+                    g.hypervolume.map_or("-".into(), |h| format!("{h:.4}"))
+                ));
+            }
+        }
+        if s.status.is_terminal() {
+            break s;
+        }
+        tokio::time::sleep(Duration::from_secs_f64(a.interval_s)).await;
+    };
+    bar.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string(&s)?);
+    } else {
+        print_show(&s);
+    }
+    match s.status {
+        flyby_store::StudyStatus::Completed => Ok(()),
+        flyby_store::StudyStatus::Failed => bail!(
+            "study {} failed{}",
+            s.id,
+            s.failure_reason
+                .as_deref()
+                .map(|r| format!(": {r}"))
+                .unwrap_or_default()
+        ),
+        other => bail!("study {} {other}", s.id),
+    }
 }
 
 fn noise(a: NoiseArgs) -> anyhow::Result<()> {
@@ -537,7 +827,8 @@ async fn drive(store: &Store, id: i64, args: &DriveArgs) -> anyhow::Result<()> {
         eprintln!("wrote {}", path.display());
     }
     if let Some(path) = &outputs.plot {
-        plot_front(store, id, path).await?;
+        let data = Reader::Local(store.clone()).plot_data(id).await?;
+        plot_front(&data, path)?;
     }
     Ok(())
 }
@@ -567,8 +858,7 @@ pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
                 if let Some(o) = &a.out {
                     crate::output::check_writable(o, "--out")?;
                 }
-                let store = open_existing(&a.db.db).await?;
-                let text = export_text(&store, a.id, &a.format).await?;
+                let text = Reader::new(&a.source).await?.export_text(a.id, &a.format).await?;
                 match &a.out {
                     Some(path) => crate::output::write_atomic(path, text.as_bytes())?,
                     None => print!("{text}"),
@@ -577,23 +867,26 @@ pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
             }
             ParetoCommand::Plot(a) => {
                 plot::check_path(&a.out)?;
-                let store = open_existing(&a.db.db).await?;
-                plot_front(&store, a.id, &a.out).await
+                let data = Reader::new(&a.source).await?.plot_data(a.id).await?;
+                plot_front(&data, &a.out)
             }
         }
     })
 }
 
-async fn plot_front(store: &Store, id: i64, out: &Path) -> anyhow::Result<()> {
-    let p = report::pareto(store, id).await?;
-    let (_, study) = flyby_study::load_study(store, id).await?;
-    let cands = store.candidates(id, None).await?;
-    let all: Vec<std::collections::BTreeMap<String, f64>> = cands
-        .iter()
-        .filter(|c| c.status == flyby_store::CandidateStatus::Evaluated)
-        .filter_map(flyby_study::stored_objectives)
-        .collect();
-    let names: Vec<&str> = study.objectives.iter().map(|(k, _)| k.name()).collect();
+/// What `pareto plot` draws.
+struct PlotData {
+    pareto: report::ParetoExport,
+    /// Objectives of every evaluated candidate.
+    evaluated: Vec<BTreeMap<String, f64>>,
+    /// (generation, hypervolume) of the generations that have one.
+    hypervolume: Vec<(u32, f64)>,
+}
+
+fn plot_front(data: &PlotData, out: &Path) -> anyhow::Result<()> {
+    let p = &data.pareto;
+    let all = &data.evaluated;
+    let names: Vec<&str> = p.objectives.iter().map(|o| o.name.as_str()).collect();
     let mut panels = Vec::new();
     let pairs: Vec<(usize, usize)> = if names.len() == 1 {
         Vec::new()
@@ -615,7 +908,7 @@ async fn plot_front(store: &Store, id: i64, out: &Path) -> anyhow::Result<()> {
         panel.push(Series::markers("Pareto front", front, 0));
         panels.push(panel);
     }
-    let hv = report::hypervolume_by_generation(store, id).await?;
+    let hv = &data.hypervolume;
     let mut hv_panel = Panel::new("hypervolume by generation", "generation", "hypervolume");
     hv_panel.push(Series::line(
         "hypervolume",
@@ -635,8 +928,15 @@ pub fn policy(cmd: PolicyCommand) -> anyhow::Result<()> {
         match cmd {
             PolicyCommand::Export(a) => {
                 crate::output::check_writable(&a.out, "--out")?;
-                let store = open_existing(&a.db.db).await?;
-                let bytes = report::policy(&store, a.candidate).await?;
+                let bytes = match a.source.source()? {
+                    Source::Local(db) => report::policy(&open_existing(&db).await?, a.candidate).await?,
+                    // Checked against the server's SHA-256 header and loaded as a policy first.
+                    Source::Remote(r) => {
+                        let c = a.candidate;
+                        r.call(&format!("the policy of candidate {c}"), || r.client.policy(c))
+                            .await?
+                    }
+                };
                 crate::output::write_atomic(&a.out, &bytes)?;
                 eprintln!("wrote {} ({} bytes)", a.out.display(), bytes.len());
                 Ok(())

@@ -1,0 +1,156 @@
+//! `flyby serve` (the server, `flyby-server`) and `flyby worker` (the worker daemon,
+//! `flyby-client`): parse, set up logging, call.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use flyby_client::{BackendChoice, WorkerOptions};
+
+use super::remote::server_url;
+use crate::args::int_in;
+use crate::logging::{self, LogFormat};
+
+pub const SERVE_LONG_ABOUT: &str = "\
+Serve the FlyBy HTTP API (/v1) over a SQLite database: users submit studies and read their \
+progress, fronts and policies; workers (`flyby worker`) claim candidates, train them and send \
+the results. Serves until SIGTERM or SIGINT, then shuts down gracefully.
+
+Settings come from the configuration file (--config, see configs/server.toml), then the \
+environment, then the flags, each overriding the one before.
+
+Environment:
+  FLYBY_USER_TOKEN    comma-separated bearer tokens of the user role (submit, read, cancel)
+  FLYBY_WORKER_TOKEN  comma-separated bearer tokens of the worker role (register, claim, report)
+  FLYBY_LOG           log filter (tracing EnvFilter syntax, e.g. `info`, `flyby_server=debug`); \
+default info
+  FLYBY_LOG_FORMAT    log format, text or json (as --log-format)";
+
+pub const WORKER_LONG_ABOUT: &str = "\
+Run a worker: register with a FlyBy server, claim candidates' training jobs, train them here \
+and send the results (HTTP only; the worker never touches a database). Runs until SIGTERM or \
+SIGINT: it then stops claiming, gives a running job up to --grace-s seconds to finish and send \
+its result, hands it back past that, and exits 0. A second signal exits at once.
+
+Environment:
+  FLYBY_SERVER        the server's URL (as --server)
+  FLYBY_WORKER_TOKEN  the worker role's bearer token (as --token)
+  FLYBY_LOG           log filter (tracing EnvFilter syntax, e.g. `info`, `flyby_client=debug`); \
+default info
+  FLYBY_LOG_FORMAT    log format, text or json (as --log-format)";
+
+#[derive(clap::Args)]
+pub struct ServeArgs {
+    /// Configuration file (TOML; see configs/server.toml)
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Address to listen on, HOST:PORT [default: the file's `listen`, else 127.0.0.1:8080]
+    #[arg(long, value_name = "ADDR")]
+    pub listen: Option<String>,
+    /// SQLite database file [default: the file's `db`, else flyby.db]
+    #[arg(long)]
+    pub db: Option<PathBuf>,
+    /// Log format [default: the file's `[log] format`, else text]
+    #[arg(long, value_enum, env = "FLYBY_LOG_FORMAT")]
+    pub log_format: Option<LogFormat>,
+}
+
+fn concurrency(s: &str) -> Result<usize, String> {
+    int_in(s, 1, flyby_client::MAX_CONCURRENCY as u64).map(|v| v as usize)
+}
+
+/// Longest shutdown grace, s (a day).
+const MAX_GRACE_S: u64 = 86_400;
+
+fn grace(s: &str) -> Result<u64, String> {
+    int_in(s, 0, MAX_GRACE_S)
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BackendArg {
+    Cpu,
+    Gpu,
+    /// The best backend this build has (the CPU for now)
+    Auto,
+}
+
+impl From<BackendArg> for BackendChoice {
+    fn from(b: BackendArg) -> BackendChoice {
+        match b {
+            BackendArg::Cpu => BackendChoice::Cpu,
+            BackendArg::Gpu => BackendChoice::Gpu,
+            BackendArg::Auto => BackendChoice::Auto,
+        }
+    }
+}
+
+#[derive(clap::Args)]
+pub struct WorkerArgs {
+    /// The FlyBy server (http://HOST:PORT)
+    #[arg(long, value_name = "URL", env = "FLYBY_SERVER", value_parser = server_url)]
+    pub server: String,
+    /// The worker role's bearer token
+    #[arg(long, env = "FLYBY_WORKER_TOKEN", hide_env_values = true)]
+    pub token: String,
+    /// Training backend
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: BackendArg,
+    /// Candidates trained at once (each also uses every core through the thread pool)
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = concurrency)]
+    pub concurrency: usize,
+    /// Name to register under, unique per worker process [default: HOSTNAME-PID]
+    #[arg(long)]
+    pub name: Option<String>,
+    /// After SIGTERM / SIGINT, seconds a running job may take to finish and send its result
+    #[arg(long, value_name = "SECONDS", default_value_t = 120, allow_negative_numbers = true, value_parser = grace)]
+    pub grace_s: u64,
+    /// Log format
+    #[arg(long, value_enum, env = "FLYBY_LOG_FORMAT", default_value = "text")]
+    pub log_format: LogFormat,
+}
+
+pub fn serve(a: ServeArgs) -> anyhow::Result<()> {
+    let mut config =
+        flyby_server::Config::from_sources(a.config.as_deref(), a.listen.as_deref(), a.db.as_deref())?;
+    if let Some(f) = a.log_format {
+        config.log_format = f.into();
+    }
+    logging::init("info", config.log_format.into());
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    rt.block_on(flyby_server::run(config))?;
+    Ok(())
+}
+
+pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
+    logging::init("info", a.log_format);
+    let stop = crate::signals::stop_flag()?;
+    let opts = WorkerOptions {
+        server: a.server,
+        token: a.token,
+        backend: a.backend.into(),
+        concurrency: a.concurrency,
+        name: a.name,
+        grace: Duration::from_secs(a.grace_s),
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let report = rt.block_on(flyby_client::run_worker(opts, stop))?;
+    // The blocking pool may still hold a cancelled training's thread: do not wait for it.
+    rt.shutdown_timeout(Duration::from_secs(1));
+    tracing::info!(
+        "worker {} stopped: {} completed, {} failed, {} abandoned (lease lost), {} handed back, {} dropped",
+        report.name,
+        report.completed,
+        report.failed,
+        report.lease_lost,
+        report.handed_back,
+        report.dropped
+    );
+    Ok(())
+}
