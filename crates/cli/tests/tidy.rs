@@ -136,3 +136,15 @@ fn only_the_store_holds_sql() {
         }
     }
 }
+
+#[test]
+fn the_client_reaches_the_server_over_http_only() {
+    // Workers and remote commands never touch a database or link the server.
+    let deps = dependencies(&workspace_root().join("crates/client/Cargo.toml"));
+    for forbidden in ["flyby-store", "flyby-server", "sqlx", "axum"] {
+        assert!(
+            !deps.iter().any(|d| d == forbidden),
+            "crates/client depends on {forbidden}: {deps:?}"
+        );
+    }
+}
