@@ -8,7 +8,7 @@
 //!   ([`ClientError::is_transient`]).
 //! - [`Retry`] and [`Backoff`]: capped exponential backoff with seeded jitter, bounded by a
 //!   deadline or a stop flag; used by the worker and the CLI.
-//! - [`run_worker`]: the worker daemon behind `flyby worker` (see [`worker`'s docs](WorkerOptions)).
+//! - [`run_worker`]: the worker daemon behind `flyby worker` ([`WorkerOptions`], [`WorkerReport`]).
 //! - [`service_level`]: `flyby bench service`, a load generator of simulated workers against a
 //!   real server process.
 

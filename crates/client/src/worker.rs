@@ -286,7 +286,7 @@ impl Shared {
         {
             return Ok(true);
         }
-        let what = format!("registering with {}", self.client.base_url());
+        let what = "registering".to_string();
         let mut retry = Retry::new(Backoff::new(self.seed)).stop_on(self.stop.clone());
         match retry.run(&what, || self.client.register(&self.request)).await {
             Ok(r) => {
