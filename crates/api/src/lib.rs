@@ -13,7 +13,7 @@ pub use wire::{
     Backend, CancelResponse, ClaimRequest, CompleteRequest, CompleteResponse, FailRequest, FailResponse,
     Health, HeartbeatRequest, HeartbeatResponse, Job, MAX_CLAIM_WAIT_MS, MAX_METRIC_LINES, MAX_NAME_CHARS,
     MAX_REASON_CHARS, MAX_SEEDS, RegisterRequest, RegisterResponse, SubmitResponse, TableStored, Validate,
-    decode,
+    decode, field_path,
 };
 
 /// Every route's prefix.

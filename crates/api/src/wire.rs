@@ -44,7 +44,7 @@ pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, ApiErro
                         .strip_prefix("unknown field `")
                         .and_then(|r| r.split('`').next())
                     {
-                        let field = join_path(&path, name);
+                        let field = field_path(&path, name);
                         ApiError {
                             code: ErrorCode::UnknownField,
                             message: format!("unknown field `{field}`: {message}"),
@@ -55,7 +55,7 @@ pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, ApiErro
                             .strip_prefix("missing field `")
                             .and_then(|r| r.split('`').next())
                         {
-                            Some(name) => join_path(&path, name),
+                            Some(name) => field_path(&path, name),
                             None => path,
                         };
                         ApiError {
@@ -76,10 +76,13 @@ pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, ApiErro
     Ok(value)
 }
 
-/// `path` is serde_path_to_error's (`.` at the top, else `a.b`); the path of field `name` in it.
-fn join_path(path: &str, name: &str) -> String {
+/// The path of field `name` given serde_path_to_error's `path` of the error (`.` at the top,
+/// else `a.b`, which already ends at `name` for an unknown field).
+pub fn field_path(path: &str, name: &str) -> String {
     if path.is_empty() || path == "." {
         name.to_string()
+    } else if path == name || path.ends_with(&format!(".{name}")) {
+        path.to_string()
     } else {
         format!("{path}.{name}")
     }

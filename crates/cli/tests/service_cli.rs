@@ -420,6 +420,22 @@ fn one_server_three_workers_give_the_local_runners_answer() {
         .filter(|k| log.lines().any(|l| l.contains("job claimed") && l.contains(&format!("worker=w{k}"))))
         .count();
     assert!(busy >= 2, "only {busy} of 3 workers got a job:\n{log}");
+    // The rotor table was built once and shared through the server (every genome here has
+    // quad450's rotor).
+    let key = flyby_sim::VehicleSpec::preset("quad450").unwrap().table_key().unwrap();
+    let segment: String = key
+        .bytes()
+        .map(|b| if b.is_ascii_alphanumeric() { (b as char).to_string() } else { format!("%{b:02X}") })
+        .collect();
+    let table = http()
+        .get(format!("{}/v1/rotor-tables/{segment}", server.url))
+        .bearer_auth(WORKER)
+        .send()
+        .unwrap();
+    assert_eq!(table.status(), 200, "no worker stored the rotor table");
+    let cache = flyby_sim::TableCache::default();
+    cache.insert_bytes(&table.bytes().unwrap()).unwrap();
+    assert!(cache.contains_key(&key));
     // CSV through the server is what the local command writes for the same front.
     let csv = flyby(
         d,
@@ -586,6 +602,7 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
     let (status, job) = post_json(&server, "/v1/jobs/claim", WORKER, &json!({"worker_id": me}));
     assert_eq!(status, 200, "{job}");
     let job_id = job["job_id"].as_i64().unwrap();
+    let seed = job["spec"]["seeds"][0].as_u64().unwrap();
     let snapshot = || {
         json!({
             "studies": get(&server, "/v1/studies"),
@@ -621,13 +638,16 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
         ("an unknown worker", u("/v1/jobs/claim"), Some(WORKER), json_body(json!({"worker_id": 999_999})), 404, "unknown_worker", None),
         ("a bad result from the lease holder", u(&format!("/v1/jobs/{job_id}/complete")), Some(WORKER), json_body(json!({
             "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0}, "seeds": [{}],
-            "policy_seed": 1, "wall_s": 1.0, "metrics": [], "policy": "not base64!"})), 422, "invalid_value", Some("policy")),
+            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "not base64!"})), 422, "invalid_value", Some("policy")),
         ("a policy that is not a policy", u(&format!("/v1/jobs/{job_id}/complete")), Some(WORKER), json_body(json!({
             "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0}, "seeds": [{}],
-            "policy_seed": 1, "wall_s": 1.0, "metrics": [], "policy": "AAAA"})), 422, "invalid_value", Some("policy")),
+            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "AAAA"})), 422, "invalid_value", Some("policy")),
+        ("a policy seed the job does not train", u(&format!("/v1/jobs/{job_id}/complete")), Some(WORKER), json_body(json!({
+            "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0}, "seeds": [{}],
+            "policy_seed": seed.wrapping_add(1), "wall_s": 1.0, "metrics": [], "policy": "AAAA"})), 422, "invalid_value", Some("policy_seed")),
         ("an objective the job did not ask for", u(&format!("/v1/jobs/{job_id}/complete")), Some(WORKER), json_body(json!({
             "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0, "speed": 2.0}, "seeds": [{}],
-            "policy_seed": 1, "wall_s": 1.0, "metrics": [], "policy": "AAAA"})), 422, "invalid_value", Some("objectives.speed")),
+            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "AAAA"})), 422, "invalid_value", Some("objectives.speed")),
         ("policy of a candidate that does not exist", u("/v1/candidates/999999/policy"), Some(USER), None, 404, "not_found", None),
         ("an unknown study", u("/v1/studies/999999"), Some(USER), None, 404, "not_found", None),
         ("an id that is not a number", u("/v1/studies/abc"), Some(USER), None, 422, "invalid_value", Some("id")),

@@ -108,13 +108,7 @@ fn study_text(headers: &HeaderMap, body: &[u8]) -> Res<String> {
 
 /// A study-file decoding error at `path` (serde_path_to_error's, `.` at the top).
 fn file_error(path: &str, message: &str) -> ApiError {
-    let join = |name: &str| {
-        if path.is_empty() || path == "." {
-            name.to_string()
-        } else {
-            format!("{path}.{name}")
-        }
-    };
+    let join = |name: &str| flyby_api::field_path(path, name);
     let named = |prefix: &str| {
         message
             .find(prefix)
@@ -467,16 +461,13 @@ pub async fn fail_job(
     Ok(Json(FailResponse { requeued }))
 }
 
+/// A rotor table key (`flyby_sim::table_key`: the geometry hash and the grid, e.g.
+/// `"<hash>|TableSpec { ... }"`), percent-encoded as one path segment by clients.
 fn table_key(key: &str) -> Res<()> {
-    if key.is_empty()
-        || key.len() > 200
-        || !key
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
-    {
+    if key.is_empty() || key.len() > 1024 || key.chars().any(char::is_control) {
         return Err(AppError(ApiError::invalid(
             "key",
-            "a rotor table key has 1..=200 letters, digits, `-`, `_` or `.`",
+            "a rotor table key has 1..=1024 characters and no control characters",
         )));
     }
     Ok(())
@@ -512,13 +503,14 @@ pub async fn put_table(
 ) -> Res<Json<TableStored>> {
     table_key(&key)?;
     // The bytes must be a table, and the table the one the key names.
-    let actual = flyby_sim::TableCache::default()
+    let cache = flyby_sim::TableCache::default();
+    cache
         .insert_bytes(&body)
         .map_err(|e| AppError(ApiError::invalid("body", e.to_string())))?;
-    if actual != key {
+    if !cache.contains_key(&key) {
         return Err(AppError(ApiError::invalid(
             "key",
-            format!("the table's own key is `{actual}`, not `{key}`"),
+            "the table is not the one this key names (another rotor geometry or grid)",
         )));
     }
     let stored = st.store.rotor_table(&key).await?.is_none();
