@@ -31,8 +31,11 @@ impl From<flyby_server::LogFormat> for LogFormat {
 pub fn init(default: &str, format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_env("FLYBY_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    // Colours only on a terminal: a log file or journald gets plain text.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(ansi)
         .with_writer(std::io::stderr);
     match format {
         LogFormat::Text => builder.init(),

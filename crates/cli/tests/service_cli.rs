@@ -25,7 +25,7 @@ const WORKER: &str = "worker-token-for-tests-0001";
 const TINY: &str = r#"
 name = "tiny-service"
 [search]
-population = 4
+population = 6
 generations = 2
 seed = 21
 [vehicle]
@@ -40,12 +40,12 @@ episodes = 12
 seed = 5
 [[genome]]
 name = "arm_length_m"
-lower = 0.17
+lower = 0.22
 upper = 0.32
 [[genome]]
 name = "battery"
 lower = 0
-upper = 3
+upper = 2
 [[objective]]
 name = "mean_return"
 direction = "maximize"
@@ -651,7 +651,7 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
         ("policy of a candidate that does not exist", u("/v1/candidates/999999/policy"), Some(USER), None, 404, "not_found", None),
         ("an unknown study", u("/v1/studies/999999"), Some(USER), None, 404, "not_found", None),
         ("an id that is not a number", u("/v1/studies/abc"), Some(USER), None, 422, "invalid_value", Some("id")),
-        ("a study key that breaks a rule", u("/v1/studies"), Some(USER), Some(("application/toml", TINY.replace("population = 4", "population = 1").into_bytes())), 422, "invalid_value", Some("search.population")),
+        ("a study key that breaks a rule", u("/v1/studies"), Some(USER), Some(("application/toml", TINY.replace("population = 6", "population = 1").into_bytes())), 422, "invalid_value", Some("search.population")),
         ("an unknown study key", u("/v1/studies"), Some(USER), Some(("application/toml", TINY.replace("seed = 21", "seed = 21\nelitism = 3").into_bytes())), 422, "unknown_field", Some("search.elitism")),
         ("an unknown study key in JSON", u("/v1/studies"), Some(USER), json_body(json!({"name": "j", "searchh": {}})), 422, "unknown_field", Some("searchh")),
         ("a study that is not TOML", u("/v1/studies"), Some(USER), Some(("application/toml", b"name = [".to_vec())), 400, "malformed_body", None),

@@ -153,7 +153,9 @@ pub struct CandidateInfo {
     pub crowding: Option<f64>,
     pub failure_reason: Option<String>,
     pub policy_id: Option<i64>,
-    /// queued, leased, done, failed, cancelled; null for an infeasible candidate (no job).
+    /// The candidate's training job; null for an infeasible candidate (not trained).
+    pub job_id: Option<i64>,
+    /// queued, leased, done, failed, cancelled; null for an infeasible candidate.
     pub job_state: Option<String>,
     pub attempt: Option<u32>,
     pub max_attempts: Option<u32>,
@@ -202,6 +204,7 @@ pub async fn candidates(
                 crowding: c.crowding,
                 failure_reason: c.failure_reason,
                 policy_id: c.policy_id,
+                job_id: c.job_id,
                 job_state: c.job_state.map(|s| s.to_string()),
                 attempt: c.attempt,
                 max_attempts: c.max_attempts,
