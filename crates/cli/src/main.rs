@@ -68,6 +68,8 @@ enum BenchCommand {
     Sim(cmd::sim::BenchSimArgs),
     /// PPO training samples per second (rollout and update)
     Train(cmd::rl::BenchTrainArgs),
+    /// Job cycles per second of a server under many simulated workers, latency per endpoint
+    Service(cmd::service::BenchServiceArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -96,6 +98,7 @@ fn main() -> std::process::ExitCode {
         Command::Policy(c) => cmd::study::policy(c),
         Command::Bench(BenchCommand::Sim(a)) => cmd::sim::bench(a),
         Command::Bench(BenchCommand::Train(a)) => cmd::rl::bench(a),
+        Command::Bench(BenchCommand::Service(a)) => cmd::service::bench(a),
         Command::Serve(a) => cmd::service::serve(a),
         Command::Worker(a) => cmd::service::worker(a),
     };

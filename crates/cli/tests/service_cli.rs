@@ -165,7 +165,17 @@ fn start_server(dir: &Path, port: u16, config: Option<&str>, log_name: &str) -> 
 fn start_worker(dir: &Path, url: &str, name: &str) -> Proc {
     spawn(
         dir,
-        &["worker", "--server", url, "--name", name, "--concurrency", "1", "--grace-s", "5"],
+        &[
+            "worker",
+            "--server",
+            url,
+            "--name",
+            name,
+            "--concurrency",
+            "1",
+            "--grace-s",
+            "5",
+        ],
         &format!("{name}.log"),
     )
 }
@@ -233,7 +243,10 @@ fn wait_for(what: &str, limit: Duration, logs: &[&Proc], mut done: impl FnMut() 
     let t = Instant::now();
     while !done() {
         if t.elapsed() > limit {
-            let all: Vec<String> = logs.iter().map(|p| format!("--- {}\n{}", p.log.display(), p.log())).collect();
+            let all: Vec<String> = logs
+                .iter()
+                .map(|p| format!("--- {}\n{}", p.log.display(), p.log()))
+                .collect();
             panic!("timed out waiting for {what}\n{}", all.join("\n"));
         }
         std::thread::sleep(Duration::from_millis(100));
@@ -269,9 +282,15 @@ fn local_reference() -> &'static (Value, Vec<String>) {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
         std::fs::write(d.join("tiny.toml"), TINY).unwrap();
-        let done = ok_json(&flyby(d, &["study", "run", "tiny.toml", "--db", "local.db", "--json"]));
+        let done = ok_json(&flyby(
+            d,
+            &["study", "run", "tiny.toml", "--db", "local.db", "--json"],
+        ));
         assert_eq!(done["status"], "completed");
-        let front = ok_json(&flyby(d, &["pareto", "export", "1", "--db", "local.db", "--format", "json"]));
+        let front = ok_json(&flyby(
+            d,
+            &["pareto", "export", "1", "--db", "local.db", "--format", "json"],
+        ));
         let rt = tokio::runtime::Runtime::new().unwrap();
         let rows = rt.block_on(async {
             let store = flyby_store::Store::open(&d.join("local.db")).await.unwrap();
@@ -348,7 +367,12 @@ fn front_key(v: &Value) -> Vec<String> {
         .as_array()
         .unwrap()
         .iter()
-        .map(|m| format!("{} {} {} {}", m["candidate"], m["genome"], m["objectives"], m["vehicle"]))
+        .map(|m| {
+            format!(
+                "{} {} {} {}",
+                m["candidate"], m["genome"], m["objectives"], m["vehicle"]
+            )
+        })
         .collect()
 }
 
@@ -388,22 +412,48 @@ fn one_server_three_workers_give_the_local_runners_answer() {
     let d = dir.path();
     std::fs::write(d.join("tiny.toml"), TINY).unwrap();
     let server = start_server(d, free_port(), None, "server.log");
-    let workers: Vec<Proc> = (0..3).map(|k| start_worker(d, &server.url, &format!("w{k}"))).collect();
+    let workers: Vec<Proc> = (0..3)
+        .map(|k| start_worker(d, &server.url, &format!("w{k}")))
+        .collect();
 
-    let sub = ok_json(&flyby(d, &["study", "submit", "tiny.toml", "--server", &server.url, "--json"]));
+    let sub = ok_json(&flyby(
+        d,
+        &["study", "submit", "tiny.toml", "--server", &server.url, "--json"],
+    ));
     let id = sub["id"].as_i64().unwrap();
     assert_eq!(sub, json!({ "id": id }));
     let watched = flyby(
         d,
-        &["study", "watch", &id.to_string(), "--server", &server.url, "--json"],
+        &[
+            "study",
+            "watch",
+            &id.to_string(),
+            "--server",
+            &server.url,
+            "--json",
+        ],
     );
     let mut logs: Vec<&Proc> = workers.iter().collect();
     logs.push(&server.proc);
     if !watched.status.success() {
         let all: Vec<String> = logs.iter().map(|p| p.log()).collect();
-        panic!("watch failed: {}\n{}", String::from_utf8_lossy(&watched.stderr), all.join("\n---\n"));
+        panic!(
+            "watch failed: {}\n{}",
+            String::from_utf8_lossy(&watched.stderr),
+            all.join("\n---\n")
+        );
     }
-    let shown = ok_json(&flyby(d, &["study", "show", &id.to_string(), "--server", &server.url, "--json"]));
+    let shown = ok_json(&flyby(
+        d,
+        &[
+            "study",
+            "show",
+            &id.to_string(),
+            "--server",
+            &server.url,
+            "--json",
+        ],
+    ));
     assert_eq!(shown["status"], "completed");
     assert_eq!(shown["generations_completed"], 2);
 
@@ -411,21 +461,41 @@ fn one_server_three_workers_give_the_local_runners_answer() {
     assert_eq!(candidate_keys(&list), local_candidate_keys());
     let remote = ok_json(&flyby(
         d,
-        &["pareto", "export", &id.to_string(), "--server", &server.url, "--format", "json"],
+        &[
+            "pareto",
+            "export",
+            &id.to_string(),
+            "--server",
+            &server.url,
+            "--format",
+            "json",
+        ],
     ));
     assert_eq!(front_key(&remote), front_key(&reference.0));
     // The work was shared: the server handed jobs to at least two of the three workers.
     let log = server.proc.log();
     let busy = (0..3)
-        .filter(|k| log.lines().any(|l| l.contains("job claimed") && l.contains(&format!("worker=w{k}"))))
+        .filter(|k| {
+            log.lines()
+                .any(|l| l.contains("job claimed") && l.contains(&format!("worker=w{k}")))
+        })
         .count();
     assert!(busy >= 2, "only {busy} of 3 workers got a job:\n{log}");
     // The rotor table was built once and shared through the server (every genome here has
     // quad450's rotor).
-    let key = flyby_sim::VehicleSpec::preset("quad450").unwrap().table_key().unwrap();
+    let key = flyby_sim::VehicleSpec::preset("quad450")
+        .unwrap()
+        .table_key()
+        .unwrap();
     let segment: String = key
         .bytes()
-        .map(|b| if b.is_ascii_alphanumeric() { (b as char).to_string() } else { format!("%{b:02X}") })
+        .map(|b| {
+            if b.is_ascii_alphanumeric() {
+                (b as char).to_string()
+            } else {
+                format!("%{b:02X}")
+            }
+        })
         .collect();
     let table = http()
         .get(format!("{}/v1/rotor-tables/{segment}", server.url))
@@ -439,11 +509,22 @@ fn one_server_three_workers_give_the_local_runners_answer() {
     // CSV through the server is what the local command writes for the same front.
     let csv = flyby(
         d,
-        &["pareto", "export", &id.to_string(), "--server", &server.url, "--format", "csv"],
+        &[
+            "pareto",
+            "export",
+            &id.to_string(),
+            "--server",
+            &server.url,
+            "--format",
+            "csv",
+        ],
     );
     assert!(csv.status.success());
     let rows = String::from_utf8(csv.stdout).unwrap();
-    assert_eq!(rows.lines().count(), 1 + reference.0["front"].as_array().unwrap().len());
+    assert_eq!(
+        rows.lines().count(),
+        1 + reference.0["front"].as_array().unwrap().len()
+    );
 }
 
 #[test]
@@ -456,25 +537,33 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
     let mut a = start_worker(d, &server.url, "doomed");
     // Wait until `doomed` holds a lease, then SIGKILL it mid-job.
     let mut held: Option<Value> = None;
-    wait_for("a lease held by the first worker", Duration::from_secs(120), &[&a, &server.proc], || {
-        let list = get(&server, &format!("/v1/studies/{id}/candidates"));
-        held = list["candidates"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|c| c["lease_owner"] == "doomed" && c["job_state"] == "leased")
-            .cloned();
-        held.is_some()
-    });
+    wait_for(
+        "a lease held by the first worker",
+        Duration::from_secs(120),
+        &[&a, &server.proc],
+        || {
+            let list = get(&server, &format!("/v1/studies/{id}/candidates"));
+            held = list["candidates"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|c| c["lease_owner"] == "doomed" && c["job_state"] == "leased")
+                .cloned();
+            held.is_some()
+        },
+    );
     a.kill();
     let held = held.unwrap();
     let (job, candidate) = (held["job_id"].as_i64().unwrap(), held["id"].as_i64().unwrap());
     assert_eq!(held["attempt"], 1);
 
     let b = start_worker(d, &server.url, "survivor");
-    wait_for("the study to complete", Duration::from_secs(300), &[&b, &server.proc], || {
-        get(&server, &format!("/v1/studies/{id}"))["status"] == "completed"
-    });
+    wait_for(
+        "the study to complete",
+        Duration::from_secs(300),
+        &[&b, &server.proc],
+        || get(&server, &format!("/v1/studies/{id}"))["status"] == "completed",
+    );
     let list = assert_complete_once(&server, id, 2);
     let taken = list["candidates"]
         .as_array()
@@ -486,7 +575,10 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
     assert_eq!(taken["status"], "evaluated", "{taken}");
     assert_eq!(taken["attempt"], 2, "{taken}");
     assert!(
-        taken["last_error"].as_str().unwrap_or("").contains("expired (owner doomed)"),
+        taken["last_error"]
+            .as_str()
+            .unwrap_or("")
+            .contains("expired (owner doomed)"),
         "{taken}"
     );
     // The same (job, candidate, result) with the same name and the same result as the first
@@ -524,8 +616,16 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
     assert_eq!((status, err["error"]["code"].as_str()), (409, Some("lease_lost")));
     assert_eq!(get(&server, &format!("/v1/studies/{id}/candidates")), before);
     // The expiry is counted.
-    let metrics = http().get(format!("{}/metrics", server.url)).send().unwrap().text().unwrap();
-    assert!(metrics.contains("flyby_lease_expiries_total{outcome=\"requeued\"} 1"), "{metrics}");
+    let metrics = http()
+        .get(format!("{}/metrics", server.url))
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
+    assert!(
+        metrics.contains("flyby_lease_expiries_total{outcome=\"requeued\"} 1"),
+        "{metrics}"
+    );
     assert!(metrics.contains("flyby_jobs{state=\"done\"}"), "{metrics}");
 }
 
@@ -540,21 +640,29 @@ fn a_killed_server_started_again_completes_the_study() {
     let id = submit(&first, TINY);
     let w0 = start_worker(d, &first.url, "w0");
     let w1 = start_worker(d, &first.url, "w1");
-    wait_for("a first result", Duration::from_secs(180), &[&w0, &w1, &first.proc], || {
-        get(&first, &format!("/v1/studies/{id}"))["candidates"]["evaluated"]
-            .as_u64()
-            .unwrap_or(0)
-            >= 1
-    });
+    wait_for(
+        "a first result",
+        Duration::from_secs(180),
+        &[&w0, &w1, &first.proc],
+        || {
+            get(&first, &format!("/v1/studies/{id}"))["candidates"]["evaluated"]
+                .as_u64()
+                .unwrap_or(0)
+                >= 1
+        },
+    );
     let at = get(&first, &format!("/v1/studies/{id}"));
     first.proc.kill();
     assert_eq!(at["status"], "running", "killed too late: {at}");
     // Down for a while: the workers keep their results and retry.
     std::thread::sleep(Duration::from_millis(1500));
     let second = start_server(d, port, Some("[leases]\nlease_ms = 5000\n"), "server-2.log");
-    wait_for("the study to complete", Duration::from_secs(300), &[&w0, &w1, &second.proc], || {
-        get(&second, &format!("/v1/studies/{id}"))["status"] == "completed"
-    });
+    wait_for(
+        "the study to complete",
+        Duration::from_secs(300),
+        &[&w0, &w1, &second.proc],
+        || get(&second, &format!("/v1/studies/{id}"))["status"] == "completed",
+    );
     let list = assert_complete_once(&second, id, 2);
     assert_eq!(candidate_keys(&list), local_candidate_keys());
     let front = get(&second, &format!("/v1/studies/{id}/pareto"));
@@ -568,12 +676,23 @@ fn workers_stop_cleanly_on_sigterm() {
     let d = dir.path();
     let server = start_server(d, free_port(), None, "server.log");
     let mut w = start_worker(d, &server.url, "idle");
-    wait_for("the worker to register", Duration::from_secs(60), &[&w, &server.proc], || {
-        server.proc.log().contains("worker registered")
-    });
-    assert!(w.terminate(Duration::from_secs(20)), "worker did not exit 0:\n{}", w.log());
+    wait_for(
+        "the worker to register",
+        Duration::from_secs(60),
+        &[&w, &server.proc],
+        || server.proc.log().contains("worker registered"),
+    );
+    assert!(
+        w.terminate(Duration::from_secs(20)),
+        "worker did not exit 0:\n{}",
+        w.log()
+    );
     let mut s = server;
-    assert!(s.proc.terminate(Duration::from_secs(20)), "server did not exit 0:\n{}", s.proc.log());
+    assert!(
+        s.proc.terminate(Duration::from_secs(20)),
+        "server did not exit 0:\n{}",
+        s.proc.log()
+    );
     assert!(s.proc.log().contains("stopped"), "{}", s.proc.log());
 }
 
@@ -583,7 +702,12 @@ fn workers_stop_cleanly_on_sigterm() {
 fn bad_input_gets_the_right_error_and_changes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let server = start_server(d, free_port(), Some("[limits]\nmax_body_bytes = 65536\n"), "server.log");
+    let server = start_server(
+        d,
+        free_port(),
+        Some("[limits]\nmax_body_bytes = 65536\n"),
+        "server.log",
+    );
     let id = submit(&server, TINY);
     let (status, reg) = post_json(
         &server,
@@ -619,49 +743,335 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
         "seeds": [{}], "policy_seed": 1, "wall_s": 1.0, "metrics": [], "policy": "AAAA",
     });
     let big = vec![b'x'; 100_000];
-    let cases: Vec<(&str, String, Option<&str>, Option<(&str, Vec<u8>)>, u16, &str, Option<&str>)> = vec![
-        ("malformed JSON", u("/v1/jobs/claim"), Some(WORKER), Some(("application/json", b"{\"worker_id\": ".to_vec())), 400, "malformed_body", None),
-        ("unknown field", u("/v1/jobs/claim"), Some(WORKER), json_body(json!({"worker_id": me, "wait": 1})), 422, "unknown_field", Some("wait")),
-        ("out of range", u("/v1/jobs/claim"), Some(WORKER), json_body(json!({"worker_id": me, "wait_ms": 999_999})), 422, "invalid_value", Some("wait_ms")),
-        ("wrong type", u("/v1/workers/register"), Some(WORKER), json_body(json!({"name": "x", "cores": "many", "backend": "cpu", "version": "1"})), 422, "invalid_value", Some("cores")),
-        ("oversized body", u("/v1/jobs/claim"), Some(WORKER), Some(("application/json", big.clone())), 413, "payload_too_large", None),
-        ("oversized study", u("/v1/studies"), Some(USER), Some(("application/toml", big)), 413, "payload_too_large", None),
-        ("no token", u("/v1/studies"), None, None, 401, "unauthorized", None),
-        ("wrong token", u("/v1/studies"), Some("not-a-token-at-all-0000"), None, 401, "unauthorized", None),
-        ("claim with a user token", u("/v1/jobs/claim"), Some(USER), json_body(json!({"worker_id": me})), 403, "forbidden", None),
-        ("submit with a worker token", u("/v1/studies"), Some(WORKER), Some(("application/toml", TINY.as_bytes().to_vec())), 403, "forbidden", None),
-        ("completion for a job leased to someone else", u(&format!("/v1/jobs/{job_id}/complete")), Some(WORKER), json_body(complete.clone()), 409, "lease_lost", None),
-        ("heartbeat for a job leased to someone else", u(&format!("/v1/jobs/{job_id}/heartbeat")), Some(WORKER), json_body(json!({"worker_id": other["worker_id"], "attempt": 1})), 409, "lease_lost", None),
-        ("failure for a job leased to someone else", u(&format!("/v1/jobs/{job_id}/fail")), Some(WORKER), json_body(json!({"worker_id": other["worker_id"], "attempt": 1, "reason": "x", "retry": false})), 409, "lease_lost", None),
-        ("the right worker with a stale attempt", u(&format!("/v1/jobs/{job_id}/fail")), Some(WORKER), json_body(json!({"worker_id": me, "attempt": 2, "reason": "x", "retry": false})), 409, "lease_lost", None),
-        ("an unknown job", u("/v1/jobs/999999/heartbeat"), Some(WORKER), json_body(json!({"worker_id": me, "attempt": 1})), 404, "not_found", None),
-        ("an unknown worker", u("/v1/jobs/claim"), Some(WORKER), json_body(json!({"worker_id": 999_999})), 404, "unknown_worker", None),
-        ("a bad result from the lease holder", u(&format!("/v1/jobs/{job_id}/complete")), Some(WORKER), json_body(json!({
+    let cases: Vec<(
+        &str,
+        String,
+        Option<&str>,
+        Option<(&str, Vec<u8>)>,
+        u16,
+        &str,
+        Option<&str>,
+    )> = vec![
+        (
+            "malformed JSON",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            Some(("application/json", b"{\"worker_id\": ".to_vec())),
+            400,
+            "malformed_body",
+            None,
+        ),
+        (
+            "unknown field",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            json_body(json!({"worker_id": me, "wait": 1})),
+            422,
+            "unknown_field",
+            Some("wait"),
+        ),
+        (
+            "out of range",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            json_body(json!({"worker_id": me, "wait_ms": 999_999})),
+            422,
+            "invalid_value",
+            Some("wait_ms"),
+        ),
+        (
+            "wrong type",
+            u("/v1/workers/register"),
+            Some(WORKER),
+            json_body(json!({"name": "x", "cores": "many", "backend": "cpu", "version": "1"})),
+            422,
+            "invalid_value",
+            Some("cores"),
+        ),
+        (
+            "oversized body",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            Some(("application/json", big.clone())),
+            413,
+            "payload_too_large",
+            None,
+        ),
+        (
+            "oversized study",
+            u("/v1/studies"),
+            Some(USER),
+            Some(("application/toml", big)),
+            413,
+            "payload_too_large",
+            None,
+        ),
+        (
+            "no token",
+            u("/v1/studies"),
+            None,
+            None,
+            401,
+            "unauthorized",
+            None,
+        ),
+        (
+            "wrong token",
+            u("/v1/studies"),
+            Some("not-a-token-at-all-0000"),
+            None,
+            401,
+            "unauthorized",
+            None,
+        ),
+        (
+            "claim with a user token",
+            u("/v1/jobs/claim"),
+            Some(USER),
+            json_body(json!({"worker_id": me})),
+            403,
+            "forbidden",
+            None,
+        ),
+        (
+            "submit with a worker token",
+            u("/v1/studies"),
+            Some(WORKER),
+            Some(("application/toml", TINY.as_bytes().to_vec())),
+            403,
+            "forbidden",
+            None,
+        ),
+        (
+            "completion for a job leased to someone else",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            json_body(complete.clone()),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "heartbeat for a job leased to someone else",
+            u(&format!("/v1/jobs/{job_id}/heartbeat")),
+            Some(WORKER),
+            json_body(json!({"worker_id": other["worker_id"], "attempt": 1})),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "failure for a job leased to someone else",
+            u(&format!("/v1/jobs/{job_id}/fail")),
+            Some(WORKER),
+            json_body(json!({"worker_id": other["worker_id"], "attempt": 1, "reason": "x", "retry": false})),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "the right worker with a stale attempt",
+            u(&format!("/v1/jobs/{job_id}/fail")),
+            Some(WORKER),
+            json_body(json!({"worker_id": me, "attempt": 2, "reason": "x", "retry": false})),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "an unknown job",
+            u("/v1/jobs/999999/heartbeat"),
+            Some(WORKER),
+            json_body(json!({"worker_id": me, "attempt": 1})),
+            404,
+            "not_found",
+            None,
+        ),
+        (
+            "an unknown worker",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            json_body(json!({"worker_id": 999_999})),
+            404,
+            "unknown_worker",
+            None,
+        ),
+        (
+            "a bad result from the lease holder",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            json_body(json!({
             "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0}, "seeds": [{}],
-            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "not base64!"})), 422, "invalid_value", Some("policy")),
-        ("a policy that is not a policy", u(&format!("/v1/jobs/{job_id}/complete")), Some(WORKER), json_body(json!({
+            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "not base64!"})),
+            422,
+            "invalid_value",
+            Some("policy"),
+        ),
+        (
+            "a policy that is not a policy",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            json_body(json!({
             "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0}, "seeds": [{}],
-            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "AAAA"})), 422, "invalid_value", Some("policy")),
-        ("a policy seed the job does not train", u(&format!("/v1/jobs/{job_id}/complete")), Some(WORKER), json_body(json!({
+            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "AAAA"})),
+            422,
+            "invalid_value",
+            Some("policy"),
+        ),
+        (
+            "a policy seed the job does not train",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            json_body(json!({
             "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0}, "seeds": [{}],
-            "policy_seed": seed.wrapping_add(1), "wall_s": 1.0, "metrics": [], "policy": "AAAA"})), 422, "invalid_value", Some("policy_seed")),
-        ("an objective the job did not ask for", u(&format!("/v1/jobs/{job_id}/complete")), Some(WORKER), json_body(json!({
+            "policy_seed": seed.wrapping_add(1), "wall_s": 1.0, "metrics": [], "policy": "AAAA"})),
+            422,
+            "invalid_value",
+            Some("policy_seed"),
+        ),
+        (
+            "an objective the job did not ask for",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            json_body(json!({
             "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0, "speed": 2.0}, "seeds": [{}],
-            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "AAAA"})), 422, "invalid_value", Some("objectives.speed")),
-        ("policy of a candidate that does not exist", u("/v1/candidates/999999/policy"), Some(USER), None, 404, "not_found", None),
-        ("an unknown study", u("/v1/studies/999999"), Some(USER), None, 404, "not_found", None),
-        ("an id that is not a number", u("/v1/studies/abc"), Some(USER), None, 422, "invalid_value", Some("id")),
-        ("a study key that breaks a rule", u("/v1/studies"), Some(USER), Some(("application/toml", TINY.replace("population = 6", "population = 1").into_bytes())), 422, "invalid_value", Some("search.population")),
-        ("an unknown study key", u("/v1/studies"), Some(USER), Some(("application/toml", TINY.replace("seed = 21", "seed = 21\nelitism = 3").into_bytes())), 422, "unknown_field", Some("search.elitism")),
-        ("an unknown study key in JSON", u("/v1/studies"), Some(USER), json_body(json!({"name": "j", "searchh": {}})), 422, "unknown_field", Some("searchh")),
-        ("a study that is not TOML", u("/v1/studies"), Some(USER), Some(("application/toml", b"name = [".to_vec())), 400, "malformed_body", None),
-        ("a study as XML", u("/v1/studies"), Some(USER), Some(("application/xml", b"<study/>".to_vec())), 415, "unsupported_media_type", None),
-        ("a claim that is not JSON", u("/v1/jobs/claim"), Some(WORKER), Some(("text/plain", b"worker_id=1".to_vec())), 415, "unsupported_media_type", None),
-        ("an unknown route", u("/v1/nothing"), Some(USER), None, 404, "not_found", None),
-        ("a wrong method", u("/v1/jobs/claim"), Some(WORKER), None, 405, "method_not_allowed", None),
-        ("a bad query", u(&format!("/v1/studies/{id}/candidates?generation=x")), Some(USER), None, 422, "invalid_value", Some("generation")),
-        ("a table that is not a table", u("/v1/rotor-tables/abc"), Some(WORKER), Some(("application/octet-stream", b"junk".to_vec())), 422, "invalid_value", Some("body")),
-        ("a table nobody stored", u("/v1/rotor-tables/abc"), Some(WORKER), None, 404, "not_found", None),
+            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "AAAA"})),
+            422,
+            "invalid_value",
+            Some("objectives.speed"),
+        ),
+        (
+            "policy of a candidate that does not exist",
+            u("/v1/candidates/999999/policy"),
+            Some(USER),
+            None,
+            404,
+            "not_found",
+            None,
+        ),
+        (
+            "an unknown study",
+            u("/v1/studies/999999"),
+            Some(USER),
+            None,
+            404,
+            "not_found",
+            None,
+        ),
+        (
+            "an id that is not a number",
+            u("/v1/studies/abc"),
+            Some(USER),
+            None,
+            422,
+            "invalid_value",
+            Some("id"),
+        ),
+        (
+            "a study key that breaks a rule",
+            u("/v1/studies"),
+            Some(USER),
+            Some((
+                "application/toml",
+                TINY.replace("population = 6", "population = 1").into_bytes(),
+            )),
+            422,
+            "invalid_value",
+            Some("search.population"),
+        ),
+        (
+            "an unknown study key",
+            u("/v1/studies"),
+            Some(USER),
+            Some((
+                "application/toml",
+                TINY.replace("seed = 21", "seed = 21\nelitism = 3").into_bytes(),
+            )),
+            422,
+            "unknown_field",
+            Some("search.elitism"),
+        ),
+        (
+            "an unknown study key in JSON",
+            u("/v1/studies"),
+            Some(USER),
+            json_body(json!({"name": "j", "searchh": {}})),
+            422,
+            "unknown_field",
+            Some("searchh"),
+        ),
+        (
+            "a study that is not TOML",
+            u("/v1/studies"),
+            Some(USER),
+            Some(("application/toml", b"name = [".to_vec())),
+            400,
+            "malformed_body",
+            None,
+        ),
+        (
+            "a study as XML",
+            u("/v1/studies"),
+            Some(USER),
+            Some(("application/xml", b"<study/>".to_vec())),
+            415,
+            "unsupported_media_type",
+            None,
+        ),
+        (
+            "a claim that is not JSON",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            Some(("text/plain", b"worker_id=1".to_vec())),
+            415,
+            "unsupported_media_type",
+            None,
+        ),
+        (
+            "an unknown route",
+            u("/v1/nothing"),
+            Some(USER),
+            None,
+            404,
+            "not_found",
+            None,
+        ),
+        (
+            "a wrong method",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            None,
+            405,
+            "method_not_allowed",
+            None,
+        ),
+        (
+            "a bad query",
+            u(&format!("/v1/studies/{id}/candidates?generation=x")),
+            Some(USER),
+            None,
+            422,
+            "invalid_value",
+            Some("generation"),
+        ),
+        (
+            "a table that is not a table",
+            u("/v1/rotor-tables/abc"),
+            Some(WORKER),
+            Some(("application/octet-stream", b"junk".to_vec())),
+            422,
+            "invalid_value",
+            Some("body"),
+        ),
+        (
+            "a table nobody stored",
+            u("/v1/rotor-tables/abc"),
+            Some(WORKER),
+            None,
+            404,
+            "not_found",
+            None,
+        ),
     ];
     for (what, url, token, body, want_status, want_code, want_field) in cases {
         let method = if what == "a wrong method" || what == "a table nobody stored" || body.is_none() {
@@ -674,7 +1084,10 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
         let (status, v) = call(method, &url, token, body);
         assert_eq!(status, want_status, "{what}: {v}");
         assert_eq!(v["error"]["code"], want_code, "{what}: {v}");
-        assert!(v["error"]["message"].as_str().is_some_and(|m| !m.is_empty()), "{what}: {v}");
+        assert!(
+            v["error"]["message"].as_str().is_some_and(|m| !m.is_empty()),
+            "{what}: {v}"
+        );
         if let Some(f) = want_field {
             assert_eq!(v["error"]["field"], f, "{what}: {v}");
         }
@@ -689,7 +1102,11 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
         WORKER,
         &json!({"worker_id": me, "attempt": 1}),
     );
-    assert_eq!((status, v["error"]["code"].as_str()), (409, Some("lease_lost")), "{v}");
+    assert_eq!(
+        (status, v["error"]["code"].as_str()),
+        (409, Some("lease_lost")),
+        "{v}"
+    );
 }
 
 /// The OpenAPI document and the router are one table: every documented operation is served
@@ -716,7 +1133,11 @@ fn openapi_lists_exactly_what_the_server_serves() {
                 ops += 1;
                 let secured = item[method]["security"].as_array().is_some_and(|s| !s.is_empty());
                 if secured {
-                    assert_eq!((status, v["error"]["code"].as_str()), (401, Some("unauthorized")), "{method} {path}");
+                    assert_eq!(
+                        (status, v["error"]["code"].as_str()),
+                        (401, Some("unauthorized")),
+                        "{method} {path}"
+                    );
                 } else {
                     assert!(status < 400, "{method} {path}: {status} {v}");
                 }
@@ -735,10 +1156,15 @@ fn openapi_lists_exactly_what_the_server_serves() {
     let ours: Vec<&str> = flyby_api::ErrorCode::ALL.iter().map(|c| c.as_str()).collect();
     assert_eq!(codes, ours);
     // Request bodies refuse unknown fields, as the server does.
-    for name in ["ClaimRequest", "CompleteRequest", "FailRequest", "HeartbeatRequest", "RegisterRequest"] {
+    for name in [
+        "ClaimRequest",
+        "CompleteRequest",
+        "FailRequest",
+        "HeartbeatRequest",
+        "RegisterRequest",
+    ] {
         assert_eq!(
-            doc["components"]["schemas"][name]["additionalProperties"],
-            false,
+            doc["components"]["schemas"][name]["additionalProperties"], false,
             "{name}: {}",
             doc["components"]["schemas"][name]
         );

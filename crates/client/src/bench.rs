@@ -24,6 +24,9 @@ pub struct ServiceBenchOptions {
     /// Measured window per level, after the warm-up.
     pub seconds: f64,
     pub warmup_seconds: f64,
+    /// Jobs queued before the warm-up (in studies of 1,024); a window that empties the queue
+    /// shows as empty claims.
+    pub jobs: usize,
 }
 
 /// One endpoint's latency, ms, over the measured window.
@@ -49,6 +52,23 @@ pub struct ServiceBenchLevel {
     pub errors: u64,
     /// Claims answered 204 (no job queued) in the window.
     pub empty_claims: u64,
+    /// CPU the server process used in the window (user + system), in cores; `None` where
+    /// `/proc` is not readable.
+    pub server_cores: Option<f64>,
+    /// Server CPU per job cycle, ms.
+    pub server_cpu_ms_per_cycle: Option<f64>,
+}
+
+/// User + system CPU seconds of process `pid` so far (Linux `/proc/PID/stat`).
+fn cpu_seconds(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    // SAFETY: sysconf with a valid name has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    (hz > 0).then(|| ticks / hz as f64)
 }
 
 /// Errors of the benchmark's set-up.
@@ -61,12 +81,14 @@ pub enum BenchError {
 const USER: &str = "bench-user-token-000000";
 const WORKER: &str = "bench-worker-token-000000";
 
-/// Feasible everywhere (the arm only), so every candidate becomes a job; 1,024 a generation.
+/// Feasible everywhere (the arm only), so every candidate becomes a job: 1,024 of them, in one
+/// generation (so no next generation's rotor and motor solves compete with the server while it
+/// is measured).
 const STUDY: &str = r#"
 name = "bench"
 [search]
 population = 1024
-generations = 10000
+generations = 1
 seed = 1
 [vehicle]
 base = "quad450"
@@ -112,7 +134,9 @@ fn tiny_policy() -> Result<String, BenchError> {
             code_version: env!("CARGO_PKG_VERSION").into(),
         },
     };
-    let bytes = p.to_bytes().map_err(|e| BenchError::Setup(format!("tiny policy: {e}")))?;
+    let bytes = p
+        .to_bytes()
+        .map_err(|e| BenchError::Setup(format!("tiny policy: {e}")))?;
     Ok(base64::engine::general_purpose::STANDARD.encode(bytes))
 }
 
@@ -161,7 +185,9 @@ async fn start_server(exe: &PathBuf) -> Result<Server, BenchError> {
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    Err(BenchError::Setup("the server did not become healthy in 30 s".into()))
+    Err(BenchError::Setup(
+        "the server did not become healthy in 30 s".into(),
+    ))
 }
 
 /// Latency samples of one endpoint, kept only inside the window.
@@ -236,10 +262,19 @@ async fn worker(s: Arc<Shared>, k: usize) -> Samples {
         if measuring {
             out.claim.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        let (jid, attempt) = (job["job_id"].as_i64().unwrap_or(0), job["attempt"].as_u64().unwrap_or(0));
+        let (jid, attempt) = (
+            job["job_id"].as_i64().unwrap_or(0),
+            job["attempt"].as_u64().unwrap_or(0),
+        );
         let seed = job["spec"]["seeds"][0].as_u64().unwrap_or(0);
         let t = Instant::now();
-        match post(&s, &format!("/v1/jobs/{jid}/heartbeat"), &json!({"worker_id": id, "attempt": attempt})).await {
+        match post(
+            &s,
+            &format!("/v1/jobs/{jid}/heartbeat"),
+            &json!({"worker_id": id, "attempt": attempt}),
+        )
+        .await
+        {
             Ok((200, _)) => {
                 if measuring {
                     out.heartbeat.push(t.elapsed().as_secs_f64() * 1e3);
@@ -289,27 +324,36 @@ fn latency(endpoint: &'static str, mut v: Vec<f64>) -> EndpointLatency {
     }
 }
 
+async fn submit(http: &reqwest::Client, url: &str) -> Result<(), BenchError> {
+    let r = http
+        .post(format!("{url}/v1/studies"))
+        .bearer_auth(USER)
+        .header("content-type", "application/toml")
+        .body(STUDY)
+        .send()
+        .await
+        .map_err(|e| BenchError::Setup(format!("submit: {e}")))?;
+    if r.status() != 201 {
+        return Err(BenchError::Setup(format!(
+            "submit: {}",
+            r.text().await.unwrap_or_default()
+        )));
+    }
+    Ok(())
+}
+
 /// Runs one level: a fresh server with enough queued tiny jobs, `workers` simulated workers.
-pub async fn service_level(opts: &ServiceBenchOptions, workers: usize) -> Result<ServiceBenchLevel, BenchError> {
+pub async fn service_level(
+    opts: &ServiceBenchOptions,
+    workers: usize,
+) -> Result<ServiceBenchLevel, BenchError> {
     let server = start_server(&opts.flyby_exe).await?;
     let http = reqwest::Client::builder()
         .timeout(Duration::from_secs(60))
         .build()
         .map_err(|e| BenchError::Setup(e.to_string()))?;
-    // Enough generations queued that the queue never runs dry in the window: 1,024 jobs each.
-    let studies = (workers / 256).clamp(2, 8);
-    for _ in 0..studies {
-        let r = http
-            .post(format!("{}/v1/studies", server.url))
-            .bearer_auth(USER)
-            .header("content-type", "application/toml")
-            .body(STUDY)
-            .send()
-            .await
-            .map_err(|e| BenchError::Setup(format!("submit: {e}")))?;
-        if r.status() != 201 {
-            return Err(BenchError::Setup(format!("submit: {}", r.text().await.unwrap_or_default())));
-        }
+    for _ in 0..opts.jobs.div_ceil(1024).max(1) {
+        submit(&http, &server.url).await?;
     }
     let shared = Arc::new(Shared {
         url: server.url.clone(),
@@ -321,13 +365,18 @@ pub async fn service_level(opts: &ServiceBenchOptions, workers: usize) -> Result
         errors: AtomicU64::new(0),
         empty: AtomicU64::new(0),
     });
-    let handles: Vec<_> = (0..workers).map(|k| tokio::spawn(worker(shared.clone(), k))).collect();
+    let handles: Vec<_> = (0..workers)
+        .map(|k| tokio::spawn(worker(shared.clone(), k)))
+        .collect();
     tokio::time::sleep(Duration::from_secs_f64(opts.warmup_seconds)).await;
+    let pid = server.child.id();
+    let cpu0 = cpu_seconds(pid);
     shared.measuring.store(true, Ordering::Relaxed);
     let t = Instant::now();
     tokio::time::sleep(Duration::from_secs_f64(opts.seconds)).await;
     shared.measuring.store(false, Ordering::Relaxed);
     let window = t.elapsed().as_secs_f64();
+    let server_cpu = cpu0.zip(cpu_seconds(pid)).map(|(a, b)| b - a);
     shared.stop.store(true, Ordering::Relaxed);
     let mut all = Samples::default();
     for h in handles {
@@ -351,5 +400,7 @@ pub async fn service_level(opts: &ServiceBenchOptions, workers: usize) -> Result
         ],
         errors: shared.errors.load(Ordering::Relaxed),
         empty_claims: shared.empty.load(Ordering::Relaxed),
+        server_cores: server_cpu.map(|c| c / window),
+        server_cpu_ms_per_cycle: server_cpu.filter(|_| cycles > 0).map(|c| c * 1e3 / cycles as f64),
     })
 }

@@ -281,17 +281,27 @@ mod tests {
         let p = dir.path().join("s.toml");
         std::fs::write(&p, format!("listen = \"0.0.0.0:9\"\ndb = \"a.db\"\n{TOKENS}")).unwrap();
         let c = Config::from_sources(Some(&p), Some("127.0.0.1:7"), Some(Path::new("b.db"))).unwrap();
-        assert_eq!((c.listen.to_string().as_str(), c.db.to_str()), ("127.0.0.1:7", Some("b.db")));
+        assert_eq!(
+            (c.listen.to_string().as_str(), c.db.to_str()),
+            ("127.0.0.1:7", Some("b.db"))
+        );
 
         assert!(err(Config::from_sources(None, None, None)).contains("no user tokens"));
         assert!(err(with("[auth]\nuser_tokens = [\"short\"]")).contains("at least 16"));
-        assert!(err(with(&format!("{TOKENS}[leases]\nlease_ms = 10\n"))).contains("`leases.lease_ms` must lie in"));
-        assert!(err(with(&format!("{TOKENS}[limits]\nmax_body_bytes = 1\n"))).contains("limits.max_body_bytes"));
+        assert!(
+            err(with(&format!("{TOKENS}[leases]\nlease_ms = 10\n")))
+                .contains("`leases.lease_ms` must lie in")
+        );
+        assert!(
+            err(with(&format!("{TOKENS}[limits]\nmax_body_bytes = 1\n"))).contains("limits.max_body_bytes")
+        );
         assert!(err(with(&format!("{TOKENS}[leases]\nlease = 10\n"))).contains("unknown field `lease`"));
         assert!(err(with(&format!("listen = \"localhost\"\n{TOKENS}"))).contains("is not IP:PORT"));
         assert!(
-            err(with("[auth]\nuser_tokens = [\"u-0123456789abcdef\"]\nworker_token_sha256 = [\"12\"]"))
-                .contains("`auth.worker_token_sha256`: must be 64 hex digits")
+            err(with(
+                "[auth]\nuser_tokens = [\"u-0123456789abcdef\"]\nworker_token_sha256 = [\"12\"]"
+            ))
+            .contains("`auth.worker_token_sha256`: must be 64 hex digits")
         );
         assert!(err(with(&format!("{TOKENS}[log]\nformat = \"xml\"\n"))).contains("xml"));
     }

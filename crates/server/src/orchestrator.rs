@@ -12,7 +12,7 @@ use flyby_store::StudyStatus;
 use flyby_study::{StudyError, finish_generation, now_ms, running_generation, start_first_generation};
 
 use crate::routes::count_expiries;
-use crate::state::AppState;
+use crate::state::{AppState, off_runtime};
 
 /// Results arriving faster than this are handled together.
 const COALESCE: Duration = Duration::from_millis(20);
@@ -21,11 +21,14 @@ pub async fn run(st: Arc<AppState>) {
     let mut shutdown = st.shutdown.clone();
     let tick = Duration::from_millis(st.config.tick_ms);
     let mut started: HashSet<i64> = HashSet::new();
-    let mut next_expiry = tokio::time::Instant::now();
+    let mut next_tick = tokio::time::Instant::now();
     loop {
         let now_i = tokio::time::Instant::now();
-        if now_i >= next_expiry {
-            next_expiry = now_i + tick;
+        // On a tick: expire leases and look at every running study; between ticks only at
+        // the studies that had results.
+        let all = now_i >= next_tick;
+        if all {
+            next_tick = now_i + tick;
             match st.store.expire_leases(now_ms()).await {
                 Ok(r) => {
                     if !r.requeued.is_empty() || !r.failed.is_empty() {
@@ -37,12 +40,13 @@ pub async fn run(st: Arc<AppState>) {
                 Err(e) => tracing::error!("expiring leases: {e}"),
             }
         }
-        if let Err(e) = pass(&st, &mut started).await {
+        let touched = st.take_touched();
+        if let Err(e) = pass(&st, &mut started, if all { None } else { Some(&touched) }).await {
             tracing::error!("orchestrator: {e}");
         }
         tokio::select! {
             _ = st.results_arrived.notified() => tokio::time::sleep(COALESCE).await,
-            _ = tokio::time::sleep_until(next_expiry) => {}
+            _ = tokio::time::sleep_until(next_tick) => {}
             _ = shutdown.changed() => {}
         }
         if st.shutting_down() {
@@ -51,15 +55,27 @@ pub async fn run(st: Arc<AppState>) {
     }
 }
 
-/// One look at every running study.
-async fn pass(st: &AppState, started: &mut HashSet<i64>) -> Result<(), StudyError> {
-    for s in st.store.list_studies().await? {
-        if s.status != StudyStatus::Running {
-            continue;
-        }
-        if let Err(e) = advance(st, s.id, started).await {
+/// One look at every running study (`only`: at these).
+async fn pass(
+    st: &AppState,
+    started: &mut HashSet<i64>,
+    only: Option<&HashSet<i64>>,
+) -> Result<(), StudyError> {
+    let ids: Vec<i64> = match only {
+        Some(set) => set.iter().copied().collect(),
+        None => st
+            .store
+            .list_studies()
+            .await?
+            .into_iter()
+            .filter(|s| s.status == StudyStatus::Running)
+            .map(|s| s.id)
+            .collect(),
+    };
+    for id in ids {
+        if let Err(e) = advance(st, id, started).await {
             // One study's trouble does not hold up the others.
-            tracing::error!(study = s.id, "{e}");
+            tracing::error!(study = id, "{e}");
         }
     }
     Ok(())
@@ -67,6 +83,9 @@ async fn pass(st: &AppState, started: &mut HashSet<i64>) -> Result<(), StudyErro
 
 async fn advance(st: &AppState, id: i64, started: &mut HashSet<i64>) -> Result<(), StudyError> {
     let study = st.study(id).await?;
+    if st.store.study(id).await?.status != StudyStatus::Running {
+        return Ok(());
+    }
     if started.insert(id) {
         // A server killed between storing a study and queuing its first generation.
         start_first_generation(&st.store, id, &study, now_ms()).await?;
@@ -74,7 +93,11 @@ async fn advance(st: &AppState, id: i64, started: &mut HashSet<i64>) -> Result<(
     let Some(g) = running_generation(&st.store, id).await? else {
         return Ok(());
     };
-    if let Some(done) = finish_generation(&st.store, id, &study, g, now_ms()).await? {
+    let store = st.store.clone();
+    let finished = off_runtime(async move { finish_generation(&store, id, &study, g, now_ms()).await })
+        .await
+        .map_err(|e| StudyError::Join(e.0.message))??;
+    if let Some(done) = finished {
         st.metrics.generations_finished.inc();
         tracing::info!(
             study = id,

@@ -24,7 +24,7 @@ use sha2::{Digest, Sha256};
 use crate::error::AppError;
 use crate::extract::{Id, JsonBody, RawBody, UserAuth, WorkerAuth, media_type};
 use crate::metrics::{OutcomeLabels, StateLabels};
-use crate::state::AppState;
+use crate::state::{AppState, off_runtime};
 
 type St = State<Arc<AppState>>;
 type Res<T> = Result<T, AppError>;
@@ -139,11 +139,16 @@ pub async fn submit_study(
     RawBody(body): RawBody,
 ) -> Res<Response> {
     let text = study_text(&headers, &body)?;
-    let (id, study) = flyby_study::create_study(&st.store, &text, "submitted study", now_ms()).await?;
+    let store = st.store.clone();
+    let (id, study) =
+        off_runtime(
+            async move { flyby_study::create_study(&store, &text, "submitted study", now_ms()).await },
+        )
+        .await??;
     let name = study.file.name.clone();
     st.remember_study(id, study);
     st.jobs_ready.notify_waiters();
-    st.results_arrived.notify_one();
+    st.touch_study(id);
     tracing::info!(study = id, name = %name, "study submitted");
     let mut r = (
         StatusCode::CREATED,
@@ -425,9 +430,9 @@ pub async fn complete_job(
         policy,
     };
     let objectives =
-        flyby_study::accept_result(&st.store, &study, job, r.attempt, Some(&owner), &result, now).await?;
+        flyby_study::accept_result(&st.store, &study, &row, r.attempt, Some(&owner), &result, now).await?;
     st.metrics.completions.inc();
-    st.results_arrived.notify_one();
+    st.touch_study(row.study_id);
     tracing::info!(job, candidate = row.candidate_id, worker = %owner, ?objectives, "result accepted");
     Ok(Json(CompleteResponse {
         candidate_id: row.candidate_id,
@@ -448,6 +453,7 @@ pub async fn fail_job(
 ) -> Res<Json<FailResponse>> {
     let now = now_ms();
     let owner = st.worker_name(r.worker_id, now).await?;
+    let study = st.store.job(job).await?.study_id;
     let requeued = st
         .store
         .fail_job(job, r.attempt, Some(&owner), &r.reason, r.retry, now)
@@ -456,7 +462,7 @@ pub async fn fail_job(
     if requeued {
         st.jobs_ready.notify_waiters();
     }
-    st.results_arrived.notify_one();
+    st.touch_study(study);
     tracing::warn!(job, worker = %owner, requeued, reason = %r.reason, "job failed");
     Ok(Json(FailResponse { requeued }))
 }

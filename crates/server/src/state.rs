@@ -23,6 +23,8 @@ pub struct AppState {
     pub jobs_ready: Notify,
     /// Woken when a result or failure arrives: the orchestrator looks for finished generations.
     pub results_arrived: Notify,
+    /// Studies with results since the orchestrator last looked.
+    touched: Mutex<std::collections::HashSet<i64>>,
     /// `true` once the server is shutting down.
     pub shutdown: watch::Receiver<bool>,
 }
@@ -41,6 +43,7 @@ impl AppState {
             workers: Mutex::new(HashMap::new()),
             jobs_ready: Notify::new(),
             results_arrived: Notify::new(),
+            touched: Mutex::new(std::collections::HashSet::new()),
             shutdown,
         }
     }
@@ -89,7 +92,32 @@ impl AppState {
         lock(&self.workers).values().filter(|(_, t)| *t >= since).count()
     }
 
+    /// A result or failure of study `id` arrived (or the study is new): wake the orchestrator.
+    pub fn touch_study(&self, id: i64) {
+        lock(&self.touched).insert(id);
+        self.results_arrived.notify_one();
+    }
+
+    /// The studies touched since the last call.
+    pub fn take_touched(&self) -> std::collections::HashSet<i64> {
+        std::mem::take(&mut *lock(&self.touched))
+    }
+
     pub fn shutting_down(&self) -> bool {
         *self.shutdown.borrow()
     }
+}
+
+/// Runs `f` on the blocking pool (with the runtime's handle, so it may still await the store):
+/// for work that computes for a long time between awaits (a generation's NSGA-II step and the
+/// next batch's rotor and motor solves), which must not stall the threads serving requests.
+pub async fn off_runtime<F, T>(f: F) -> Result<T, AppError>
+where
+    F: std::future::Future<Output = T> + Send + 'static,
+    T: Send + 'static,
+{
+    let handle = tokio::runtime::Handle::current();
+    tokio::task::spawn_blocking(move || handle.block_on(f))
+        .await
+        .map_err(|e| AppError::new(flyby_api::ErrorCode::Internal, format!("background task: {e}")))
 }

@@ -72,7 +72,7 @@
 //!   failed, reason kept) | queued again (retry or expired lease, attempts
 //!   left) | cancelled (study cancelled or failed; candidate cancelled).
 //!   A claim is one `UPDATE ... WHERE id = (SELECT ... LIMIT 1) RETURNING`,
-//!   taking the lowest queued job id of a running study, or a leased job whose
+//!   taking the lowest queued job id of a running study, else the lowest leased job whose
 //!   lease has expired (`lease_expires_at < now`) and that has attempts left.
 //! - **Fencing.** `heartbeat`, `complete_job` and `fail_job` carry the attempt
 //!   number from the claim (and, when given, the lease owner's name) and act
@@ -127,7 +127,11 @@ pub fn known_schema_version() -> i64 {
 /// A handle on the database; cheap to clone (the pool is shared).
 #[derive(Debug, Clone)]
 pub struct Store {
+    /// Readers (WAL: they run in parallel with the writer).
     pool: SqlitePool,
+    /// The one connection every write goes through: writers of this process queue here, in
+    /// FIFO order, instead of in SQLite's busy handler (which sleeps and retries).
+    writer: SqlitePool,
     path: Option<Arc<PathBuf>>,
     /// The file name used in errors (`:memory:` for [`Store::open_memory`]).
     label: Arc<PathBuf>,
@@ -176,16 +180,21 @@ impl Store {
             .synchronous(SqliteSynchronous::Normal)
             .foreign_keys(true)
             .busy_timeout(BUSY_TIMEOUT);
-        let pool = SqlitePoolOptions::new()
-            .max_connections(MAX_CONNECTIONS)
-            .connect_with(options)
-            .await
-            .map_err(|source| StoreError::Sqlx {
-                path: path.to_path_buf(),
-                source,
-            })?;
+        let connect = |n: u32| {
+            SqlitePoolOptions::new()
+                .max_connections(n)
+                .acquire_timeout(BUSY_TIMEOUT * 3)
+                .connect_with(options.clone())
+        };
+        let sqlx_err = |source| StoreError::Sqlx {
+            path: path.to_path_buf(),
+            source,
+        };
+        let writer = connect(1).await.map_err(sqlx_err)?;
+        let pool = connect(MAX_CONNECTIONS).await.map_err(sqlx_err)?;
         let store = Store {
             pool,
+            writer,
             path: Some(label.clone()),
             label,
         };
@@ -216,6 +225,7 @@ impl Store {
                 source,
             })?;
         let store = Store {
+            writer: pool.clone(),
             pool,
             path: None,
             label,
@@ -233,16 +243,17 @@ impl Store {
     /// working). In WAL mode the last close checkpoints the log into the file.
     pub async fn close(&self) {
         self.pool.close().await;
+        self.writer.close().await;
     }
 
     async fn migrate(&self) -> Result<()> {
-        let first = MIGRATOR.run(&self.pool).await;
+        let first = MIGRATOR.run(&self.writer).await;
         if let Err(first) = first {
             // Two processes creating the same new file race on the first
             // migration; the loser finds it applied when it looks again.
             tracing::debug!(path = %self.label.display(), error = %first, "migration failed, retrying once");
             MIGRATOR
-                .run(&self.pool)
+                .run(&self.writer)
                 .await
                 .map_err(|source| StoreError::Migrate {
                     path: (*self.label).clone(),
@@ -312,7 +323,7 @@ impl Store {
 
     /// Opens a `BEGIN IMMEDIATE` transaction (write lock taken up front).
     async fn begin(&self) -> Result<Transaction<'static, Sqlite>> {
-        self.pool.begin_with("BEGIN IMMEDIATE").await.map_err(self.e())
+        self.writer.begin_with("BEGIN IMMEDIATE").await.map_err(self.e())
     }
 
     /// Connection settings and schema version as the database reports them.
@@ -386,7 +397,7 @@ impl Store {
         .bind(reference)
         .bind(&s.optimizer_state_json)
         .bind(s.now)
-        .fetch_one(&self.pool)
+        .fetch_one(&self.writer)
         .await
         .map_err(self.e())?;
         Ok(id)
@@ -943,8 +954,9 @@ impl Store {
     // ----- jobs -----
 
     /// Claims the oldest claimable job (of `study`, or of any running study)
-    /// for `owner`: a queued job, or a leased one whose lease expired before
-    /// `now` with attempts left. Sets the lease to `now + lease_ms`, bumps the
+    /// for `owner`: the lowest queued job id, else the lowest leased one whose
+    /// lease expired before `now` with attempts left (each an index walk,
+    /// whatever the number of finished jobs). Sets the lease to `now + lease_ms`, bumps the
     /// attempt and marks the candidate running, in one transaction around one
     /// `UPDATE ... RETURNING`. `None` when nothing is claimable.
     pub async fn claim_job(
@@ -964,11 +976,16 @@ impl Store {
         let row = sqlx::query(
             "UPDATE jobs SET state = 'leased', lease_owner = ?1, lease_expires_at = ?2 + ?3, \
              attempt = attempt + 1, updated_at = ?2 \
-             WHERE id = (SELECT j.id FROM jobs j JOIN studies s ON s.id = j.study_id \
-                WHERE s.status = 'running' AND (?4 IS NULL OR j.study_id = ?4) \
-                  AND (j.state = 'queued' OR (j.state = 'leased' AND j.lease_expires_at < ?2 \
-                       AND j.attempt < j.max_attempts)) \
-                ORDER BY j.id LIMIT 1) \
+             WHERE id = COALESCE( \
+               (SELECT j.id FROM jobs j INDEXED BY jobs_queued WHERE j.state = 'queued' \
+                  AND (?4 IS NULL OR j.study_id = ?4) \
+                  AND (SELECT s.status FROM studies s WHERE s.id = j.study_id) = 'running' \
+                ORDER BY j.id LIMIT 1), \
+               (SELECT j.id FROM jobs j INDEXED BY jobs_leased WHERE j.state = 'leased' \
+                  AND j.lease_expires_at < ?2 AND j.attempt < j.max_attempts \
+                  AND (?4 IS NULL OR j.study_id = ?4) \
+                  AND (SELECT s.status FROM studies s WHERE s.id = j.study_id) = 'running' \
+                ORDER BY j.id LIMIT 1)) \
              RETURNING id, candidate_id, study_id, attempt, max_attempts, lease_expires_at, payload_json",
         )
         .bind(owner)
@@ -991,13 +1008,6 @@ impl Store {
         .fetch_one(&mut *tx)
         .await
         .map_err(self.e())?;
-        // The owner's liveness, when it is a registered worker (no-op otherwise).
-        sqlx::query("UPDATE workers SET last_seen = MAX(last_seen, ?2) WHERE name = ?1")
-            .bind(owner)
-            .bind(now)
-            .execute(&mut *tx)
-            .await
-            .map_err(self.e())?;
         let job = ClaimedJob {
             job_id: self.get(&row, "id")?,
             candidate_id,
@@ -1013,11 +1023,12 @@ impl Store {
         Ok(Some(job))
     }
 
-    /// One job; `NotFound` if there is none.
+    /// One job, with its candidate's vehicle summary; `NotFound` if there is none.
     pub async fn job(&self, id: i64) -> Result<JobRow> {
         let row = sqlx::query(
-            "SELECT id, candidate_id, study_id, state, attempt, max_attempts, lease_owner, \
-             lease_expires_at, payload_json FROM jobs WHERE id = ?1",
+            "SELECT j.id, j.candidate_id, j.study_id, j.state, j.attempt, j.max_attempts, j.lease_owner, \
+             j.lease_expires_at, j.payload_json, c.vehicle_json FROM jobs j \
+             JOIN candidates c ON c.id = j.candidate_id WHERE j.id = ?1",
         )
         .bind(id)
         .fetch_optional(&self.pool)
@@ -1034,6 +1045,7 @@ impl Store {
             lease_owner: self.get(&row, "lease_owner")?,
             lease_expires_at: self.get(&row, "lease_expires_at")?,
             payload_json: self.get(&row, "payload_json")?,
+            vehicle_json: self.get(&row, "vehicle_json")?,
         })
     }
 
@@ -1064,7 +1076,7 @@ impl Store {
         .bind(now)
         .bind(lease_ms)
         .bind(owner)
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await
         .map_err(self.e())?;
         if done.rows_affected() == 1 {
@@ -1124,16 +1136,31 @@ impl Store {
         now: i64,
     ) -> Result<()> {
         let mut tx = self.begin().await?;
-        let (candidate, _) = self.fence(&mut tx, job, attempt, owner).await?;
-        sqlx::query(
+        // The fence and the state change in one statement; only a refusal looks further.
+        let candidate: Option<i64> = sqlx::query_scalar(
             "UPDATE jobs SET state = 'done', lease_owner = NULL, lease_expires_at = NULL, \
-             updated_at = ?2 WHERE id = ?1",
+             updated_at = ?2 WHERE id = ?1 AND state = 'leased' AND attempt = ?3 \
+             AND (?4 IS NULL OR lease_owner = ?4) RETURNING candidate_id",
         )
         .bind(job)
         .bind(now)
-        .execute(&mut *tx)
+        .bind(i64::from(attempt))
+        .bind(owner)
+        .fetch_optional(&mut *tx)
         .await
         .map_err(self.e())?;
+        let candidate = match candidate {
+            Some(c) => c,
+            None => {
+                // Names the refusal (NotFound or LeaseLost); a fence that passes here would
+                // contradict the statement above.
+                self.fence(&mut tx, job, attempt, owner).await?;
+                return Err(invalid(
+                    "complete",
+                    format!("job {job} changed during its completion"),
+                ));
+            }
+        };
         let policy_id = match &r.policy {
             Some(bytes) => {
                 let id: i64 = sqlx::query_scalar(
@@ -1167,19 +1194,22 @@ impl Store {
         .execute(&mut *tx)
         .await
         .map_err(self.e())?;
-        sqlx::query("DELETE FROM training_metrics WHERE candidate_id = ?1")
-            .bind(candidate)
-            .execute(&mut *tx)
-            .await
-            .map_err(self.e())?;
-        for (seq, line) in r.metrics.iter().enumerate() {
-            sqlx::query("INSERT INTO training_metrics (candidate_id, seq, json) VALUES (?1, ?2, ?3)")
-                .bind(candidate)
-                .bind(seq as i64)
-                .bind(line)
-                .execute(&mut *tx)
-                .await
-                .map_err(self.e())?;
+        // No lines are stored for the candidate yet: they are written only here, and a job
+        // reaches `done` once. Many lines per statement (a real training curve has hundreds).
+        const ROWS: usize = 500;
+        for (chunk_index, chunk) in r.metrics.chunks(ROWS).enumerate() {
+            let mut sql = String::from("INSERT INTO training_metrics (candidate_id, seq, json) VALUES ");
+            for i in 0..chunk.len() {
+                if i > 0 {
+                    sql.push(',');
+                }
+                sql.push_str("(?, ?, ?)");
+            }
+            let mut q = sqlx::query(&sql);
+            for (i, line) in chunk.iter().enumerate() {
+                q = q.bind(candidate).bind((chunk_index * ROWS + i) as i64).bind(line);
+            }
+            q.execute(&mut *tx).await.map_err(self.e())?;
         }
         tx.commit().await.map_err(self.e())
     }
@@ -1358,7 +1388,7 @@ impl Store {
             .bind(hash)
             .bind(bytes)
             .bind(now)
-            .execute(&self.pool)
+            .execute(&self.writer)
             .await
             .map_err(self.e())?;
         Ok(())
@@ -1391,7 +1421,7 @@ impl Store {
         .bind(&w.gpu)
         .bind(&w.backend)
         .bind(&w.version)
-        .fetch_one(&self.pool)
+        .fetch_one(&self.writer)
         .await
         .map_err(self.e())
     }
@@ -1427,7 +1457,7 @@ impl Store {
         sqlx::query("UPDATE workers SET last_seen = MAX(last_seen, ?2) WHERE id = ?1")
             .bind(id)
             .bind(now)
-            .execute(&self.pool)
+            .execute(&self.writer)
             .await
             .map_err(self.e())?;
         Ok(())

@@ -313,6 +313,8 @@ pub struct JobRow {
     pub lease_owner: Option<String>,
     pub lease_expires_at: Option<i64>,
     pub payload_json: String,
+    /// The candidate's vehicle summary (`candidates.vehicle_json`).
+    pub vehicle_json: Option<String>,
 }
 
 impl JobRow {

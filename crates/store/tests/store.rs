@@ -1363,3 +1363,33 @@ async fn a_schema_1_database_is_migrated_with_its_rows_kept() {
         ("old-node", None, 2)
     );
 }
+
+#[tokio::test]
+async fn a_long_training_curve_is_stored_whole_and_in_order() {
+    let store = Store::open_memory().await.unwrap();
+    let id = store.create_study(&new_study("curve", 5)).await.unwrap();
+    store
+        .start_generation(id, 0, "{}", &[queued(1)], 3, 10)
+        .await
+        .unwrap();
+    let job = store.claim_job("w", None, 20, 1000).await.unwrap().unwrap();
+    let mut o = outcome(1, None);
+    // More lines than one INSERT carries, and not a multiple of it.
+    o.metrics = (0..1203).map(|i| format!("{{\"update\":{i}}}")).collect();
+    store
+        .complete_job(job.job_id, job.attempt, Some("w"), &o, 30)
+        .await
+        .unwrap();
+    assert_eq!(store.training_metrics(job.candidate_id).await.unwrap(), o.metrics);
+    // Done is final: the same attempt completing again is refused.
+    assert!(matches!(
+        store
+            .complete_job(job.job_id, job.attempt, Some("w"), &o, 40)
+            .await,
+        Err(StoreError::LeaseLost { .. })
+    ));
+    assert!(matches!(
+        store.complete_job(job.job_id + 1, 1, None, &o, 40).await,
+        Err(StoreError::NotFound { .. })
+    ));
+}

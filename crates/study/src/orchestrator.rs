@@ -70,11 +70,16 @@ pub async fn load_study(store: &Store, id: i64) -> Result<(StudyRow, Study), Stu
 
 /// The candidates of the optimizer's current batch, mapped and checked.
 fn batch_candidates(study: &Study, opt: &Nsga2) -> Result<Vec<NewCandidate>, StudyError> {
+    use rayon::prelude::*;
     let mut opt = opt.clone();
-    opt.ask(usize::MAX)
+    // Preparing a genome solves the rotor and motor operating points (milliseconds each): in
+    // parallel, in batch order.
+    let batch = opt.ask(usize::MAX);
+    let prepared: Vec<flyby_codesign::Prepared> = batch.par_iter().map(|c| study.prepare(&c.x)).collect();
+    batch
         .into_iter()
-        .map(|c| {
-            let p = study.prepare(&c.x);
+        .zip(prepared)
+        .map(|(c, p)| {
             Ok(NewCandidate {
                 evo_id: c.id,
                 genome_json: json(&p.genome)?,
@@ -112,10 +117,16 @@ pub async fn start_first_generation(
         detail: format!("optimizer state: {e}"),
     })?;
     let candidates = batch_candidates(study, &opt)?;
-    store
+    match store
         .start_generation(id, 0, &row.optimizer_state_json, &candidates, MAX_ATTEMPTS, now)
-        .await?;
-    Ok(())
+        .await
+    {
+        Ok(_) => Ok(()),
+        // Another caller (the server's orchestrator and the request that created the study)
+        // queued it first: the same generation, from the same state.
+        Err(_) if !store.generations(id).await?.is_empty() => Ok(()),
+        Err(e) => Err(e.into()),
+    }
 }
 
 /// A stored candidate's objectives by name.

@@ -6,10 +6,9 @@ use std::path::Path;
 
 use flyby_codesign::{CandidateResult, CandidateSpec, Study};
 use flyby_rl::Policy;
-use flyby_store::{JobOutcome, Store, StoreError};
+use flyby_store::{JobOutcome, JobRow, Store, StoreError};
 
 use crate::error::StudyError;
-use crate::orchestrator::stored_vehicle;
 
 /// What training a candidate gave, as a worker reports it.
 #[derive(Clone, Debug)]
@@ -52,7 +51,7 @@ fn invalid(field: impl Into<String>, rule: impl Into<String>) -> StudyError {
     }
 }
 
-/// Checks `r` against job `job`'s spec and stores it, if `attempt` (of `owner`, when given)
+/// Checks `r` against the spec of job `row` (as just read from the store) and stores it, if `attempt` (of `owner`, when given)
 /// still holds the job's lease: the objectives must be exactly the training objectives the
 /// job asked for, finite; the policy must load as a flyby policy for the simulator's
 /// observation and action sizes; the policy seed must be one of the job's seeds. The study's
@@ -63,13 +62,13 @@ fn invalid(field: impl Into<String>, rule: impl Into<String>) -> StudyError {
 pub async fn accept_result(
     store: &Store,
     study: &Study,
-    job: i64,
+    row: &JobRow,
     attempt: u32,
     owner: Option<&str>,
     r: &TrainedResult,
     now: i64,
 ) -> Result<BTreeMap<String, f64>, StudyError> {
-    let row = store.job(job).await?;
+    let job = row.id;
     if !row.leased_by(attempt, owner) {
         return Err(StoreError::LeaseLost { job, attempt }.into());
     }
@@ -137,11 +136,14 @@ pub async fn accept_result(
             _ => return Err(invalid(format!("metrics[{i}]"), "must be a JSON object")),
         }
     }
-    let cand = store.candidate(row.candidate_id).await?;
-    let vehicle = stored_vehicle(&cand).ok_or_else(|| StudyError::Corrupt {
-        study: row.study_id,
-        detail: format!("candidate {} has no vehicle summary", cand.id),
-    })?;
+    let vehicle: flyby_codesign::VehicleSummary = row
+        .vehicle_json
+        .as_deref()
+        .and_then(|t| serde_json::from_str(t).ok())
+        .ok_or_else(|| StudyError::Corrupt {
+            study: row.study_id,
+            detail: format!("candidate {} has no vehicle summary", row.candidate_id),
+        })?;
     let objectives = study
         .objective_values(&r.objectives, &vehicle)
         .map_err(|rule| invalid("objectives", rule))?;

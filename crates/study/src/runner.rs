@@ -275,7 +275,10 @@ async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyE
     let end = match trained {
         Ok(Ok(result)) => {
             let accepted = match TrainedResult::from_candidate(result) {
-                Ok(r) => accept_result(store, &ctx.study, job.job_id, job.attempt, None, &r, now).await,
+                Ok(r) => match store.job(job.job_id).await {
+                    Ok(row) => accept_result(store, &ctx.study, &row, job.attempt, None, &r, now).await,
+                    Err(e) => Err(e.into()),
+                },
                 Err(e) => Err(e),
             };
             match accepted {

@@ -154,3 +154,81 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+fn worker_count(s: &str) -> Result<usize, String> {
+    int_in(s, 1, 10_000).map(|v| v as usize)
+}
+
+fn bench_seconds(s: &str) -> Result<f64, String> {
+    let v = crate::args::positive_f64(s)?;
+    if !(0.5..=600.0).contains(&v) {
+        return Err(format!("must lie in 0.5..=600 s (got {v})"));
+    }
+    Ok(v)
+}
+
+#[derive(clap::Args)]
+pub struct BenchServiceArgs {
+    /// Simulated worker counts, one measurement each (a fresh server each)
+    #[arg(long, value_delimiter = ',', default_values_t = [100usize, 1000], value_parser = worker_count)]
+    pub workers: Vec<usize>,
+    /// Measured window per worker count, s (after the warm-up)
+    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true, value_parser = bench_seconds)]
+    pub seconds: f64,
+    /// Warm-up before each window, s
+    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true, value_parser = bench_seconds)]
+    pub warmup: f64,
+    /// Tiny jobs queued before each warm-up (studies of 1,024 candidates)
+    #[arg(long, default_value_t = 16_384, allow_negative_numbers = true,
+          value_parser = |s: &str| int_in(s, 1024, 1 << 20).map(|v| v as usize))]
+    pub jobs: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `flyby bench service`: a server process (this binary) and the load generator here.
+pub fn bench(a: BenchServiceArgs) -> anyhow::Result<()> {
+    let exe = std::env::current_exe().context("finding the flyby binary")?;
+    let opts = flyby_client::ServiceBenchOptions {
+        flyby_exe: exe,
+        workers: a.workers.clone(),
+        seconds: a.seconds,
+        warmup_seconds: a.warmup,
+        jobs: a.jobs,
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let mut levels = Vec::new();
+    for &n in &a.workers {
+        eprintln!(
+            "{n} simulated workers: {:.0} s warm-up, {:.0} s measured ...",
+            a.warmup, a.seconds
+        );
+        let l = rt.block_on(flyby_client::service_level(&opts, n))?;
+        if !a.json {
+            println!(
+                "workers {:>5}: {:>8.0} job cycles/s ({} in {:.1} s), {} errors, {} empty claims",
+                l.workers, l.cycles_per_s, l.cycles, l.seconds, l.errors, l.empty_claims
+            );
+            if let (Some(c), Some(ms)) = (l.server_cores, l.server_cpu_ms_per_cycle) {
+                println!("  server CPU: {c:.2} cores, {ms:.3} ms per job cycle");
+            }
+            for e in &l.endpoints {
+                println!(
+                    "  {:<10} {:>8} requests  p50 {:>7.2} ms  p99 {:>7.2} ms  max {:>7.2} ms",
+                    e.endpoint, e.requests, e.p50_ms, e.p99_ms, e.max_ms
+                );
+            }
+        }
+        levels.push(l);
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string(&serde_json::json!({ "levels": levels }))?
+        );
+    }
+    Ok(())
+}
