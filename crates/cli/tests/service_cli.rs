@@ -296,15 +296,20 @@ fn local_reference() -> &'static (Value, Vec<String>) {
             let store = flyby_store::Store::open(&d.join("local.db")).await.unwrap();
             store.candidates(1, None).await.unwrap()
         });
+        // The same key as `candidate_keys` makes from the API's candidate list.
         let cands = rows
             .iter()
             .map(|r| {
+                let genome: Value = serde_json::from_str(&r.genome_json).unwrap();
+                let objectives = match &r.objectives_json {
+                    Some(t) => serde_json::to_string(&serde_json::from_str::<Value>(t).unwrap()).unwrap(),
+                    None => "-".to_string(),
+                };
                 format!(
-                    "{} {} {} {}",
+                    "{} {} {} {objectives}",
                     r.evo_id,
-                    r.genome_json,
-                    r.status,
-                    r.objectives_json.as_deref().unwrap_or("-")
+                    serde_json::to_string(&genome).unwrap(),
+                    r.status
                 )
             })
             .collect();
@@ -337,28 +342,7 @@ fn candidate_keys(list: &Value) -> Vec<String> {
 }
 
 fn local_candidate_keys() -> Vec<String> {
-    // Re-serialise the local JSON texts through serde_json::Value as `candidate_keys` does.
-    local_reference()
-        .1
-        .iter()
-        .map(|line| {
-            let mut parts = line.splitn(2, ' ');
-            let evo = parts.next().unwrap();
-            let rest = parts.next().unwrap();
-            // genome JSON ends at the first "} " followed by a status word.
-            let (genome, tail) = rest.split_at(rest.find("} ").unwrap() + 1);
-            let mut tail = tail.trim_start().splitn(2, ' ');
-            let status = tail.next().unwrap();
-            let objectives = tail.next().unwrap();
-            let g: Value = serde_json::from_str(genome).unwrap();
-            let o = if objectives == "-" {
-                "-".to_string()
-            } else {
-                serde_json::to_string(&serde_json::from_str::<Value>(objectives).unwrap()).unwrap()
-            };
-            format!("{evo} {} {status} {o}", serde_json::to_string(&g).unwrap())
-        })
-        .collect()
+    local_reference().1.clone()
 }
 
 /// The front without policy ids (those follow completion order).
@@ -743,15 +727,16 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
         "seeds": [{}], "policy_seed": 1, "wall_s": 1.0, "metrics": [], "policy": "AAAA",
     });
     let big = vec![b'x'; 100_000];
-    let cases: Vec<(
-        &str,
+    type Case<'a> = (
+        &'a str,
         String,
-        Option<&str>,
-        Option<(&str, Vec<u8>)>,
+        Option<&'a str>,
+        Option<(&'a str, Vec<u8>)>,
         u16,
-        &str,
-        Option<&str>,
-    )> = vec![
+        &'a str,
+        Option<&'a str>,
+    );
+    let cases: Vec<Case> = vec![
         (
             "malformed JSON",
             u("/v1/jobs/claim"),
