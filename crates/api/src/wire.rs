@@ -31,8 +31,8 @@ pub trait Validate {
 /// does not have: `unknown_field`; a missing field, a wrong type or a value out of range:
 /// `invalid_value`; each with the field's path.
 pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, ApiError> {
-    let de = &mut serde_json::Deserializer::from_slice(bytes);
-    let value: T = match serde_path_to_error::deserialize(de) {
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let value: T = match serde_path_to_error::deserialize(&mut de) {
         Ok(v) => v,
         Err(e) => {
             let path = e.path().to_string();
@@ -72,6 +72,12 @@ pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, ApiErro
             });
         }
     };
+    if let Err(e) = de.end() {
+        return Err(ApiError::new(
+            ErrorCode::MalformedBody,
+            format!("the body is not valid JSON: {e} (trailing characters after the object)"),
+        ));
+    }
     value.validate()?;
     Ok(value)
 }
@@ -433,7 +439,9 @@ mod tests {
             (e.code, e.field.as_deref()),
             (ErrorCode::InvalidValue, Some("backend"))
         );
-        let ok: ClaimRequest = decode(b"{\"worker_id\": 3}").unwrap();
+        let e = decode::<ClaimRequest>(b"{\"worker_id\": 1} {}").unwrap_err();
+        assert_eq!(e.code, ErrorCode::MalformedBody);
+        let ok: ClaimRequest = decode(b"{\"worker_id\": 3}\n").unwrap();
         assert_eq!(ok.wait_ms, 0);
     }
 

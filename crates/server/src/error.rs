@@ -56,13 +56,26 @@ impl IntoResponse for AppError {
 
 impl From<StoreError> for AppError {
     fn from(e: StoreError) -> Self {
-        let code = match &e {
-            StoreError::NotFound { .. } => ErrorCode::NotFound,
-            StoreError::LeaseLost { .. } => ErrorCode::LeaseLost,
-            StoreError::InvalidState { .. } => ErrorCode::Conflict,
-            _ => ErrorCode::Internal,
-        };
-        AppError::new(code, e.to_string())
+        match &e {
+            StoreError::NotFound { .. } => AppError::new(ErrorCode::NotFound, e.to_string()),
+            StoreError::LeaseLost { .. } => AppError::new(ErrorCode::LeaseLost, e.to_string()),
+            StoreError::InvalidState { .. } => AppError::new(ErrorCode::Conflict, e.to_string()),
+            // The database's own errors name its file and SQL: logged here, not sent.
+            _ if e.is_transient() => {
+                tracing::warn!("database busy or failing: {e}");
+                AppError::new(
+                    ErrorCode::Unavailable,
+                    "the database is busy or failing; retry later",
+                )
+            }
+            _ => {
+                tracing::error!("store: {e}");
+                AppError::new(
+                    ErrorCode::Internal,
+                    "internal error in the store (the server log has the details)",
+                )
+            }
+        }
     }
 }
 
@@ -90,7 +103,13 @@ impl From<StudyError> for AppError {
             StudyError::Codesign(c) => codesign(c),
             StudyError::InvalidResult { field, rule } => AppError(ApiError::invalid(field, rule)),
             StudyError::NotAvailable(m) => AppError::new(ErrorCode::NotFound, m),
-            other => AppError::new(ErrorCode::Internal, other.to_string()),
+            other => {
+                tracing::error!("{other}");
+                AppError::new(
+                    ErrorCode::Internal,
+                    "internal error (the server log has the details)",
+                )
+            }
         }
     }
 }

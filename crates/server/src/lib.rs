@@ -187,12 +187,19 @@ pub async fn serve(
     let addr = listener.local_addr()?;
     tracing::info!(%addr, db = %st.config.db.display(), lease_ms = st.config.lease_ms, "serving");
     let app = router(st.clone());
-    let signal = async move {
-        shutdown.await;
-        tracing::info!("shutting down");
-        let _ = tx.send(true);
+    let tx = Arc::new(tx);
+    let signal = {
+        let tx = tx.clone();
+        async move {
+            shutdown.await;
+            tracing::info!("shutting down");
+            let _ = tx.send(true);
+        }
     };
-    axum::serve(listener, app).with_graceful_shutdown(signal).await?;
+    let served = axum::serve(listener, app).with_graceful_shutdown(signal).await;
+    // However serving ended, the orchestrator and any waiting claim hear of it.
+    let _ = tx.send(true);
+    served?;
     let _ = orchestrator.await;
     store.close().await;
     tracing::info!("stopped");

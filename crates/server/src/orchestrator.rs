@@ -47,7 +47,11 @@ pub async fn run(st: Arc<AppState>) {
         tokio::select! {
             _ = st.results_arrived.notified() => tokio::time::sleep(COALESCE).await,
             _ = tokio::time::sleep_until(next_tick) => {}
-            _ = shutdown.changed() => {}
+            r = shutdown.changed() => {
+                if r.is_err() {
+                    return;
+                }
+            }
         }
         if st.shutting_down() {
             return;
@@ -86,17 +90,34 @@ async fn advance(st: &AppState, id: i64, started: &mut HashSet<i64>) -> Result<(
     if st.store.study(id).await?.status != StudyStatus::Running {
         return Ok(());
     }
-    if started.insert(id) {
+    if !started.contains(&id) {
         // A server killed between storing a study and queuing its first generation.
         start_first_generation(&st.store, id, &study, now_ms()).await?;
+        started.insert(id);
     }
     let Some(g) = running_generation(&st.store, id).await? else {
         return Ok(());
     };
     let store = st.store.clone();
-    let finished = off_runtime(async move { finish_generation(&store, id, &study, g, now_ms()).await })
+    let finished = match off_runtime(async move { finish_generation(&store, id, &study, g, now_ms()).await })
         .await
-        .map_err(|e| StudyError::Join(e.0.message))??;
+        .map_err(|e| StudyError::Join(e.0.message))
+        .and_then(|r| r)
+    {
+        Ok(f) => f,
+        // The store's errors may pass (busy, I/O): the next look retries. Anything else
+        // (inconsistent stored data, the optimizer refusing the results, a panic) would repeat
+        // on every look, so the study fails with the reason instead of spinning.
+        Err(StudyError::Store(e)) => return Err(StudyError::Store(e)),
+        Err(e) => {
+            let reason = format!("generation {g} could not be finished: {e}");
+            tracing::error!(study = id, "{reason}");
+            st.store
+                .set_study_status(id, StudyStatus::Failed, Some(&reason), now_ms())
+                .await?;
+            return Ok(());
+        }
+    };
     if let Some(done) = finished {
         st.metrics.generations_finished.inc();
         tracing::info!(

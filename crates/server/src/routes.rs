@@ -362,13 +362,18 @@ pub async fn claim_job(State(st): St, _: WorkerAuth, JsonBody(r): JsonBody<Claim
             st.metrics.empty_claims.inc();
             return Ok(StatusCode::NO_CONTENT.into_response());
         }
-        // Also wake now and then: an expired lease of another worker is claimable without
-        // any notification.
-        let nap = (deadline - now_i).min(Duration::from_millis(st.config.tick_ms.max(100)));
+        // Every way a job becomes claimable wakes `ready` (a new study or generation, a
+        // requeue by a failure or by the orchestrator's lease expiry); the 5 s nap is only a
+        // backstop, so idle workers cost no write transactions.
+        let nap = (deadline - now_i).min(Duration::from_secs(5));
         tokio::select! {
             _ = ready => {}
             _ = tokio::time::sleep(nap) => {}
-            _ = shutdown.changed() => {}
+            r = shutdown.changed() => {
+                if r.is_err() {
+                    return Ok(StatusCode::NO_CONTENT.into_response());
+                }
+            }
         }
     }
 }
@@ -534,11 +539,10 @@ pub async fn healthz(State(st): St) -> Res<Json<Health>> {
     if st.shutting_down() {
         return Err(AppError::new(ErrorCode::Unavailable, "shutting down"));
     }
-    let info = st
-        .store
-        .info()
-        .await
-        .map_err(|e| AppError::new(ErrorCode::Unavailable, format!("database: {e}")))?;
+    let info = st.store.info().await.map_err(|e| {
+        tracing::warn!("health check: {e}");
+        AppError::new(ErrorCode::Unavailable, "the database does not answer")
+    })?;
     Ok(Json(Health {
         status: "ok".into(),
         version: env!("CARGO_PKG_VERSION").into(),

@@ -67,3 +67,26 @@ pub(crate) fn invalid(what: impl Into<String>, detail: impl Into<String>) -> Sto
         detail: detail.into(),
     }
 }
+
+impl StoreError {
+    /// Whether the error may pass if the same operation is tried again later: the database
+    /// busy or locked past the busy timeout, no pooled connection free in time, an I/O error
+    /// or a full disk. Callers answering a client should ask it to retry rather than give up
+    /// on what it sent.
+    pub fn is_transient(&self) -> bool {
+        match self {
+            StoreError::Io { .. } => true,
+            StoreError::Sqlx { source, .. } => match source {
+                sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed | sqlx::Error::Io(_) => true,
+                sqlx::Error::Database(d) => {
+                    // SQLite's primary result codes (the low byte of an extended code):
+                    // SQLITE_BUSY 5, SQLITE_LOCKED 6, SQLITE_IOERR 10, SQLITE_FULL 13.
+                    let code = d.code().and_then(|c| c.parse::<i64>().ok()).unwrap_or(0) & 0xff;
+                    matches!(code, 5 | 6 | 10 | 13)
+                }
+                _ => false,
+            },
+            _ => false,
+        }
+    }
+}

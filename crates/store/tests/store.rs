@@ -1393,3 +1393,32 @@ async fn a_long_training_curve_is_stored_whole_and_in_order() {
         Err(StoreError::NotFound { .. })
     ));
 }
+
+#[tokio::test]
+async fn a_database_locked_by_another_writer_is_a_transient_error() {
+    let (_dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    // Another process holds the write lock longer than this test's patience.
+    let mut other = raw(&path).await;
+    sqlx::query("PRAGMA busy_timeout = 0")
+        .execute(&mut other)
+        .await
+        .unwrap();
+    sqlx::query("BEGIN IMMEDIATE").execute(&mut other).await.unwrap();
+    let quick = SqliteConnectOptions::new()
+        .filename(&path)
+        .busy_timeout(std::time::Duration::from_millis(50));
+    let mut conn = SqliteConnection::connect_with(&quick).await.unwrap();
+    let e = sqlx::query("BEGIN IMMEDIATE")
+        .execute(&mut conn)
+        .await
+        .unwrap_err();
+    let wrapped = StoreError::Sqlx {
+        path: path.clone(),
+        source: e,
+    };
+    assert!(wrapped.is_transient(), "{wrapped}");
+    assert!(!StoreError::NotFound { what: "job", id: 1 }.is_transient());
+    sqlx::query("ROLLBACK").execute(&mut other).await.unwrap();
+    drop(store);
+}
