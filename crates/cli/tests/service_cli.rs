@@ -727,6 +727,13 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
         "seeds": [{}], "policy_seed": 1, "wall_s": 1.0, "metrics": [], "policy": "AAAA",
     });
     let big = vec![b'x'; 100_000];
+    // A completion from the lease holder, with one part varied per case.
+    let from_me = |objectives: Value, policy_seed: u64, policy: &str| {
+        json_body(json!({
+            "worker_id": me, "attempt": 1, "objectives": objectives, "seeds": [{}],
+            "policy_seed": policy_seed, "wall_s": 1.0, "metrics": [], "policy": policy,
+        }))
+    };
     type Case<'a> = (
         &'a str,
         String,
@@ -885,9 +892,7 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
             "a bad result from the lease holder",
             u(&format!("/v1/jobs/{job_id}/complete")),
             Some(WORKER),
-            json_body(json!({
-            "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0}, "seeds": [{}],
-            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "not base64!"})),
+            from_me(json!({"mean_return": 1.0}), seed, "not base64!"),
             422,
             "invalid_value",
             Some("policy"),
@@ -896,9 +901,7 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
             "a policy that is not a policy",
             u(&format!("/v1/jobs/{job_id}/complete")),
             Some(WORKER),
-            json_body(json!({
-            "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0}, "seeds": [{}],
-            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "AAAA"})),
+            from_me(json!({"mean_return": 1.0}), seed, "AAAA"),
             422,
             "invalid_value",
             Some("policy"),
@@ -907,9 +910,7 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
             "a policy seed the job does not train",
             u(&format!("/v1/jobs/{job_id}/complete")),
             Some(WORKER),
-            json_body(json!({
-            "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0}, "seeds": [{}],
-            "policy_seed": seed.wrapping_add(1), "wall_s": 1.0, "metrics": [], "policy": "AAAA"})),
+            from_me(json!({"mean_return": 1.0}), seed.wrapping_add(1), "AAAA"),
             422,
             "invalid_value",
             Some("policy_seed"),
@@ -918,9 +919,7 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
             "an objective the job did not ask for",
             u(&format!("/v1/jobs/{job_id}/complete")),
             Some(WORKER),
-            json_body(json!({
-            "worker_id": me, "attempt": 1, "objectives": {"mean_return": 1.0, "speed": 2.0}, "seeds": [{}],
-            "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "AAAA"})),
+            from_me(json!({"mean_return": 1.0, "speed": 2.0}), seed, "AAAA"),
             422,
             "invalid_value",
             Some("objectives.speed"),

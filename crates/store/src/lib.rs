@@ -1452,26 +1452,6 @@ impl Store {
         .transpose()
     }
 
-    /// Moves a worker's `last_seen` on (no-op for an unknown id).
-    pub async fn touch_worker(&self, id: i64, now: i64) -> Result<()> {
-        sqlx::query("UPDATE workers SET last_seen = MAX(last_seen, ?2) WHERE id = ?1")
-            .bind(id)
-            .bind(now)
-            .execute(&self.writer)
-            .await
-            .map_err(self.e())?;
-        Ok(())
-    }
-
-    /// Workers seen at or after `since`.
-    pub async fn workers_seen_since(&self, since: i64) -> Result<i64> {
-        sqlx::query_scalar("SELECT count(*) FROM workers WHERE last_seen >= ?1")
-            .bind(since)
-            .fetch_one(&self.pool)
-            .await
-            .map_err(self.e())
-    }
-
     /// Jobs by state, over every study (every state listed, zeros included).
     pub async fn job_counts(&self) -> Result<Vec<(JobState, i64)>> {
         let rows: Vec<(String, i64)> = sqlx::query_as("SELECT state, count(*) FROM jobs GROUP BY state")

@@ -1169,17 +1169,12 @@ async fn workers_register_once_by_name_and_are_seen() {
     assert_eq!((row.registered_at, row.last_seen), (5, 9));
     assert_eq!(row.info, info(Some("H100")));
     assert_eq!(store.worker(w + 1).await.unwrap(), None);
-    store.touch_worker(w, 20).await.unwrap();
-    store.touch_worker(w, 15).await.unwrap();
-    assert_eq!(store.worker(w).await.unwrap().unwrap().last_seen, 20);
-    assert_eq!(store.workers_seen_since(20).await.unwrap(), 1);
-    assert_eq!(store.workers_seen_since(21).await.unwrap(), 0);
     // The schema's CHECKs hold: a backend that is not cpu or gpu is refused.
     let mut bad = info(None);
     bad.name = "x".into();
     bad.backend = Some("tpu".into());
     assert!(store.register_worker(&bad, 30).await.is_err());
-    assert_eq!(store.workers_seen_since(0).await.unwrap(), 1);
+    assert_eq!(store.worker(w + 1).await.unwrap(), None);
 }
 
 #[tokio::test]
