@@ -66,3 +66,42 @@ pub fn positive_usize(s: &str) -> Result<usize, String> {
 pub fn seed(s: &str) -> Result<u64, String> {
     int_in(s, 0, u64::MAX)
 }
+
+/// `--backend` and `--gpu-adapter`: where training runs. The rule (what `auto` picks, which
+/// adapters count as hardware) is `flyby_gpu::Backend::open`'s.
+#[derive(clap::Args, Clone, Debug)]
+pub struct BackendArgs {
+    /// Training backend: the CPU, a GPU (error when none), or auto (a hardware GPU when
+    /// present, else the CPU)
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: BackendArg,
+    /// GPU adapter to use, by name (case-insensitive substring; `lavapipe` selects Mesa's
+    /// software Vulkan, used only when named), `hardware` or `any` [default: hardware]
+    #[arg(long, value_name = "NAME", env = "FLYBY_GPU_ADAPTER")]
+    pub gpu_adapter: Option<String>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BackendArg {
+    Cpu,
+    Gpu,
+    Auto,
+}
+
+impl From<BackendArg> for flyby_gpu::BackendChoice {
+    fn from(b: BackendArg) -> Self {
+        match b {
+            BackendArg::Cpu => flyby_gpu::BackendChoice::Cpu,
+            BackendArg::Gpu => flyby_gpu::BackendChoice::Gpu,
+            BackendArg::Auto => flyby_gpu::BackendChoice::Auto,
+        }
+    }
+}
+
+impl BackendArgs {
+    /// Opens the backend (and logs the adapter and driver).
+    pub fn open(&self) -> anyhow::Result<flyby_gpu::Backend> {
+        use anyhow::Context;
+        flyby_gpu::Backend::open(self.backend.into(), self.gpu_adapter.as_deref()).context("--backend")
+    }
+}

@@ -70,6 +70,8 @@ enum BenchCommand {
     Train(cmd::rl::BenchTrainArgs),
     /// Job cycles per second of a server under many simulated workers, latency per endpoint
     Service(cmd::service::BenchServiceArgs),
+    /// Both backends in one run: env steps/s and PPO training samples/s, CPU beside GPU
+    Gpu(cmd::gpu::BenchGpuArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -99,6 +101,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(BenchCommand::Sim(a)) => cmd::sim::bench(a),
         Command::Bench(BenchCommand::Train(a)) => cmd::rl::bench(a),
         Command::Bench(BenchCommand::Service(a)) => cmd::service::bench(a),
+        Command::Bench(BenchCommand::Gpu(a)) => cmd::gpu::bench(a),
         Command::Serve(a) => cmd::service::serve(a),
         Command::Worker(a) => cmd::service::worker(a),
     };

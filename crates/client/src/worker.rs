@@ -28,7 +28,9 @@ use flyby_api::{
     Backend, ClaimRequest, CompleteRequest, ErrorCode, FailRequest, HeartbeatRequest, Job, RegisterRequest,
     RegisterResponse, Validate,
 };
-use flyby_codesign::{CandidateHooks, CandidateResult, CandidateSpec, CodesignError, train_candidate};
+use flyby_codesign::{
+    CandidateHooks, CandidateResult, CandidateSpec, CodesignError, train_candidate, train_candidates,
+};
 use flyby_sim::TableCache;
 use serde::Serialize;
 use serde_json::value::RawValue;
@@ -45,39 +47,8 @@ pub const CLAIM_WAIT_MS: u64 = 10_000;
 pub const HAND_BACK_BUDGET: Duration = Duration::from_secs(10);
 /// How long fetching or uploading a rotor table is retried before building / skipping it.
 const TABLE_BUDGET: Duration = Duration::from_secs(30);
-/// The message of `--backend gpu` until the GPU backend exists.
-pub const GPU_NOT_BUILT: &str = "the GPU backend is not built yet (issue #11); use --backend cpu or auto";
-
-/// The training backend asked for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BackendChoice {
-    Cpu,
-    Gpu,
-    /// The best one this build has (the CPU for now).
-    Auto,
-}
-
-impl BackendChoice {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            BackendChoice::Cpu => "cpu",
-            BackendChoice::Gpu => "gpu",
-            BackendChoice::Auto => "auto",
-        }
-    }
-}
-
-impl std::str::FromStr for BackendChoice {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "cpu" => Ok(BackendChoice::Cpu),
-            "gpu" => Ok(BackendChoice::Gpu),
-            "auto" => Ok(BackendChoice::Auto),
-            other => Err(format!("must be cpu, gpu or auto (got `{other}`)")),
-        }
-    }
-}
+/// The training backend asked for (`cpu`, `gpu`, `auto`; the rule is `flyby_gpu::Backend::open`).
+pub use flyby_gpu::BackendChoice;
 
 /// How a worker runs.
 #[derive(Clone, Debug)]
@@ -87,6 +58,9 @@ pub struct WorkerOptions {
     /// The worker role's bearer token.
     pub token: String,
     pub backend: BackendChoice,
+    /// The GPU adapter by name (`lavapipe` for Mesa's software Vulkan), `hardware` or `any`;
+    /// `None`: a hardware GPU.
+    pub gpu_adapter: Option<String>,
     /// Job slots (1..=[`MAX_CONCURRENCY`]); each trains one candidate at a time.
     pub concurrency: usize,
     /// The name to register under (unique per worker process); default `HOSTNAME-PID`.
@@ -120,8 +94,9 @@ pub enum WorkerError {
     /// An option out of its range.
     #[error("{0}")]
     Options(String),
-    #[error("{GPU_NOT_BUILT}")]
-    GpuNotBuilt,
+    /// The backend asked for cannot be had (no GPU, a missing limit, a driver error).
+    #[error("--backend: {0}")]
+    Backend(String),
     /// A final answer from the server (wrong token, wrong role, ...), or an unusable URL.
     #[error("{what}: {source}")]
     Server {
@@ -218,6 +193,7 @@ struct Shared {
     registration: Mutex<RegisterResponse>,
     register_lock: tokio::sync::Mutex<()>,
     tables: TableCache,
+    engine: flyby_gpu::Backend,
     stop: Arc<AtomicBool>,
     stopped_at: OnceLock<Instant>,
     grace: Duration,
@@ -327,14 +303,18 @@ pub async fn run_worker(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<Wo
             opts.concurrency
         )));
     }
-    let backend = match opts.backend {
-        BackendChoice::Gpu => return Err(WorkerError::GpuNotBuilt),
-        BackendChoice::Cpu => Backend::Cpu,
-        BackendChoice::Auto => {
-            tracing::info!("backend auto: cpu (the GPU backend is not built yet, issue #11)");
-            Backend::Cpu
-        }
+    let engine = {
+        let (choice, adapter) = (opts.backend, opts.gpu_adapter.clone());
+        tokio::task::spawn_blocking(move || flyby_gpu::Backend::open(choice, adapter.as_deref()))
+            .await
+            .map_err(|e| WorkerError::Backend(format!("opening the backend panicked: {e}")))?
+            .map_err(|e| WorkerError::Backend(e.to_string()))?
     };
+    let backend = match engine {
+        flyby_gpu::Backend::Cpu => Backend::Cpu,
+        flyby_gpu::Backend::Gpu(_) => Backend::Gpu,
+    };
+    let gpu_name = engine.gpu().map(|g| g.info().name.clone());
     let client = Client::new(&opts.server, Some(&opts.token)).map_err(|source| WorkerError::Server {
         what: "the server".into(),
         source,
@@ -344,7 +324,7 @@ pub async fn run_worker(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<Wo
     let request = RegisterRequest {
         name: name.clone(),
         cores,
-        gpu: None,
+        gpu: gpu_name,
         backend,
         version: env!("CARGO_PKG_VERSION").to_string(),
     };
@@ -355,8 +335,7 @@ pub async fn run_worker(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<Wo
         backend = backend.as_str(),
         cores,
         slots = opts.concurrency,
-        "worker `{name}`: backend {} on {cores} CPU cores, {} job slot(s), server {}",
-        backend.as_str(),
+        "worker `{name}`: backend {engine} on {cores} CPU cores, {} job slot(s), server {}",
         opts.concurrency,
         client.base_url()
     );
@@ -375,6 +354,7 @@ pub async fn run_worker(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<Wo
         }),
         register_lock: tokio::sync::Mutex::new(()),
         tables: TableCache::default(),
+        engine,
         stop,
         stopped_at: OnceLock::new(),
         grace: opts.grace,
@@ -634,8 +614,16 @@ async fn train(sh: &Arc<Shared>, spec: CandidateSpec, hooks: Hooks) -> Trained {
     }
     let abort = hooks.abort.clone();
     let tables = sh.tables.clone();
+    let engine = sh.engine.clone();
     let mut hooks = hooks;
-    let mut training = tokio::task::spawn_blocking(move || train_candidate(&spec, &tables, &mut hooks));
+    let mut training = tokio::task::spawn_blocking(move || match &engine {
+        flyby_gpu::Backend::Cpu => train_candidate(&spec, &tables, &mut hooks),
+        // The candidate's seeds as one GPU population.
+        flyby_gpu::Backend::Gpu(_) => {
+            train_candidates(&engine, std::slice::from_ref(&*spec), &tables, &mut [&mut hooks])
+                .and_then(|mut v| v.pop().expect("one candidate in, one out"))
+        }
+    });
     let res = loop {
         tokio::select! {
             r = &mut training => break r,
@@ -649,6 +637,13 @@ async fn train(sh: &Arc<Shared>, spec: CandidateSpec, hooks: Hooks) -> Trained {
     match res {
         Ok(Ok(r)) => Trained::Done(Box::new(r)),
         Ok(Err(CodesignError::Cancelled)) => Trained::Cancelled,
+        // A device fault (lost device, driver error) is this worker's, not the candidate's:
+        // the job goes back for another worker, and this worker stops taking jobs.
+        Ok(Err(e @ (CodesignError::Gpu(_) | CodesignError::Population(_)))) => {
+            tracing::error!("GPU failed: {e}; this worker stops claiming jobs");
+            sh.set_fatal();
+            Trained::Panicked(e.to_string())
+        }
         Ok(Err(e)) => Trained::Failed(e.to_string()),
         Err(join) => Trained::Panicked(format!("training panicked: {join}")),
     }
@@ -1022,6 +1017,7 @@ mod tests {
             server: server.into(),
             token: "t".into(),
             backend: BackendChoice::Cpu,
+            gpu_adapter: None,
             concurrency: 1,
             name: Some("test-worker".into()),
             grace: Duration::from_secs(1),
@@ -1029,14 +1025,15 @@ mod tests {
     }
 
     #[tokio::test]
-    async fn the_gpu_backend_and_bad_options_are_refused_before_any_request() {
+    async fn a_missing_gpu_and_bad_options_are_refused_before_any_request() {
         let stop = Arc::new(AtomicBool::new(false));
         let o = WorkerOptions {
             backend: BackendChoice::Gpu,
+            gpu_adapter: Some("no-such-adapter-xyz".into()),
             ..opts("http://127.0.0.1:9")
         };
-        let e = run_worker(o, stop.clone()).await.unwrap_err();
-        assert_eq!(e.to_string(), GPU_NOT_BUILT);
+        let e = run_worker(o, stop.clone()).await.unwrap_err().to_string();
+        assert!(e.starts_with("--backend: no GPU adapter") && e.contains("no-such-adapter-xyz"), "{e}");
         let o = WorkerOptions {
             concurrency: 0,
             ..opts("http://127.0.0.1:9")

@@ -13,7 +13,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::CodesignError;
 use crate::objective::ObjectiveKind;
-use crate::training::{PeriodicEval, RunSpec, StopReason, TrainHooks, train};
+use flyby_gpu::Backend;
+
+use crate::training::{PeriodicEval, RunOutcome, RunSpec, StopReason, TrainHooks, train};
 
 /// Everything needed to train and score one candidate.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -103,57 +105,49 @@ impl CandidateSpec {
     }
 }
 
-/// Trains and scores one candidate: a pure function of the spec (same spec, same result, any
-/// thread count).
-pub fn train_candidate(
-    spec: &CandidateSpec,
-    tables: &TableCache,
-    hooks: &mut dyn CandidateHooks,
-) -> Result<CandidateResult, CodesignError> {
-    let started = Instant::now();
-    if spec.seeds.is_empty() {
-        return Err(CodesignError::invalid("candidate", "seeds", "must not be empty"));
+/// The scored seeds of one candidate so far.
+struct Scores {
+    seeds: Vec<SeedOutcome>,
+    metrics: Vec<String>,
+    best: Option<(f64, u64, Policy)>,
+}
+
+impl Scores {
+    fn new() -> Scores {
+        Scores {
+            seeds: Vec::new(),
+            metrics: Vec::new(),
+            best: None,
+        }
     }
-    let vehicle = spec.vehicle(tables)?;
-    let task = spec.task()?;
-    let top_level = task.num_levels() - 1;
-    let mut seeds = Vec::new();
-    let mut metrics = Vec::new();
-    let mut best: Option<(f64, u64, Policy)> = None;
-    for (index, &seed) in spec.seeds.iter().enumerate() {
-        let run = RunSpec {
-            task_name: &spec.task,
-            task: &task,
-            vehicle: &vehicle,
-            env_cfg: &spec.env,
-            cfg: spec.train.clone(),
-            seed,
-            checkpoint_every: 0,
-            eval: Some(spec.periodic_eval),
-        };
-        let mut h = SeedHooks {
-            index,
-            inner: &mut *hooks,
-        };
-        let out = train(&run, &mut h)?;
+
+    /// Scores one seed's trained policy on the held-out episodes at the hardest level.
+    fn add(
+        &mut self,
+        spec: &CandidateSpec,
+        vehicle: &Vehicle,
+        task: &Task,
+        seed: u64,
+        out: RunOutcome,
+    ) -> Result<(), CodesignError> {
         if out.stop == StopReason::Cancelled {
             return Err(CodesignError::Cancelled);
         }
         let eval = crate::training::evaluate_policy(
             &out.policy,
-            &vehicle,
-            &task,
+            vehicle,
+            task,
             &spec.env,
             spec.eval_episodes,
             spec.eval_seed,
-            top_level,
+            task.num_levels() - 1,
         )?;
         for mut line in out.lines {
             line["seed"] = seed.into();
-            metrics.push(line.to_string());
+            self.metrics.push(line.to_string());
         }
         let last = out.metrics.last();
-        seeds.push(SeedOutcome {
+        self.seeds.push(SeedOutcome {
             seed,
             steps: last.map_or(0, |m| m.steps),
             updates: out.metrics.len(),
@@ -162,44 +156,204 @@ pub fn train_candidate(
             level: out.policy.info.level,
             eval,
         });
-        if best.as_ref().is_none_or(|(r, _, _)| eval.mean_return > *r) {
-            best = Some((eval.mean_return, seed, out.policy));
+        if self.best.as_ref().is_none_or(|(r, _, _)| eval.mean_return > *r) {
+            self.best = Some((eval.mean_return, seed, out.policy));
+        }
+        Ok(())
+    }
+
+    /// The objectives, averaged over the seeds.
+    fn finish(self, spec: &CandidateSpec, task: &Task, started: Instant) -> Result<CandidateResult, CodesignError> {
+        let seeds = self.seeds;
+        let dt = spec.env.dt;
+        let time_limit_s = f64::from(spec.env.episode_steps.unwrap_or(task.spec.episode_steps)) * dt;
+        let n = seeds.len() as f64;
+        let mut objectives = BTreeMap::new();
+        for kind in &spec.objectives {
+            let value = match kind {
+                ObjectiveKind::SuccessRate => seeds.iter().map(|s| s.eval.success_rate).sum::<f64>() / n,
+                ObjectiveKind::MeanReturn => seeds.iter().map(|s| s.eval.mean_return).sum::<f64>() / n,
+                ObjectiveKind::LapTime => {
+                    seeds
+                        .iter()
+                        .map(|s| lap_time_s(&s.eval, dt, time_limit_s))
+                        .sum::<f64>()
+                        / n
+                }
+                other => {
+                    return Err(CodesignError::invalid(
+                        "candidate",
+                        "objectives",
+                        format!("{} does not come from training", other.name()),
+                    ));
+                }
+            };
+            objectives.insert(kind.name().to_string(), value);
+        }
+        let (_, policy_seed, policy) = self.best.expect("at least one seed");
+        Ok(CandidateResult {
+            objectives,
+            seeds,
+            policy,
+            policy_seed,
+            metrics: self.metrics,
+            wall_s: started.elapsed().as_secs_f64(),
+        })
+    }
+}
+
+fn run_spec<'a>(spec: &'a CandidateSpec, task: &'a Task, vehicle: &'a Vehicle, seed: u64) -> RunSpec<'a> {
+    RunSpec {
+        task_name: &spec.task,
+        task,
+        vehicle,
+        env_cfg: &spec.env,
+        cfg: spec.train.clone(),
+        seed,
+        checkpoint_every: 0,
+        eval: Some(spec.periodic_eval),
+    }
+}
+
+fn check_seeds(spec: &CandidateSpec) -> Result<(), CodesignError> {
+    if spec.seeds.is_empty() {
+        return Err(CodesignError::invalid("candidate", "seeds", "must not be empty"));
+    }
+    Ok(())
+}
+
+/// Trains and scores one candidate on the CPU: a pure function of the spec (same spec, same
+/// result, any thread count).
+pub fn train_candidate(
+    spec: &CandidateSpec,
+    tables: &TableCache,
+    hooks: &mut dyn CandidateHooks,
+) -> Result<CandidateResult, CodesignError> {
+    let started = Instant::now();
+    check_seeds(spec)?;
+    let vehicle = spec.vehicle(tables)?;
+    let task = spec.task()?;
+    let mut scores = Scores::new();
+    for (index, &seed) in spec.seeds.iter().enumerate() {
+        let mut h = SeedHooks {
+            index,
+            inner: &mut *hooks,
+        };
+        let out = train(&run_spec(spec, &task, &vehicle, seed), &mut h)?;
+        scores.add(spec, &vehicle, &task, seed, out)?;
+    }
+    scores.finish(spec, &task, started)
+}
+
+/// Trains and scores several candidates on `backend`. On the CPU each is [`train_candidate`]
+/// in turn; on a GPU every seed of every candidate is one agent of one population (candidates
+/// whose task, env settings or training config differ form populations of their own), so a
+/// generation of a study trains in the same dispatches. Each candidate's entry is what it
+/// would get trained alone on that backend; the outer error concerns the device.
+pub fn train_candidates(
+    backend: &Backend,
+    specs: &[CandidateSpec],
+    tables: &TableCache,
+    hooks: &mut [&mut dyn CandidateHooks],
+) -> Result<Vec<Result<CandidateResult, CodesignError>>, CodesignError> {
+    assert_eq!(specs.len(), hooks.len(), "one hooks object per candidate");
+    let gpu = match backend {
+        Backend::Cpu => {
+            return Ok(specs
+                .iter()
+                .zip(hooks.iter_mut())
+                .map(|(s, h)| train_candidate(s, tables, &mut **h))
+                .collect());
+        }
+        Backend::Gpu(g) => g,
+    };
+    let started = Instant::now();
+    let mut results: Vec<Option<Result<CandidateResult, CodesignError>>> = specs.iter().map(|_| None).collect();
+    // Vehicles and tasks first (a candidate whose vehicle cannot be built fails alone).
+    let mut built: Vec<Option<(Vehicle, Task)>> = Vec::new();
+    for (c, s) in specs.iter().enumerate() {
+        match check_seeds(s).and_then(|()| Ok((s.vehicle(tables)?, s.task()?))) {
+            Ok(vt) => built.push(Some(vt)),
+            Err(e) => {
+                built.push(None);
+                results[c] = Some(Err(e));
+            }
         }
     }
-    let dt = spec.env.dt;
-    let time_limit_s = f64::from(spec.env.episode_steps.unwrap_or(task.spec.episode_steps)) * dt;
-    let n = seeds.len() as f64;
-    let mut objectives = BTreeMap::new();
-    for kind in &spec.objectives {
-        let value = match kind {
-            ObjectiveKind::SuccessRate => seeds.iter().map(|s| s.eval.success_rate).sum::<f64>() / n,
-            ObjectiveKind::MeanReturn => seeds.iter().map(|s| s.eval.mean_return).sum::<f64>() / n,
-            ObjectiveKind::LapTime => {
-                seeds
-                    .iter()
-                    .map(|s| lap_time_s(&s.eval, dt, time_limit_s))
-                    .sum::<f64>()
-                    / n
-            }
-            other => {
-                return Err(CodesignError::invalid(
-                    "candidate",
-                    "objectives",
-                    format!("{} does not come from training", other.name()),
-                ));
-            }
+    // Populations: candidates sharing task, env settings and training config.
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for c in (0..specs.len()).filter(|&c| built[c].is_some()) {
+        let same = |g: &Vec<usize>| {
+            let o = &specs[g[0]];
+            o.task == specs[c].task && o.env == specs[c].env && o.train == specs[c].train
         };
-        objectives.insert(kind.name().to_string(), value);
+        match groups.iter_mut().find(|g| same(g)) {
+            Some(g) => g.push(c),
+            None => groups.push(vec![c]),
+        }
     }
-    let (_, policy_seed, policy) = best.expect("at least one seed");
-    Ok(CandidateResult {
-        objectives,
-        seeds,
-        policy,
-        policy_seed,
-        metrics,
-        wall_s: started.elapsed().as_secs_f64(),
-    })
+    let cells: Vec<std::cell::RefCell<&mut &mut dyn CandidateHooks>> =
+        hooks.iter_mut().map(std::cell::RefCell::new).collect();
+    for group in groups {
+        let mut runs = Vec::new();
+        let mut owners = Vec::new();
+        for &c in &group {
+            let (vehicle, task) = built[c].as_ref().expect("built");
+            for (index, &seed) in specs[c].seeds.iter().enumerate() {
+                runs.push(run_spec(&specs[c], task, vehicle, seed));
+                owners.push((c, index, seed));
+            }
+        }
+        let mut seed_hooks: Vec<SharedSeedHooks<'_, '_, '_>> = owners
+            .iter()
+            .map(|&(c, index, _)| SharedSeedHooks {
+                index,
+                inner: &cells[c],
+            })
+            .collect();
+        let mut dyn_hooks: Vec<&mut dyn TrainHooks> =
+            seed_hooks.iter_mut().map(|h| h as &mut dyn TrainHooks).collect();
+        let outcomes = crate::training::train_population(gpu, &runs, &mut dyn_hooks)?;
+        let mut scores: Vec<Option<Result<Scores, CodesignError>>> = specs.iter().map(|_| None).collect();
+        for &c in &group {
+            scores[c] = Some(Ok(Scores::new()));
+        }
+        for ((c, _, seed), out) in owners.into_iter().zip(outcomes) {
+            let (vehicle, task) = built[c].as_ref().expect("built");
+            let slot = scores[c].as_mut().expect("in group");
+            if let Ok(sc) = slot {
+                let r = out.and_then(|o| sc.add(&specs[c], vehicle, task, seed, o));
+                if let Err(e) = r {
+                    *slot = Err(e);
+                }
+            }
+        }
+        for &c in &group {
+            let task = &built[c].as_ref().expect("built").1;
+            results[c] = Some(
+                scores[c]
+                    .take()
+                    .expect("in group")
+                    .and_then(|sc| sc.finish(&specs[c], task, started)),
+            );
+        }
+    }
+    Ok(results.into_iter().map(|r| r.expect("every candidate has a result")).collect())
+}
+
+/// Seed hooks of a population: several seeds of one candidate share its hooks.
+struct SharedSeedHooks<'a, 'b, 'h> {
+    index: usize,
+    inner: &'a std::cell::RefCell<&'b mut &'h mut dyn CandidateHooks>,
+}
+
+impl TrainHooks for SharedSeedHooks<'_, '_, '_> {
+    fn update(&mut self, m: &UpdateMetrics, _line: &serde_json::Value, _eval: Option<&EvalReport>) {
+        self.inner.borrow_mut().update(self.index, m);
+    }
+    fn cancelled(&mut self) -> bool {
+        self.inner.borrow_mut().cancelled()
+    }
 }
 
 /// Mean completion time with failures counted at the time limit: success_rate x (mean length of

@@ -36,12 +36,18 @@ pub enum CodesignError {
     Rl(#[from] RlError),
     #[error(transparent)]
     Evo(#[from] flyby_evo::EvoError),
+    /// The GPU backend failed (no adapter, a missing limit, a buffer too large, a lost device).
+    #[error(transparent)]
+    Gpu(#[from] flyby_gpu::GpuError),
     /// Training diverged; the run's last good policy and its metrics come with it.
     #[error("{}", .0.source)]
     Diverged(Box<DivergedRun>),
     /// The caller's checkpoint hook failed (e.g. the disk is full).
     #[error("checkpoint: {0}")]
     Checkpoint(String),
+    /// The GPU population this candidate trained in failed as a whole (the device's error).
+    #[error("the GPU population failed: {0}")]
+    Population(String),
     /// The caller's hooks asked to stop.
     #[error("cancelled")]
     Cancelled,

@@ -25,7 +25,7 @@ mod training;
 
 pub use candidate::{
     CandidateHooks, CandidateResult, CandidateSpec, NoiseReport, ObjectiveSpread, SeedOutcome,
-    objective_noise, train_candidate,
+    objective_noise, train_candidate, train_candidates,
 };
 pub use error::{CodesignError, DivergedRun};
 pub use genome::{ARM_LENGTH_M, Gene};
@@ -38,5 +38,6 @@ pub use study::{
     VehicleSection,
 };
 pub use training::{
-    NoHooks, PeriodicEval, RunOutcome, RunSpec, StopReason, TrainHooks, evaluate_policy, train,
+    NoHooks, PeriodicEval, RunOutcome, RunSpec, StopReason, TrainHooks, evaluate_policy, train, train_on,
+    train_population,
 };

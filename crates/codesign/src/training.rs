@@ -5,6 +5,9 @@
 
 use std::time::Instant;
 
+use std::sync::Arc;
+
+use flyby_gpu::{AgentSpec, Backend, Gpu, GpuTrainer};
 use flyby_rl::{
     EvalReport, Policy, RlError, SimVecEnv, TrainConfig, Trainer, UpdateMetrics, VecEnv, evaluate,
 };
@@ -144,6 +147,96 @@ pub fn evaluate_policy(
     Ok(evaluate(policy, &mut env, max)?)
 }
 
+/// The bookkeeping of one run between updates: metrics lines, periodic evaluation and the
+/// stop rule. One copy of the rule for both backends (the CPU loop in [`train`], the GPU
+/// population loop in [`train_population`]).
+struct RunState {
+    started: Instant,
+    metrics: Vec<UpdateMetrics>,
+    lines: Vec<serde_json::Value>,
+    eval: Option<EvalReport>,
+    stop: Option<StopReason>,
+}
+
+impl RunState {
+    fn new() -> RunState {
+        RunState {
+            started: Instant::now(),
+            metrics: Vec::new(),
+            lines: Vec::new(),
+            eval: None,
+            stop: None,
+        }
+    }
+
+    /// Handles update `m`: evaluation when due (on `snapshot()`, at `level`), hooks,
+    /// checkpoints. Sets `stop` when the stop rule fires.
+    fn after_update(
+        &mut self,
+        spec: &RunSpec<'_>,
+        m: UpdateMetrics,
+        level: usize,
+        levels: usize,
+        snapshot: &dyn Fn() -> Result<Policy, CodesignError>,
+        hooks: &mut dyn TrainHooks,
+    ) -> Result<(), CodesignError> {
+        let upd = m.update;
+        let mut line = serde_json::to_value(&m).map_err(CodesignError::json)?;
+        let mut this_eval = None;
+        if let Some(pe) = &spec.eval
+            && upd % pe.every == 0
+        {
+            let p = snapshot()?;
+            let r = evaluate_policy(
+                &p,
+                spec.vehicle,
+                spec.task,
+                spec.env_cfg,
+                pe.episodes,
+                spec.seed ^ 0xE7A1,
+                level,
+            )?;
+            line["eval_success_rate"] = r.success_rate.into();
+            line["eval_mean_return"] = r.mean_return.into();
+            line["eval_mean_length"] = r.mean_length.into();
+            line["eval_wall_s"] = self.started.elapsed().as_secs_f64().into();
+            // Stop only once the curriculum (if any) is at its last level.
+            let top = level + 1 >= levels || !spec.cfg.curriculum;
+            if top && r.success_rate >= pe.stop_at {
+                self.stop = Some(StopReason::Target);
+            }
+            this_eval = Some(r);
+            self.eval = Some(r);
+        }
+        hooks.update(&m, &line, this_eval.as_ref());
+        self.lines.push(line);
+        self.metrics.push(m);
+        if spec.checkpoint_every > 0 && upd % spec.checkpoint_every == 0 {
+            hooks.checkpoint(&snapshot()?)?;
+        }
+        Ok(())
+    }
+
+    fn diverged(self, source: RlError, last_good: Option<Policy>) -> CodesignError {
+        CodesignError::Diverged(Box::new(DivergedRun {
+            source,
+            last_good,
+            metrics: self.metrics,
+        }))
+    }
+
+    fn outcome(self, policy: Policy) -> RunOutcome {
+        RunOutcome {
+            policy,
+            wall_s: self.started.elapsed().as_secs_f64(),
+            metrics: self.metrics,
+            lines: self.lines,
+            eval: self.eval,
+            stop: self.stop.unwrap_or(StopReason::Budget),
+        }
+    }
+}
+
 /// Trains one policy. Periodic evaluations use the seed `seed ^ 0xE7A1` (independent of the
 /// training stream); the run is a pure function of the spec.
 ///
@@ -154,7 +247,7 @@ pub fn train(spec: &RunSpec<'_>, hooks: &mut dyn TrainHooks) -> Result<RunOutcom
     if let Some(e) = &spec.eval {
         e.validate("training run")?;
     }
-    let started = Instant::now();
+    let mut st = RunState::new();
     let env = SimVecEnv::new(
         spec.vehicle,
         spec.task,
@@ -163,13 +256,9 @@ pub fn train(spec: &RunSpec<'_>, hooks: &mut dyn TrainHooks) -> Result<RunOutcom
         spec.seed,
     )?;
     let mut t = Trainer::new(env, spec.cfg.clone(), spec.seed)?;
-    let mut metrics = Vec::new();
-    let mut lines = Vec::new();
-    let mut eval = None;
-    let mut stop = StopReason::Budget;
     while !t.is_done() {
         if hooks.cancelled() {
-            stop = StopReason::Cancelled;
+            st.stop = Some(StopReason::Cancelled);
             break;
         }
         let m = match t.iterate() {
@@ -181,58 +270,125 @@ pub fn train(spec: &RunSpec<'_>, hooks: &mut dyn TrainHooks) -> Result<RunOutcom
                 } else {
                     None
                 };
-                return Err(CodesignError::Diverged(Box::new(DivergedRun {
-                    source,
-                    last_good,
-                    metrics,
-                })));
+                return Err(st.diverged(source, last_good));
             }
             Err(e) => return Err(e.into()),
         };
-        let upd = m.update;
-        let mut line = serde_json::to_value(&m).map_err(CodesignError::json)?;
-        let mut this_eval = None;
-        if let Some(pe) = &spec.eval
-            && upd % pe.every == 0
-        {
-            let p = snapshot(&t, spec)?;
-            let r = evaluate_policy(
-                &p,
-                spec.vehicle,
-                spec.task,
-                spec.env_cfg,
-                pe.episodes,
-                spec.seed ^ 0xE7A1,
-                t.level(),
-            )?;
-            line["eval_success_rate"] = r.success_rate.into();
-            line["eval_mean_return"] = r.mean_return.into();
-            line["eval_mean_length"] = r.mean_length.into();
-            line["eval_wall_s"] = started.elapsed().as_secs_f64().into();
-            // Stop only once the curriculum (if any) is at its last level.
-            let top = t.level() + 1 >= t.env().num_levels() || !t.config().curriculum;
-            if top && r.success_rate >= pe.stop_at {
-                stop = StopReason::Target;
-            }
-            this_eval = Some(r);
-            eval = Some(r);
-        }
-        hooks.update(&m, &line, this_eval.as_ref());
-        lines.push(line);
-        metrics.push(m);
-        if spec.checkpoint_every > 0 && upd % spec.checkpoint_every == 0 {
-            hooks.checkpoint(&snapshot(&t, spec)?)?;
-        }
-        if stop == StopReason::Target {
+        let levels = t.env().num_levels();
+        st.after_update(spec, m, t.level(), levels, &|| snapshot(&t, spec), hooks)?;
+        if st.stop == Some(StopReason::Target) {
             break;
         }
     }
-    Ok(RunOutcome {
-        policy: snapshot(&t, spec)?,
-        metrics,
-        lines,
-        wall_s: started.elapsed().as_secs_f64(),
-        eval,
-        stop,
-    })
+    let policy = snapshot(&t, spec)?;
+    Ok(st.outcome(policy))
+}
+
+/// Trains `spec` on `backend`: the CPU trainer, or a population of one on the GPU.
+pub fn train_on(
+    backend: &Backend,
+    spec: &RunSpec<'_>,
+    hooks: &mut dyn TrainHooks,
+) -> Result<RunOutcome, CodesignError> {
+    match backend {
+        Backend::Cpu => train(spec, hooks),
+        Backend::Gpu(gpu) => train_population(gpu, std::slice::from_ref(spec), &mut [hooks])
+            .and_then(|mut v| v.pop().expect("one run in, one out")),
+    }
+}
+
+/// Trains several runs at once as one GPU population (one co-design generation, or the seeds
+/// of one candidate). The runs must share the task, the environment settings and the training
+/// configuration; each has its own vehicle, seed, evaluation, stop rule and hooks, and its
+/// outcome is what it would be trained alone on the GPU. An error that concerns the whole
+/// population (bad settings, the device) is the outer error; a run's own divergence or
+/// failure is its entry.
+pub fn train_population(
+    gpu: &Arc<Gpu>,
+    specs: &[RunSpec<'_>],
+    hooks: &mut [&mut dyn TrainHooks],
+) -> Result<Vec<Result<RunOutcome, CodesignError>>, CodesignError> {
+    assert_eq!(specs.len(), hooks.len(), "one hooks object per run");
+    let Some(first) = specs.first() else {
+        return Ok(Vec::new());
+    };
+    for (i, s) in specs.iter().enumerate() {
+        if let Some(e) = &s.eval {
+            e.validate("training run")?;
+        }
+        if s.task.spec != first.task.spec || s.env_cfg != first.env_cfg || s.cfg != first.cfg {
+            return Err(CodesignError::invalid(
+                "GPU population",
+                &format!("runs[{i}]"),
+                "every run of one population must share the task, env settings and training config",
+            ));
+        }
+    }
+    let agents: Vec<AgentSpec<'_>> = specs
+        .iter()
+        .map(|s| AgentSpec {
+            vehicle: s.vehicle,
+            seed: s.seed,
+        })
+        .collect();
+    let mut t = GpuTrainer::new(gpu.clone(), &agents, first.task, first.env_cfg, first.cfg.clone())?;
+    let k = specs.len();
+    let mut states: Vec<Option<RunState>> = (0..k).map(|_| Some(RunState::new())).collect();
+    let mut results: Vec<Option<Result<RunOutcome, CodesignError>>> = (0..k).map(|_| None).collect();
+    let snap = |t: &GpuTrainer, a: usize| -> Result<Policy, CodesignError> {
+        let s = &specs[a];
+        let vehicle = serde_json::to_string(&s.vehicle.spec).map_err(CodesignError::json)?;
+        let mut p = t.policy(a, &vehicle, s.task_name)?;
+        p.info.env_config = serde_json::to_string(s.env_cfg).map_err(CodesignError::json)?;
+        Ok(p)
+    };
+    loop {
+        for a in 0..k {
+            if t.is_active(a) && hooks[a].cancelled() {
+                t.set_active(a, false);
+                if let Some(mut st) = states[a].take() {
+                    st.stop = Some(StopReason::Cancelled);
+                    results[a] = Some(snap(&t, a).map(|p| st.outcome(p)));
+                }
+            }
+        }
+        if t.is_done() {
+            break;
+        }
+        let updates = t.iterate()?;
+        for (a, u) in updates.into_iter().enumerate() {
+            let Some(u) = u else { continue };
+            let Some(st) = states[a].as_mut() else { continue };
+            match u {
+                Ok(m) => {
+                    let level = t.level(a);
+                    let r = st.after_update(&specs[a], m, level, t.num_levels(), &|| snap(&t, a), &mut *hooks[a]);
+                    if let Err(e) = r {
+                        t.set_active(a, false);
+                        states[a] = None;
+                        results[a] = Some(Err(e));
+                    } else if st.stop == Some(StopReason::Target) {
+                        t.set_active(a, false);
+                    }
+                }
+                Err(source) => {
+                    let last_good = if t.updates_done(a) > 0 { snap(&t, a).ok() } else { None };
+                    let st = states[a].take().expect("state present");
+                    results[a] = Some(Err(match source {
+                        e @ RlError::NonFinite { .. } => st.diverged(e, last_good),
+                        e => e.into(),
+                    }));
+                    t.set_active(a, false);
+                }
+            }
+        }
+    }
+    for a in 0..k {
+        if results[a].is_none()
+            && let Some(st) = states[a].take()
+        {
+            results[a] = Some(snap(&t, a).map(|p| st.outcome(p)));
+        }
+    }
+    Ok(results.into_iter().map(|r| r.expect("every run has an outcome")).collect())
 }

@@ -47,15 +47,23 @@ fn a_kernel_runs_and_reads_back() {
 #[test]
 fn bad_shaders_oversized_buffers_and_unknown_adapters_are_clear_errors() {
     let g = gpu();
-    let e = g.kernel("broken", "fn main( {", "main", &[]).err().expect("a broken shader is refused");
+    let Err(e) = g.kernel("broken", "fn main( {", "main", &[]) else {
+        panic!("a broken shader is refused")
+    };
     assert!(matches!(e, GpuError::Shader { .. }), "{e}");
     let too_big = g.max_binding() + 4;
-    let e = g.storage("huge", too_big, "use fewer environments").err().expect("refused");
+    let Err(e) = g.storage("huge", too_big, "use fewer environments") else {
+        panic!("an oversized buffer is refused")
+    };
     let msg = e.to_string();
     assert!(msg.contains("huge") && msg.contains("max_") && msg.contains("fewer environments"), "{msg}");
-    let e = Gpu::new(&AdapterChoice::Named("no-such-adapter-xyz".into())).err().expect("refused");
+    let Err(e) = Gpu::new(&AdapterChoice::Named("no-such-adapter-xyz".into())) else {
+        panic!("an unknown adapter is refused")
+    };
     assert!(e.to_string().contains("no-such-adapter-xyz"), "{e}");
     g.set_fault("simulated loss");
-    let e = g.wait().err().expect("a lost device is an error");
+    let Err(e) = g.wait() else {
+        panic!("a lost device is an error")
+    };
     assert!(matches!(e, GpuError::DeviceLost { .. }) && e.to_string().contains("simulated loss"), "{e}");
 }

@@ -54,12 +54,21 @@ impl Curriculum {
 
     /// Advance the environment's level if the criterion holds; returns the new level if it changed.
     pub fn maybe_advance(&mut self, env: &mut dyn VecEnv) -> Option<usize> {
-        if !self.enabled || self.level + 1 >= env.num_levels() || !self.window_full() {
+        let next = self.advance(env.num_levels(), |l| env.level_success_threshold(l))?;
+        env.set_level(next);
+        Some(next)
+    }
+
+    /// The advance rule without an environment (the GPU trainer's envs live on the device):
+    /// with `levels` levels and `threshold(level)` the level's success threshold, advance when
+    /// enabled, below the last level, the window is full and its rate exceeds the threshold.
+    /// Returns the new level; the caller applies it to its environments.
+    pub fn advance(&mut self, levels: usize, threshold: impl Fn(usize) -> f32) -> Option<usize> {
+        if !self.enabled || self.level + 1 >= levels || !self.window_full() {
             return None;
         }
-        if self.success_rate() > env.level_success_threshold(self.level) as f64 {
+        if self.success_rate() > threshold(self.level) as f64 {
             self.level += 1;
-            env.set_level(self.level);
             self.recent.clear();
             tracing::info!(level = self.level, "curriculum advanced");
             Some(self.level)

@@ -33,4 +33,4 @@ pub use error::{Result, RlError};
 pub use net::{ActorCritic, Arch};
 pub use policy::{EvalReport, Policy, PolicyInfo, evaluate};
 pub use sim_env::SimVecEnv;
-pub use trainer::{AgentJob, AgentResult, Trainer, UpdateMetrics, train_many};
+pub use trainer::{AgentJob, AgentResult, Trainer, UpdateMetrics, initial_net, train_many};

@@ -5,6 +5,10 @@ use flyby_sim::{BatchEnv, EnvConfig, SimError, StepOutput, Task, Vehicle};
 use crate::env::{Episode, VecEnv, VecStep};
 
 /// A `flyby_sim::BatchEnv` seen through the learner's [`VecEnv`] interface.
+/// The simulator's action centre, `[T, tx, ty, tz]` = half thrust, zero torque: the initial
+/// mean of the policy head (both backends).
+pub const ACTION_CENTER: [f32; flyby_sim::ACT_DIM] = [0.5, 0.0, 0.0, 0.0];
+
 pub struct SimVecEnv {
     env: BatchEnv,
     out: StepOutput,
@@ -80,7 +84,7 @@ impl VecEnv for SimVecEnv {
     /// `[T, tx, ty, tz]` with T in [0, 1] and torques in [-1, 1]: the centre is
     /// half thrust, zero torque.
     fn action_center(&self) -> Vec<f32> {
-        vec![0.5, 0.0, 0.0, 0.0]
+        ACTION_CENTER.to_vec()
     }
     fn num_levels(&self) -> usize {
         self.env.num_levels()

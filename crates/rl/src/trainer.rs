@@ -77,6 +77,33 @@ struct Rollout {
     ret: Vec<f32>,
 }
 
+/// The network a run with `seed` starts from, and the random stream that continues from it
+/// (action noise and minibatch shuffles): orthogonal init from ChaCha8(`seed`), the mean head's
+/// bias at `center` (the env's action centre, `act_dim` values). Both backends start here, so a
+/// seed gives the same initial policy on the CPU and the GPU.
+pub fn initial_net(
+    cfg: &TrainConfig,
+    obs_dim: usize,
+    center: &[f32],
+    seed: u64,
+) -> Result<(ActorCritic<f32>, ChaCha8Rng)> {
+    let ad = center.len();
+    if center.iter().any(|c| !c.is_finite()) {
+        return Err(RlError::Env(format!("action_center {center:?} is not finite")));
+    }
+    let arch = Arch {
+        obs_dim,
+        act_dim: ad,
+        hidden: cfg.hidden,
+        layers: cfg.layers,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut net = ActorCritic::<f32>::init(arch, &mut rng, cfg.log_std_init);
+    let hb = arch.head_b_off();
+    net.params[hb..hb + ad].copy_from_slice(center);
+    Ok((net, rng))
+}
+
 /// A PPO learner bound to one batch of environments.
 pub struct Trainer<E: VecEnv> {
     cfg: TrainConfig,
@@ -129,23 +156,15 @@ impl<E: VecEnv> Trainer<E> {
             });
         }
         env.set_level(cfg.start_level);
-        let arch = Arch {
-            obs_dim: od,
-            act_dim: ad,
-            hidden: cfg.hidden,
-            layers: cfg.layers,
-        };
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut net = ActorCritic::<f32>::init(arch, &mut rng, cfg.log_std_init);
         let center = env.action_center();
-        if center.len() != ad || center.iter().any(|c| !c.is_finite()) {
+        if center.len() != ad {
             return Err(RlError::Env(format!(
                 "action_center has {} values, act_dim is {ad}",
                 center.len()
             )));
         }
-        let hb = arch.head_b_off();
-        net.params[hb..hb + ad].copy_from_slice(&center);
+        let (net, rng) = initial_net(&cfg, od, &center, seed)?;
+        let arch = net.arch;
         let np = arch.num_params();
         let t = cfg.rollout_steps;
         let bs = n * t;

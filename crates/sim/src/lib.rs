@@ -26,7 +26,7 @@ pub use flyby_rotor as rotor;
 pub(crate) use flyby_rotor as rotor_api;
 
 pub use dynamics::{Dynamics, Model, RigidState, rotation_matrix};
-pub use env::{BatchEnv, DomainRandomization, EnvConfig, EpisodeSummary, StepOutput};
+pub use env::{BatchEnv, DomainRandomization, EnvConfig, EnvEpisode, EpisodeSummary, GpuImage, StepOutput};
 pub use error::SimError;
 pub use task::{Task, TaskKind, TaskSpec};
 pub use vehicle::{

@@ -7,7 +7,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use flyby_codesign::{CandidateHooks, CandidateSpec, CodesignError, Study, train_candidate};
+use flyby_codesign::{
+    CandidateHooks, CandidateResult, CandidateSpec, CodesignError, Study, train_candidate, train_candidates,
+};
+use flyby_gpu::Backend;
 use flyby_sim::TableCache;
 use flyby_store::{ClaimedJob, Store, StoreError, StudyRow};
 
@@ -26,7 +29,13 @@ pub struct RunOptions {
     pub lease_ms: i64,
     /// Lease owner name prefix (a worker number is appended).
     pub owner: String,
+    /// Where candidates train. On a GPU one worker claims every queued job of the generation
+    /// (up to [`MAX_POPULATION_JOBS`]) and trains them as one population; `workers` is then 1.
+    pub backend: Backend,
 }
+
+/// Most jobs one GPU population trains at once.
+pub const MAX_POPULATION_JOBS: usize = 256;
 
 impl Default for RunOptions {
     fn default() -> Self {
@@ -34,6 +43,7 @@ impl Default for RunOptions {
             workers: 1,
             lease_ms: 60_000,
             owner: format!("local-{}", std::process::id()),
+            backend: Backend::Cpu,
         }
     }
 }
@@ -147,7 +157,8 @@ pub async fn run_study(
         let finished = cands.iter().filter(|c| c.status.is_finished()).count();
         ctx.progress
             .generation_started(g, generations, cands.len(), finished);
-        let handles: Vec<_> = (0..ctx.opts.workers)
+        let loops = if ctx.opts.backend.gpu().is_some() { 1 } else { ctx.opts.workers };
+        let handles: Vec<_> = (0..loops)
             .map(|k| tokio::spawn(worker_loop(ctx.clone(), k)))
             .collect();
         let mut first_err = None;
@@ -194,12 +205,40 @@ async fn worker_loop(ctx: Arc<Ctx>, k: usize) -> Result<(), StudyError> {
         else {
             return Ok(());
         };
-        run_job(&ctx, k, job).await?;
+        if ctx.opts.backend.gpu().is_some() {
+            let mut jobs = vec![job];
+            while jobs.len() < MAX_POPULATION_JOBS
+                && let Some(more) = ctx
+                    .store
+                    .claim_job(&owner, Some(ctx.id), now_ms(), ctx.opts.lease_ms)
+                    .await?
+            {
+                jobs.push(more);
+            }
+            run_population(&ctx, k, jobs).await?;
+        } else {
+            run_job(&ctx, k, job).await?;
+        }
     }
 }
 
-/// Trains one claimed job and stores its result (or its failure).
-async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyError> {
+/// A claimed job whose training is about to start: its spec, rotor table, heartbeat.
+struct Begun {
+    job: ClaimedJob,
+    spec: CandidateSpec,
+    table_key: String,
+    stored_table: bool,
+    lost: Arc<AtomicBool>,
+    heartbeat: tokio::task::JoinHandle<()>,
+}
+
+/// How a training ended: the candidate's result, or a panic's message.
+type Trained = Result<Result<CandidateResult, CodesignError>, String>;
+
+/// Reads a claimed job's spec, finds its rotor table (this process's cache, else the store;
+/// else it is built in training and stored afterwards) and starts its heartbeat. `None` when
+/// the job failed already (an unreadable payload or vehicle: recorded as failed).
+async fn begin_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<Option<Begun>, StudyError> {
     let store = &ctx.store;
     let spec: CandidateSpec = match serde_json::from_str(&job.payload_json) {
         Ok(s) => s,
@@ -208,14 +247,12 @@ async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyE
             store
                 .fail_job(job.job_id, job.attempt, None, &reason, false, now_ms())
                 .await?;
-            return Ok(());
+            return Ok(None);
         }
     };
     let row = store.candidate(job.candidate_id).await?;
     ctx.progress
         .candidate_started(k, job.candidate_id, &row.genome_json);
-    // The rotor table: from this process's cache, else from the store, else built (and then
-    // stored, so no worker builds it again).
     let table_key = match spec.vehicle.table_key() {
         Ok(key) => key,
         Err(e) => {
@@ -223,7 +260,7 @@ async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyE
             fail(store, &job, &reason, false, now_ms()).await?;
             let end = CandidateEnd::Failed { reason, retry: false };
             ctx.progress.candidate_finished(k, job.candidate_id, &end);
-            return Ok(());
+            return Ok(None);
         }
     };
     let stored_table = ctx.tables.contains_key(&table_key) || {
@@ -257,16 +294,89 @@ async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyE
             }
         })
     };
-    let mut hooks = Hooks {
+    Ok(Some(Begun {
+        job,
+        spec,
+        table_key,
+        stored_table,
+        lost,
+        heartbeat,
+    }))
+}
+
+fn hooks_for(ctx: &Arc<Ctx>, k: usize, b: &Begun) -> Hooks {
+    Hooks {
         worker: k,
-        candidate: job.candidate_id,
-        budget: spec.train.total_steps,
+        candidate: b.job.candidate_id,
+        budget: b.spec.train.total_steps,
         progress: ctx.progress.clone(),
         cancel: ctx.cancel.clone(),
-        lost: lost.clone(),
+        lost: b.lost.clone(),
+    }
+}
+
+/// Trains one claimed job and stores its result (or its failure).
+async fn run_job(ctx: &Arc<Ctx>, k: usize, job: ClaimedJob) -> Result<(), StudyError> {
+    let Some(b) = begin_job(ctx, k, job).await? else {
+        return Ok(());
     };
-    let tables = ctx.tables.clone();
-    let trained = tokio::task::spawn_blocking(move || train_candidate(&spec, &tables, &mut hooks)).await;
+    let mut hooks = hooks_for(ctx, k, &b);
+    let (tables, spec) = (ctx.tables.clone(), b.spec.clone());
+    let trained = tokio::task::spawn_blocking(move || train_candidate(&spec, &tables, &mut hooks))
+        .await
+        .map_err(|join| join.to_string());
+    end_job(ctx, k, b, trained).await
+}
+
+/// Trains claimed jobs together as one GPU population and stores each result.
+async fn run_population(ctx: &Arc<Ctx>, k: usize, jobs: Vec<ClaimedJob>) -> Result<(), StudyError> {
+    let mut begun = Vec::new();
+    for job in jobs {
+        if let Some(b) = begin_job(ctx, k, job).await? {
+            begun.push(b);
+        }
+    }
+    if begun.is_empty() {
+        return Ok(());
+    }
+    let hooks: Vec<Hooks> = begun.iter().map(|b| hooks_for(ctx, k, b)).collect();
+    let specs: Vec<CandidateSpec> = begun.iter().map(|b| b.spec.clone()).collect();
+    let (tables, backend) = (ctx.tables.clone(), ctx.opts.backend.clone());
+    let trained = tokio::task::spawn_blocking(move || {
+        let mut hooks = hooks;
+        let mut dyn_hooks: Vec<&mut dyn CandidateHooks> =
+            hooks.iter_mut().map(|h| h as &mut dyn CandidateHooks).collect();
+        train_candidates(&backend, &specs, &tables, &mut dyn_hooks)
+    })
+    .await;
+    let n = begun.len();
+    let outcomes: Vec<Trained> = match trained {
+        Ok(Ok(results)) => results.into_iter().map(Ok).collect(),
+        // A device error concerns every candidate of the population: each fails (for good:
+        // the same device would fail the same way; a retry elsewhere is the operator's call).
+        Ok(Err(e)) => {
+            let msg = e.to_string();
+            (0..n).map(|_| Ok(Err(CodesignError::Population(msg.clone())))).collect()
+        }
+        Err(join) => (0..n).map(|_| Err(join.to_string())).collect(),
+    };
+    for (b, t) in begun.into_iter().zip(outcomes) {
+        end_job(ctx, k, b, t).await?;
+    }
+    Ok(())
+}
+
+/// Stores a finished training's result (or its failure) and reports the candidate's end.
+async fn end_job(ctx: &Arc<Ctx>, k: usize, b: Begun, trained: Trained) -> Result<(), StudyError> {
+    let store = &ctx.store;
+    let Begun {
+        job,
+        table_key,
+        stored_table,
+        lost,
+        heartbeat,
+        ..
+    } = b;
     heartbeat.abort();
     if !stored_table && let Some(bytes) = ctx.tables.bytes_for_key(&table_key) {
         store.put_rotor_table(&table_key, &bytes, now_ms()).await?;

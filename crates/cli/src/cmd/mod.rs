@@ -1,6 +1,7 @@
 //! One module per subcommand family. Each owns its argument types and a `run`.
 
 pub mod evo;
+pub mod gpu;
 pub mod remote;
 pub mod rl;
 pub mod rotor;

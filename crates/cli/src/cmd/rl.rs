@@ -15,7 +15,7 @@ use flyby_sim::{EnvConfig, Model, Task, Vehicle, VehicleSpec};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::vehicle::load_vehicle;
-use crate::args::{int_in, non_negative_f64, positive_f64, positive_usize, seed, unit_f64};
+use crate::args::{BackendArgs, int_in, non_negative_f64, positive_f64, positive_usize, seed, unit_f64};
 use crate::output::Staged;
 use crate::plot::{self, Panel, Series};
 
@@ -91,6 +91,8 @@ pub struct TrainArgs {
     /// Episodes of each periodic evaluation (default 100)
     #[arg(long, allow_negative_numbers = true, value_parser = positive_usize)]
     pub eval_episodes: Option<usize>,
+    #[command(flatten)]
+    pub backend: BackendArgs,
     /// Print the final summary as one JSON object on stdout
     #[arg(long)]
     pub json: bool,
@@ -152,6 +154,11 @@ pub struct BenchTrainArgs {
     /// Environment: a task name (simulator, BEM model) or `point-mass` (the learner's analytic env)
     #[arg(long, default_value = "hover")]
     pub env: String,
+    /// Agents trained at once (a GPU population; on the CPU, trainers over the thread pool)
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = positive_usize)]
+    pub agents: usize,
+    #[command(flatten)]
+    pub backend: BackendArgs,
     #[arg(long)]
     pub json: bool,
 }
@@ -373,6 +380,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     }
     let mpath = metrics_path(&args.out);
     let ckpt = checkpoint_path(&args.out);
+    let backend = args.backend.open()?;
     let stop = crate::signals::stop_flag()?;
     let mut hooks = CliHooks {
         bar: progress_bar(cfg.num_updates() as u64 * cfg.batch_size() as u64, true),
@@ -393,7 +401,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         checkpoint_every: args.checkpoint_every,
         eval,
     };
-    let r = match codesign::train(&spec, &mut hooks) {
+    let r = match codesign::train_on(&backend, &spec, &mut hooks) {
         Ok(r) => r,
         Err(CodesignError::Diverged(d)) => {
             hooks.bar.abandon();
@@ -469,12 +477,14 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         "level": last.map(|m| m.next_level),
         "eval_success_rate": r.eval.map(|e| e.success_rate),
         "stopped_early": r.stop == StopReason::Target,
+        "backend": backend.kind(),
+        "adapter": backend.gpu().map(|g| g.info().to_string()),
     });
     if args.json {
         println!("{summary}");
     } else {
         eprintln!(
-            "trained {} steps in {:.1} s -> {} (level {}, window success {:.2}{})",
+            "trained {} steps in {:.1} s on {backend} -> {} (level {}, window success {:.2}{})",
             last.map_or(0, |m| m.steps),
             r.wall_s,
             args.out.display(),
@@ -803,6 +813,10 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
         ..TrainConfig::default()
     };
     cfg.validate("bench flags")?;
+    let backend = args.backend.open()?;
+    if backend.gpu().is_some() || args.agents > 1 {
+        return bench_population(&args, &cfg, &backend);
+    }
     let env: Box<dyn VecEnv> = if args.env == "point-mass" {
         Box::new(PointMass::new(args.envs, 1))
     } else {
@@ -838,6 +852,8 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
         1.0,
     );
     let j = serde_json::json!({
+        "backend": "cpu",
+        "agents": 1,
         "env": args.env,
         "envs": args.envs,
         "rollout_steps": args.rollout_steps,
@@ -877,6 +893,32 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
             arch.hidden,
             rollout_s,
             update_s
+        );
+    }
+    Ok(())
+}
+
+/// `flyby bench train` with a GPU backend or several agents: the population trainer (GPU) or
+/// trainers over the thread pool (CPU), samples of all agents per second.
+fn bench_population(args: &BenchTrainArgs, cfg: &TrainConfig, backend: &flyby_gpu::Backend) -> anyhow::Result<()> {
+    if args.env == "point-mass" {
+        bail!("--env point-mass runs on the CPU with one agent only (the GPU backend trains the simulator)");
+    }
+    let task = Task::from_name(&args.env).with_context(|| format!("task `{}`", args.env))?;
+    let r = match backend.gpu() {
+        Some(g) => flyby_gpu::bench::train_gpu(g, &task, cfg, args.agents, args.updates)?,
+        None => flyby_gpu::bench::train_cpu(&task, cfg, args.agents, args.updates)?,
+    };
+    let mut j = serde_json::to_value(&r)?;
+    j["env"] = args.env.clone().into();
+    j["adapter"] = backend.gpu().map(|g| g.info().to_string()).into();
+    if args.json {
+        println!("{j}");
+    } else {
+        println!(
+            "PPO training on `{}` ({backend}): {:.0} samples/s ({} agent(s) x {} envs x {} steps, {} timed updates)\n  \
+             time: rollout {:.2} s, update {:.2} s, wall {:.2} s",
+            args.env, r.samples_per_s, r.agents, r.envs_per_agent, r.rollout_steps, r.updates, r.rollout_s, r.update_s, r.wall_s
         );
     }
     Ok(())

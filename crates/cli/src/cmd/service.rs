@@ -5,10 +5,10 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
-use flyby_client::{BackendChoice, WorkerOptions};
+use flyby_client::WorkerOptions;
 
 use super::remote::server_url;
-use crate::args::int_in;
+use crate::args::{BackendArgs, int_in};
 use crate::logging::{self, LogFormat};
 
 pub const SERVE_LONG_ABOUT: &str = "\
@@ -66,24 +66,6 @@ fn grace(s: &str) -> Result<u64, String> {
     int_in(s, 0, MAX_GRACE_S)
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum BackendArg {
-    Cpu,
-    Gpu,
-    /// The best backend this build has (the CPU for now)
-    Auto,
-}
-
-impl From<BackendArg> for BackendChoice {
-    fn from(b: BackendArg) -> BackendChoice {
-        match b {
-            BackendArg::Cpu => BackendChoice::Cpu,
-            BackendArg::Gpu => BackendChoice::Gpu,
-            BackendArg::Auto => BackendChoice::Auto,
-        }
-    }
-}
-
 #[derive(clap::Args)]
 pub struct WorkerArgs {
     /// The FlyBy server (http://HOST:PORT)
@@ -92,9 +74,8 @@ pub struct WorkerArgs {
     /// The worker role's bearer token
     #[arg(long, env = "FLYBY_WORKER_TOKEN", hide_env_values = true)]
     pub token: String,
-    /// Training backend
-    #[arg(long, value_enum, default_value = "auto")]
-    pub backend: BackendArg,
+    #[command(flatten)]
+    pub backend: BackendArgs,
     /// Candidates trained at once (each also uses every core through the thread pool)
     #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = concurrency)]
     pub concurrency: usize,
@@ -130,7 +111,8 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     let opts = WorkerOptions {
         server: a.server,
         token: a.token,
-        backend: a.backend.into(),
+        backend: a.backend.backend.into(),
+        gpu_adapter: a.backend.gpu_adapter.clone(),
         concurrency: a.concurrency,
         name: a.name,
         grace: Duration::from_secs(a.grace_s),

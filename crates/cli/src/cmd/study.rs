@@ -17,7 +17,7 @@ use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use super::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
-use crate::args::int_in;
+use crate::args::{BackendArgs, int_in};
 use crate::plot::{self, Panel, Series};
 
 fn workers(s: &str) -> Result<usize, String> {
@@ -89,6 +89,8 @@ pub struct DriveArgs {
     /// Candidates trained at once (2 measured 1.15x faster than 1 on 2 cores: BENCHMARKS.md)
     #[arg(long, default_value_t = 2, allow_negative_numbers = true, value_parser = workers)]
     pub workers: usize,
+    #[command(flatten)]
+    pub backend: BackendArgs,
     /// Print the final summary as JSON (the `study show --json` object)
     #[arg(long)]
     pub json: bool,
@@ -785,10 +787,14 @@ impl Progress for Bars {
 
 async fn drive(store: &Store, id: i64, args: &DriveArgs) -> anyhow::Result<()> {
     let (workers, json, outputs) = (args.workers, args.json, &args.outputs);
+    let backend = args.backend.open()?;
+    // On a GPU one population trains the generation: one progress line.
+    let workers = if backend.gpu().is_some() { 1 } else { workers };
     let stop = crate::signals::stop_flag()?;
     let bars = Arc::new(Bars::new(workers));
     let opts = RunOptions {
         workers,
+        backend,
         ..RunOptions::default()
     };
     let started = Instant::now();

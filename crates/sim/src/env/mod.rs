@@ -23,6 +23,9 @@ use crate::task::{Task, TaskKind};
 use crate::vehicle::Vehicle;
 use crate::{ACT_DIM, OBS_DIM};
 
+mod image;
+pub use image::{GpuGate, GpuImage, GpuLevel, GpuParams, GpuTable, GpuTask, GpuVehicle, rng_key};
+
 /// Environments per chunk (the unit of parallel work).
 pub const CHUNK: usize = 128;
 
@@ -134,6 +137,22 @@ pub struct StepOutput {
     pub truncated: Vec<bool>,
     /// Episodes that ended during this step, in env order.
     pub finished: Vec<EpisodeSummary>,
+}
+
+/// Episode bookkeeping of one environment ([`BatchEnv::env_episode`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EnvEpisode {
+    /// Steps taken in the current episode.
+    pub t: u32,
+    /// Index of the current target (waypoint or gate).
+    pub target_index: u32,
+    pub level: u32,
+    /// Consecutive steps inside the hover hold region.
+    pub hold: u32,
+    /// Episodes started so far (the random stream position of the next one).
+    pub episodes: u32,
+    /// Return of the current episode so far.
+    pub episode_return: f32,
 }
 
 /// One finished episode.
@@ -1036,6 +1055,31 @@ type ChunkWork<'a> = (
     &'a mut [bool],
 );
 
+/// Checks `cfg` against `task` as [`BatchEnv::new`] does; whether any physical parameter is
+/// randomised.
+fn check_setup(task: &Task, cfg: &EnvConfig) -> Result<bool, SimError> {
+    cfg.validate("environment config")?;
+    let s = &task.spec;
+    let k = cfg.randomization.init_scale;
+    // the scaled spawn ball must start inside the task's bounds
+    for a in 0..3 {
+        let (c, r) = (s.spawn.center_m[a], s.spawn.pos_radius_m * k);
+        if !(c - r > s.bounds_min_m[a] && c + r < s.bounds_max_m[a]) {
+            return Err(SimError::invalid(
+                "environment config",
+                "randomization.init_scale",
+                format!(
+                    "{k} scales task `{}`'s spawn radius to {r} m, which reaches outside its bounds",
+                    s.name
+                ),
+            ));
+        }
+    }
+    let d = &cfg.randomization;
+    let dr_on = d.mass_frac > 0.0 || d.inertia_frac > 0.0 || d.motor_tau_frac > 0.0 || d.thrust_frac > 0.0;
+    Ok(dr_on)
+}
+
 /// N environments of one vehicle on one task.
 pub struct BatchEnv {
     num_envs: usize,
@@ -1067,26 +1111,7 @@ impl BatchEnv {
                 BatchEnv::memory_estimate(num_envs) as f64 / 1e9
             )));
         }
-        cfg.validate("environment config")?;
-        let s = &task.spec;
-        let k = cfg.randomization.init_scale;
-        // the scaled spawn ball must start inside the task's bounds
-        for a in 0..3 {
-            let (c, r) = (s.spawn.center_m[a], s.spawn.pos_radius_m * k);
-            if !(c - r > s.bounds_min_m[a] && c + r < s.bounds_max_m[a]) {
-                return Err(SimError::invalid(
-                    "environment config",
-                    "randomization.init_scale",
-                    format!(
-                        "{k} scales task `{}`'s spawn radius to {r} m, which reaches outside its bounds",
-                        s.name
-                    ),
-                ));
-            }
-        }
-        let d = &cfg.randomization;
-        let dr_on =
-            d.mass_frac > 0.0 || d.inertia_frac > 0.0 || d.motor_tau_frac > 0.0 || d.thrust_frac > 0.0;
+        let dr_on = check_setup(task, cfg)?;
         let mut env = BatchEnv {
             num_envs,
             chunks: Vec::new(),
@@ -1275,6 +1300,20 @@ impl BatchEnv {
     pub fn env_target(&self, env: usize) -> [f32; 3] {
         let (ch, i) = (&self.chunks[env / CHUNK], env % CHUNK);
         [ch.tgx[i], ch.tgy[i], ch.tgz[i]]
+    }
+
+    /// Episode bookkeeping of one environment: step within the episode, target index, level,
+    /// steps inside the hover hold region, episodes started so far, return so far.
+    pub fn env_episode(&self, env: usize) -> EnvEpisode {
+        let (ch, i) = (&self.chunks[env / CHUNK], env % CHUNK);
+        EnvEpisode {
+            t: ch.t[i],
+            target_index: ch.wpi[i],
+            level: ch.level[i],
+            hold: ch.hold[i],
+            episodes: ch.episodes[i],
+            episode_return: ch.ret[i],
+        }
     }
 
     /// Waypoints (or gate centres) of a level, m.
