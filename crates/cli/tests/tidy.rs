@@ -32,10 +32,23 @@ fn dependencies(manifest: &Path) -> Vec<String> {
     names
 }
 
+/// Only flyby-gpu talks to a GPU: no other crate depends on wgpu.
+#[test]
+fn only_the_gpu_crate_depends_on_wgpu() {
+    let mut found = Vec::new();
+    for dir in crate_dirs() {
+        let name = dir.file_name().unwrap().to_str().unwrap().to_string();
+        if dependencies(&dir.join("Cargo.toml")).iter().any(|d| d == "wgpu" || d.starts_with("wgpu-")) {
+            found.push(name);
+        }
+    }
+    assert_eq!(found, ["gpu"], "crates depending on wgpu");
+}
+
 /// Numeric crates never depend on async runtimes, HTTP or SQL.
 #[test]
 fn numeric_crates_have_no_service_dependencies() {
-    const NUMERIC: [&str; 5] = ["rotor", "sim", "rl", "evo", "codesign"];
+    const NUMERIC: [&str; 6] = ["rotor", "sim", "rl", "evo", "codesign", "gpu"];
     const FORBIDDEN: [&str; 8] = [
         "tokio",
         "axum",

@@ -23,6 +23,6 @@ pub use client::{CLAIM_SLACK, CONNECT_TIMEOUT, Client, ParetoFormat, REQUEST_TIM
 pub use error::{ClientError, TransportError, TransportKind};
 pub use retry::{BACKOFF_BASE, BACKOFF_CAP, Backoff, Retry, seed_from_name, sleep_unless};
 pub use worker::{
-    BackendChoice, CLAIM_WAIT_MS, HAND_BACK_BUDGET, MAX_CONCURRENCY, WorkerError,
-    WorkerOptions, WorkerReport, complete_request, default_worker_name, run_worker,
+    BackendChoice, CLAIM_WAIT_MS, HAND_BACK_BUDGET, MAX_CONCURRENCY, WorkerError, WorkerOptions,
+    WorkerReport, complete_request, default_worker_name, run_worker,
 };

@@ -1033,7 +1033,10 @@ mod tests {
             ..opts("http://127.0.0.1:9")
         };
         let e = run_worker(o, stop.clone()).await.unwrap_err().to_string();
-        assert!(e.starts_with("--backend: no GPU adapter") && e.contains("no-such-adapter-xyz"), "{e}");
+        assert!(
+            e.starts_with("--backend: no GPU adapter") && e.contains("no-such-adapter-xyz"),
+            "{e}"
+        );
         let o = WorkerOptions {
             concurrency: 0,
             ..opts("http://127.0.0.1:9")

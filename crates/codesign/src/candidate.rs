@@ -163,7 +163,12 @@ impl Scores {
     }
 
     /// The objectives, averaged over the seeds.
-    fn finish(self, spec: &CandidateSpec, task: &Task, started: Instant) -> Result<CandidateResult, CodesignError> {
+    fn finish(
+        self,
+        spec: &CandidateSpec,
+        task: &Task,
+        started: Instant,
+    ) -> Result<CandidateResult, CodesignError> {
         let seeds = self.seeds;
         let dt = spec.env.dt;
         let time_limit_s = f64::from(spec.env.episode_steps.unwrap_or(task.spec.episode_steps)) * dt;
@@ -268,7 +273,8 @@ pub fn train_candidates(
         Backend::Gpu(g) => g,
     };
     let started = Instant::now();
-    let mut results: Vec<Option<Result<CandidateResult, CodesignError>>> = specs.iter().map(|_| None).collect();
+    let mut results: Vec<Option<Result<CandidateResult, CodesignError>>> =
+        specs.iter().map(|_| None).collect();
     // Vehicles and tasks first (a candidate whose vehicle cannot be built fails alone).
     let mut built: Vec<Option<(Vehicle, Task)>> = Vec::new();
     for (c, s) in specs.iter().enumerate() {
@@ -338,7 +344,10 @@ pub fn train_candidates(
             );
         }
     }
-    Ok(results.into_iter().map(|r| r.expect("every candidate has a result")).collect())
+    Ok(results
+        .into_iter()
+        .map(|r| r.expect("every candidate has a result"))
+        .collect())
 }
 
 /// Seed hooks of a population: several seeds of one candidate share its hooks.

@@ -362,7 +362,14 @@ pub fn train_population(
             match u {
                 Ok(m) => {
                     let level = t.level(a);
-                    let r = st.after_update(&specs[a], m, level, t.num_levels(), &|| snap(&t, a), &mut *hooks[a]);
+                    let r = st.after_update(
+                        &specs[a],
+                        m,
+                        level,
+                        t.num_levels(),
+                        &|| snap(&t, a),
+                        &mut *hooks[a],
+                    );
                     if let Err(e) = r {
                         t.set_active(a, false);
                         states[a] = None;
@@ -372,7 +379,11 @@ pub fn train_population(
                     }
                 }
                 Err(source) => {
-                    let last_good = if t.updates_done(a) > 0 { snap(&t, a).ok() } else { None };
+                    let last_good = if t.updates_done(a) > 0 {
+                        snap(&t, a).ok()
+                    } else {
+                        None
+                    };
                     let st = states[a].take().expect("state present");
                     results[a] = Some(Err(match source {
                         e @ RlError::NonFinite { .. } => st.diverged(e, last_good),
@@ -390,5 +401,8 @@ pub fn train_population(
             results[a] = Some(snap(&t, a).map(|p| st.outcome(p)));
         }
     }
-    Ok(results.into_iter().map(|r| r.expect("every run has an outcome")).collect())
+    Ok(results
+        .into_iter()
+        .map(|r| r.expect("every run has an outcome"))
+        .collect())
 }

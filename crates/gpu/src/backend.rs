@@ -70,7 +70,9 @@ impl Backend {
     /// hardware GPU when one is present, else picks the CPU (a GPU that is present but cannot be
     /// opened is logged and the CPU used). The choice and the adapter are logged.
     pub fn open(choice: BackendChoice, adapter: Option<&str>) -> Result<Backend> {
-        let wanted = adapter.map(AdapterChoice::parse).unwrap_or(AdapterChoice::Hardware);
+        let wanted = adapter
+            .map(AdapterChoice::parse)
+            .unwrap_or(AdapterChoice::Hardware);
         let b = match choice {
             BackendChoice::Cpu => Backend::Cpu,
             BackendChoice::Gpu => Backend::Gpu(Arc::new(Gpu::new(&wanted)?)),

@@ -89,7 +89,13 @@ pub fn train_cpu(task: &Task, cfg: &TrainConfig, agents: usize, updates: usize) 
 
 /// A GPU population of `agents` (default vehicle, seeds 1..), one warm-up update then
 /// `updates` timed ones.
-pub fn train_gpu(gpu: &Arc<Gpu>, task: &Task, cfg: &TrainConfig, agents: usize, updates: usize) -> Result<TrainBench> {
+pub fn train_gpu(
+    gpu: &Arc<Gpu>,
+    task: &Task,
+    cfg: &TrainConfig,
+    agents: usize,
+    updates: usize,
+) -> Result<TrainBench> {
     check(agents, updates)?;
     let vehicle = Vehicle::default_450();
     let specs: Vec<AgentSpec<'_>> = (0..agents)
@@ -135,7 +141,9 @@ pub fn gpu_env_steps(gpu: &Gpu, vehicle: &Vehicle, task: &Task, envs: usize, sec
     const PER_SUBMIT: usize = 16;
     let cfg = EnvConfig::default();
     let first = crate::env::bench_steps(gpu, vehicle, task, &cfg, envs, PER_SUBMIT, 1)?;
-    let submits = (seconds * first / (PER_SUBMIT * envs) as f64).ceil().clamp(1.0, 100_000.0) as usize;
+    let submits = (seconds * first / (PER_SUBMIT * envs) as f64)
+        .ceil()
+        .clamp(1.0, 100_000.0) as usize;
     crate::env::bench_steps(gpu, vehicle, task, &cfg, envs, PER_SUBMIT, submits)
 }
 
@@ -213,7 +221,11 @@ pub fn gpu_bench(
             "training, {k} agent(s): cpu {:.3e} samples/s, gpu {:.3e} samples/s",
             cpu.samples_per_s, g.samples_per_s
         ));
-        train.push(TrainRow { agents: k, cpu, gpu: g });
+        train.push(TrainRow {
+            agents: k,
+            cpu,
+            gpu: g,
+        });
     }
     Ok(GpuBenchReport {
         adapter: info.to_string(),

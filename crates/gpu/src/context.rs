@@ -76,7 +76,11 @@ impl fmt::Display for GpuInfo {
             self.name,
             self.backend,
             self.device_type,
-            if self.software { ", software rasterizer" } else { "" },
+            if self.software {
+                ", software rasterizer"
+            } else {
+                ""
+            },
             self.driver,
             self.driver_info
         )
@@ -137,19 +141,66 @@ pub struct Gpu {
     info: GpuInfo,
     limits: wgpu::Limits,
     fault: Fault,
+    submits: std::sync::atomic::AtomicU64,
+    /// `FLYBY_GPU_FAULT_AFTER_SUBMITS=N`: the device counts as lost after N submissions (to
+    /// exercise the failure path of the trainer, the study runner and the worker).
+    fault_after: Option<u64>,
 }
 
 /// The limits the backend's kernels need, with the names the errors give.
 fn needed(l: &wgpu::Limits) -> [(&'static str, u64, u64); 7] {
     [
-        ("max_storage_buffers_per_shader_stage", l.max_storage_buffers_per_shader_stage.into(), 10),
-        ("max_compute_invocations_per_workgroup", l.max_compute_invocations_per_workgroup.into(), 256),
-        ("max_compute_workgroup_size_x", l.max_compute_workgroup_size_x.into(), 256),
-        ("max_compute_workgroup_storage_size", l.max_compute_workgroup_storage_size.into(), 16384),
-        ("max_compute_workgroups_per_dimension", l.max_compute_workgroups_per_dimension.into(), 65535),
-        ("max_storage_buffer_binding_size", l.max_storage_buffer_binding_size, 128 << 20),
-        ("max_bindings_per_bind_group", l.max_bindings_per_bind_group.into(), 16),
+        (
+            "max_storage_buffers_per_shader_stage",
+            l.max_storage_buffers_per_shader_stage.into(),
+            10,
+        ),
+        (
+            "max_compute_invocations_per_workgroup",
+            l.max_compute_invocations_per_workgroup.into(),
+            256,
+        ),
+        (
+            "max_compute_workgroup_size_x",
+            l.max_compute_workgroup_size_x.into(),
+            256,
+        ),
+        (
+            "max_compute_workgroup_storage_size",
+            l.max_compute_workgroup_storage_size.into(),
+            16384,
+        ),
+        (
+            "max_compute_workgroups_per_dimension",
+            l.max_compute_workgroups_per_dimension.into(),
+            65535,
+        ),
+        (
+            "max_storage_buffer_binding_size",
+            l.max_storage_buffer_binding_size,
+            128 << 20,
+        ),
+        (
+            "max_bindings_per_bind_group",
+            l.max_bindings_per_bind_group.into(),
+            16,
+        ),
     ]
+}
+
+/// `Err(Limit)` naming the first limit of `limits` below what the backend needs.
+fn check_limits(adapter: &str, limits: &wgpu::Limits) -> Result<()> {
+    for (limit, have, need) in needed(limits) {
+        if have < need {
+            return Err(GpuError::Limit {
+                adapter: adapter.to_string(),
+                limit,
+                have,
+                need,
+            });
+        }
+    }
+    Ok(())
 }
 
 fn instance() -> wgpu::Instance {
@@ -203,20 +254,26 @@ impl Gpu {
             }
         };
         let adapter = match choice {
-            AdapterChoice::Hardware => all.iter().find(|a| !info_of(&a.get_info()).software).ok_or_else(|| {
-                GpuError::NoAdapter(format!(
-                    "no hardware GPU ({}); a software adapter is used only when asked for by name \
+            AdapterChoice::Hardware => {
+                all.iter()
+                    .find(|a| !info_of(&a.get_info()).software)
+                    .ok_or_else(|| {
+                        GpuError::NoAdapter(format!(
+                            "no hardware GPU ({}); a software adapter is used only when asked for by name \
                      (`--gpu-adapter lavapipe` or FLYBY_GPU_ADAPTER=lavapipe)",
-                    listing()
-                ))
-            })?,
-            AdapterChoice::Any => all
-                .first()
-                .ok_or_else(|| GpuError::NoAdapter(listing()))?,
+                            listing()
+                        ))
+                    })?
+            }
+            AdapterChoice::Any => all.first().ok_or_else(|| GpuError::NoAdapter(listing()))?,
             AdapterChoice::Named(name) => {
                 let want = name.to_ascii_lowercase();
                 // lavapipe's adapter calls itself llvmpipe
-                let alias = if want == "lavapipe" { "llvmpipe".to_string() } else { want.clone() };
+                let alias = if want == "lavapipe" {
+                    "llvmpipe".to_string()
+                } else {
+                    want.clone()
+                };
                 all.iter()
                     .find(|a| {
                         let i = a.get_info();
@@ -228,16 +285,7 @@ impl Gpu {
         };
         let info = info_of(&adapter.get_info());
         let limits = adapter.limits();
-        for (limit, have, need) in needed(&limits) {
-            if have < need {
-                return Err(GpuError::Limit {
-                    adapter: info.name.clone(),
-                    limit,
-                    have,
-                    need,
-                });
-            }
-        }
+        check_limits(&info.name, &limits)?;
         let desc = wgpu::DeviceDescriptor {
             label: Some("flyby"),
             required_features: wgpu::Features::empty(),
@@ -246,10 +294,11 @@ impl Gpu {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         };
-        let (device, queue) = pollster::block_on(adapter.request_device(&desc)).map_err(|e| GpuError::DeviceLost {
-            adapter: info.name.clone(),
-            message: format!("could not open the device: {e}"),
-        })?;
+        let (device, queue) =
+            pollster::block_on(adapter.request_device(&desc)).map_err(|e| GpuError::DeviceLost {
+                adapter: info.name.clone(),
+                message: format!("could not open the device: {e}"),
+            })?;
         let fault: Fault = Arc::new(Mutex::new(None));
         let f = fault.clone();
         device.set_device_lost_callback(move |reason, msg| {
@@ -264,12 +313,22 @@ impl Gpu {
             g.get_or_insert(e.to_string());
         }));
         tracing::info!(adapter = %info, "GPU backend: opened adapter");
+        let fault_after = std::env::var("FLYBY_GPU_FAULT_AFTER_SUBMITS")
+            .ok()
+            .and_then(|v| v.parse().ok());
+        if let Some(n) = fault_after {
+            tracing::warn!(
+                "FLYBY_GPU_FAULT_AFTER_SUBMITS={n}: the device will count as lost after {n} submissions"
+            );
+        }
         Ok(Gpu {
             device,
             queue,
             info,
             limits,
             fault,
+            submits: std::sync::atomic::AtomicU64::new(0),
+            fault_after,
         })
     }
 
@@ -288,7 +347,9 @@ impl Gpu {
 
     /// The largest storage buffer one binding may hold, bytes.
     pub fn max_binding(&self) -> u64 {
-        self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
+        self.limits
+            .max_storage_buffer_binding_size
+            .min(self.limits.max_buffer_size)
     }
 
     /// Records a fault (used for a lost device and by tests that simulate one).
@@ -310,11 +371,15 @@ impl Gpu {
     }
 
     fn check_size(&self, label: &str, size: u64, storage: bool, hint: &str) -> Result<()> {
-        let (limit, limit_name) = if storage && self.limits.max_storage_buffer_binding_size < self.limits.max_buffer_size {
-            (self.limits.max_storage_buffer_binding_size, "max_storage_buffer_binding_size")
-        } else {
-            (self.limits.max_buffer_size, "max_buffer_size")
-        };
+        let (limit, limit_name) =
+            if storage && self.limits.max_storage_buffer_binding_size < self.limits.max_buffer_size {
+                (
+                    self.limits.max_storage_buffer_binding_size,
+                    "max_storage_buffer_binding_size",
+                )
+            } else {
+                (self.limits.max_buffer_size, "max_buffer_size")
+            };
         if size > limit {
             return Err(GpuError::BufferTooLarge {
                 adapter: self.info.name.clone(),
@@ -334,7 +399,13 @@ impl Gpu {
 
     /// A zeroed buffer of `size` bytes (rounded up to 4, at least 4) with `usage`; refused
     /// with [`GpuError::BufferTooLarge`] past the device's limit. `hint` says what to reduce.
-    pub fn buffer(&self, label: &str, size: u64, usage: wgpu::BufferUsages, hint: &str) -> Result<wgpu::Buffer> {
+    pub fn buffer(
+        &self,
+        label: &str,
+        size: u64,
+        usage: wgpu::BufferUsages,
+        hint: &str,
+    ) -> Result<wgpu::Buffer> {
         let size = size.max(4).next_multiple_of(4);
         self.check_size(label, size, usage.contains(wgpu::BufferUsages::STORAGE), hint)?;
         Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -423,23 +494,29 @@ impl Gpu {
                 count: None,
             })
             .collect();
-        let bgl = self.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some(label),
-            entries: &entries,
-        });
-        let layout = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some(label),
-            bind_group_layouts: &[Some(&bgl)],
-            immediate_size: 0,
-        });
-        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(label),
-            layout: Some(&layout),
-            module: &module,
-            entry_point: Some(entry),
-            compilation_options: Default::default(),
-            cache: None,
-        });
+        let bgl = self
+            .device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(label),
+                entries: &entries,
+            });
+        let layout = self
+            .device
+            .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(label),
+                bind_group_layouts: &[Some(&bgl)],
+                immediate_size: 0,
+            });
+        let pipeline = self
+            .device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(label),
+                layout: Some(&layout),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            });
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Shader {
                 shader: format!("{label} ({entry})"),
@@ -527,6 +604,13 @@ impl Gpu {
 
     /// Submits `enc` (after checking that the device is healthy).
     pub fn submit(&self, enc: wgpu::CommandEncoder) -> Result<wgpu::SubmissionIndex> {
+        let n = self.submits.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        if self.fault_after.is_some_and(|after| n > after) {
+            self.set_fault(format!(
+                "injected by FLYBY_GPU_FAULT_AFTER_SUBMITS after {} submissions",
+                n - 1
+            ));
+        }
         self.check()?;
         Ok(self.queue.submit([enc.finish()]))
     }
@@ -562,7 +646,8 @@ impl Gpu {
         let mut enc = self.encoder("read-back");
         enc.copy_buffer_to_buffer(buf, offset, &staging, 0, size);
         self.submit(enc)?;
-        let done: Arc<Mutex<Option<std::result::Result<(), wgpu::BufferAsyncError>>>> = Arc::new(Mutex::new(None));
+        let done: Arc<Mutex<Option<std::result::Result<(), wgpu::BufferAsyncError>>>> =
+            Arc::new(Mutex::new(None));
         let d = done.clone();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
             *d.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
@@ -585,10 +670,13 @@ impl Gpu {
             }
         }
         let out = {
-            let view = staging.slice(..).get_mapped_range().map_err(|e| GpuError::ReadBack {
-                buffer: label.clone(),
-                message: e.to_string(),
-            })?;
+            let view = staging
+                .slice(..)
+                .get_mapped_range()
+                .map_err(|e| GpuError::ReadBack {
+                    buffer: label.clone(),
+                    message: e.to_string(),
+                })?;
             bytemuck::cast_slice::<u8, T>(&view[..bytes as usize]).to_vec()
         };
         staging.unmap();
@@ -605,9 +693,28 @@ mod tests {
     use super::*;
 
     #[test]
+    fn an_adapter_below_the_needed_limits_is_refused_naming_the_limit() {
+        // WebGL2-class limits: no storage buffers in compute at all.
+        let e = check_limits("toy", &wgpu::Limits::downlevel_webgl2_defaults()).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("toy") && msg.contains("max_storage_buffers_per_shader_stage"), "{msg}");
+        // WebGPU's baseline has 8 storage buffers per stage; the env step binds 10.
+        let mut l = wgpu::Limits::default();
+        assert!(check_limits("baseline", &l).unwrap_err().to_string().contains("is 8"));
+        l.max_storage_buffers_per_shader_stage = 16;
+        check_limits("enough", &l).unwrap();
+        l.max_compute_workgroup_storage_size = 8192;
+        let msg = check_limits("small", &l).unwrap_err().to_string();
+        assert!(msg.contains("max_compute_workgroup_storage_size is 8192") && msg.contains("16384"), "{msg}");
+    }
+
+    #[test]
     fn choices_parse() {
         assert_eq!(AdapterChoice::parse("any"), AdapterChoice::Any);
         assert_eq!(AdapterChoice::parse("Hardware"), AdapterChoice::Hardware);
-        assert_eq!(AdapterChoice::parse("lavapipe"), AdapterChoice::Named("lavapipe".into()));
+        assert_eq!(
+            AdapterChoice::parse("lavapipe"),
+            AdapterChoice::Named("lavapipe".into())
+        );
     }
 }

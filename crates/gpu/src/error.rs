@@ -10,7 +10,9 @@ pub enum GpuError {
     #[error("no GPU adapter: {0}")]
     NoAdapter(String),
     /// The adapter lacks a limit the backend needs.
-    #[error("GPU adapter `{adapter}` lacks a needed limit: {limit} is {have}, the GPU backend needs at least {need}")]
+    #[error(
+        "GPU adapter `{adapter}` lacks a needed limit: {limit} is {have}, the GPU backend needs at least {need}"
+    )]
     Limit {
         adapter: String,
         limit: &'static str,

@@ -10,13 +10,18 @@ mod context;
 mod error;
 mod trainer;
 
-pub use context::{AdapterChoice, Binding, Gpu, GpuInfo, Kernel, WORKGROUP, hardware_present, list_adapters};
 pub use backend::{Backend, BackendChoice};
+pub use context::{AdapterChoice, Binding, Gpu, GpuInfo, Kernel, WORKGROUP, hardware_present, list_adapters};
 pub use error::{GpuError, Result};
 pub use trainer::{AgentSpec, AgentUpdate, GpuTrainer, MAX_AGENTS};
 mod net;
-pub use net::{AdamBinding, ClipBinding, GpuAdam, GpuNet, NetBinding, bench_forward_backward, read_params, upload_params};
+pub use net::{
+    AdamBinding, ClipBinding, GpuAdam, GpuNet, NetBinding, bench_forward_backward, read_params, upload_params,
+};
 mod ppo;
-pub use ppo::{AgentPpo, Gae, GaeBuffers, ObsNormGpu, ObsNormTarget, PpoSetup, PpoShape, PpoUpdate, RewardNormGpu, RewardNormState, Sampler, SamplerBuffers, UpdateBuffers, ValueCopy, noise, philox4x32};
+pub use ppo::{
+    AgentPpo, Gae, GaeBuffers, ObsNormGpu, ObsNormTarget, PpoSetup, PpoShape, PpoUpdate, RewardNormGpu,
+    RewardNormState, Sampler, SamplerBuffers, UpdateBuffers, ValueCopy, noise, philox4x32,
+};
 mod env;
 pub use env::{GpuEnv, GpuEnvState, GpuEpisode, MAX_GPU_ENVS, bench_steps};

@@ -25,8 +25,8 @@ use crate::env::GpuEnv;
 use crate::error::{GpuError, Result};
 use crate::net::{AdamBinding, ClipBinding, GpuAdam, GpuNet, NetBinding, read_params, upload_params};
 use crate::ppo::{
-    AgentPpo, Gae, GaeBuffers, ObsNormGpu, ObsNormTarget, PpoSetup, PpoShape, PpoUpdate, RewardNormGpu, Sampler,
-    SamplerBuffers, UpdateBuffers, ValueCopy,
+    AgentPpo, Gae, GaeBuffers, ObsNormGpu, ObsNormTarget, PpoSetup, PpoShape, PpoUpdate, RewardNormGpu,
+    Sampler, SamplerBuffers, UpdateBuffers, ValueCopy,
 };
 
 /// One agent of a population.
@@ -164,6 +164,9 @@ impl GpuTrainer {
         };
         let hint = "use fewer environments, agents or rollout steps";
         let g: &Gpu = &gpu;
+        // The largest buffer first, so an oversized population is refused before any work.
+        let (rows, f) = (k * n, 4u64);
+        let obs_r = g.storage("rollout obs", (t_len * rows * od) as u64 * f, hint)?;
         // Finished episodes kept per agent and rollout (more are counted, not kept).
         let capacity = (n * t_len).min((8 * n).max(65_536));
         let vehicles: Vec<&Vehicle> = agents.iter().map(|a| a.vehicle).collect();
@@ -199,9 +202,6 @@ impl GpuTrainer {
         let net_in = net_roll.row_buffer(g, "rollout net input", od)?;
         let fin_n = net_roll.row_buffer(g, "final obs (normalised)", od)?;
         let last_n = net_roll.row_buffer(g, "last obs (normalised)", od)?;
-        let rows = k * n;
-        let f = 4u64;
-        let obs_r = g.storage("rollout obs", (t_len * rows * od) as u64 * f, hint)?;
         let act = g.storage("rollout actions", (t_len * rows * arch.act_dim) as u64 * f, hint)?;
         let logp = g.storage("rollout logp", (t_len * rows) as u64 * f, hint)?;
         let val = g.storage("rollout values", (t_len * rows) as u64 * f, hint)?;
@@ -280,7 +280,12 @@ impl GpuTrainer {
             np
         );
         Ok(GpuTrainer {
-            thresholds: task.spec.level.iter().map(|l| l.success_threshold as f32).collect(),
+            thresholds: task
+                .spec
+                .level
+                .iter()
+                .map(|l| l.success_threshold as f32)
+                .collect(),
             normalize_obs: cfg.normalize_obs,
             dev: Device {
                 env,
@@ -436,7 +441,10 @@ impl GpuTrainer {
         let d = &self.dev;
         let s = &d.setup;
         enc.copy_buffer_to_buffer(&d.params, 0, &d.backup, 0, d.params.size());
-        for (src, dst) in [d.adam.m(), d.adam.v(), d.adam.t()].into_iter().zip(&d.adam_backup) {
+        for (src, dst) in [d.adam.m(), d.adam.v(), d.adam.t()]
+            .into_iter()
+            .zip(&d.adam_backup)
+        {
             enc.copy_buffer_to_buffer(src, 0, dst, 0, src.size());
         }
         let k4 = (self.shape.agents * 4) as u64;
@@ -482,7 +490,11 @@ impl GpuTrainer {
                 } else {
                     1.0
                 };
-                if active[a] { (self.cfg.learning_rate * frac) as f32 } else { 0.0 }
+                if active[a] {
+                    (self.cfg.learning_rate * frac) as f32
+                } else {
+                    0.0
+                }
             })
             .collect();
         let levels: Vec<usize> = (0..k).map(|a| self.level(a)).collect();
@@ -525,7 +537,11 @@ impl GpuTrainer {
                 let (st, gn) = (&row[a], norms[u * k + a]);
                 let (e, m) = (u / self.shape.minibatches, u % self.shape.minibatches);
                 if !st.total.is_finite() || !gn.is_finite() {
-                    let what = if st.total.is_finite() { "gradient norm" } else { "loss" };
+                    let what = if st.total.is_finite() {
+                        "gradient norm"
+                    } else {
+                        "loss"
+                    };
                     failed[a] = Some(rl_err(upd, format!("{what} (epoch {e}, minibatch {m})")));
                     break;
                 }
@@ -533,7 +549,10 @@ impl GpuTrainer {
             if failed[a].is_none()
                 && let Some(ep) = episodes[a].iter().find(|e| !e.episode_return.is_finite())
             {
-                failed[a] = Some(rl_err(upd, format!("episode return of env {} ({})", ep.env, ep.episode_return)));
+                failed[a] = Some(rl_err(
+                    upd,
+                    format!("episode return of env {} ({})", ep.env, ep.episode_return),
+                ));
             }
         }
         let restore: Vec<usize> = (0..k).filter(|&a| !active[a] || failed[a].is_some()).collect();
@@ -583,9 +602,11 @@ impl GpuTrainer {
                 None => levels[a],
             };
             let cnt = self.shape.updates() as f64;
-            let mean_of = |f: &dyn Fn(&LossStats) -> f64| stats.iter().map(|row| f(&row[a])).sum::<f64>() / cnt;
+            let mean_of =
+                |f: &dyn Fn(&LossStats) -> f64| stats.iter().map(|row| f(&row[a])).sum::<f64>() / cnt;
             let ne = eps.len();
-            let mean = |f: &dyn Fn(&Episode) -> f64| (ne > 0).then(|| eps.iter().map(f).sum::<f64>() / ne as f64);
+            let mean =
+                |f: &dyn Fn(&Episode) -> f64| (ne > 0).then(|| eps.iter().map(f).sum::<f64>() / ne as f64);
             out.push(Some(Ok(UpdateMetrics {
                 update: ag.updates,
                 steps: ag.steps,
@@ -605,7 +626,10 @@ impl GpuTrainer {
                 entropy: mean_of(&|s| s.entropy),
                 approx_kl: mean_of(&|s| s.approx_kl),
                 clip_frac: mean_of(&|s| s.clip_frac),
-                grad_norm: (0..self.shape.updates()).map(|u| f64::from(norms[u * k + a])).sum::<f64>() / cnt,
+                grad_norm: (0..self.shape.updates())
+                    .map(|u| f64::from(norms[u * k + a]))
+                    .sum::<f64>()
+                    / cnt,
                 rollout_s,
                 update_s,
             })));

@@ -27,7 +27,9 @@ fn a_kernel_runs_and_reads_back() {
     let x: Vec<f32> = (0..n).map(|i| i as f32 * 0.5).collect();
     let xb = g.storage_init("x", &x, "").unwrap();
     let yb = g.storage("y", (n * 4) as u64, "").unwrap();
-    let k = g.kernel("square", SQUARE, "main", &[Binding::Read, Binding::ReadWrite]).unwrap();
+    let k = g
+        .kernel("square", SQUARE, "main", &[Binding::Read, Binding::ReadWrite])
+        .unwrap();
     let bg = g.bind(&k, &[&xb, &yb]).unwrap();
     let mut enc = g.encoder("t");
     {
@@ -56,7 +58,10 @@ fn bad_shaders_oversized_buffers_and_unknown_adapters_are_clear_errors() {
         panic!("an oversized buffer is refused")
     };
     let msg = e.to_string();
-    assert!(msg.contains("huge") && msg.contains("max_") && msg.contains("fewer environments"), "{msg}");
+    assert!(
+        msg.contains("huge") && msg.contains("max_") && msg.contains("fewer environments"),
+        "{msg}"
+    );
     let Err(e) = Gpu::new(&AdapterChoice::Named("no-such-adapter-xyz".into())) else {
         panic!("an unknown adapter is refused")
     };
@@ -65,5 +70,8 @@ fn bad_shaders_oversized_buffers_and_unknown_adapters_are_clear_errors() {
     let Err(e) = g.wait() else {
         panic!("a lost device is an error")
     };
-    assert!(matches!(e, GpuError::DeviceLost { .. }) && e.to_string().contains("simulated loss"), "{e}");
+    assert!(
+        matches!(e, GpuError::DeviceLost { .. }) && e.to_string().contains("simulated loss"),
+        "{e}"
+    );
 }

@@ -157,7 +157,11 @@ pub async fn run_study(
         let finished = cands.iter().filter(|c| c.status.is_finished()).count();
         ctx.progress
             .generation_started(g, generations, cands.len(), finished);
-        let loops = if ctx.opts.backend.gpu().is_some() { 1 } else { ctx.opts.workers };
+        let loops = if ctx.opts.backend.gpu().is_some() {
+            1
+        } else {
+            ctx.opts.workers
+        };
         let handles: Vec<_> = (0..loops)
             .map(|k| tokio::spawn(worker_loop(ctx.clone(), k)))
             .collect();
@@ -356,7 +360,9 @@ async fn run_population(ctx: &Arc<Ctx>, k: usize, jobs: Vec<ClaimedJob>) -> Resu
         // the same device would fail the same way; a retry elsewhere is the operator's call).
         Ok(Err(e)) => {
             let msg = e.to_string();
-            (0..n).map(|_| Ok(Err(CodesignError::Population(msg.clone())))).collect()
+            (0..n)
+                .map(|_| Ok(Err(CodesignError::Population(msg.clone()))))
+                .collect()
         }
         Err(join) => (0..n).map(|_| Err(join.to_string())).collect(),
     };

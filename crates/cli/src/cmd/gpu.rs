@@ -63,7 +63,9 @@ pub fn bench(a: BenchGpuArgs) -> anyhow::Result<()> {
     let info = gpu.info().clone();
     eprintln!("adapter: {info}");
     if info.software {
-        eprintln!("note: a software rasterizer: these GPU figures check the path, they are not GPU performance");
+        eprintln!(
+            "note: a software rasterizer: these GPU figures check the path, they are not GPU performance"
+        );
     }
     let plan = flyby_gpu::bench::GpuBenchPlan {
         env_sizes: a.envs.clone(),
@@ -77,8 +79,19 @@ pub fn bench(a: BenchGpuArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&r)?);
         return Ok(());
     }
-    println!("adapter: {}{}", r.adapter, if r.software { " (software rasterizer, not GPU performance)" } else { "" });
-    println!("task `{}`, CPU: {} threads, wall {:.0} s", r.task, r.cpu_threads, r.wall_s);
+    println!(
+        "adapter: {}{}",
+        r.adapter,
+        if r.software {
+            " (software rasterizer, not GPU performance)"
+        } else {
+            ""
+        }
+    );
+    println!(
+        "task `{}`, CPU: {} threads, wall {:.0} s",
+        r.task, r.cpu_threads, r.wall_s
+    );
     println!("| env steps/s | N | CPU | GPU | GPU / CPU |");
     println!("|---|---:|---:|---:|---:|");
     for e in &r.env {

@@ -900,7 +900,11 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
 
 /// `flyby bench train` with a GPU backend or several agents: the population trainer (GPU) or
 /// trainers over the thread pool (CPU), samples of all agents per second.
-fn bench_population(args: &BenchTrainArgs, cfg: &TrainConfig, backend: &flyby_gpu::Backend) -> anyhow::Result<()> {
+fn bench_population(
+    args: &BenchTrainArgs,
+    cfg: &TrainConfig,
+    backend: &flyby_gpu::Backend,
+) -> anyhow::Result<()> {
     if args.env == "point-mass" {
         bail!("--env point-mass runs on the CPU with one agent only (the GPU backend trains the simulator)");
     }
@@ -918,7 +922,15 @@ fn bench_population(args: &BenchTrainArgs, cfg: &TrainConfig, backend: &flyby_gp
         println!(
             "PPO training on `{}` ({backend}): {:.0} samples/s ({} agent(s) x {} envs x {} steps, {} timed updates)\n  \
              time: rollout {:.2} s, update {:.2} s, wall {:.2} s",
-            args.env, r.samples_per_s, r.agents, r.envs_per_agent, r.rollout_steps, r.updates, r.rollout_s, r.update_s, r.wall_s
+            args.env,
+            r.samples_per_s,
+            r.agents,
+            r.envs_per_agent,
+            r.rollout_steps,
+            r.updates,
+            r.rollout_s,
+            r.update_s,
+            r.wall_s
         );
     }
     Ok(())

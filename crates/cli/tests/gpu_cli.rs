@@ -1,0 +1,729 @@
+//! The GPU backend through the CLI, on Mesa's software Vulkan (lavapipe; CI has no hardware
+//! GPU), with tiny budgets:
+//!
+//! - `flyby train --backend gpu --gpu-adapter lavapipe` writes a policy `flyby eval` loads;
+//! - `--backend gpu` without an adapter name fails on a machine with only lavapipe (and says
+//!   how to ask for it), `--backend auto` trains on the CPU, an unknown adapter is named;
+//! - `flyby bench gpu` and `flyby bench train --backend gpu` report both / the GPU's figures;
+//! - `flyby study run --backend gpu` trains every feasible candidate and stores a sane front;
+//! - a `flyby worker --backend gpu` whose device is lost (FLYBY_GPU_FAULT_AFTER_SUBMITS) stops
+//!   on its own and hands its job back with the reason; a CPU worker then finishes the study.
+//!
+//! Every wait is bounded; every process is killed when its handle drops.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+const USER: &str = "user-token-for-gpu-tests-01";
+const WORKER: &str = "worker-token-for-gpu-tests-01";
+
+/// A small training configuration (32 envs x 16 steps = 512 samples an update, 4 updates).
+const SMALL_TRAIN: &str = r#"
+num_envs = 32
+rollout_steps = 16
+hidden = 32
+layers = 2
+total_steps = 2048
+normalize_obs = true
+log_std_init = -1.0
+"#;
+
+/// A tiny study: 4 candidates a generation.
+fn tiny_study(name: &str, generations: u32) -> String {
+    format!(
+        r#"
+name = "{name}"
+[search]
+population = 4
+generations = {generations}
+seed = 21
+[vehicle]
+base = "quad450"
+[training]
+task = "hover"
+steps = 2048
+envs = 32
+seeds = 1
+[evaluation]
+episodes = 8
+seed = 5
+[[genome]]
+name = "arm_length_m"
+lower = 0.17
+upper = 0.32
+[[genome]]
+name = "battery"
+lower = 0
+upper = 3
+[[objective]]
+name = "mean_return"
+direction = "maximize"
+[[objective]]
+name = "hover_endurance_min"
+direction = "maximize"
+"#
+    )
+}
+
+/// lavapipe uses every core and the tests share two: one at a time.
+fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_flyby")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// A `flyby` command with none of the backend's environment variables inherited.
+fn command(dir: &Path, args: &[&str]) -> Command {
+    let mut c = Command::new(bin());
+    c.args(args)
+        .current_dir(dir)
+        .env_remove("FLYBY_GPU_ADAPTER")
+        .env_remove("FLYBY_GPU_FAULT_AFTER_SUBMITS")
+        .env_remove("FLYBY_SERVER")
+        .env_remove("FLYBY_WORKER_TOKEN")
+        .env("FLYBY_USER_TOKEN", USER)
+        .stdin(Stdio::null());
+    c
+}
+
+fn flyby(dir: &Path, args: &[&str]) -> Output {
+    command(dir, args).output().expect("run flyby")
+}
+
+fn ok_json(what: &str, out: &Output) -> Value {
+    assert!(
+        out.status.success(),
+        "{what} failed ({}):\n{}\n{}",
+        out.status,
+        text(&out.stderr),
+        text(&out.stdout)
+    );
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{what}: stdout is not one JSON object ({e}):\n{}", text(&out.stdout)))
+}
+
+fn small_config(dir: &Path) -> PathBuf {
+    let p = dir.join("small.toml");
+    std::fs::write(&p, SMALL_TRAIN).unwrap();
+    p
+}
+
+fn positive(v: &Value, what: &str) -> f64 {
+    let x = v
+        .as_f64()
+        .unwrap_or_else(|| panic!("{what} is not a number: {v}"));
+    assert!(x.is_finite() && x > 0.0, "{what} = {x}");
+    x
+}
+
+// ----------------------------------------------------------------------------- processes
+
+/// A child process killed (SIGKILL) when dropped, with its log file.
+struct Proc {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+    /// The exit status once it exits within `within`, else `None` (still running).
+    fn wait_exit(&mut self, within: Duration) -> Option<ExitStatus> {
+        let t = Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return Some(s);
+            }
+            if t.elapsed() > within {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+fn spawn(dir: &Path, args: &[&str], env: &[(&str, &str)], log_name: &str) -> Proc {
+    let log = dir.join(log_name);
+    let mut c = command(dir, args);
+    c.env("FLYBY_WORKER_TOKEN", WORKER)
+        .env("FLYBY_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap());
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    Proc {
+        child: c.spawn().expect("start flyby"),
+        log,
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn http() -> reqwest::blocking::Client {
+    static C: OnceLock<reqwest::blocking::Client> = OnceLock::new();
+    C.get_or_init(|| {
+        reqwest::blocking::Client::builder()
+            .timeout(Duration::from_secs(30))
+            .build()
+            .unwrap()
+    })
+    .clone()
+}
+
+struct Server {
+    proc: Proc,
+    url: String,
+}
+
+impl Server {
+    fn start(dir: &Path) -> Server {
+        let listen = format!("127.0.0.1:{}", free_port());
+        let mut proc = spawn(
+            dir,
+            &["serve", "--listen", &listen, "--db", "server.db"],
+            &[],
+            "server.log",
+        );
+        let url = format!("http://{listen}");
+        let t = Instant::now();
+        loop {
+            if let Ok(Some(status)) = proc.child.try_wait() {
+                panic!("the server exited ({status}):\n{}", proc.log());
+            }
+            if let Ok(r) = http().get(format!("{url}/healthz")).send()
+                && r.status() == 200
+            {
+                return Server { proc, url };
+            }
+            assert!(
+                t.elapsed() < Duration::from_secs(60),
+                "the server did not become healthy:\n{}",
+                proc.log()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn get(&self, path: &str) -> Value {
+        let r = http()
+            .get(format!("{}{path}", self.url))
+            .bearer_auth(USER)
+            .send()
+            .unwrap();
+        let status = r.status().as_u16();
+        let v: Value = serde_json::from_slice(&r.bytes().unwrap()).unwrap_or(Value::Null);
+        assert_eq!(status, 200, "GET {path}: {v}");
+        v
+    }
+
+    fn submit(&self, toml_text: &str) -> i64 {
+        let r = http()
+            .post(format!("{}/v1/studies", self.url))
+            .bearer_auth(USER)
+            .header("content-type", "application/toml")
+            .body(toml_text.to_string())
+            .send()
+            .unwrap();
+        let status = r.status().as_u16();
+        let v: Value = serde_json::from_slice(&r.bytes().unwrap()).unwrap_or(Value::Null);
+        assert_eq!(status, 201, "submitting the study: {v}");
+        v["id"].as_i64().unwrap()
+    }
+}
+
+fn wait_for(what: &str, limit: Duration, logs: &[&Proc], mut done: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !done() {
+        if t.elapsed() > limit {
+            let all: Vec<String> = logs
+                .iter()
+                .map(|p| format!("--- {}\n{}", p.log.display(), p.log()))
+                .collect();
+            panic!("timed out waiting for {what}\n{}", all.join("\n"));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+// ----------------------------------------------------------------------------- tests
+
+#[test]
+fn train_on_lavapipe_writes_a_policy_that_eval_loads() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = small_config(d);
+    let pol = d.join("hover-gpu.safetensors");
+    let pol_s = pol.to_str().unwrap();
+    let out = flyby(
+        d,
+        &[
+            "train",
+            "--task",
+            "hover",
+            "--backend",
+            "gpu",
+            "--gpu-adapter",
+            "lavapipe",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--seed",
+            "3",
+            "--out",
+            pol_s,
+            "--json",
+        ],
+    );
+    let s = ok_json("flyby train --backend gpu", &out);
+    assert_eq!(s["backend"], "gpu", "{s}");
+    let adapter = s["adapter"].as_str().unwrap_or_else(|| panic!("no adapter: {s}"));
+    assert!(adapter.contains("llvmpipe"), "{adapter}");
+    assert!(adapter.contains("software rasterizer"), "{adapter}");
+    assert_eq!(s["steps"], 2048, "{s}");
+    assert_eq!(s["updates"], 4, "{s}");
+    assert!(pol.exists());
+    let metrics = std::fs::read_to_string(d.join("hover-gpu.safetensors.metrics.jsonl")).unwrap();
+    let lines: Vec<Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 4, "{metrics}");
+    for l in &lines {
+        assert!(l["loss"].as_f64().is_some_and(f64::is_finite), "{l}");
+    }
+    assert!(
+        !d.join("hover-gpu.safetensors.checkpoint.safetensors").exists(),
+        "the checkpoint was left behind"
+    );
+
+    let ev = flyby(
+        d,
+        &[
+            "eval",
+            "--policy",
+            pol_s,
+            "--task",
+            "hover",
+            "--episodes",
+            "8",
+            "--json",
+        ],
+    );
+    let j = ok_json("flyby eval of the GPU-trained policy", &ev);
+    assert_eq!(j["episodes"], 8, "{j}");
+    assert!(j["mean_return"].as_f64().is_some_and(f64::is_finite), "{j}");
+    let len = j["mean_length"].as_f64().unwrap();
+    assert!((1.0..=500.0).contains(&len), "{j}");
+    let sr = j["success_rate"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&sr), "{j}");
+}
+
+#[test]
+fn backend_choice_without_a_hardware_gpu() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = small_config(d);
+    let cfg_s = cfg.to_str().unwrap();
+    let pol = d.join("p.safetensors");
+    let pol_s = pol.to_str().unwrap();
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "train", "--task", "hover", "--config", cfg_s, "--steps", "512", "--out", pol_s, "--json",
+        ];
+        args.extend_from_slice(extra);
+        flyby(d, &args)
+    };
+
+    // `gpu` with no adapter named: only lavapipe here, which is never picked unasked.
+    let out = train(&["--backend", "gpu"]);
+    let e = text(&out.stderr);
+    assert!(!out.status.success(), "trained without a hardware GPU:\n{e}");
+    assert!(e.contains("--backend"), "{e}");
+    assert!(e.contains("no hardware GPU"), "{e}");
+    assert!(
+        e.contains("--gpu-adapter lavapipe") && e.contains("FLYBY_GPU_ADAPTER=lavapipe"),
+        "{e}"
+    );
+    assert!(out.stdout.is_empty(), "{}", text(&out.stdout));
+    assert!(!pol.exists(), "a failed run wrote its output");
+
+    // `auto` with no adapter named: the CPU.
+    let s = ok_json("flyby train --backend auto", &train(&["--backend", "auto"]));
+    assert_eq!(s["backend"], "cpu", "{s}");
+    assert!(s["adapter"].is_null(), "{s}");
+    assert!(pol.exists());
+    // ... and the default is `auto`.
+    let s = ok_json("flyby train (default backend)", &train(&[]));
+    assert_eq!(s["backend"], "cpu", "{s}");
+
+    // An adapter named through the environment: `auto` opens it.
+    let out = command(
+        d,
+        &[
+            "train",
+            "--task",
+            "hover",
+            "--config",
+            cfg_s,
+            "--steps",
+            "512",
+            "--out",
+            pol_s,
+            "--json",
+            "--backend",
+            "auto",
+        ],
+    )
+    .env("FLYBY_GPU_ADAPTER", "lavapipe")
+    .output()
+    .unwrap();
+    let s = ok_json("flyby train --backend auto, FLYBY_GPU_ADAPTER=lavapipe", &out);
+    assert_eq!(s["backend"], "gpu", "{s}");
+    assert!(s["adapter"].as_str().unwrap().contains("llvmpipe"), "{s}");
+
+    // An adapter that is not there is named, with what is.
+    let out = train(&["--backend", "gpu", "--gpu-adapter", "no-such-gpu"]);
+    let e = text(&out.stderr);
+    assert!(!out.status.success(), "{e}");
+    assert!(e.contains("--backend") && e.contains("no-such-gpu"), "{e}");
+    assert!(e.contains("adapters present") && e.contains("llvmpipe"), "{e}");
+}
+
+#[test]
+fn bench_gpu_reports_both_backends() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let common = [
+        "bench",
+        "gpu",
+        "--gpu-adapter",
+        "lavapipe",
+        "--seconds",
+        "0.3",
+        "--train-envs",
+        "32",
+        "--rollout-steps",
+        "16",
+        "--updates",
+        "1",
+    ];
+    let mut args = common.to_vec();
+    args.extend(["--envs", "160,1024", "--agents", "1,2", "--json"]);
+    let out = flyby(d, &args);
+    let r = ok_json("flyby bench gpu --json", &out);
+    assert!(r["adapter"].as_str().unwrap().contains("llvmpipe"), "{r}");
+    assert_eq!(r["software"], true, "{r}");
+    assert_eq!(r["task"], "hover", "{r}");
+    let env = r["env"].as_array().unwrap();
+    assert_eq!(
+        env.iter().map(|e| e["envs"].as_u64().unwrap()).collect::<Vec<_>>(),
+        [160, 1024],
+        "{r}"
+    );
+    for e in env {
+        positive(&e["cpu_steps_per_s"], "cpu_steps_per_s");
+        positive(&e["gpu_steps_per_s"], "gpu_steps_per_s");
+    }
+    let train = r["train"].as_array().unwrap();
+    assert_eq!(
+        train.iter().map(|t| t["agents"].as_u64().unwrap()).collect::<Vec<_>>(),
+        [1, 2],
+        "{r}"
+    );
+    for t in train {
+        assert_eq!(t["cpu"]["backend"], "cpu", "{t}");
+        assert_eq!(t["gpu"]["backend"], "gpu", "{t}");
+        for b in ["cpu", "gpu"] {
+            positive(&t[b]["samples_per_s"], "samples_per_s");
+            assert_eq!(t[b]["agents"], t["agents"], "{t}");
+            assert_eq!(t[b]["envs_per_agent"], 32, "{t}");
+            assert_eq!(t[b]["rollout_steps"], 16, "{t}");
+        }
+    }
+    let e = text(&out.stderr);
+    assert!(e.contains("note: a software rasterizer"), "{e}");
+
+    // The text form: the table and the note.
+    let mut args = common.to_vec();
+    args.extend(["--envs", "160", "--agents", "1"]);
+    let out = flyby(d, &args);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let t = text(&out.stdout);
+    assert!(t.contains("software rasterizer, not GPU performance"), "{t}");
+    assert!(t.contains("| env steps/s | N | CPU | GPU | GPU / CPU |"), "{t}");
+    assert!(t.contains("| | 160 |"), "{t}");
+    assert!(t.contains("| training samples/s |"), "{t}");
+    assert!(t.contains("| | 1 x 32 x 16 |"), "{t}");
+}
+
+#[test]
+fn bench_train_on_the_gpu() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let out = flyby(
+        dir.path(),
+        &[
+            "bench",
+            "train",
+            "--backend",
+            "gpu",
+            "--gpu-adapter",
+            "lavapipe",
+            "--agents",
+            "2",
+            "--envs",
+            "32",
+            "--rollout-steps",
+            "16",
+            "--updates",
+            "1",
+            "--json",
+        ],
+    );
+    let j = ok_json("flyby bench train --backend gpu", &out);
+    assert_eq!(j["backend"], "gpu", "{j}");
+    assert_eq!(j["agents"], 2, "{j}");
+    assert_eq!(j["envs_per_agent"], 32, "{j}");
+    assert_eq!(j["env"], "hover", "{j}");
+    assert!(j["adapter"].as_str().unwrap().contains("llvmpipe"), "{j}");
+    positive(&j["samples_per_s"], "samples_per_s");
+}
+
+#[test]
+fn study_run_on_the_gpu_trains_every_feasible_candidate() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("tiny.toml"), tiny_study("tiny-gpu", 2)).unwrap();
+    let done = ok_json(
+        "flyby study run --backend gpu",
+        &flyby(
+            d,
+            &[
+                "study",
+                "run",
+                "tiny.toml",
+                "--db",
+                "gpu.db",
+                "--backend",
+                "gpu",
+                "--gpu-adapter",
+                "lavapipe",
+                "--json",
+            ],
+        ),
+    );
+    assert_eq!(done["status"], "completed", "{done}");
+    assert_eq!(done["generations_completed"], 2, "{done}");
+    let shown = ok_json(
+        "flyby study show",
+        &flyby(d, &["study", "show", "1", "--db", "gpu.db", "--json"]),
+    );
+    assert_eq!(shown["status"], "completed", "{shown}");
+    let counts = shown["candidates"].as_object().unwrap();
+    for (state, n) in counts {
+        assert!(
+            matches!(state.as_str(), "evaluated" | "infeasible") || n == 0,
+            "candidates left {state}: {shown}"
+        );
+    }
+    let evaluated = counts.get("evaluated").and_then(Value::as_u64).unwrap_or(0);
+    assert!(evaluated >= 1, "{shown}");
+
+    // Every candidate, from the database: feasible ones trained once, with a policy.
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let rows = rt.block_on(async {
+        let store = flyby_store::Store::open(&d.join("gpu.db")).await.unwrap();
+        store.candidates(1, None).await.unwrap()
+    });
+    assert_eq!(rows.len() as u64, 8, "4 candidates x 2 generations");
+    let mut evaluated_ids = Vec::new();
+    for r in &rows {
+        match r.status.as_str() {
+            "evaluated" => {
+                assert!(r.policy_id.is_some(), "{r:?}");
+                assert_eq!(r.job_state.map(|s| s.as_str()), Some("done"), "{r:?}");
+                assert_eq!(r.attempt, Some(1), "{r:?}");
+                let o: Value = serde_json::from_str(r.objectives_json.as_deref().unwrap()).unwrap();
+                assert!(o["mean_return"].as_f64().is_some_and(f64::is_finite), "{r:?}");
+                positive(&o["hover_endurance_min"], "hover_endurance_min");
+                evaluated_ids.push(r.id);
+            }
+            "infeasible" => assert!(r.job_id.is_none(), "{r:?}"),
+            other => panic!("candidate left {other}: {r:?}"),
+        }
+    }
+    assert_eq!(evaluated_ids.len() as u64, evaluated);
+
+    // The front: non-empty, evaluated candidates only, none dominating another.
+    let front = ok_json(
+        "flyby pareto export",
+        &flyby(
+            d,
+            &["pareto", "export", "1", "--db", "gpu.db", "--format", "json"],
+        ),
+    );
+    let members = front["front"].as_array().unwrap();
+    assert!(!members.is_empty(), "{front}");
+    let objs: Vec<(f64, f64)> = members
+        .iter()
+        .map(|m| {
+            assert!(
+                evaluated_ids.contains(&m["candidate"].as_i64().unwrap()),
+                "{m}"
+            );
+            assert!(m["policy_id"].as_i64().is_some(), "{m}");
+            (
+                m["objectives"]["mean_return"].as_f64().unwrap(),
+                m["objectives"]["hover_endurance_min"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    for (i, a) in objs.iter().enumerate() {
+        for (j, b) in objs.iter().enumerate() {
+            let dominates = b.0 >= a.0 && b.1 >= a.1 && (b.0 > a.0 || b.1 > a.1);
+            assert!(!(i != j && dominates), "front member {j} dominates {i}: {front}");
+        }
+    }
+}
+
+#[test]
+fn a_gpu_worker_whose_device_is_lost_hands_its_job_back() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let server = Server::start(d);
+    let id = server.submit(&tiny_study("tiny-gpu-fault", 1));
+    let mut gpu = spawn(
+        d,
+        &[
+            "worker",
+            "--server",
+            &server.url,
+            "--name",
+            "gpu-doomed",
+            "--backend",
+            "gpu",
+            "--gpu-adapter",
+            "lavapipe",
+            "--grace-s",
+            "5",
+        ],
+        &[("FLYBY_GPU_FAULT_AFTER_SUBMITS", "5")],
+        "gpu-worker.log",
+    );
+    // The fault is fatal for the worker: it stops on its own.
+    let status = gpu.wait_exit(Duration::from_secs(120)).unwrap_or_else(|| {
+        panic!(
+            "the GPU worker did not stop after its device was lost:\n{}\n--- server\n{}",
+            gpu.log(),
+            server.proc.log()
+        )
+    });
+    let log = gpu.log();
+    eprintln!("GPU worker exited with {status}");
+    assert!(log.contains("FLYBY_GPU_FAULT_AFTER_SUBMITS"), "{log}");
+    assert!(log.contains("GPU failed"), "{log}");
+    assert!(log.contains("backend=gpu"), "{log}");
+
+    // Its job is back in the queue with the reason, not left leased.
+    let list = server.get(&format!("/v1/studies/{id}/candidates"));
+    let cands = list["candidates"].as_array().unwrap();
+    for c in cands {
+        assert_ne!(c["job_state"], "leased", "a job left leased: {c}");
+    }
+    let hit: Vec<&Value> = cands
+        .iter()
+        .filter(|c| {
+            c["last_error"]
+                .as_str()
+                .is_some_and(|e| e.contains("injected by FLYBY_GPU_FAULT_AFTER_SUBMITS"))
+        })
+        .collect();
+    assert_eq!(hit.len(), 1, "one job should carry the fault: {list}");
+    let faulted = hit[0].clone();
+    assert_eq!(faulted["job_state"], "queued", "{faulted}");
+    assert_eq!(faulted["status"], "queued", "{faulted}");
+    assert_eq!(faulted["attempt"], 1, "{faulted}");
+    assert!(faulted["lease_owner"].is_null(), "{faulted}");
+
+    // A CPU worker finishes the study, the faulted candidate on its second attempt.
+    let cpu = spawn(
+        d,
+        &[
+            "worker",
+            "--server",
+            &server.url,
+            "--name",
+            "cpu-survivor",
+            "--backend",
+            "cpu",
+            "--grace-s",
+            "5",
+        ],
+        &[],
+        "cpu-worker.log",
+    );
+    wait_for(
+        "the CPU worker to finish the study",
+        Duration::from_secs(120),
+        &[&cpu, &server.proc],
+        || server.get(&format!("/v1/studies/{id}"))["status"] == "completed",
+    );
+    let list = server.get(&format!("/v1/studies/{id}/candidates"));
+    for c in list["candidates"].as_array().unwrap() {
+        match c["status"].as_str().unwrap() {
+            "evaluated" => {
+                assert_eq!(c["job_state"], "done", "{c}");
+                assert!(c["policy_id"].as_i64().is_some(), "{c}");
+                if c["id"] == faulted["id"] {
+                    assert_eq!(c["attempt"], 2, "{c}");
+                    assert_eq!(c["lease_owner"], Value::Null, "{c}");
+                } else {
+                    assert_eq!(c["attempt"], 1, "{c}");
+                }
+            }
+            "infeasible" => assert!(c["job_state"].is_null(), "{c}"),
+            other => panic!("candidate left {other}: {c}"),
+        }
+    }
+    assert!(
+        list["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c["id"] == faulted["id"] && c["status"] == "evaluated"),
+        "the faulted candidate was not trained again: {list}"
+    );
+}
