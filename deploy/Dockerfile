@@ -10,7 +10,8 @@
 #   docker run -d --name flyby-server -p 8080:8080 -v flyby-data:/var/lib/flyby \
 #     -e FLYBY_USER_TOKEN -e FLYBY_WORKER_TOKEN flyby:latest
 #
-# Worker (on a GPU node add `--gpus 1`):
+# Worker (on a GPU node add `--gpus 1` and `--backend gpu`; `auto` falls back
+# to the CPU when no GPU is visible):
 #
 #   docker run -d -e FLYBY_SERVER=http://HOST:8080 -e FLYBY_WORKER_TOKEN \
 #     flyby:latest worker --concurrency 1 --grace-s 120
@@ -29,12 +30,16 @@ RUN --mount=type=cache,target=/usr/local/cargo/registry \
     && install -m 0755 target/release/flyby /usr/local/bin/flyby
 
 FROM debian:bookworm-slim
-# ca-certificates: workers may reach the server over https. The version is
-# not pinned: bookworm's security updates replace it.
+# ca-certificates: workers may reach the server over https. libvulkan1: the
+# Vulkan loader of the GPU backend (the driver's ICD comes from the host: the
+# NVIDIA container toolkit mounts it when the "graphics" capability is asked
+# for, below). The versions are not pinned: bookworm's security updates
+# replace them.
 # hadolint ignore=DL3008
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends ca-certificates \
+    && apt-get install -y --no-install-recommends ca-certificates libvulkan1 \
     && rm -rf /var/lib/apt/lists/*
+ENV NVIDIA_DRIVER_CAPABILITIES=compute,utility,graphics
 RUN groupadd --system --gid 10001 flyby \
     && useradd --system --uid 10001 --gid flyby --home-dir /var/lib/flyby \
        --no-create-home --shell /usr/sbin/nologin flyby \

@@ -68,6 +68,10 @@ spec:
               value: info
             - name: FLYBY_LOG_FORMAT
               value: json
+            # The NVIDIA device plugin mounts the Vulkan ICD of the GPU backend only
+            # with the graphics capability.
+            - name: NVIDIA_DRIVER_CAPABILITIES
+              value: compute,utility,graphics
           resources:
             requests:
               cpu: "2"

@@ -231,8 +231,8 @@ fn the_worker_refuses_what_it_cannot_do_before_it_connects() {
     let started = Instant::now();
     fails_with(
         d,
-        &["worker", "--server", &url, "--token", "t", "--backend", "gpu"],
-        &["the GPU backend is not built yet (issue #11); use --backend cpu or auto"],
+        &["worker", "--server", &url, "--token", "t", "--backend", "gpu", "--gpu-adapter", "no-such-gpu-xyz"],
+        &["--backend", "no GPU adapter", "no-such-gpu-xyz"],
     );
     assert!(started.elapsed() < Duration::from_secs(5));
     fails_with(

@@ -294,7 +294,7 @@ impl Shared {
 
 /// Runs a worker until `stop` is set (by SIGTERM / SIGINT in `flyby worker`), then finishes or
 /// hands back its running jobs within the grace and returns what it did. Errors: options out
-/// of range, `--backend gpu` (not built yet), an unusable server URL or token, and final
+/// of range, a backend that cannot be had (`--backend gpu` without a GPU), an unusable server URL or token, and final
 /// answers from the server (401 / 403).
 pub async fn run_worker(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<WorkerReport, WorkerError> {
     if !(1..=MAX_CONCURRENCY).contains(&opts.concurrency) {

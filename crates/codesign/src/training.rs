@@ -184,7 +184,7 @@ impl RunState {
         let mut line = serde_json::to_value(&m).map_err(CodesignError::json)?;
         let mut this_eval = None;
         if let Some(pe) = &spec.eval
-            && upd % pe.every == 0
+            && upd.is_multiple_of(pe.every)
         {
             let p = snapshot()?;
             let r = evaluate_policy(
@@ -211,7 +211,7 @@ impl RunState {
         hooks.update(&m, &line, this_eval.as_ref());
         self.lines.push(line);
         self.metrics.push(m);
-        if spec.checkpoint_every > 0 && upd % spec.checkpoint_every == 0 {
+        if spec.checkpoint_every > 0 && upd.is_multiple_of(spec.checkpoint_every) {
             hooks.checkpoint(&snapshot()?)?;
         }
         Ok(())

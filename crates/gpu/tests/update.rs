@@ -448,7 +448,12 @@ fn compare(g: &Gpu, label: &str, case: Case, seeds: &[u64]) -> Worst {
                 *slot = slot.max(*e);
             }
         }
-        for (_, e) in step_errors(&arch, &ag.net.params, &out.params[a], &params) {
+        // The change the update makes, against its own size (a stricter view of the params).
+        for (name, e) in step_errors(&arch, &ag.net.params, &out.params[a], &params) {
+            assert!(
+                e < 1e-3,
+                "{label} agent {a}: the update step of {name} differs by {e:.3e} of its size"
+            );
             w.step = w.step.max(e);
         }
         assert_eq!(stats.len(), out.stats.len(), "{label}: number of updates");
@@ -580,12 +585,12 @@ fn the_gpu_update_is_deterministic() {
     let x = run_gpu(&g, &case, &cfg, &agents);
     let y = run_gpu(&g, &case, &cfg, &agents);
     let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<u32>>();
-    for a in 0..agents.len() {
+    for (a, ag) in agents.iter().enumerate() {
         assert_eq!(bits(&x.params[a]), bits(&y.params[a]), "agent {a}: parameters");
         assert_eq!(bits(&x.adam[a].m), bits(&y.adam[a].m), "agent {a}: Adam m");
         assert_eq!(bits(&x.adam[a].v), bits(&y.adam[a].v), "agent {a}: Adam v");
         assert_ne!(
-            x.params[a], agents[a].net.params,
+            x.params[a], ag.net.params,
             "agent {a}: the update changes the parameters"
         );
     }
