@@ -661,7 +661,12 @@ fn a_gpu_worker_whose_device_is_lost_hands_its_job_back() {
     let list = server.get(&format!("/v1/studies/{id}/candidates"));
     let cands = list["candidates"].as_array().unwrap();
     for c in cands {
-        assert_ne!(c["job_state"], "leased", "a job left leased: {c}");
+        assert_ne!(
+            c["job_state"],
+            "leased",
+            "a job left leased: {c}\n--- GPU worker\n{log}\n--- server\n{}",
+            server.proc.log()
+        );
     }
     let hit: Vec<&Value> = cands
         .iter()

@@ -638,8 +638,10 @@ async fn train(sh: &Arc<Shared>, spec: CandidateSpec, hooks: Hooks) -> Trained {
         Ok(Ok(r)) => Trained::Done(Box::new(r)),
         Ok(Err(CodesignError::Cancelled)) => Trained::Cancelled,
         // A device fault (lost device, driver error) is this worker's, not the candidate's:
-        // the job goes back for another worker, and this worker stops taking jobs.
-        Ok(Err(e @ (CodesignError::Gpu(_) | CodesignError::Population(_)))) => {
+        // the job goes back for another worker, and this worker stops taking jobs. A job
+        // too large for this GPU (a buffer or dispatch past a limit) fails like any other
+        // training error.
+        Ok(Err(e)) if e.is_device_fault() => {
             tracing::error!("GPU failed: {e}; this worker stops claiming jobs");
             sh.set_fatal();
             Trained::Panicked(e.to_string())

@@ -66,6 +66,15 @@ pub struct DivergedRun {
 }
 
 impl CodesignError {
+    /// A GPU device fault (see `flyby_gpu::GpuError::is_device_fault`): the device, not the
+    /// candidate, failed; the candidate may train elsewhere.
+    pub fn is_device_fault(&self) -> bool {
+        match self {
+            CodesignError::Gpu(e) => e.is_device_fault(),
+            _ => false,
+        }
+    }
+
     pub(crate) fn invalid(origin: &str, field: &str, rule: impl Into<String>) -> CodesignError {
         CodesignError::Invalid {
             origin: origin.to_string(),

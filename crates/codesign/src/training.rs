@@ -375,7 +375,10 @@ pub fn train_population(
                         states[a] = None;
                         results[a] = Some(Err(e));
                     } else if st.stop == Some(StopReason::Target) {
+                        // The outcome now: the policy as it stopped.
                         t.set_active(a, false);
+                        let st = states[a].take().expect("state present");
+                        results[a] = Some(snap(&t, a).map(|p| st.outcome(p)));
                     }
                 }
                 Err(source) => {

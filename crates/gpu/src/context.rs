@@ -684,6 +684,70 @@ impl Gpu {
     }
 }
 
+impl Gpu {
+    /// Several ranges (`buffer`, byte offset, count of `T`) read back with one copy
+    /// submission and one wait.
+    pub fn read_many<T: Pod>(&self, parts: &[(&wgpu::Buffer, u64, usize)]) -> Result<Vec<Vec<T>>> {
+        let sz = std::mem::size_of::<T>() as u64;
+        let sizes: Vec<u64> = parts
+            .iter()
+            .map(|p| (p.2 as u64 * sz).next_multiple_of(4))
+            .collect();
+        let total: u64 = sizes.iter().sum();
+        if total == 0 {
+            return Ok(parts.iter().map(|_| Vec::new()).collect());
+        }
+        let staging = self.buffer(
+            "read-back",
+            total,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            "read back less at a time",
+        )?;
+        let mut enc = self.encoder("read-back");
+        let mut at = 0;
+        for (p, &len) in parts.iter().zip(&sizes) {
+            if len > 0 {
+                enc.copy_buffer_to_buffer(p.0, p.1, &staging, at, len);
+            }
+            at += len;
+        }
+        self.submit(enc)?;
+        let done: Arc<Mutex<Option<std::result::Result<(), wgpu::BufferAsyncError>>>> =
+            Arc::new(Mutex::new(None));
+        let d = done.clone();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            *d.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
+        });
+        self.wait()?;
+        let status = done.lock().unwrap_or_else(|p| p.into_inner()).take();
+        let fail = |message: String| GpuError::ReadBack {
+            buffer: "read-back".into(),
+            message,
+        };
+        match status {
+            Some(Ok(())) => {}
+            Some(Err(e)) => return Err(fail(e.to_string())),
+            None => return Err(fail("the device never answered the map request".into())),
+        }
+        let out = {
+            let view = staging
+                .slice(..)
+                .get_mapped_range()
+                .map_err(|e| fail(e.to_string()))?;
+            let mut out = Vec::with_capacity(parts.len());
+            let mut at = 0usize;
+            for (p, &len) in parts.iter().zip(&sizes) {
+                let bytes = p.2 * sz as usize;
+                out.push(bytemuck::pod_collect_to_vec::<u8, T>(&view[at..at + bytes]));
+                at += len as usize;
+            }
+            out
+        };
+        staging.unmap();
+        Ok(out)
+    }
+}
+
 fn buf_label(_b: &wgpu::Buffer) -> String {
     "buffer".to_string()
 }
@@ -697,15 +761,26 @@ mod tests {
         // WebGL2-class limits: no storage buffers in compute at all.
         let e = check_limits("toy", &wgpu::Limits::downlevel_webgl2_defaults()).unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("toy") && msg.contains("max_storage_buffers_per_shader_stage"), "{msg}");
+        assert!(
+            msg.contains("toy") && msg.contains("max_storage_buffers_per_shader_stage"),
+            "{msg}"
+        );
         // WebGPU's baseline has 8 storage buffers per stage; the env step binds 10.
         let mut l = wgpu::Limits::default();
-        assert!(check_limits("baseline", &l).unwrap_err().to_string().contains("is 8"));
+        assert!(
+            check_limits("baseline", &l)
+                .unwrap_err()
+                .to_string()
+                .contains("is 8")
+        );
         l.max_storage_buffers_per_shader_stage = 16;
         check_limits("enough", &l).unwrap();
         l.max_compute_workgroup_storage_size = 8192;
         let msg = check_limits("small", &l).unwrap_err().to_string();
-        assert!(msg.contains("max_compute_workgroup_storage_size is 8192") && msg.contains("16384"), "{msg}");
+        assert!(
+            msg.contains("max_compute_workgroup_storage_size is 8192") && msg.contains("16384"),
+            "{msg}"
+        );
     }
 
     #[test]

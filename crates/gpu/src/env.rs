@@ -721,13 +721,21 @@ impl GpuEnv {
         let counts = self.read_episode_counts(gpu)?;
         let base = (1 + self.agents).next_multiple_of(EP_WORDS);
         let mut out = Vec::with_capacity(self.agents);
-        for (a, &c) in counts.iter().enumerate() {
-            let m = (c as usize).min(self.capacity);
-            let words: Vec<u32> = gpu.read(
-                &self.ep,
-                ((base + a * self.capacity * EP_WORDS) * 4) as u64,
-                m * EP_WORDS,
-            )?;
+        // Every agent's records in one read-back.
+        let parts: Vec<(&wgpu::Buffer, u64, usize)> = counts
+            .iter()
+            .enumerate()
+            .map(|(a, &c)| {
+                let m = (c as usize).min(self.capacity);
+                (
+                    &self.ep,
+                    ((base + a * self.capacity * EP_WORDS) * 4) as u64,
+                    m * EP_WORDS,
+                )
+            })
+            .collect();
+        let all: Vec<Vec<u32>> = gpu.read_many(&parts)?;
+        for words in all {
             let mut eps: Vec<GpuEpisode> = words
                 .chunks_exact(EP_WORDS)
                 .map(|r| GpuEpisode {

@@ -56,6 +56,16 @@ pub enum GpuError {
 }
 
 impl GpuError {
+    /// Whether this is the device's fault (lost, a driver or read-back failure, a shader the
+    /// driver refused) rather than the job's (sizes past a limit, bad settings): after a
+    /// device fault the device is unusable and the work belongs on another one.
+    pub fn is_device_fault(&self) -> bool {
+        matches!(
+            self,
+            GpuError::DeviceLost { .. } | GpuError::ReadBack { .. } | GpuError::Shader { .. }
+        )
+    }
+
     pub fn invalid(what: impl Into<String>, rule: impl Into<String>) -> GpuError {
         GpuError::Invalid {
             what: what.into(),

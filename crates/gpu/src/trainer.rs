@@ -87,6 +87,7 @@ struct Device {
     obs_r: wgpu::Buffer,
     flags: wgpu::Buffer,
     actions: wgpu::Buffer,
+    norm_backup: wgpu::Buffer,
 }
 
 /// A population PPO trainer on one GPU.
@@ -163,22 +164,33 @@ impl GpuTrainer {
             minibatches: cfg.minibatches,
         };
         let hint = "use fewer environments, agents or rollout steps";
+        // The network's row tiles are 64 rows: one dispatch covers at most 65535 tiles.
+        let max_rows = 64 * gpu.limits().max_compute_workgroups_per_dimension as usize;
+        if shape.mb_rows() > max_rows || n > max_rows {
+            return Err(GpuError::invalid(
+                "training config",
+                format!(
+                    "a minibatch of {} rows (or {n} envs) is past the device's {max_rows} rows per \
+                     network dispatch: raise `minibatches` or lower `num_envs`",
+                    shape.mb_rows()
+                ),
+            ));
+        }
         let g: &Gpu = &gpu;
         // The largest buffer first, so an oversized population is refused before any work.
         let (rows, f) = (k * n, 4u64);
         let obs_r = g.storage("rollout obs", (t_len * rows * od) as u64 * f, hint)?;
-        // Finished episodes kept per agent and rollout (more are counted, not kept).
-        let capacity = (n * t_len).min((8 * n).max(65_536));
+        // Finished episodes kept per agent and rollout: every one (at most one per env and
+        // step), so metrics and the curriculum see them all; the records take half the
+        // rollout observations' memory, which was checked first.
+        let capacity = n * t_len;
         let vehicles: Vec<&Vehicle> = agents.iter().map(|a| a.vehicle).collect();
         let seeds: Vec<u64> = agents.iter().map(|a| a.seed).collect();
         let env = GpuEnv::new(g, &vehicles, task, env_cfg, n, &seeds, capacity)?;
-        if cfg.start_level > 0 {
-            for a in 0..k {
-                env.set_level(g, a, cfg.start_level)?;
-            }
-            let mut enc = g.encoder("reset at the start level");
-            env.encode_reset_all(&mut enc);
-            g.submit(enc)?;
+        // As the CPU trainer: the level applies to episodes started from now on (the first
+        // episodes were drawn at level 0 and the curriculum ignores them).
+        for a in 0..k {
+            env.set_level(g, a, cfg.start_level)?;
         }
         let ppo: Vec<AgentPpo> = agents
             .iter()
@@ -223,6 +235,7 @@ impl GpuTrainer {
         let clip = net_mb.bind_clip(g, &grad, &norm_out, cfg.max_grad_norm as f32)?;
         let adam_bind = adam.bind(g, &params, &grad)?;
         let obs_norm = ObsNormGpu::new(g, &setup, &ppo)?;
+        let norm_backup = g.storage("obs statistics backup", obs_norm.stats().size(), hint)?;
         let tgt_step = obs_norm.bind(g, &setup, env.obs(), &obs_r)?;
         let tgt_fin = obs_norm.bind(g, &setup, env.final_obs(), &fin_n)?;
         let tgt_last = obs_norm.bind(g, &setup, env.obs(), &last_n)?;
@@ -319,6 +332,7 @@ impl GpuTrainer {
                 obs_r,
                 flags,
                 actions,
+                norm_backup,
             },
             gpu,
             arch,
@@ -414,6 +428,8 @@ impl GpuTrainer {
         let s = &d.setup;
         let (rows, od) = (self.shape.rows() as u64, self.arch.obs_dim as u64);
         let slot_obs = rows * od * 4;
+        let stats = d.obs_norm.stats();
+        enc.copy_buffer_to_buffer(stats, 0, &d.norm_backup, 0, stats.size());
         d.env.encode_clear_episodes(enc);
         for t in 0..self.shape.steps {
             d.obs_norm.encode_update_normalize(enc, s, &d.tgt_step, t);
@@ -473,6 +489,20 @@ impl GpuTrainer {
         enc.copy_buffer_to_buffer(&d.adam_backup[1], o, d.adam.v(), o, len);
         let tw = d.adam.t().size() / self.shape.agents as u64;
         enc.copy_buffer_to_buffer(&d.adam_backup[2], a as u64 * tw, d.adam.t(), a as u64 * tw, tw);
+    }
+
+    /// Puts agent `a`'s observation statistics back to their state before the last rollout
+    /// (a stopped agent's normaliser, like its parameters, no longer changes).
+    fn restore_norm(&self, enc: &mut wgpu::CommandEncoder, a: usize) {
+        let d = &self.dev;
+        let per = d.obs_norm.stats().size() / self.shape.agents as u64;
+        enc.copy_buffer_to_buffer(
+            &d.norm_backup,
+            a as u64 * per,
+            d.obs_norm.stats(),
+            a as u64 * per,
+            per,
+        );
     }
 
     /// One rollout and one PPO update of every active agent. Entry a is `None` for an agent
@@ -560,6 +590,9 @@ impl GpuTrainer {
             let mut enc = g.encoder("restore");
             for &a in &restore {
                 self.restore(&mut enc, a);
+                if !active[a] {
+                    self.restore_norm(&mut enc, a);
+                }
             }
             g.submit(enc)?;
         }

@@ -356,8 +356,24 @@ async fn run_population(ctx: &Arc<Ctx>, k: usize, jobs: Vec<ClaimedJob>) -> Resu
     let n = begun.len();
     let outcomes: Vec<Trained> = match trained {
         Ok(Ok(results)) => results.into_iter().map(Ok).collect(),
-        // A device error concerns every candidate of the population: each fails (for good:
-        // the same device would fail the same way; a retry elsewhere is the operator's call).
+        // A device fault (lost device, driver error): the device is unusable, the candidates
+        // are not at fault. Every job goes back to the queue and the run stops; a resume
+        // opens the device afresh.
+        Ok(Err(e)) if e.is_device_fault() => {
+            for b in begun {
+                b.heartbeat.abort();
+                fail(&ctx.store, &b.job, &format!("GPU failed: {e}"), true, now_ms()).await?;
+                ctx.progress
+                    .candidate_finished(k, b.job.candidate_id, &CandidateEnd::Interrupted);
+            }
+            return Err(StudyError::NotAvailable(format!(
+                "the GPU failed ({e}); the study's jobs are back in the queue: resume it with \
+                 `flyby study resume {}`",
+                ctx.id
+            )));
+        }
+        // Anything else that concerns the whole population (its sizes past a device limit):
+        // each candidate fails with it (training is deterministic, it would fail again).
         Ok(Err(e)) => {
             let msg = e.to_string();
             (0..n)
