@@ -231,7 +231,17 @@ fn the_worker_refuses_what_it_cannot_do_before_it_connects() {
     let started = Instant::now();
     fails_with(
         d,
-        &["worker", "--server", &url, "--token", "t", "--backend", "gpu", "--gpu-adapter", "no-such-gpu-xyz"],
+        &[
+            "worker",
+            "--server",
+            &url,
+            "--token",
+            "t",
+            "--backend",
+            "gpu",
+            "--gpu-adapter",
+            "no-such-gpu-xyz",
+        ],
         &["--backend", "no GPU adapter", "no-such-gpu-xyz"],
     );
     assert!(started.elapsed() < Duration::from_secs(5));

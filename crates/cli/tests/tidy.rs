@@ -38,7 +38,10 @@ fn only_the_gpu_crate_depends_on_wgpu() {
     let mut found = Vec::new();
     for dir in crate_dirs() {
         let name = dir.file_name().unwrap().to_str().unwrap().to_string();
-        if dependencies(&dir.join("Cargo.toml")).iter().any(|d| d == "wgpu" || d.starts_with("wgpu-")) {
+        if dependencies(&dir.join("Cargo.toml"))
+            .iter()
+            .any(|d| d == "wgpu" || d.starts_with("wgpu-"))
+        {
             found.push(name);
         }
     }
