@@ -109,8 +109,12 @@ fn ok_json(what: &str, out: &Output) -> Value {
         text(&out.stderr),
         text(&out.stdout)
     );
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{what}: stdout is not one JSON object ({e}):\n{}", text(&out.stdout)))
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{what}: stdout is not one JSON object ({e}):\n{}",
+            text(&out.stdout)
+        )
+    })
 }
 
 fn small_config(dir: &Path) -> PathBuf {
@@ -447,7 +451,9 @@ fn bench_gpu_reports_both_backends() {
     assert_eq!(r["task"], "hover", "{r}");
     let env = r["env"].as_array().unwrap();
     assert_eq!(
-        env.iter().map(|e| e["envs"].as_u64().unwrap()).collect::<Vec<_>>(),
+        env.iter()
+            .map(|e| e["envs"].as_u64().unwrap())
+            .collect::<Vec<_>>(),
         [160, 1024],
         "{r}"
     );
@@ -457,7 +463,10 @@ fn bench_gpu_reports_both_backends() {
     }
     let train = r["train"].as_array().unwrap();
     assert_eq!(
-        train.iter().map(|t| t["agents"].as_u64().unwrap()).collect::<Vec<_>>(),
+        train
+            .iter()
+            .map(|t| t["agents"].as_u64().unwrap())
+            .collect::<Vec<_>>(),
         [1, 2],
         "{r}"
     );
@@ -599,10 +608,7 @@ fn study_run_on_the_gpu_trains_every_feasible_candidate() {
     let objs: Vec<(f64, f64)> = members
         .iter()
         .map(|m| {
-            assert!(
-                evaluated_ids.contains(&m["candidate"].as_i64().unwrap()),
-                "{m}"
-            );
+            assert!(evaluated_ids.contains(&m["candidate"].as_i64().unwrap()), "{m}");
             assert!(m["policy_id"].as_i64().is_some(), "{m}");
             (
                 m["objectives"]["mean_return"].as_f64().unwrap(),
@@ -653,6 +659,15 @@ fn a_gpu_worker_whose_device_is_lost_hands_its_job_back() {
     });
     let log = gpu.log();
     eprintln!("GPU worker exited with {status}");
+    // A failed exit, so that a supervisor (systemd `Restart=on-failure`) sees it.
+    assert!(
+        !status.success(),
+        "a worker stopped by its GPU exits with an error:\n{log}"
+    );
+    assert!(
+        log.contains("the worker stopped after handing its jobs back"),
+        "{log}"
+    );
     assert!(log.contains("FLYBY_GPU_FAULT_AFTER_SUBMITS"), "{log}");
     assert!(log.contains("GPU failed"), "{log}");
     assert!(log.contains("backend=gpu"), "{log}");

@@ -199,6 +199,8 @@ struct Shared {
     grace: Duration,
     fatal: AtomicBool,
     fatal_at: OnceLock<Instant>,
+    /// Why the GPU failed, when it did (the worker then stops and exits with an error).
+    gpu_fault: OnceLock<String>,
     counts: Counts,
 }
 
@@ -360,6 +362,7 @@ pub async fn run_worker(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<Wo
         grace: opts.grace,
         fatal: AtomicBool::new(false),
         fatal_at: OnceLock::new(),
+        gpu_fault: OnceLock::new(),
         counts: Counts {
             completed: AtomicU64::new(0),
             failed: AtomicU64::new(0),
@@ -409,9 +412,13 @@ pub async fn run_worker(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<Wo
         dropped = r.dropped,
         "worker stopped"
     );
-    match first_err {
-        Some(e) => Err(e),
-        None => Ok(r),
+    match (first_err, shared.gpu_fault.get()) {
+        (Some(e), _) => Err(e),
+        // A supervisor restarts a worker that failed (systemd `Restart=on-failure`).
+        (None, Some(reason)) => Err(WorkerError::Backend(format!(
+            "the GPU failed ({reason}); the worker stopped after handing its jobs back"
+        ))),
+        (None, None) => Ok(r),
     }
 }
 
@@ -643,6 +650,7 @@ async fn train(sh: &Arc<Shared>, spec: CandidateSpec, hooks: Hooks) -> Trained {
         // training error.
         Ok(Err(e)) if e.is_device_fault() => {
             tracing::error!("GPU failed: {e}; this worker stops claiming jobs");
+            let _ = sh.gpu_fault.set(e.to_string());
             sh.set_fatal();
             Trained::Panicked(e.to_string())
         }
@@ -759,7 +767,9 @@ where
     F: FnMut() -> Fut,
     Fut: Future<Output = Result<T, ClientError>>,
 {
-    let fixed = hand_back.then(|| Instant::now() + HAND_BACK_BUDGET);
+    // A hand-back, or anything still to send after a fatal error (whose deadline is "now"),
+    // gets a fixed budget instead of the shutdown deadline.
+    let fixed = (hand_back || sh.fatal.load(Ordering::Relaxed)).then(|| Instant::now() + HAND_BACK_BUDGET);
     let limit = || fixed.or_else(|| sh.shutdown_deadline());
     let until_limit = || async {
         loop {
