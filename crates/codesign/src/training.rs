@@ -12,6 +12,7 @@ use flyby_rl::{
     EvalReport, Policy, RlError, SimVecEnv, TrainConfig, Trainer, UpdateMetrics, VecEnv, evaluate,
 };
 use flyby_sim::{EnvConfig, Task, Vehicle};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{CodesignError, DivergedRun};
@@ -147,6 +148,25 @@ pub fn evaluate_policy(
     Ok(evaluate(policy, &mut env, max)?)
 }
 
+/// Whether update `upd` of `spec` is followed by a periodic evaluation.
+fn eval_due(spec: &RunSpec<'_>, upd: usize) -> bool {
+    spec.eval.as_ref().is_some_and(|pe| upd.is_multiple_of(pe.every))
+}
+
+/// The periodic evaluation of `policy` at `level` (seed `seed ^ 0xE7A1`).
+fn periodic_eval(spec: &RunSpec<'_>, policy: &Policy, level: usize) -> Result<EvalReport, CodesignError> {
+    let pe = spec.eval.as_ref().expect("an evaluation is configured");
+    evaluate_policy(
+        policy,
+        spec.vehicle,
+        spec.task,
+        spec.env_cfg,
+        pe.episodes,
+        spec.seed ^ 0xE7A1,
+        level,
+    )
+}
+
 /// The bookkeeping of one run between updates: metrics lines, periodic evaluation and the
 /// stop rule. One copy of the rule for both backends (the CPU loop in [`train`], the GPU
 /// population loop in [`train_population`]).
@@ -169,33 +189,28 @@ impl RunState {
         }
     }
 
-    /// Handles update `m`: evaluation when due (on `snapshot()`, at `level`), hooks,
-    /// checkpoints. Sets `stop` when the stop rule fires.
+    /// Handles update `m`: evaluation when due (`done_eval` when the caller ran it, else on
+    /// `snapshot()` at `level` of `levels`), hooks, checkpoints. Sets `stop` when the stop rule
+    /// fires.
     fn after_update(
         &mut self,
         spec: &RunSpec<'_>,
         m: UpdateMetrics,
-        level: usize,
-        levels: usize,
+        (level, levels): (usize, usize),
         snapshot: &dyn Fn() -> Result<Policy, CodesignError>,
+        done_eval: Option<Result<EvalReport, CodesignError>>,
         hooks: &mut dyn TrainHooks,
     ) -> Result<(), CodesignError> {
         let upd = m.update;
         let mut line = serde_json::to_value(&m).map_err(CodesignError::json)?;
         let mut this_eval = None;
         if let Some(pe) = &spec.eval
-            && upd.is_multiple_of(pe.every)
+            && eval_due(spec, upd)
         {
-            let p = snapshot()?;
-            let r = evaluate_policy(
-                &p,
-                spec.vehicle,
-                spec.task,
-                spec.env_cfg,
-                pe.episodes,
-                spec.seed ^ 0xE7A1,
-                level,
-            )?;
+            let r = match done_eval {
+                Some(r) => r?,
+                None => periodic_eval(spec, &snapshot()?, level)?,
+            };
             line["eval_success_rate"] = r.success_rate.into();
             line["eval_mean_return"] = r.mean_return.into();
             line["eval_mean_length"] = r.mean_length.into();
@@ -275,7 +290,7 @@ pub fn train(spec: &RunSpec<'_>, hooks: &mut dyn TrainHooks) -> Result<RunOutcom
             Err(e) => return Err(e.into()),
         };
         let levels = t.env().num_levels();
-        st.after_update(spec, m, t.level(), levels, &|| snapshot(&t, spec), hooks)?;
+        st.after_update(spec, m, (t.level(), levels), &|| snapshot(&t, spec), None, hooks)?;
         if st.stop == Some(StopReason::Target) {
             break;
         }
@@ -356,6 +371,23 @@ pub fn train_population(
             break;
         }
         let updates = t.iterate()?;
+        // The evaluations due now run in parallel on the CPU (the policies read back first):
+        // with many agents they would otherwise take longer than the GPU's updates.
+        let due: Vec<(usize, Result<Policy, CodesignError>)> = (0..k)
+            .filter(|&a| {
+                states[a].is_some() && matches!(&updates[a], Some(Ok(m)) if eval_due(&specs[a], m.update))
+            })
+            .map(|a| (a, snap(&t, a)))
+            .collect();
+        let levels_now: Vec<usize> = (0..k).map(|a| t.level(a)).collect();
+        let mut evals: Vec<Option<Result<EvalReport, CodesignError>>> = (0..k).map(|_| None).collect();
+        let done: Vec<(usize, Result<EvalReport, CodesignError>)> = due
+            .into_par_iter()
+            .map(|(a, p)| (a, p.and_then(|p| periodic_eval(&specs[a], &p, levels_now[a]))))
+            .collect();
+        for (a, r) in done {
+            evals[a] = Some(r);
+        }
         for (a, u) in updates.into_iter().enumerate() {
             let Some(u) = u else { continue };
             let Some(st) = states[a].as_mut() else { continue };
@@ -365,9 +397,9 @@ pub fn train_population(
                     let r = st.after_update(
                         &specs[a],
                         m,
-                        level,
-                        t.num_levels(),
+                        (level, t.num_levels()),
                         &|| snap(&t, a),
+                        evals[a].take(),
                         &mut *hooks[a],
                     );
                     if let Err(e) = r {
