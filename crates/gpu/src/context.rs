@@ -631,56 +631,7 @@ impl Gpu {
     /// Copies `count` values of `T` from byte `offset` of `buf` back to the host (after all
     /// work submitted so far).
     pub fn read<T: Pod>(&self, buf: &wgpu::Buffer, offset: u64, count: usize) -> Result<Vec<T>> {
-        let bytes = (count * std::mem::size_of::<T>()) as u64;
-        if bytes == 0 {
-            return Ok(Vec::new());
-        }
-        let label = buf_label(buf);
-        let size = bytes.next_multiple_of(4);
-        let staging = self.buffer(
-            "read-back",
-            size,
-            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            "read back less at a time",
-        )?;
-        let mut enc = self.encoder("read-back");
-        enc.copy_buffer_to_buffer(buf, offset, &staging, 0, size);
-        self.submit(enc)?;
-        let done: Arc<Mutex<Option<std::result::Result<(), wgpu::BufferAsyncError>>>> =
-            Arc::new(Mutex::new(None));
-        let d = done.clone();
-        staging.map_async(wgpu::MapMode::Read, .., move |r| {
-            *d.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
-        });
-        self.wait()?;
-        let status = done.lock().unwrap_or_else(|p| p.into_inner()).take();
-        match status {
-            Some(Ok(())) => {}
-            Some(Err(e)) => {
-                return Err(GpuError::ReadBack {
-                    buffer: label,
-                    message: e.to_string(),
-                });
-            }
-            None => {
-                return Err(GpuError::ReadBack {
-                    buffer: label,
-                    message: "the device never answered the map request".into(),
-                });
-            }
-        }
-        let out = {
-            let view = staging
-                .slice(..)
-                .get_mapped_range()
-                .map_err(|e| GpuError::ReadBack {
-                    buffer: label.clone(),
-                    message: e.to_string(),
-                })?;
-            bytemuck::cast_slice::<u8, T>(&view[..bytes as usize]).to_vec()
-        };
-        staging.unmap();
-        Ok(out)
+        Ok(self.read_many(&[(buf, offset, count)])?.pop().unwrap_or_default())
     }
 }
 
@@ -746,10 +697,6 @@ impl Gpu {
         staging.unmap();
         Ok(out)
     }
-}
-
-fn buf_label(_b: &wgpu::Buffer) -> String {
-    "buffer".to_string()
 }
 
 #[cfg(test)]
