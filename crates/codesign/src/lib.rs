@@ -13,6 +13,69 @@
 //! - [`train`]: one PPO run with periodic evaluation, stop rule, divergence stop and checkpoint
 //!   hooks: what `flyby train` runs.
 //! - [`Recipe::for_task`]: each task's recommended training configuration and stop rule.
+//!
+//! Study results and the objective-noise measurements are in BENCHMARKS.md ("Co-design
+//! studies").
+//!
+//! # Study files
+//! `configs/studies/*.toml`, unknown keys rejected, every rule checked before any work,
+//! errors naming the key: `name`, `[search]` (population, generations, seed), `[vehicle]`
+//! (a `base` preset or an inline `spec`: the fixed parts), `[training]` (a built-in task, an
+//! optional bundled `config`, `steps` per seed, `envs`, `seeds` per candidate, `eval_every`,
+//! `stop_at`), `[evaluation]` (held-out episodes and seed), `[[genome]]` (name, lower,
+//! upper), `[[objective]]` (name, direction, optional hypervolume `reference`),
+//! `[constraints]` (`thrust_to_weight_min` 1.5, `rotor_clearance_min` 0.05 diameters,
+//! `tip_mach_max` 0.7 by default). The limits (population, generations, seeds, evaluation
+//! episodes) are this crate's constants.
+//!
+//! # Genes, objectives, constraints
+//! - **Genes**: `arm_length_m`, `rotor_radius_m`, `pitch_delta_deg`, `chord_scale`, `blades`
+//!   (integer), `motor`, `battery` (integer catalogue indices). Bounds must lie inside the
+//!   rule's one home (the rotor crate's limits, the catalogues' sizes). Any rotor gene turns
+//!   the measured APC blade into the parametric blade on the same base shape.
+//! - **Objectives**: `success_rate`, `mean_return`, `lap_time_s` (failures count as the time
+//!   limit, so it is defined for every policy) from the trained policy;
+//!   `hover_electrical_power_w`, `hover_endurance_min`, `mass_kg`, `span_m` from the vehicle
+//!   (direct BEM solves, deterministic).
+//! - **Constraints** are the simulator's margins (`flyby_sim::feasibility`), told to NSGA-II
+//!   as `g` values. **An infeasible genome is not trained** (geometry or otherwise): Deb's
+//!   rules rank an infeasible candidate by its violation alone and never compare its
+//!   objectives, so training it would buy nothing; its margins are stored and pull the search
+//!   toward feasibility.
+//!
+//! # A candidate's life
+//! genome -> [`Study::prepare`] (vehicle spec, summary, margins, and the job: a
+//! self-contained, serialisable [`CandidateSpec`]) -> [`train_candidate`] (the vehicle from a
+//! `TableCache`, one PPO run per training seed through [`train`], a held-out evaluation of
+//! each at the task's hardest level, training objectives averaged over seeds, the best
+//! seed's policy and every seed's curve kept). The result is a pure function of the spec on
+//! a given backend, whatever the thread count.
+//!
+//! **Common random numbers.** Every candidate of a study uses the same training seeds
+//! (derived from the study seed) and the same evaluation episodes, so two genomes are
+//! compared under the same noise. One training seed per candidate is the default: the
+//! objective-noise study (`objective_noise`, `flyby study noise`) splits the spread of an
+//! objective into its training-seed and evaluation-episode parts, and a second seed costs a
+//! whole training run for a modest cut in noise that NSGA-II's elitism (which re-tests good
+//! regions) mostly buys anyway. Studies whose decisions hang on small return differences
+//! set `seeds` higher. The success rate saturates for good genomes, so the bundled studies
+//! optimise the mean return instead (DESIGN-NOTES 6).
+//!
+//! # Training
+//! - [`train`] is the loop `flyby train`, the local runner and the worker share: periodic
+//!   evaluation with the stop rule (applied at the last curriculum level), the divergence
+//!   stop returning the last good policy ([`DivergedRun`]), checkpoints, progress and
+//!   cancellation as [`TrainHooks`]. One per-update rule (evaluation due, stop rule, hooks,
+//!   checkpoints) serves both backends.
+//! - **Backends**: [`train_on`] runs one run on the CPU, or on the GPU as a cohort of one;
+//!   `train_population` runs several runs (same task, env settings and training config) as
+//!   one GPU cohort, its periodic evaluations that fall due together running in parallel on
+//!   the CPU (they would outlast the GPU's updates otherwise); [`train_candidates`] trains
+//!   several candidates, on a GPU every seed of every candidate as one agent of one cohort.
+//! - **Recipes**: each task kind names its bundled training configuration and stop rule
+//!   (hover: `hover.toml`, evaluate every 10 updates, stop at 0.95; reach: `reach.toml`;
+//!   waypoint and gate tracks: `figure8.toml`, stop at 0.8 / 0.7), so `flyby train --task T`
+//!   without `--config`, and every study, train as well as the tuned commands.
 
 mod candidate;
 mod error;

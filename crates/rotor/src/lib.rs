@@ -1,20 +1,147 @@
 //! `flyby-rotor`: rotor aerodynamics for FlyBy.
 //!
-//! - [`geometry`]: blade stations (UIUC format), the parametric co-design blade;
-//! - [`airfoil`]: polars (XFOIL / airfoiltools, CCBlade.jl `.dat`), extension to
-//!   +-180 deg, interpolation in alpha and Re, the analytic airfoil;
+//! - geometry: blade stations (UIUC format: r/R, c/R, beta), tip and hub radius, blade
+//!   count; the parametric co-design blade (a base shape scaled by radius and chord scale,
+//!   a constant pitch change, 2-4 blades);
+//! - airfoils: polars (XFOIL / airfoiltools tables, CCBlade.jl `.dat` detected from the
+//!   content), extension to +-180 deg, interpolation in alpha and Re, the analytic airfoil
+//!   (thin-airfoil slope 2 pi up to a stall cl, quadratic drag), bundled XFOIL polars of
+//!   E63, NACA 4412 and Clark-Y (`data/SOURCES.md`);
 //! - [`Rotor::solve`]: a blade-element momentum solve with Prandtl tip and hub
 //!   losses that always converges (bracketed residual in the inflow angle,
 //!   Ning 2014) or returns an error;
-//! - [`table`]: thrust/torque lookup tables over (axial inflow, rotor speed) with
-//!   O(1) bilinear lookup, saved as versioned files;
-//! - [`limits`]: the documented parameter ranges (parametric blade, measured
-//!   geometry, tip Mach limit), one home for each rule;
-//! - [`measured`]: UIUC measurement files and validation against them.
+//! - tables: thrust/torque lookup tables over (axial inflow, rotor speed) with
+//!   O(1) bilinear lookup, saved in a checked binary format, with their accuracy check;
+//! - limits: the documented parameter ranges (parametric blade, measured
+//!   geometry, tip Mach limits, table size), one home for each rule;
+//! - measurements: UIUC static and J-sweep files, validation against them, zero-thrust J.
 //!
 //! Units are SI throughout: m, m/s, rad/s, N, N m, W, kg/m^3. Sign conventions:
 //! `v_axial` is the inflow along the rotor axis, positive in climb (air arriving
 //! from the front), negative in descent; `omega >= 0`.
+//!
+//! The crate does no I/O except in the functions named `from_file` / `read_*` / `load` /
+//! `save`; a solve never touches files. It knows nothing of vehicles, the CLI or plotting.
+//! Measured accuracy, speed and the validation against UIUC data are in BENCHMARKS.md
+//! ("Rotor").
+//!
+//! # The solve
+//! Propeller convention, the inflow angle phi as the one unknown per element. Momentum is
+//! written with the magnitude of the mass flux, so one set of relations covers climb, hover
+//! and descent:
+//!
+//! ```text
+//! v_i = k |U_a|,   a' / (1 - a') = k',   k = sigma' Cn / (4 F sin^2 phi)
+//! R(phi) = sin(phi) / G - (V / (omega r)) cos(phi) (1 + k'),   G = U_a / V
+//! ```
+//!
+//! The residual is Ning's (2014). It is scanned for a sign change per quadrant (24
+//! samples); a bracketing interval is split in 8 from the outer side, so the outermost of
+//! several close roots is taken, and solved with Brent's method. A root is accepted only if
+//! |R| < 1e-7 and the velocities are consistent (a sign change across a jump is rejected),
+//! otherwise the next interval or quadrant is tried; no root anywhere is
+//! `RotorError::NoConvergence` naming the radius and operating point. Zero inflow uses its
+//! own exact residual `s sin^2 phi = sigma' Cn / (4 F)` (no division by V), omega = 0 its own
+//! angular balance, and V = omega = 0 gives zero load. Quadrants are scanned from +-90 deg
+//! towards phi = 0 because BEM has a spurious root at phi -> 0 (swirl cancelling the blade
+//! speed when the disk flow stagnates).
+//!
+//! # Model decisions
+//! - **Empirical branch only where momentum theory fails.** The closure is a local thrust
+//!   coefficient C(a_t) in the turbine sense (a_t > 0 when the rotor slows the oncoming
+//!   flow). A thrusting propeller in climb or hover has a_t < 0: pure momentum theory,
+//!   whatever the induction (the paper's "a > 0.4 -> Buhl" rule is not used). Buhl's
+//!   empirical curve is used only for 0.4 < a_t <= 1.672, a rotor descending into its own
+//!   wake (turbulent-wake state and the adjacent vortex-ring region); below it windmill
+//!   brake momentum, above it momentum again. The curve is F times Buhl's quadratic at
+//!   F = 1, so C(a_t) is continuous across every state; pure momentum theory leaves a gap
+//!   at a_t = 1 (C = 2 on one side, 0 on the other) and thrust would jump as elements change
+//!   state with the descent rate. Small jumps remain in descent at low rotor speed, where
+//!   BEM has two roots and the scan order picks the one continuing hover: they limit the
+//!   table's accuracy in descent.
+//! - **Post-stall extension:** Viterna-Corrigan from each end of the polar data to +-90 deg,
+//!   flat plate (`0.7 cd_max sin a cos a`, `cd_max sin^2 a + cd_min |cos a|`) beyond, with
+//!   `cd_max = 1.11 + 0.018 AR`, AR = 5. Polars are resampled on a 0.25 deg grid over
+//!   +-180 deg; the grid takes data wherever the polar has them, so the extension never
+//!   leaks into the data range. A polar must cover at least -2..+6 deg to be extended;
+//!   `Extension::None` (CLI `--no-extrapolate`) turns any solve needing other angles into
+//!   `RotorError::PolarCoverage`.
+//! - **Reynolds number** from the relative speed without induction,
+//!   `rho sqrt(V^2 + (omega r)^2) c / mu` with mu = 1.81e-5 Pa s, per element and operating
+//!   point: it keeps the residual a smooth function of phi. Between polars cl and cd are
+//!   interpolated linearly in ln Re; above the highest the highest is used; below the lowest
+//!   (default `LowReynolds::LaminarDrag`) the lowest polar's drag is scaled as laminar skin
+//!   friction, `cd (Re_min / Re)^0.5` (Blasius; the CCBlade.jl / DuctAPE.jl skin-friction
+//!   correction with the laminar exponent), held below Re = 10^4, lift unchanged. Without it
+//!   small props, whose chord Re lies below every polar, have no Reynolds dependence at all.
+//!   `--low-re nearest` restores the nearest polar.
+//! - **Mach:** Prandtl-Glauert on the section lift, `cl / sqrt(1 - M^2)` with
+//!   `M = sqrt(V^2 + (omega r)^2) / 340.3 m/s` (capped at 0.9), on by default
+//!   (`--no-mach-correction`); tip Mach <= 0.7 by construction of the tables.
+//! - **Rotational augmentation** (stall delay, `--rotation-correction snel|du-selig`) is
+//!   available and off by default: Snel et al. 1994 (`f = 3 (c/r)^2`) or Du & Selig 1998
+//!   (a = b = d = 1, `Lambda = Omega R / W_tip`), moving cl towards the 2 pi line through
+//!   the polar's zero-lift angle, only where the polar lies below it, fading from 30 deg to
+//!   0 at 90 deg (CCBlade.jl's `rotation_correction`); Du-Selig's drag reduction is weighted
+//!   by the separated share of the lift so the attached range keeps its drag. It does not
+//!   lower the errors against the measured props, so it is not adopted.
+//! - **Elements:** 40 midpoints of a sine-spaced division of [hub, tip] (finer towards the
+//!   tip where F falls), chord and twist interpolated linearly between the UIUC stations;
+//!   the hub radius is the first station. UIUC beta is the chord line's angle to the rotor
+//!   plane, r/R and c/R as given.
+//! - **Default airfoil: Eppler E63 XFOIL polars** (Ncrit 9, Re 50k/100k/200k). The APC Slow
+//!   Flyer blade is a thin, strongly cambered low-Re section; of the bundled polars the E63
+//!   (4.3 % thick, highly cambered, designed for Re ~ 1e5) is the closest shape, and the
+//!   blade's chord Re at the measured speeds lies inside the polars' range. It was chosen for
+//!   shape and Re, not fitted; `--airfoil naca4412|clarky|analytic|FILE...` swaps it.
+//! - **One set of model settings for every prop** (`SolverOptions::default()`: 40 elements,
+//!   tip and hub loss, E63, Viterna, laminar drag below the lowest polar, Prandtl-Glauert, no
+//!   rotational augmentation). A correction is adopted only if it is standard and lowers the
+//!   errors on both measured props overall (the study is in BENCHMARKS.md). Known miss: the
+//!   APC 10x4.7 SF's zero-thrust advance ratio is predicted too low. At zero thrust
+//!   induction vanishes, so this is pure section data: the real sections reach zero lift at
+//!   a lower angle than any bundled XFOIL polar at these Re (laminar separation on the
+//!   pressure side at negative alpha). No physical correction available closes this
+//!   (rotational augmentation acts at high alpha, not at zero lift), so it is reported
+//!   rather than hidden by shifting alpha_0.
+//!
+//! # Lookup tables
+//! V nodes are piecewise uniform (0.5 m/s in [-10, -2] and [2, 30], 0.125 m/s within
+//! +-2 m/s, V = 0 a node exactly); omega is uniform in 128 cells from 0 to tip Mach 0.7; f32
+//! (thrust, torque) pairs row-major. The cell index is arithmetic on three segments (no
+//! search); inputs clamp to the edge. Tables are built in parallel with rayon, each node an
+//! independent solve, so the result does not depend on the thread count.
+//!
+//! `RotorTable::to_bytes` / `from_bytes` (what `save` / `load` write and read, and what the
+//! store keeps) are a versioned binary layout: magic, the format version, a JSON header
+//! (geometry hash, grid size, SHA-256 content hash), the grid spec and the f32 values
+//! little-endian, so a round trip is bit-exact and a corrupted, truncated or foreign blob is
+//! refused; version-1 JSON files are still read. The geometry
+//! hash is SHA-256 over the geometry, solver settings, solver algorithm version and
+//! resampled airfoil data, so a table built for another rotor, airfoil or setting is refused
+//! by `RotorTable::load(path, Some(&rotor))`; it is also the table's key in caches, the store
+//! and the service.
+//!
+//! **Accuracy** is measured where |T| > 5 % of the table's max |T| (torque where |Q| > 5 % of
+//! its max: torque crosses zero while thrust is large when the rotor windmills, and a
+//! relative error there means nothing). Points with an error above 0.5 % are scanned for a
+//! discontinuity of the exact solution in their cell (segments from the point to the four
+//! corners, a standing-out step bisected until only a jump can survive); the report gives
+//! the max over the remaining "continuous" points separately. The BEM solution does jump: in
+//! descent (vortex-ring / turbulent-wake states), and on rotors whose root stalls also in
+//! climb, an element has two roots over a range of inflow (attached and near-stall: static
+//! stall hysteresis), and the scan order follows one branch until it ends at a fold. No
+//! interpolant follows a step, so the accuracy target is judged on the continuous cells.
+//!
+//! # One home for each rule
+//! The limits module holds the parametric blade's ranges (radius 0.02-0.5 m, chord scale
+//! 0.25-4, pitch change -20..20 deg, 2-4 blades; `ParametricBlade::validate` is the only
+//! check, and the simulator and the co-design genome bounds read the same constants),
+//! measured blades' own wider rule, `TIP_MACH_MAX` = 0.7 (the top of every default table and
+//! a vehicle constraint), `SOLVE_TIP_MACH_MAX` = 0.95 (an operating point whose tip moves
+//! faster is refused by `Rotor::solve`: outside the model, not extrapolated) and
+//! `MAX_TABLE_NODES` = 10^6 (`TableSpec::validate` refuses a larger grid before allocating
+//! it). Numeric-table readers share one parser whose errors name file, line and column.
 
 pub mod airfoil;
 mod bem;

@@ -13,6 +13,57 @@
 //!
 //! Every error is `{"error": {"code", "message", "field"?}}` with a code from
 //! [`flyby_api::ErrorCode`].
+//!
+//! The server trains nothing and holds no study logic of its own: generations are finished
+//! by `flyby_study::finish_generation` and results checked by `flyby_study::accept_result`,
+//! the same functions the local runner uses; every wire type is `flyby-api`'s. Throughput and
+//! latency under simulated workers are in BENCHMARKS.md ("Service").
+//!
+//! # Routes
+//! Users submit a study (TOML, or the same keys as JSON; decoded key by key for errors naming
+//! the key, then validated as a study file), list, show, read generations, candidates and
+//! the Pareto front (JSON, or CSV with `Accept: text/csv`, byte for byte the local export),
+//! download a policy (SHA-256 in `x-flyby-sha256`) and cancel. Workers register, claim (a
+//! long poll, woken when jobs are queued), heartbeat, complete, fail, and get / put rotor
+//! tables (a put is checked to be the table its key names). `/healthz` answers while the
+//! database does, `/metrics` gives Prometheus text (jobs by state, workers alive, claims,
+//! lease expiries, completions, failures, request latency by route), `/openapi.json` the
+//! document.
+//!
+//! **OpenAPI**: `utoipa-axum`'s `OpenApiRouter` builds the router and the document from one
+//! route table, so the document lists exactly what is served (a test checks every operation
+//! both ways).
+//!
+//! # Auth
+//! Bearer tokens from the config file or `FLYBY_USER_TOKEN` / `FLYBY_WORKER_TOKEN` (each a
+//! comma-separated list), kept only as SHA-256 digests and compared in constant time
+//! (`subtle`). The user role submits, reads and cancels; the worker role makes the job
+//! calls; 401 without a known token, 403 for the other role. The server refuses to start
+//! without both kinds of token.
+//!
+//! # Leases and results
+//! The owner of a claim is the worker's registered name; heartbeats, completions and
+//! failures are fenced by attempt and owner inside the store's transaction (a cheap check
+//! first refuses a stale lease before a policy is decoded), so a refused call is 409
+//! `lease_lost` and changes nothing. A result is checked by `accept_result` (objectives
+//! exactly the job's, finite; the policy loads and has the simulator's sizes; the policy
+//! seed is one of the job's) before it is stored.
+//!
+//! # Orchestrator
+//! One task. After results (coalesced over a short window) and on every tick (`tick_ms`) it
+//! finishes each running study's generation once it is complete (tell, next ask, or the
+//! study completed at its budget); on every tick it expires leases (requeue while attempts
+//! remain, then the candidate fails with the reason). All state is in the store, so a
+//! restarted server carries on, and leases of a killed server's era expire by their stored
+//! time.
+//!
+//! # Limits and shutdown
+//! Request body (`limits.max_body_bytes`, 413 `payload_too_large`), a per-request timeout
+//! (408 `timeout`; a claim's wait comes on top), graceful shutdown on SIGTERM / SIGINT
+//! (waiting claims answer 204 at once, requests in flight finish, the store is closed), the
+//! open-files limit raised to the hard limit. The server is the single writer of its
+//! database: run one per database, on a local disk (SQLite's WAL does not work on network
+//! filesystems).
 
 mod auth;
 mod config;

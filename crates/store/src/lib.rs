@@ -5,6 +5,11 @@
 //! cached rotor tables and the training metrics. Every function takes the time
 //! (`now`, unix milliseconds) from the caller, so tests control the clock.
 //!
+//! The store knows no FlyBy type and makes no optimisation decision: it keeps the
+//! text and bytes its callers serialise (`flyby-study` decides what a generation,
+//! a candidate or a result means), and no other crate writes SQL. Throughput of the
+//! job cycle through the server is in BENCHMARKS.md ("Service").
+//!
 //! # Opening
 //! [`Store::open`] creates a missing (or empty) file, and otherwise first
 //! inspects it through a separate read-only connection, writing nothing:
@@ -53,7 +58,9 @@
 //!   update or evaluation of the attempt that completed.
 //! - `rotor_tables`: `hash` PK, `bytes`, `created_at`.
 //! - `workers`: `id`, `name` UNIQUE, `registered_at`, `last_seen`; schema 2
-//!   (migrations/0002_service.sql) adds `cores`, `gpu`, `backend`, `version`.
+//!   (migrations/0002_service.sql) adds `cores`, `gpu`, `backend`, `version`, and the
+//!   claim's two partial indexes, `jobs_queued` (queued jobs by id) and `jobs_leased`
+//!   (leased jobs by expiry).
 //!
 //! Every `*_json` column is CHECKed with `json_valid` and holds the text the
 //! caller gave, byte for byte (SQL never re-encodes it), so floats survive
@@ -67,13 +74,19 @@
 //!   tries to upgrade. An error anywhere (or a dropped future) rolls the whole
 //!   operation back; e.g. a `finish_generation` whose next generation is
 //!   refused leaves the finished generation running and the ranks unchanged.
+//! - **One writer.** Every write goes through one writer connection, so this
+//!   process's writers queue on it in FIFO order instead of sleeping in SQLite's
+//!   busy handler; readers have their own pool and run in parallel (WAL).
 //! - **Job lifecycle.** queued -> leased (claim: `attempt += 1`, lease set,
 //!   candidate running) -> done (candidate evaluated) | failed (candidate
 //!   failed, reason kept) | queued again (retry or expired lease, attempts
 //!   left) | cancelled (study cancelled or failed; candidate cancelled).
-//!   A claim is one `UPDATE ... WHERE id = (SELECT ... LIMIT 1) RETURNING`,
-//!   taking the lowest queued job id of a running study, else the lowest leased job whose
-//!   lease has expired (`lease_expires_at < now`) and that has attempts left.
+//!   A claim is one `UPDATE ... WHERE id = COALESCE(lowest queued, lowest expired)
+//!   RETURNING` that bumps the attempt: the lowest queued job id of a running study, else
+//!   the lowest leased job whose lease has expired (`lease_expires_at < now`) and that has
+//!   attempts left. Each probe is a walk of a partial index, so a claim costs the same
+//!   whatever the number of finished jobs. An expired or released lease requeues the job
+//!   while attempts remain; then the candidate fails with the reason kept.
 //! - **Fencing.** `heartbeat`, `complete_job` and `fail_job` carry the attempt
 //!   number from the claim (and, when given, the lease owner's name) and act
 //!   only while the job is leased by that attempt (of that owner); otherwise
