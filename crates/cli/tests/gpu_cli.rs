@@ -683,20 +683,32 @@ fn a_gpu_worker_whose_device_is_lost_hands_its_job_back() {
             server.proc.log()
         );
     }
-    let hit: Vec<&Value> = cands
+    // The worker claimed the whole generation and trained it as one cohort: every job it held
+    // carries the fault and is back in the queue, unclaimed.
+    let jobs: Vec<&Value> = cands.iter().filter(|c| !c["job_state"].is_null()).collect();
+    assert!(!jobs.is_empty(), "{list}");
+    assert!(log.contains("as one cohort on the GPU"), "{log}");
+    let hit: Vec<&Value> = jobs
         .iter()
+        .copied()
         .filter(|c| {
             c["last_error"]
                 .as_str()
                 .is_some_and(|e| e.contains("injected by FLYBY_GPU_FAULT_AFTER_SUBMITS"))
         })
         .collect();
-    assert_eq!(hit.len(), 1, "one job should carry the fault: {list}");
-    let faulted = hit[0].clone();
-    assert_eq!(faulted["job_state"], "queued", "{faulted}");
-    assert_eq!(faulted["status"], "queued", "{faulted}");
-    assert_eq!(faulted["attempt"], 1, "{faulted}");
-    assert!(faulted["lease_owner"].is_null(), "{faulted}");
+    assert_eq!(
+        hit.len(),
+        jobs.len(),
+        "every job of the cohort should carry the fault: {list}"
+    );
+    for faulted in &hit {
+        assert_eq!(faulted["job_state"], "queued", "{faulted}");
+        assert_eq!(faulted["status"], "queued", "{faulted}");
+        assert_eq!(faulted["attempt"], 1, "{faulted}");
+        assert!(faulted["lease_owner"].is_null(), "{faulted}");
+    }
+    let faulted_ids: Vec<Value> = hit.iter().map(|c| c["id"].clone()).collect();
 
     // A CPU worker finishes the study, the faulted candidate on its second attempt.
     let cpu = spawn(
@@ -727,23 +739,121 @@ fn a_gpu_worker_whose_device_is_lost_hands_its_job_back() {
             "evaluated" => {
                 assert_eq!(c["job_state"], "done", "{c}");
                 assert!(c["policy_id"].as_i64().is_some(), "{c}");
-                if c["id"] == faulted["id"] {
-                    assert_eq!(c["attempt"], 2, "{c}");
-                    assert_eq!(c["lease_owner"], Value::Null, "{c}");
-                } else {
-                    assert_eq!(c["attempt"], 1, "{c}");
-                }
+                assert_eq!(c["lease_owner"], Value::Null, "{c}");
+                // The faulted jobs on their second attempt.
+                let second = faulted_ids.contains(&c["id"]);
+                assert_eq!(c["attempt"], if second { 2 } else { 1 }, "{c}");
             }
             "infeasible" => assert!(c["job_state"].is_null(), "{c}"),
             other => panic!("candidate left {other}: {c}"),
         }
     }
-    assert!(
-        list["candidates"]
+}
+
+/// The (generation, genome, objectives) of each front member, for comparing two runs.
+fn front_members(front: &Value) -> Vec<(u64, String, String)> {
+    let mut m: Vec<(u64, String, String)> = front["front"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no front: {front}"))
+        .iter()
+        .map(|m| {
+            (
+                m["generation"].as_u64().unwrap(),
+                m["genome"].to_string(),
+                m["objectives"].to_string(),
+            )
+        })
+        .collect();
+    m.sort();
+    m
+}
+
+#[test]
+fn a_remote_gpu_worker_trains_each_generation_as_one_cohort_like_the_local_run() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let study = tiny_study("tiny-gpu-remote", 2);
+    std::fs::write(d.join("tiny.toml"), &study).unwrap();
+    let local = ok_json(
+        "flyby study run --backend gpu",
+        &flyby(
+            d,
+            &[
+                "study",
+                "run",
+                "tiny.toml",
+                "--db",
+                "local.db",
+                "--backend",
+                "gpu",
+                "--gpu-adapter",
+                "lavapipe",
+                "--json",
+            ],
+        ),
+    );
+    assert_eq!(local["status"], "completed", "{local}");
+    let local_front = ok_json(
+        "flyby pareto export",
+        &flyby(
+            d,
+            &["pareto", "export", "1", "--db", "local.db", "--format", "json"],
+        ),
+    );
+
+    let server = Server::start(d);
+    let id = server.submit(&study);
+    let worker = spawn(
+        d,
+        &[
+            "worker",
+            "--server",
+            &server.url,
+            "--name",
+            "gpu-cohort",
+            "--backend",
+            "gpu",
+            "--gpu-adapter",
+            "lavapipe",
+            "--grace-s",
+            "5",
+        ],
+        &[],
+        "gpu-worker.log",
+    );
+    wait_for(
+        "the GPU worker to finish the study",
+        Duration::from_secs(300),
+        &[&worker, &server.proc],
+        || server.get(&format!("/v1/studies/{id}"))["status"] == "completed",
+    );
+    let remote_front = server.get(&format!("/v1/studies/{id}/pareto"));
+    assert_eq!(
+        front_members(&remote_front),
+        front_members(&local_front),
+        "remote front {remote_front}\nlocal front {local_front}"
+    );
+
+    // One cohort a generation, each holding every job the generation trained.
+    let log = worker.log();
+    let cohorts: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("as one cohort on the GPU"))
+        .collect();
+    assert_eq!(cohorts.len(), 2, "one cohort per generation:\n{log}");
+    let list = server.get(&format!("/v1/studies/{id}/candidates"));
+    for g in 0..2u64 {
+        let trained = list["candidates"]
             .as_array()
             .unwrap()
             .iter()
-            .any(|c| c["id"] == faulted["id"] && c["status"] == "evaluated"),
-        "the faulted candidate was not trained again: {list}"
-    );
+            .filter(|c| c["generation"] == g && c["status"] == "evaluated")
+            .count();
+        assert!(
+            cohorts[g as usize].contains(&format!("training {trained} job(s)")),
+            "generation {g} trained {trained} candidates: {}",
+            cohorts[g as usize]
+        );
+    }
 }

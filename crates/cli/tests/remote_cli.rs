@@ -260,6 +260,13 @@ fn the_worker_refuses_what_it_cannot_do_before_it_connects() {
         &["worker", "--server", &url, "--token", "t", "--concurrency", "257"],
         &["--concurrency", "1..=256"],
     );
+    for bad in ["0", "257", "-1"] {
+        fails_with(
+            d,
+            &["worker", "--server", &url, "--token", "t", "--batch", bad],
+            &["--batch", "1..=256"],
+        );
+    }
     fails_with(
         d,
         &["worker", "--server", &url, "--token", "t", "--grace-s", "-1"],

@@ -48,40 +48,133 @@ fn only_the_gpu_crate_depends_on_wgpu() {
     assert_eq!(found, ["gpu"], "crates depending on wgpu");
 }
 
-/// Numeric crates never depend on async runtimes, HTTP or SQL.
-#[test]
-fn numeric_crates_have_no_service_dependencies() {
-    const NUMERIC: [&str; 6] = ["rotor", "sim", "rl", "evo", "codesign", "gpu"];
-    const FORBIDDEN: [&str; 8] = [
-        "tokio",
-        "axum",
-        "sqlx",
-        "hyper",
-        "reqwest",
-        "tower",
-        "flyby-store",
-        "flyby-study",
-    ];
-    let mut checked = 0;
-    for dir in crate_dirs() {
-        let name = dir.file_name().unwrap().to_str().unwrap().to_string();
-        if !NUMERIC.contains(&name.as_str()) {
-            continue;
-        }
-        checked += 1;
-        for dep in dependencies(&dir.join("Cargo.toml")) {
-            assert!(
-                !FORBIDDEN
+/// The workspace's dependency graph as `cargo metadata` resolves it: each package's name and
+/// the names of what it builds against (normal and build edges; dev-dependencies do not ship).
+fn dependency_graph() -> std::collections::BTreeMap<String, Vec<String>> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = std::process::Command::new(cargo)
+        .args(["metadata", "--format-version", "1", "--locked"])
+        .current_dir(workspace_root())
+        .output()
+        .expect("cargo metadata runs");
+    assert!(
+        out.status.success(),
+        "cargo metadata: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let name_of: std::collections::BTreeMap<&str, &str> = meta["packages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| (p["id"].as_str().unwrap(), p["name"].as_str().unwrap()))
+        .collect();
+    let mut graph: std::collections::BTreeMap<String, Vec<String>> = Default::default();
+    for node in meta["resolve"]["nodes"].as_array().unwrap() {
+        let deps = node["deps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|d| {
+                d["dep_kinds"]
+                    .as_array()
+                    .unwrap()
                     .iter()
-                    .any(|f| dep == *f || dep.starts_with(&format!("{f}-"))),
-                "crates/{name} depends on {dep}, which numeric crates must not"
+                    .any(|k| k["kind"].as_str() != Some("dev"))
+            })
+            .map(|d| name_of[d["pkg"].as_str().unwrap()].to_string());
+        graph
+            .entry(name_of[node["id"].as_str().unwrap()].to_string())
+            .or_default()
+            .extend(deps);
+    }
+    graph
+}
+
+/// Every package `from` reaches over the graph, with one path to each (for the message).
+fn reachable(
+    graph: &std::collections::BTreeMap<String, Vec<String>>,
+    from: &str,
+) -> std::collections::BTreeMap<String, Vec<String>> {
+    let mut paths = std::collections::BTreeMap::new();
+    let mut todo = vec![vec![from.to_string()]];
+    while let Some(path) = todo.pop() {
+        let last = path.last().unwrap().clone();
+        for d in graph.get(&last).into_iter().flatten() {
+            if !paths.contains_key(d) && d != from {
+                let mut p = path.clone();
+                p.push(d.clone());
+                paths.insert(d.clone(), p.clone());
+                todo.push(p);
+            }
+        }
+    }
+    paths
+}
+
+/// Fails naming the path when `from` reaches any package named in `forbidden` (or one whose
+/// name starts with it and a dash).
+fn assert_never_reaches(
+    graph: &std::collections::BTreeMap<String, Vec<String>>,
+    from: &str,
+    forbidden: &[&str],
+) {
+    assert!(graph.contains_key(from), "{from} is not in the workspace graph");
+    for (pkg, path) in reachable(graph, from) {
+        for f in forbidden {
+            assert!(
+                pkg != *f && !pkg.starts_with(&format!("{f}-")),
+                "{from} reaches {pkg}, which it must not: {}",
+                path.join(" -> ")
             );
         }
     }
-    assert_eq!(
-        checked,
-        NUMERIC.len(),
-        "every numeric crate was found and checked"
+}
+
+/// Numeric crates never depend, directly or through anything, on async runtimes, HTTP or SQL.
+#[test]
+fn numeric_crates_have_no_service_dependencies() {
+    let graph = dependency_graph();
+    for name in [
+        "flyby-rotor",
+        "flyby-sim",
+        "flyby-rl",
+        "flyby-evo",
+        "flyby-codesign",
+        "flyby-gpu",
+    ] {
+        assert_never_reaches(
+            &graph,
+            name,
+            &[
+                "tokio",
+                "axum",
+                "sqlx",
+                "hyper",
+                "reqwest",
+                "tower",
+                "flyby-store",
+                "flyby-study",
+                "flyby-worker",
+                "flyby-server",
+            ],
+        );
+    }
+}
+
+/// The tidy check itself sees a path through the graph, not only a direct edge.
+#[test]
+fn the_graph_check_follows_paths() {
+    let graph = dependency_graph();
+    let from_cli = reachable(&graph, "flyby-cli");
+    assert!(
+        from_cli.contains_key("sqlx"),
+        "the CLI reaches sqlx through flyby-store"
+    );
+    assert!(
+        from_cli["sqlx"].len() > 2,
+        "sqlx is no direct dependency of the CLI: {:?}",
+        from_cli["sqlx"]
     );
 }
 
@@ -153,14 +246,16 @@ fn only_the_store_holds_sql() {
     }
 }
 
+/// Workers and remote commands reach the server over HTTP only: nothing they link, directly or
+/// through anything, holds a database or the server.
 #[test]
 fn the_client_reaches_the_server_over_http_only() {
-    // Workers and remote commands never touch a database or link the server.
-    let deps = dependencies(&workspace_root().join("crates/client/Cargo.toml"));
-    for forbidden in ["flyby-store", "flyby-server", "sqlx", "axum"] {
-        assert!(
-            !deps.iter().any(|d| d == forbidden),
-            "crates/client depends on {forbidden}: {deps:?}"
+    let graph = dependency_graph();
+    for name in ["flyby-client", "flyby-worker", "flyby-api"] {
+        assert_never_reaches(
+            &graph,
+            name,
+            &["flyby-store", "flyby-study", "flyby-server", "sqlx", "axum"],
         );
     }
 }

@@ -8,7 +8,7 @@ use flyby_api::{
     FailResponse, Health, HeartbeatRequest, HeartbeatResponse, Job, RegisterRequest, RegisterResponse,
     SHA256_HEADER, SubmitResponse, TableStored,
 };
-use flyby_study::report::{CandidateList, GenerationList, ParetoExport, StudyList, StudyShow};
+use flyby_api::{CandidateList, GenerationList, ParetoExport, StudyList, StudyShow};
 use reqwest::header::{ACCEPT, AUTHORIZATION, CONTENT_TYPE, HeaderMap, HeaderValue};
 use reqwest::{Method, StatusCode, Url};
 use serde::Serialize;

@@ -6,9 +6,10 @@
 //!   (connect [`CONNECT_TIMEOUT`], request [`REQUEST_TIMEOUT`], a claim its wait plus
 //!   [`CLAIM_SLACK`]); errors are [`ClientError`]s that say whether a retry may help
 //!   ([`ClientError::is_transient`]).
-//! - [`Retry`] and [`Backoff`]: capped exponential backoff with seeded jitter, bounded by a
-//!   deadline or a stop flag; used by the worker and the CLI.
-//! - [`run_worker`]: the worker daemon behind `flyby worker` ([`WorkerOptions`], [`WorkerReport`]).
+//! - [`Retry`]: a request again while it fails transiently, with `flyby_worker::Backoff`
+//!   between tries, bounded by a deadline or a stop flag; used by the worker and the CLI.
+//! - [`run_worker`]: the worker daemon behind `flyby worker` ([`WorkerOptions`],
+//!   [`WorkerReport`]): `flyby-worker`'s job lifecycle over [`HttpQueue`].
 //! - [`service_level`]: `flyby bench service`, a load generator of simulated workers against a
 //!   real server process.
 
@@ -21,8 +22,8 @@ mod worker;
 pub use bench::{BenchError, EndpointLatency, ServiceBenchLevel, ServiceBenchOptions, service_level};
 pub use client::{CLAIM_SLACK, CONNECT_TIMEOUT, Client, ParetoFormat, REQUEST_TIMEOUT, validate_server_url};
 pub use error::{ClientError, TransportError, TransportKind};
-pub use retry::{BACKOFF_BASE, BACKOFF_CAP, Backoff, Retry, seed_from_name, sleep_unless};
+pub use retry::Retry;
 pub use worker::{
-    BackendChoice, CLAIM_WAIT_MS, HAND_BACK_BUDGET, MAX_CONCURRENCY, WorkerError, WorkerOptions,
-    WorkerReport, complete_request, default_worker_name, run_worker,
+    BackendChoice, CLAIM_WAIT_MS, HttpQueue, MAX_CONCURRENCY, WorkerError, WorkerOptions, WorkerReport,
+    complete_request, default_worker_name, run_worker,
 };

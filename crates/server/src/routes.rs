@@ -15,9 +15,9 @@ use flyby_api::{
     FailRequest, FailResponse, Health, HeartbeatRequest, HeartbeatResponse, Job, RegisterRequest,
     RegisterResponse, SHA256_HEADER, SubmitResponse, TableStored,
 };
+use flyby_api::{CandidateList, GenerationList, ParetoExport, StudyList, StudyShow};
 use flyby_codesign::StudyFile;
 use flyby_store::{StoreError, WorkerInfo};
-use flyby_study::report::{CandidateList, GenerationList, ParetoExport, StudyList, StudyShow};
 use flyby_study::{TrainedResult, now_ms};
 use sha2::{Digest, Sha256};
 

@@ -1,7 +1,8 @@
 //! flyby-study: co-design studies over the store. The orchestrator turns NSGA-II's generations
 //! into candidate rows and queued jobs and finishes each generation in one transaction; the
-//! local runner trains the jobs in this process (`flyby study run`); the reports are what the
-//! CLI prints and the server will serve. Numeric work is `flyby-codesign`'s, SQL the store's.
+//! local runner trains the jobs in this process (`flyby study run`) through `flyby-worker`'s
+//! lifecycle over [`StoreQueue`]; the reports are built here as `flyby-api`'s wire types, for
+//! the CLI to print and the server to serve. Numeric work is `flyby-codesign`'s, SQL the store's.
 
 mod error;
 mod orchestrator;
@@ -16,4 +17,4 @@ pub use orchestrator::{
     stored_objectives, stored_vehicle,
 };
 pub use result::{TrainedResult, accept_result};
-pub use runner::{CandidateEnd, MAX_LOCAL_WORKERS, NoProgress, Progress, RunOptions, run_study};
+pub use runner::{MAX_LOCAL_WORKERS, NoProgress, Progress, RunOptions, StoreQueue, run_study};

@@ -1,30 +1,29 @@
-//! What `flyby study list|show` and `flyby pareto export` print (and the server will serve):
-//! plain serialisable reports built from the store.
+//! What `flyby study list|show` and `flyby pareto export` print and the server serves: the
+//! `flyby-api` report types, built from the store.
 
 use std::collections::BTreeMap;
 
-use flyby_store::{CandidateRow, Store, StudyStatus};
-use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
+use flyby_api::{
+    CandidateInfo, CandidateList, FrontMember, GenerationInfo, GenerationList, ObjectiveInfo, ParetoExport,
+    StudyLine, StudyList, StudyShow, StudyStatus,
+};
+use flyby_store::{CandidateRow, Store};
 
 use crate::error::StudyError;
 use crate::orchestrator::{feasible_points, load_study, stored_margins, stored_objectives, stored_vehicle};
 
-/// One line of `flyby study list --json`.
-#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
-pub struct StudyLine {
-    pub id: i64,
-    pub name: String,
-    #[schema(value_type = String)]
-    pub status: StudyStatus,
+/// A stored study status as the wire says it.
+pub fn status(s: flyby_store::StudyStatus) -> StudyStatus {
+    use flyby_store::StudyStatus as S;
+    match s {
+        S::Running => StudyStatus::Running,
+        S::Completed => StudyStatus::Completed,
+        S::Failed => StudyStatus::Failed,
+        S::Cancelled => StudyStatus::Cancelled,
+    }
 }
 
-/// `flyby study list --json`: `{"studies": [{"id", "name", "status"}]}`.
-#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
-pub struct StudyList {
-    pub studies: Vec<StudyLine>,
-}
-
+/// Every study, as `flyby study list` shows them.
 pub async fn list(store: &Store) -> Result<StudyList, StudyError> {
     Ok(StudyList {
         studies: store
@@ -34,53 +33,13 @@ pub async fn list(store: &Store) -> Result<StudyList, StudyError> {
             .map(|s| StudyLine {
                 id: s.id,
                 name: s.name,
-                status: s.status,
+                status: status(s.status),
             })
             .collect(),
     })
 }
 
-/// An objective as exported.
-#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
-pub struct ObjectiveInfo {
-    pub name: String,
-    pub direction: String,
-}
-
-/// One generation in `flyby study show`.
-#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
-pub struct GenerationInfo {
-    pub generation: u32,
-    pub status: String,
-    pub candidates: u32,
-    pub hypervolume: Option<f64>,
-}
-
-/// `flyby study show --json`.
-#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
-pub struct StudyShow {
-    pub id: i64,
-    pub name: String,
-    /// running, completed, failed, cancelled.
-    #[schema(value_type = String)]
-    pub status: StudyStatus,
-    pub failure_reason: Option<String>,
-    pub generations_completed: u32,
-    pub candidates_evaluated: u64,
-    pub population: u32,
-    pub generations: u32,
-    pub seed: u64,
-    pub task: String,
-    pub objectives: Vec<ObjectiveInfo>,
-    /// Candidates by status.
-    pub candidates: BTreeMap<String, usize>,
-    pub generation_log: Vec<GenerationInfo>,
-    /// Best value of each objective over the feasible results so far.
-    pub best: BTreeMap<String, f64>,
-    pub created_at: i64,
-    pub updated_at: i64,
-}
-
+/// One study as `flyby study show` shows it.
 pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
     let (row, study) = load_study(store, id).await?;
     let cands = store.candidates(id, None).await?;
@@ -92,7 +51,7 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
     Ok(StudyShow {
         id,
         name: row.name,
-        status: row.status,
+        status: status(row.status),
         failure_reason: row.failure_reason,
         generations_completed: row.generations_completed,
         candidates_evaluated: row.candidates_evaluated,
@@ -107,12 +66,6 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
         created_at: row.created_at,
         updated_at: row.updated_at,
     })
-}
-
-/// `GET /v1/studies/{id}/generations`: `{"generations": [...]}`.
-#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
-pub struct GenerationList {
-    pub generations: Vec<GenerationInfo>,
 }
 
 fn generation_infos(rows: Vec<flyby_store::GenerationRow>) -> Vec<GenerationInfo> {
@@ -132,43 +85,6 @@ pub async fn generations(store: &Store, id: i64) -> Result<GenerationList, Study
     Ok(GenerationList {
         generations: generation_infos(store.generations(id).await?),
     })
-}
-
-/// One candidate as listed: what was bred, what it became, and where its job stands.
-#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
-pub struct CandidateInfo {
-    pub id: i64,
-    pub generation: u32,
-    pub evo_id: u64,
-    /// queued, running, evaluated, infeasible, failed, cancelled.
-    pub status: String,
-    #[schema(value_type = Object)]
-    pub genome: serde_json::Value,
-    #[schema(value_type = Object)]
-    pub vehicle: serde_json::Value,
-    pub objectives: Option<BTreeMap<String, f64>>,
-    #[schema(value_type = Object)]
-    pub margins: serde_json::Value,
-    pub rank: Option<u32>,
-    pub crowding: Option<f64>,
-    pub failure_reason: Option<String>,
-    pub policy_id: Option<i64>,
-    /// The candidate's training job; null for an infeasible candidate (not trained).
-    pub job_id: Option<i64>,
-    /// queued, leased, done, failed, cancelled; null for an infeasible candidate.
-    pub job_state: Option<String>,
-    pub attempt: Option<u32>,
-    pub max_attempts: Option<u32>,
-    pub lease_owner: Option<String>,
-    pub lease_expires_at: Option<i64>,
-    /// The last error a worker reported (kept when the job was retried).
-    pub last_error: Option<String>,
-}
-
-/// `GET /v1/studies/{id}/candidates`: `{"candidates": [...]}`.
-#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
-pub struct CandidateList {
-    pub candidates: Vec<CandidateInfo>,
 }
 
 fn json_or_null(s: &Option<String>) -> serde_json::Value {
@@ -227,35 +143,6 @@ fn objectives_of(study: &flyby_codesign::Study) -> Vec<ObjectiveInfo> {
         .collect()
 }
 
-/// One member of the exported front.
-#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
-pub struct FrontMember {
-    pub candidate: i64,
-    pub generation: u32,
-    #[schema(value_type = Object)]
-    pub genome: serde_json::Value,
-    #[schema(value_type = Object)]
-    pub vehicle: serde_json::Value,
-    pub objectives: BTreeMap<String, f64>,
-    #[schema(value_type = Object)]
-    pub margins: serde_json::Value,
-    /// NSGA-II rank in the population when last ranked (0 = first front); null once it left
-    /// the population.
-    pub rank: Option<u32>,
-    pub policy_id: Option<i64>,
-}
-
-/// `flyby pareto export --format json`.
-#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
-pub struct ParetoExport {
-    pub study: i64,
-    pub name: String,
-    #[schema(value_type = String)]
-    pub status: StudyStatus,
-    pub objectives: Vec<ObjectiveInfo>,
-    pub front: Vec<FrontMember>,
-}
-
 /// The non-dominated set of every feasible evaluated candidate of the study (the archive's
 /// front, not only the last population's), sorted by the first objective then candidate id.
 pub async fn pareto(store: &Store, id: i64) -> Result<ParetoExport, StudyError> {
@@ -294,76 +181,10 @@ pub async fn pareto(store: &Store, id: i64) -> Result<ParetoExport, StudyError> 
     Ok(ParetoExport {
         study: id,
         name: row.name,
-        status: row.status,
+        status: status(row.status),
         objectives: objectives_of(&study),
         front,
     })
-}
-
-fn flatten(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, String)>) {
-    match v {
-        serde_json::Value::Object(m) => {
-            for (k, x) in m {
-                flatten(&format!("{prefix}{k}"), x, out);
-            }
-        }
-        serde_json::Value::Null => out.push((prefix.to_string(), String::new())),
-        serde_json::Value::String(s) => out.push((prefix.to_string(), csv_field(s))),
-        other => out.push((prefix.to_string(), other.to_string())),
-    }
-}
-
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
-}
-
-impl ParetoExport {
-    /// The front as CSV: one row per member; columns `candidate`, `generation`, `genome.*`,
-    /// `vehicle.*`, `objective.*`, `margin.*`, `rank`, `policy_id`.
-    pub fn to_csv(&self) -> String {
-        let rows: Vec<Vec<(String, String)>> = self
-            .front
-            .iter()
-            .map(|m| {
-                let mut cols = vec![
-                    ("candidate".to_string(), m.candidate.to_string()),
-                    ("generation".to_string(), m.generation.to_string()),
-                ];
-                flatten("genome.", &m.genome, &mut cols);
-                flatten("vehicle.", &m.vehicle, &mut cols);
-                for o in &self.objectives {
-                    let v = m.objectives.get(&o.name).map_or(String::new(), |v| v.to_string());
-                    cols.push((format!("objective.{}", o.name), v));
-                }
-                flatten("margin.", &m.margins, &mut cols);
-                cols.push(("rank".into(), m.rank.map_or(String::new(), |r| r.to_string())));
-                cols.push((
-                    "policy_id".into(),
-                    m.policy_id.map_or(String::new(), |r| r.to_string()),
-                ));
-                cols
-            })
-            .collect();
-        let header: Vec<String> = match rows.first() {
-            Some(r) => r.iter().map(|(k, _)| k.clone()).collect(),
-            None => {
-                let mut h = vec!["candidate".to_string(), "generation".to_string()];
-                h.extend(self.objectives.iter().map(|o| format!("objective.{}", o.name)));
-                h
-            }
-        };
-        let mut out = header.join(",");
-        out.push('\n');
-        for r in rows {
-            out.push_str(&r.into_iter().map(|(_, v)| v).collect::<Vec<_>>().join(","));
-            out.push('\n');
-        }
-        out
-    }
 }
 
 /// The stored policy file of a candidate.
@@ -390,4 +211,18 @@ pub async fn hypervolume_by_generation(store: &Store, id: i64) -> Result<Vec<(u3
         .into_iter()
         .filter_map(|g| g.hypervolume.map(|h| (g.idx, h)))
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_stored_status_is_the_same_word_on_the_wire() {
+        for &s in flyby_store::StudyStatus::ALL {
+            let wire = serde_json::to_value(status(s)).unwrap();
+            assert_eq!(wire, serde_json::json!(s.as_str()));
+            assert_eq!(status(s).is_terminal(), s.is_terminal(), "{s}");
+        }
+    }
 }

@@ -9,7 +9,8 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use flyby_sim::TableCache;
 use flyby_store::{CandidateStatus, Store, StudyStatus};
-use flyby_study::{CandidateEnd, NoProgress, Progress, RunOptions, StudyError, report};
+use flyby_study::{NoProgress, Progress, RunOptions, StudyError, report};
+use flyby_worker::{ClaimedJob, Events, JobEnd};
 
 pub const TINY: &str = r#"
 name = "tiny"
@@ -180,11 +181,10 @@ struct CancelAfter {
     flag: Arc<AtomicBool>,
 }
 
-impl Progress for CancelAfter {
-    fn candidate_finished(&self, _w: usize, _c: i64, end: &CandidateEnd) {
-        if matches!(end, CandidateEnd::Evaluated(_))
-            && self.done.fetch_add(1, Ordering::SeqCst) + 1 >= self.after
-        {
+impl Progress for CancelAfter {}
+impl Events for CancelAfter {
+    fn job_ended(&self, _slot: usize, _job: &ClaimedJob, end: &JobEnd) {
+        if matches!(end, JobEnd::Completed(_)) && self.done.fetch_add(1, Ordering::SeqCst) + 1 >= self.after {
             self.flag.store(true, Ordering::SeqCst);
         }
     }
@@ -226,7 +226,7 @@ async fn an_interrupted_study_resumes_to_the_same_result() {
     let a = report::pareto(&store, id).await.unwrap();
     let b = report::pareto(&reference, ref_id).await.unwrap();
     // Policy ids follow completion order, which may differ; everything else must not.
-    let key = |f: &[report::FrontMember]| -> Vec<String> {
+    let key = |f: &[flyby_api::FrontMember]| -> Vec<String> {
         f.iter()
             .map(|m| {
                 format!(

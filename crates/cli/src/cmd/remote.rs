@@ -7,7 +7,8 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::anyhow;
-use flyby_client::{Backoff, Client, ClientError, Retry};
+use flyby_client::{Client, ClientError, Retry};
+use flyby_worker::Backoff;
 
 use super::study::DEFAULT_DB;
 
@@ -116,7 +117,7 @@ impl Remote {
         Fut: Future<Output = Result<T, ClientError>>,
         P: Fn(&ClientError) -> bool,
     {
-        let mut retry = Retry::new(Backoff::new(flyby_client::seed_from_name(&self.url)))
+        let mut retry = Retry::new(Backoff::new(flyby_worker::seed_from_name(&self.url)))
             .within(budget)
             .quiet();
         retry

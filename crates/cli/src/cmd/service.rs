@@ -59,6 +59,10 @@ fn concurrency(s: &str) -> Result<usize, String> {
     int_in(s, 1, flyby_client::MAX_CONCURRENCY as u64).map(|v| v as usize)
 }
 
+fn batch(s: &str) -> Result<usize, String> {
+    int_in(s, 1, flyby_worker::MAX_BATCH as u64).map(|v| v as usize)
+}
+
 /// Longest shutdown grace, s (a day).
 const MAX_GRACE_S: u64 = 86_400;
 
@@ -76,9 +80,14 @@ pub struct WorkerArgs {
     pub token: String,
     #[command(flatten)]
     pub backend: BackendArgs,
-    /// Candidates trained at once (each also uses every core through the thread pool)
+    /// Job slots: each claims and trains on its own (on the CPU each trainer also uses every
+    /// core through the thread pool)
     #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = concurrency)]
     pub concurrency: usize,
+    /// Jobs one slot claims at once, 1..=256 [default: 1 on the CPU, 256 on a GPU, where a
+    /// slot's jobs train as one cohort]
+    #[arg(long, allow_negative_numbers = true, value_parser = batch)]
+    pub batch: Option<usize>,
     /// Name to register under, unique per worker process [default: HOSTNAME-PID]
     #[arg(long)]
     pub name: Option<String>,
@@ -114,6 +123,7 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
         backend: a.backend.backend.into(),
         gpu_adapter: a.backend.gpu_adapter.clone(),
         concurrency: a.concurrency,
+        batch: a.batch,
         name: a.name,
         grace: Duration::from_secs(a.grace_s),
     };

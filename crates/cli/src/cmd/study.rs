@@ -13,7 +13,8 @@ use anyhow::{Context, bail};
 use flyby_sim::TableCache;
 use flyby_store::Store;
 use flyby_study::report;
-use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
+use flyby_study::{GenerationDone, Progress, RunOptions, StudyError};
+use flyby_worker::{ClaimedJob, Events, JobEnd, Lease};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use super::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
@@ -362,7 +363,7 @@ impl Reader {
         })
     }
 
-    async fn show(&self, id: i64) -> anyhow::Result<report::StudyShow> {
+    async fn show(&self, id: i64) -> anyhow::Result<flyby_api::StudyShow> {
         Ok(match self {
             Reader::Local(store) => report::show(store, id).await?,
             Reader::Remote(r) => r.call(&format!("study {id}"), || r.client.study(id)).await?,
@@ -370,7 +371,7 @@ impl Reader {
     }
 
     /// One look for `study watch`: a server that restarts is waited for.
-    async fn poll(&self, id: i64) -> anyhow::Result<report::StudyShow> {
+    async fn poll(&self, id: i64) -> anyhow::Result<flyby_api::StudyShow> {
         match self {
             Reader::Local(_) => self.show(id).await,
             Reader::Remote(r) => {
@@ -498,7 +499,7 @@ async fn cancel(a: CancelArgs) -> anyhow::Result<()> {
 }
 
 /// Candidates counted as done for a study's progress.
-fn finished(s: &report::StudyShow) -> u64 {
+fn finished(s: &flyby_api::StudyShow) -> u64 {
     ["evaluated", "infeasible", "failed"]
         .iter()
         .map(|k| s.candidates.get(*k).copied().unwrap_or(0) as u64)
@@ -563,8 +564,8 @@ async fn watch(a: WatchArgs) -> anyhow::Result<()> {
         print_show(&s);
     }
     match s.status {
-        flyby_store::StudyStatus::Completed => Ok(()),
-        flyby_store::StudyStatus::Failed => bail!(
+        flyby_api::StudyStatus::Completed => Ok(()),
+        flyby_api::StudyStatus::Failed => bail!(
             "study {} failed{}",
             s.id,
             s.failure_reason
@@ -632,7 +633,7 @@ fn noise(a: NoiseArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn print_show(s: &report::StudyShow) {
+fn print_show(s: &flyby_api::StudyShow) {
     println!("study {} `{}`: {}", s.id, s.name, s.status);
     if let Some(r) = &s.failure_reason {
         println!("  reason: {r}");
@@ -723,20 +724,18 @@ impl Bars {
     }
 }
 
-impl Progress for Bars {
-    fn generation_started(&self, generation: u32, generations: u32, candidates: usize, finished: usize) {
-        self.generation
-            .set_prefix(format!("generation {}/{}", generation + 1, generations));
-        self.generation.set_length(candidates as u64);
-        self.generation.set_position(finished as u64);
-    }
-    fn candidate_started(&self, worker: usize, candidate: i64, genome: &str) {
+impl Events for Bars {
+    fn job_started(&self, worker: usize, job: &ClaimedJob) {
         if let Some(b) = self.workers.get(worker) {
             b.set_position(0);
-            b.set_message(format!("candidate {candidate} {genome}"));
+            b.set_message(format!(
+                "candidate {} {}",
+                job.lease.candidate_id,
+                job.genome_json.as_deref().unwrap_or("")
+            ));
         }
     }
-    fn candidate_steps(&self, worker: usize, _candidate: i64, seed: usize, steps: u64, budget: u64) {
+    fn job_steps(&self, worker: usize, _lease: &Lease, seed: usize, steps: u64, budget: u64) {
         if let Some(b) = self.workers.get(worker) {
             b.set_length(budget);
             b.set_position(steps);
@@ -745,18 +744,19 @@ impl Progress for Bars {
             }
         }
     }
-    fn candidate_finished(&self, worker: usize, candidate: i64, end: &CandidateEnd) {
+    fn job_ended(&self, worker: usize, job: &ClaimedJob, end: &JobEnd) {
+        let candidate = job.lease.candidate_id;
         if let Some(b) = self.workers.get(worker) {
             b.set_prefix(worker.to_string());
             b.set_message("idle");
             b.set_position(0);
         }
         let line = match end {
-            CandidateEnd::Evaluated(o) => {
+            JobEnd::Completed(o) => {
                 self.generation.inc(1);
                 format!("candidate {candidate}: {}", fmt_objectives(o))
             }
-            CandidateEnd::Failed { reason, retry } => {
+            JobEnd::Failed { reason, retry } => {
                 if !retry {
                     self.generation.inc(1);
                 }
@@ -765,9 +765,20 @@ impl Progress for Bars {
                     if *retry { " (will retry)" } else { "" }
                 )
             }
-            CandidateEnd::Interrupted => format!("candidate {candidate} interrupted"),
+            JobEnd::LeaseLost | JobEnd::HandedBack | JobEnd::Dropped(_) => {
+                format!("candidate {candidate} interrupted")
+            }
         };
         self.say(&line);
+    }
+}
+
+impl Progress for Bars {
+    fn generation_started(&self, generation: u32, generations: u32, candidates: usize, finished: usize) {
+        self.generation
+            .set_prefix(format!("generation {}/{}", generation + 1, generations));
+        self.generation.set_length(candidates as u64);
+        self.generation.set_position(finished as u64);
     }
     fn generation_done(&self, d: &GenerationDone) {
         self.say(&format!(
@@ -882,7 +893,7 @@ pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
 
 /// What `pareto plot` draws.
 struct PlotData {
-    pareto: report::ParetoExport,
+    pareto: flyby_api::ParetoExport,
     /// Objectives of every evaluated candidate.
     evaluated: Vec<BTreeMap<String, f64>>,
     /// (generation, hypervolume) of the generations that have one.

@@ -1,0 +1,232 @@
+//! The reports the server sends and the CLI prints: study lists, a study's status, its
+//! generations and candidates, and the exported Pareto front. `flyby-study` builds them from
+//! the store; the client reads them.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// A study's status.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum StudyStatus {
+    Running,
+    Completed,
+    Failed,
+    Cancelled,
+}
+
+impl StudyStatus {
+    /// The word on the wire.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StudyStatus::Running => "running",
+            StudyStatus::Completed => "completed",
+            StudyStatus::Failed => "failed",
+            StudyStatus::Cancelled => "cancelled",
+        }
+    }
+
+    /// Whether the study has ended (anything but running).
+    pub fn is_terminal(self) -> bool {
+        self != StudyStatus::Running
+    }
+}
+
+impl std::fmt::Display for StudyStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// One line of `flyby study list --json`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct StudyLine {
+    pub id: i64,
+    pub name: String,
+    pub status: StudyStatus,
+}
+
+/// `flyby study list --json`: `{"studies": [{"id", "name", "status"}]}`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct StudyList {
+    pub studies: Vec<StudyLine>,
+}
+
+/// An objective as exported.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct ObjectiveInfo {
+    pub name: String,
+    pub direction: String,
+}
+
+/// One generation in `flyby study show`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct GenerationInfo {
+    pub generation: u32,
+    pub status: String,
+    pub candidates: u32,
+    pub hypervolume: Option<f64>,
+}
+
+/// `flyby study show --json`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct StudyShow {
+    pub id: i64,
+    pub name: String,
+    /// running, completed, failed, cancelled.
+    pub status: StudyStatus,
+    pub failure_reason: Option<String>,
+    pub generations_completed: u32,
+    pub candidates_evaluated: u64,
+    pub population: u32,
+    pub generations: u32,
+    pub seed: u64,
+    pub task: String,
+    pub objectives: Vec<ObjectiveInfo>,
+    /// Candidates by status.
+    pub candidates: BTreeMap<String, usize>,
+    pub generation_log: Vec<GenerationInfo>,
+    /// Best value of each objective over the feasible results so far.
+    pub best: BTreeMap<String, f64>,
+    pub created_at: i64,
+    pub updated_at: i64,
+}
+
+/// `GET /v1/studies/{id}/generations`: `{"generations": [...]}`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct GenerationList {
+    pub generations: Vec<GenerationInfo>,
+}
+
+/// One candidate as listed: what was bred, what it became, and where its job stands.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct CandidateInfo {
+    pub id: i64,
+    pub generation: u32,
+    pub evo_id: u64,
+    /// queued, running, evaluated, infeasible, failed, cancelled.
+    pub status: String,
+    #[schema(value_type = Object)]
+    pub genome: serde_json::Value,
+    #[schema(value_type = Object)]
+    pub vehicle: serde_json::Value,
+    pub objectives: Option<BTreeMap<String, f64>>,
+    #[schema(value_type = Object)]
+    pub margins: serde_json::Value,
+    pub rank: Option<u32>,
+    pub crowding: Option<f64>,
+    pub failure_reason: Option<String>,
+    pub policy_id: Option<i64>,
+    /// The candidate's training job; null for an infeasible candidate (not trained).
+    pub job_id: Option<i64>,
+    /// queued, leased, done, failed, cancelled; null for an infeasible candidate.
+    pub job_state: Option<String>,
+    pub attempt: Option<u32>,
+    pub max_attempts: Option<u32>,
+    pub lease_owner: Option<String>,
+    pub lease_expires_at: Option<i64>,
+    /// The last error a worker reported (kept when the job was retried).
+    pub last_error: Option<String>,
+}
+
+/// `GET /v1/studies/{id}/candidates`: `{"candidates": [...]}`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct CandidateList {
+    pub candidates: Vec<CandidateInfo>,
+}
+
+/// One member of the exported front.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct FrontMember {
+    pub candidate: i64,
+    pub generation: u32,
+    #[schema(value_type = Object)]
+    pub genome: serde_json::Value,
+    #[schema(value_type = Object)]
+    pub vehicle: serde_json::Value,
+    pub objectives: BTreeMap<String, f64>,
+    #[schema(value_type = Object)]
+    pub margins: serde_json::Value,
+    /// NSGA-II rank in the population when last ranked (0 = first front); null once it left
+    /// the population.
+    pub rank: Option<u32>,
+    pub policy_id: Option<i64>,
+}
+
+/// `flyby pareto export --format json`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct ParetoExport {
+    pub study: i64,
+    pub name: String,
+    pub status: StudyStatus,
+    pub objectives: Vec<ObjectiveInfo>,
+    pub front: Vec<FrontMember>,
+}
+
+fn flatten(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, String)>) {
+    match v {
+        serde_json::Value::Object(m) => {
+            for (k, x) in m {
+                flatten(&format!("{prefix}{k}"), x, out);
+            }
+        }
+        serde_json::Value::Null => out.push((prefix.to_string(), String::new())),
+        serde_json::Value::String(s) => out.push((prefix.to_string(), csv_field(s))),
+        other => out.push((prefix.to_string(), other.to_string())),
+    }
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+impl ParetoExport {
+    /// The front as CSV: one row per member; columns `candidate`, `generation`, `genome.*`,
+    /// `vehicle.*`, `objective.*`, `margin.*`, `rank`, `policy_id`.
+    pub fn to_csv(&self) -> String {
+        let rows: Vec<Vec<(String, String)>> = self
+            .front
+            .iter()
+            .map(|m| {
+                let mut cols = vec![
+                    ("candidate".to_string(), m.candidate.to_string()),
+                    ("generation".to_string(), m.generation.to_string()),
+                ];
+                flatten("genome.", &m.genome, &mut cols);
+                flatten("vehicle.", &m.vehicle, &mut cols);
+                for o in &self.objectives {
+                    let v = m.objectives.get(&o.name).map_or(String::new(), |v| v.to_string());
+                    cols.push((format!("objective.{}", o.name), v));
+                }
+                flatten("margin.", &m.margins, &mut cols);
+                cols.push(("rank".into(), m.rank.map_or(String::new(), |r| r.to_string())));
+                cols.push((
+                    "policy_id".into(),
+                    m.policy_id.map_or(String::new(), |r| r.to_string()),
+                ));
+                cols
+            })
+            .collect();
+        let header: Vec<String> = match rows.first() {
+            Some(r) => r.iter().map(|(k, _)| k.clone()).collect(),
+            None => {
+                let mut h = vec!["candidate".to_string(), "generation".to_string()];
+                h.extend(self.objectives.iter().map(|o| format!("objective.{}", o.name)));
+                h
+            }
+        };
+        let mut out = header.join(",");
+        out.push('\n');
+        for r in rows {
+            out.push_str(&r.into_iter().map(|(_, v)| v).collect::<Vec<_>>().join(","));
+            out.push('\n');
+        }
+        out
+    }
+}
