@@ -51,9 +51,21 @@ fn only_the_gpu_crate_depends_on_wgpu() {
 /// The workspace's dependency graph as `cargo metadata` resolves it: each package's name and
 /// the names of what it builds against (normal and build edges; dev-dependencies do not ship).
 fn dependency_graph() -> std::collections::BTreeMap<String, Vec<String>> {
+    // This machine's target: dependencies of other platforms (wasm's, say) are not linked here.
+    let rustc = std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into());
+    let version = std::process::Command::new(rustc)
+        .arg("-vV")
+        .output()
+        .expect("rustc -vV runs");
+    let version = String::from_utf8(version.stdout).unwrap();
+    let host = version
+        .lines()
+        .find_map(|l| l.strip_prefix("host: "))
+        .expect("rustc -vV names the host")
+        .to_string();
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = std::process::Command::new(cargo)
-        .args(["metadata", "--format-version", "1", "--locked"])
+        .args(["metadata", "--format-version", "1", "--locked", "--filter-platform", &host])
         .current_dir(workspace_root())
         .output()
         .expect("cargo metadata runs");
