@@ -34,7 +34,7 @@
 
 use crate::RotationalAugmentation;
 use crate::airfoil::{Airfoil, LowReynolds};
-use crate::geometry::SPEED_OF_SOUND;
+use crate::limits::SPEED_OF_SOUND;
 
 /// Flow state of an element at its solution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

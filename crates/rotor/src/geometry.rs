@@ -182,9 +182,6 @@ impl BladeGeometry {
     }
 }
 
-/// Speed of sound at sea level (ISA, 15 C), m/s.
-pub const SPEED_OF_SOUND: f64 = 340.3;
-
 /// The measured-geometry radius rule ([`limits::MEASURED_RADIUS_M`]: `0.005 < R <= 5` m).
 pub(crate) fn check_radius(radius_m: f64) -> Result<(), RotorError> {
     if !limits::measured_radius_ok(radius_m) {

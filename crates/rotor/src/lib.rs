@@ -342,7 +342,7 @@ impl Rotor {
                 "must be finite and >= 0 rad/s",
             ));
         }
-        let tip_mach = v.hypot(omega * self.rot.r_tip) / geometry::SPEED_OF_SOUND;
+        let tip_mach = v.hypot(omega * self.rot.r_tip) / limits::SPEED_OF_SOUND;
         if tip_mach > limits::SOLVE_TIP_MACH_MAX {
             return Err(RotorError::invalid(
                 "omega",
@@ -351,7 +351,7 @@ impl Rotor {
                     "the tip would move at Mach {tip_mach:.3} (V = {v} m/s, R = {} m); the model holds up to Mach {} (omega <= {:.1} rad/s at this V)",
                     self.rot.r_tip,
                     limits::SOLVE_TIP_MACH_MAX,
-                    ((limits::SOLVE_TIP_MACH_MAX * geometry::SPEED_OF_SOUND).powi(2) - v * v)
+                    ((limits::SOLVE_TIP_MACH_MAX * limits::SPEED_OF_SOUND).powi(2) - v * v)
                         .max(0.0)
                         .sqrt()
                         / self.rot.r_tip

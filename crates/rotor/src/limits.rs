@@ -18,6 +18,10 @@
 
 use std::ops::RangeInclusive;
 
+/// Speed of sound at sea level (ISA, 15 C), m/s: the tip-Mach rules below and the BEM
+/// solver's compressibility correction read it.
+pub const SPEED_OF_SOUND: f64 = 340.3;
+
 /// Tip radius of the parametric blade, m (about a 1.6-inch to a 39-inch prop).
 pub const PARAMETRIC_RADIUS_M: (f64, f64) = (0.02, 0.5);
 /// Multiplier on every station's chord of the parametric blade.
@@ -33,7 +37,7 @@ pub const MEASURED_RADIUS_M: (f64, f64) = (0.005, 5.0);
 /// Blade count of a measured blade geometry.
 pub const MEASURED_BLADES: RangeInclusive<u32> = 1..=12;
 
-/// Highest tip Mach number of a rotor (speed of sound [`crate::geometry::SPEED_OF_SOUND`]):
+/// Highest tip Mach number of a rotor (speed of sound [`SPEED_OF_SOUND`]):
 /// the top of every default lookup table and a vehicle constraint (a faster rotor is
 /// infeasible, never extrapolated).
 pub const TIP_MACH_MAX: f64 = 0.7;
@@ -61,13 +65,13 @@ pub fn measured_radius_ok(radius_m: f64) -> bool {
 
 /// Rotor speed at which a tip of radius `radius_m` reaches `mach`, rad/s.
 pub fn omega_at_tip_mach(radius_m: f64, mach: f64) -> f64 {
-    mach * crate::geometry::SPEED_OF_SOUND / radius_m
+    mach * SPEED_OF_SOUND / radius_m
 }
 
 /// Tip Mach number of a rotor of radius `radius_m` turning at `omega_rad_s` (hover, no
 /// inflow).
 pub fn tip_mach(radius_m: f64, omega_rad_s: f64) -> f64 {
-    omega_rad_s * radius_m / crate::geometry::SPEED_OF_SOUND
+    omega_rad_s * radius_m / SPEED_OF_SOUND
 }
 
 /// Most nodes (V rows x omega columns) of a lookup table: each node is one BEM solve (about

@@ -3,7 +3,8 @@
 //! targets inside their own bounds.
 
 use flyby_sim::dynamics::{MAX_ANGLE_RAD, RATE_LIMIT, THETA_LIMIT};
-use flyby_sim::env::{MAX_ENVS, MAX_EPISODE_STEPS};
+use flyby_sim::env::MAX_ENVS;
+use flyby_sim::task::MAX_EPISODE_STEPS;
 use flyby_sim::{BatchEnv, Dynamics, EnvConfig, Model, RigidState, SimError, Task, Vehicle};
 
 fn hover_text() -> String {

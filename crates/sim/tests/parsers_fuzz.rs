@@ -107,7 +107,7 @@ proptest! {
                         prop_assert!(inside(*w));
                     }
                 }
-                prop_assert!(s.episode_steps <= flyby_sim::env::MAX_EPISODE_STEPS);
+                prop_assert!(s.episode_steps <= flyby_sim::task::MAX_EPISODE_STEPS);
             }
             Err(e) => prop_assert!(e.to_string().starts_with("fuzz.toml"), "{}", e),
         }

@@ -19,7 +19,7 @@ use crate::dynamics::{
 use crate::error::SimError;
 use crate::lanes::{F8, Real, W};
 use crate::reward;
-use crate::task::{Task, TaskKind};
+use crate::task::{MAX_EPISODE_STEPS, Task, TaskKind};
 use crate::vehicle::Vehicle;
 use crate::{ACT_DIM, OBS_DIM};
 
@@ -32,9 +32,6 @@ pub const CHUNK: usize = 128;
 /// Largest number of environments of one [`BatchEnv`] (2^20, about 0.3 GB of state and step
 /// buffers); see [`BatchEnv::memory_estimate`].
 pub const MAX_ENVS: usize = 1 << 20;
-/// Largest episode length, steps (a task's `episode_steps` or [`EnvConfig::episode_steps`]):
-/// 10^6 steps, 5.6 hours of flight at dt = 0.02 s.
-pub const MAX_EPISODE_STEPS: u32 = 1_000_000;
 /// Largest [`DomainRandomization::init_scale`].
 pub const MAX_INIT_SCALE: f64 = 10.0;
 

@@ -21,6 +21,10 @@ pub const BUILTIN_TASKS: [(&str, &str); 6] = [
     ("gates9", include_str!("../../../../configs/tracks/gates9.toml")),
 ];
 
+/// Largest episode length, steps (a task's `episode_steps` or
+/// [`EnvConfig::episode_steps`](crate::EnvConfig::episode_steps)): 10^6 steps, 5.6 hours of
+/// flight at dt = 0.02 s.
+pub const MAX_EPISODE_STEPS: u32 = 1_000_000;
 /// Largest |coordinate| of a task's bounds, m (positions stay exact to a millimetre in f32).
 pub const MAX_COORD_M: f64 = 10_000.0;
 /// Largest reward coefficient, speed or penalty of a task file (`v_opt_m_s`, `final_bonus`,
@@ -206,7 +210,7 @@ impl Task {
                 ))
             }
         };
-        let max_steps = crate::env::MAX_EPISODE_STEPS;
+        let max_steps = MAX_EPISODE_STEPS;
         if !(1..=max_steps).contains(&spec.episode_steps) {
             return Err(bad(
                 "episode_steps".into(),
