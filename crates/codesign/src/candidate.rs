@@ -251,8 +251,8 @@ pub fn train_candidate(
 }
 
 /// Trains and scores several candidates on `backend`. On the CPU each is [`train_candidate`]
-/// in turn; on a GPU every seed of every candidate is one agent of one population (candidates
-/// whose task, env settings or training config differ form populations of their own), so a
+/// in turn; on a GPU every seed of every candidate is one agent of one cohort (candidates
+/// whose task, env settings or training config differ form cohorts of their own), so a
 /// generation of a study trains in the same dispatches. Each candidate's entry is what it
 /// would get trained alone on that backend; the outer error concerns the device.
 pub fn train_candidates(
@@ -286,7 +286,7 @@ pub fn train_candidates(
             }
         }
     }
-    // Populations: candidates sharing task, env settings and training config.
+    // Cohorts: candidates sharing task, env settings and training config.
     let mut groups: Vec<Vec<usize>> = Vec::new();
     for c in (0..specs.len()).filter(|&c| built[c].is_some()) {
         let same = |g: &Vec<usize>| {
@@ -319,7 +319,7 @@ pub fn train_candidates(
             .collect();
         let mut dyn_hooks: Vec<&mut dyn TrainHooks> =
             seed_hooks.iter_mut().map(|h| h as &mut dyn TrainHooks).collect();
-        let outcomes = crate::training::train_population(gpu, &runs, &mut dyn_hooks)?;
+        let outcomes = crate::training::train_cohort(gpu, &runs, &mut dyn_hooks)?;
         let mut scores: Vec<Option<Result<Scores, CodesignError>>> = specs.iter().map(|_| None).collect();
         for &c in &group {
             scores[c] = Some(Ok(Scores::new()));
@@ -350,7 +350,7 @@ pub fn train_candidates(
         .collect())
 }
 
-/// Seed hooks of a population: several seeds of one candidate share its hooks.
+/// Seed hooks of a cohort: several seeds of one candidate share its hooks.
 struct SharedSeedHooks<'a, 'b, 'h> {
     index: usize,
     inner: &'a std::cell::RefCell<&'b mut &'h mut dyn CandidateHooks>,

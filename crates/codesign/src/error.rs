@@ -45,8 +45,8 @@ pub enum CodesignError {
     /// The caller's checkpoint hook failed (e.g. the disk is full).
     #[error("checkpoint: {0}")]
     Checkpoint(String),
-    /// The GPU population this candidate trained in failed as a whole (the device's error).
-    #[error("the GPU population failed: {0}")]
+    /// The GPU cohort this candidate trained in failed as a whole (the device's error).
+    #[error("the GPU cohort failed: {0}")]
     Population(String),
     /// The caller's hooks asked to stop.
     #[error("cancelled")]

@@ -15,10 +15,12 @@ use crate::objective::{Direction, ObjectiveKind};
 use crate::recipe::{Recipe, bundled_config};
 use crate::training::PeriodicEval;
 
-/// Smallest population a study may use (NSGA-II's binary tournaments and crowding need a few).
-pub const MIN_POPULATION: usize = 4;
-/// Largest population of one study.
-pub const MAX_POPULATION: usize = 1024;
+/// Smallest `search.population` a study file may ask for (NSGA-II's binary tournaments and
+/// crowding need a few).
+pub const MIN_SEARCH_POPULATION: usize = 4;
+/// Largest `search.population` a study file may ask for (every candidate trains its own
+/// controllers; far below NSGA-II's own [`flyby_evo::MAX_NSGA2_POPULATION`]).
+pub const MAX_SEARCH_POPULATION: usize = 1024;
 /// Largest number of generations of one study.
 pub const MAX_GENERATIONS: u64 = 10_000;
 /// Most training seeds per candidate.
@@ -186,11 +188,11 @@ impl Study {
         }
         // search
         let s = &file.search;
-        if !(MIN_POPULATION..=MAX_POPULATION).contains(&s.population) {
+        if !(MIN_SEARCH_POPULATION..=MAX_SEARCH_POPULATION).contains(&s.population) {
             return Err(bad(
                 "search.population",
                 format!(
-                    "must lie in {MIN_POPULATION}..={MAX_POPULATION} (got {})",
+                    "must lie in {MIN_SEARCH_POPULATION}..={MAX_SEARCH_POPULATION} (got {})",
                     s.population
                 ),
             ));

@@ -169,7 +169,7 @@ fn periodic_eval(spec: &RunSpec<'_>, policy: &Policy, level: usize) -> Result<Ev
 
 /// The bookkeeping of one run between updates: metrics lines, periodic evaluation and the
 /// stop rule. One copy of the rule for both backends (the CPU loop in [`train`], the GPU
-/// population loop in [`train_population`]).
+/// cohort loop in [`train_cohort`]).
 struct RunState {
     started: Instant,
     metrics: Vec<UpdateMetrics>,
@@ -299,7 +299,7 @@ pub fn train(spec: &RunSpec<'_>, hooks: &mut dyn TrainHooks) -> Result<RunOutcom
     Ok(st.outcome(policy))
 }
 
-/// Trains `spec` on `backend`: the CPU trainer, or a population of one on the GPU.
+/// Trains `spec` on `backend`: the CPU trainer, or a cohort of one on the GPU.
 pub fn train_on(
     backend: &Backend,
     spec: &RunSpec<'_>,
@@ -307,18 +307,18 @@ pub fn train_on(
 ) -> Result<RunOutcome, CodesignError> {
     match backend {
         Backend::Cpu => train(spec, hooks),
-        Backend::Gpu(gpu) => train_population(gpu, std::slice::from_ref(spec), &mut [hooks])
+        Backend::Gpu(gpu) => train_cohort(gpu, std::slice::from_ref(spec), &mut [hooks])
             .and_then(|mut v| v.pop().expect("one run in, one out")),
     }
 }
 
-/// Trains several runs at once as one GPU population (one co-design generation, or the seeds
+/// Trains several runs at once as one GPU cohort (one co-design generation, or the seeds
 /// of one candidate). The runs must share the task, the environment settings and the training
 /// configuration; each has its own vehicle, seed, evaluation, stop rule and hooks, and its
 /// outcome is what it would be trained alone on the GPU. An error that concerns the whole
-/// population (bad settings, the device) is the outer error; a run's own divergence or
+/// cohort (bad settings, the device) is the outer error; a run's own divergence or
 /// failure is its entry.
-pub fn train_population(
+pub fn train_cohort(
     gpu: &Arc<Gpu>,
     specs: &[RunSpec<'_>],
     hooks: &mut [&mut dyn TrainHooks],
@@ -333,9 +333,9 @@ pub fn train_population(
         }
         if s.task.spec != first.task.spec || s.env_cfg != first.env_cfg || s.cfg != first.cfg {
             return Err(CodesignError::invalid(
-                "GPU population",
+                "GPU cohort",
                 &format!("runs[{i}]"),
-                "every run of one population must share the task, env settings and training config",
+                "every run of one cohort must share the task, env settings and training config",
             ));
         }
     }

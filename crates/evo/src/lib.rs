@@ -39,7 +39,7 @@ mod space;
 pub use error::EvoError;
 pub use indicators::{gd, hypervolume, igd, non_dominated};
 pub use nsga2::{
-    BOUNDARY_CROWDING, Candidate, EvalResult, Individual, MAX_POPULATION, Nsga2, Nsga2Config, Outcome,
+    BOUNDARY_CROWDING, Candidate, EvalResult, Individual, MAX_NSGA2_POPULATION, Nsga2, Nsga2Config, Outcome,
     STATE_FORMAT_VERSION, Sense, Spec, Told,
 };
 pub use problems::Problem;

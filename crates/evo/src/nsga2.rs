@@ -102,7 +102,7 @@ impl Spec {
 /// Largest `population` (and `offspring`) of [`Nsga2Config`]: non-dominated sorting is
 /// quadratic in the number of candidates, and each FlyBy candidate trains its own controller,
 /// so 10^5 is far beyond any study; requests above it are refused before anything is allocated.
-pub const MAX_POPULATION: usize = 100_000;
+pub const MAX_NSGA2_POPULATION: usize = 100_000;
 
 /// NSGA-II settings. The defaults are Deb et al.'s and pymoo 0.6's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -152,21 +152,21 @@ impl Default for Nsga2Config {
 }
 
 impl Nsga2Config {
-    /// Checks ranges: population in 2..=[`MAX_POPULATION`], offspring in 1..=[`MAX_POPULATION`],
+    /// Checks ranges: population in 2..=[`MAX_NSGA2_POPULATION`], offspring in 1..=[`MAX_NSGA2_POPULATION`],
     /// probabilities in [0, 1], etas finite >= 0 (NaN is refused everywhere).
     pub fn validate(&self) -> Result<(), EvoError> {
         let bad = |field, value: f64, rule| Err(EvoError::InvalidConfig { field, value, rule });
         if self.population < 2 {
             return bad("population", self.population as f64, "must be at least 2");
         }
-        if self.population > MAX_POPULATION {
+        if self.population > MAX_NSGA2_POPULATION {
             return bad("population", self.population as f64, "must be at most 100000");
         }
         if self.offspring == Some(0) {
             return bad("offspring", 0.0, "must be at least 1");
         }
         if let Some(n) = self.offspring
-            && n > MAX_POPULATION
+            && n > MAX_NSGA2_POPULATION
         {
             return bad("offspring", n as f64, "must be at most 100000");
         }

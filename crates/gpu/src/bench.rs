@@ -1,6 +1,6 @@
 //! Throughput of both backends, measured in one run (`flyby bench gpu`, `flyby bench train`):
 //! env steps per second of the batched simulator and PPO training samples per second, for one
-//! agent and for a population.
+//! agent and for a cohort.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -87,7 +87,7 @@ pub fn train_cpu(task: &Task, cfg: &TrainConfig, agents: usize, updates: usize) 
     })
 }
 
-/// A GPU population of `agents` (default vehicle, seeds 1..), one warm-up update then
+/// A GPU cohort of `agents` (default vehicle, seeds 1..), one warm-up update then
 /// `updates` timed ones.
 pub fn train_gpu(
     gpu: &Arc<Gpu>,

@@ -1,4 +1,4 @@
-//! The actor-critic of `flyby_rl::net` on the GPU, for a population of K agents at once.
+//! The actor-critic of `flyby_rl::net` on the GPU, for a cohort of K agents at once.
 //!
 //! Every agent has its own flat parameter vector (exactly [`Arch`]'s layout), so a params,
 //! grad, Adam m or v buffer is `[K][P]`. Inputs are `[K][rows][obs_dim]`, the head output

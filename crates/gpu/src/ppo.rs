@@ -1,4 +1,4 @@
-//! The PPO kernels other than the network's matrix products, for a population of K agents
+//! The PPO kernels other than the network's matrix products, for a cohort of K agents
 //! with N environments each: action sampling, GAE, observation and reward normalisation,
 //! minibatch gather and the clipped-surrogate loss with its head-output gradient.
 //!
@@ -34,7 +34,7 @@ pub const STATS_WORDS: usize = 8;
 /// f32 words per gathered minibatch row of the scalar buffer (logp_old, adv, ret, valid).
 pub const MB_SCALARS: usize = 4;
 
-/// The population's shape and the update schedule.
+/// The cohort's shape and the update schedule.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PpoShape {
     /// Agents K.

@@ -1,4 +1,4 @@
-//! PPO on the GPU for a population of agents (paper Algorithm 2 with Algorithm 3's "parallel
+//! PPO on the GPU for a cohort of agents (paper Algorithm 2 with Algorithm 3's "parallel
 //! agents" level): K agents, each with its own vehicle, weights, Adam state, normalisers,
 //! curriculum and seed, share one task and one training configuration and are trained in the
 //! same dispatches. A rollout (normalise, policy forward, sampling, env step, truncation
@@ -6,7 +6,7 @@
 //! `epochs x minibatches`) each run as one submission; only metrics, finished-episode records
 //! and loss statistics come back to the host.
 //!
-//! Every agent is independent of the others: agent a trained in a population of K gives the
+//! Every agent is independent of the others: agent a trained in a cohort of K gives the
 //! same result as agent a trained alone (same seed, vehicle and config).
 
 use std::sync::Arc;
@@ -29,14 +29,14 @@ use crate::ppo::{
     Sampler, SamplerBuffers, UpdateBuffers, ValueCopy,
 };
 
-/// One agent of a population.
+/// One agent of a cohort.
 #[derive(Clone, Copy)]
 pub struct AgentSpec<'a> {
     pub vehicle: &'a Vehicle,
     pub seed: u64,
 }
 
-/// Most agents in one population.
+/// Most agents in one cohort.
 pub const MAX_AGENTS: usize = 4096;
 
 /// What one agent's update gave: its metrics, or the error that stopped it (a non-finite
@@ -54,7 +54,7 @@ struct Agent {
     failed: bool,
 }
 
-/// The device side of a population: env, networks, optimiser, PPO kernels and the rollout.
+/// The device side of a cohort: env, networks, optimiser, PPO kernels and the rollout.
 struct Device {
     env: GpuEnv,
     setup: PpoSetup,
@@ -90,7 +90,7 @@ struct Device {
     norm_backup: wgpu::Buffer,
 }
 
-/// A population PPO trainer on one GPU.
+/// A cohort PPO trainer on one GPU.
 pub struct GpuTrainer {
     gpu: Arc<Gpu>,
     cfg: TrainConfig,
@@ -108,7 +108,7 @@ fn rl_err(update: usize, what: String) -> RlError {
 }
 
 impl GpuTrainer {
-    /// Validates `cfg` and the population, builds the environments and networks on the
+    /// Validates `cfg` and the cohort, builds the environments and networks on the
     /// device and initialises every agent's network exactly as the CPU trainer does for its
     /// seed ([`flyby_rl::initial_net`]).
     pub fn new(
@@ -121,7 +121,7 @@ impl GpuTrainer {
         cfg.validate("training config")?;
         if agents.is_empty() || agents.len() > MAX_AGENTS {
             return Err(GpuError::invalid(
-                "GPU population",
+                "GPU cohort",
                 format!("must have 1..={MAX_AGENTS} agents (got {})", agents.len()),
             ));
         }
@@ -177,7 +177,7 @@ impl GpuTrainer {
             ));
         }
         let g: &Gpu = &gpu;
-        // The largest buffer first, so an oversized population is refused before any work.
+        // The largest buffer first, so an oversized cohort is refused before any work.
         let (rows, f) = (k * n, 4u64);
         let obs_r = g.storage("rollout obs", (t_len * rows * od) as u64 * f, hint)?;
         // Finished episodes kept per agent and rollout: every one (at most one per env and
@@ -508,7 +508,7 @@ impl GpuTrainer {
     /// One rollout and one PPO update of every active agent. Entry a is `None` for an agent
     /// that did not train this time (stopped, failed or out of budget); an agent's own
     /// divergence is its `Some(Err(..))` (its parameters are those of its last good update).
-    /// An `Err` concerns the whole population (the device).
+    /// An `Err` concerns the whole cohort (the device).
     pub fn iterate(&mut self) -> Result<Vec<Option<AgentUpdate>>> {
         let k = self.agents.len();
         let active: Vec<bool> = (0..k).map(|a| self.is_active(a)).collect();

@@ -1,6 +1,6 @@
 //! The GPU environment against the CPU reference (`flyby_sim::BatchEnv`) on whatever adapter
 //! the machine has (CI: Mesa lavapipe): states, observations, rewards, flags, resets and
-//! episode records, per task and for a population of different vehicles. No adapter at all
+//! episode records, per task and for a cohort of different vehicles. No adapter at all
 //! fails these tests: the GPU backend is never "tested" by being skipped.
 
 // index loops walk the CPU's and the GPU's arrays side by side
@@ -388,7 +388,7 @@ fn reach5_with_domain_randomisation_matches_the_cpu() {
 }
 
 #[test]
-fn a_population_of_three_vehicles_matches_their_cpu_envs() {
+fn a_cohort_of_three_vehicles_matches_their_cpu_envs() {
     let vs = [
         Vehicle::default_450(),
         Vehicle::preset("crazyflie").unwrap(),

@@ -144,7 +144,7 @@ fn sample_run(
 }
 
 #[test]
-fn sampling_is_standard_normal_deterministic_and_independent_of_the_population() {
+fn sampling_is_standard_normal_deterministic_and_independent_of_the_cohort() {
     let g = gpu();
     let (k, n, t) = (2usize, 512usize, 8usize);
     let a = arch();
@@ -214,7 +214,7 @@ fn sampling_is_standard_normal_deterministic_and_independent_of_the_population()
     );
     assert!(max_logp_err < 1e-5, "logp rel error {max_logp_err}");
 
-    // The same seed gives the same draws, whatever the population: agent 1 alone.
+    // The same seed gives the same draws, whatever the cohort: agent 1 alone.
     let solo = sample_run(&g, 1, n, t, &seeds[1..], &head[n * ho..], &params[p..]);
     for step in 0..t {
         let big = &r.act[(step * kn + n) * ad..(step * kn + 2 * n) * ad];

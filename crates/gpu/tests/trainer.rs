@@ -106,7 +106,7 @@ fn quad_variant(from: &str, to: &str) -> Vehicle {
 }
 
 #[test]
-fn a_population_of_four_vehicles_trains_each_agent_as_alone() {
+fn a_cohort_of_four_vehicles_trains_each_agent_as_alone() {
     let g = gpu();
     let task = Task::from_name("hover").unwrap();
     let vehicles = [
@@ -142,8 +142,8 @@ fn a_population_of_four_vehicles_trains_each_agent_as_alone() {
         let (p, q) = (&pop_nets[a], &nets[0]);
         let scale = q.iter().map(|x| x.abs()).fold(0.0f32, f32::max);
         let err = p.iter().zip(q).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale;
-        eprintln!("agent {a}: parameters in the population vs alone: max rel err {err:.2e}");
-        assert!(err <= 1e-4, "agent {a}: population and alone differ by {err:.2e}");
+        eprintln!("agent {a}: parameters in the cohort vs alone: max rel err {err:.2e}");
+        assert!(err <= 1e-4, "agent {a}: cohort and alone differ by {err:.2e}");
         for (m, n) in pop_ms[a].iter().zip(&ms[0]) {
             assert_eq!(m.episodes, n.episodes, "agent {a}: same episodes");
             assert_eq!(m.steps, n.steps);
@@ -165,12 +165,12 @@ fn a_population_of_four_vehicles_trains_each_agent_as_alone() {
             );
         }
     }
-    // Different vehicles learn different things: the population is not one agent copied.
+    // Different vehicles learn different things: the cohort is not one agent copied.
     assert_ne!(pop_nets[0], pop_nets[1]);
 }
 
 #[test]
-fn oversized_populations_and_a_lost_device_are_clear_errors() {
+fn oversized_cohorts_and_a_lost_device_are_clear_errors() {
     let g = gpu();
     let task = Task::from_name("hover").unwrap();
     let v = Vehicle::default_450();

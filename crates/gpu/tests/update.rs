@@ -2,7 +2,7 @@
 //! network backward, gradient clipping, Adam; all in one submission, as `GpuTrainer` records
 //! it) against the CPU trainer's update loop (`flyby_rl::ppo::minibatch_loss_grad`,
 //! `clip_grad_norm`, `Adam::step`), from the same parameters, optimiser state, rollout
-//! samples and minibatch permutations, for a population of two different agents.
+//! samples and minibatch permutations, for a cohort of two different agents.
 //! Runs on whatever adapter the machine has (CI: Mesa lavapipe); no adapter fails the tests.
 
 use flyby_gpu::Gpu;

@@ -56,7 +56,7 @@ pub struct BenchArgs {
 const MAX_EVALUATIONS: u64 = 1_000_000_000;
 
 fn parse_pop(s: &str) -> Result<usize, String> {
-    int_in(s, 2, flyby_evo::MAX_POPULATION as u64).map(|v| v as usize)
+    int_in(s, 2, flyby_evo::MAX_NSGA2_POPULATION as u64).map(|v| v as usize)
 }
 fn parse_generations(s: &str) -> Result<u64, String> {
     int_in(s, 1, 1_000_000)

@@ -18,7 +18,7 @@ pub struct BenchGpuArgs {
     /// Seconds per env measurement and backend
     #[arg(long, default_value_t = 2.0, allow_negative_numbers = true, value_parser = positive_f64)]
     pub seconds: f64,
-    /// Population sizes of the training rows
+    /// Cohort sizes (agents trained together) of the training rows
     #[arg(long, value_delimiter = ',', default_values_t = [1usize, 32], value_parser = positive_usize)]
     pub agents: Vec<usize>,
     /// Environments per agent in the training rows

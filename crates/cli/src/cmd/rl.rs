@@ -154,7 +154,7 @@ pub struct BenchTrainArgs {
     /// Environment: a task name (simulator, BEM model) or `point-mass` (the learner's analytic env)
     #[arg(long, default_value = "hover")]
     pub env: String,
-    /// Agents trained at once (a GPU population; on the CPU, trainers over the thread pool)
+    /// Agents trained at once (a GPU cohort; on the CPU, trainers over the thread pool)
     #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = positive_usize)]
     pub agents: usize,
     #[command(flatten)]
@@ -815,7 +815,7 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
     cfg.validate("bench flags")?;
     let backend = args.backend.open()?;
     if backend.gpu().is_some() || args.agents > 1 {
-        return bench_population(&args, &cfg, &backend);
+        return bench_cohort(&args, &cfg, &backend);
     }
     let env: Box<dyn VecEnv> = if args.env == "point-mass" {
         Box::new(PointMass::new(args.envs, 1))
@@ -898,9 +898,9 @@ pub fn bench(args: BenchTrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `flyby bench train` with a GPU backend or several agents: the population trainer (GPU) or
+/// `flyby bench train` with a GPU backend or several agents: the cohort trainer (GPU) or
 /// trainers over the thread pool (CPU), samples of all agents per second.
-fn bench_population(
+fn bench_cohort(
     args: &BenchTrainArgs,
     cfg: &TrainConfig,
     backend: &flyby_gpu::Backend,

@@ -788,7 +788,7 @@ impl Progress for Bars {
 async fn drive(store: &Store, id: i64, args: &DriveArgs) -> anyhow::Result<()> {
     let (workers, json, outputs) = (args.workers, args.json, &args.outputs);
     let backend = args.backend.open()?;
-    // On a GPU one population trains the generation: one progress line.
+    // On a GPU one cohort trains the generation: one progress line.
     let workers = if backend.gpu().is_some() { 1 } else { workers };
     let stop = crate::signals::stop_flag()?;
     let bars = Arc::new(Bars::new(workers));
