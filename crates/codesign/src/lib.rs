@@ -33,7 +33,7 @@ pub use objective::{Direction, ObjectiveKind};
 pub use prepare::{Margins, Prepared, VehicleSummary, describe_violations};
 pub use recipe::{BUNDLED_CONFIGS, Recipe, bundled_config};
 pub use study::{
-    ConstraintSection, EvaluationSection, GeneSection, MAX_EVAL_EPISODES, MAX_GENERATIONS, MAX_SEARCH_POPULATION,
+    EvaluationSection, GeneSection, MAX_EVAL_EPISODES, MAX_GENERATIONS, MAX_SEARCH_POPULATION,
     MAX_TRAINING_SEEDS, MIN_SEARCH_POPULATION, ObjectiveSection, SearchSection, Study, StudyFile, TrainingSection,
     VehicleSection,
 };

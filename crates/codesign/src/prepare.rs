@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 
 use flyby_evo::EvalResult;
 pub use flyby_sim::vehicle::Margins;
-use flyby_sim::vehicle::{Feasibility, FeasibilityLimits, feasibility};
+use flyby_sim::vehicle::{Feasibility, feasibility};
 use serde::{Deserialize, Serialize};
 
 use crate::candidate::CandidateSpec;
@@ -108,13 +108,7 @@ impl Study {
             Ok(s) => s,
             Err(e) => return fail(e.to_string()),
         };
-        let c = &self.file.constraints;
-        let limits = FeasibilityLimits {
-            thrust_to_weight_min: c.thrust_to_weight_min,
-            rotor_clearance_min: c.rotor_clearance_min,
-            tip_mach_max: c.tip_mach_max,
-        };
-        let f = match feasibility(&spec, &limits) {
+        let f = match feasibility(&spec, &self.file.constraints) {
             Ok(f) => f,
             Err(e) => return fail(e.to_string()),
         };

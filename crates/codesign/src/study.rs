@@ -6,7 +6,7 @@ use std::collections::BTreeSet;
 
 use flyby_evo::{Nsga2Config, Spec, Variable};
 use flyby_rl::TrainConfig;
-use flyby_sim::{EnvConfig, Task, VehicleSpec};
+use flyby_sim::{EnvConfig, FeasibilityLimits, Task, VehicleSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::error::CodesignError;
@@ -99,28 +99,6 @@ pub struct ObjectiveSection {
     pub reference: Option<f64>,
 }
 
-/// `[constraints]` (each `g <= 0` feasible; see [`crate::Margins`]).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ConstraintSection {
-    /// Thrust-to-weight floor at the loaded top speed (>= 1).
-    pub thrust_to_weight_min: f64,
-    /// Clearance between neighbouring rotor disks as a fraction of the rotor diameter (>= 0).
-    pub rotor_clearance_min: f64,
-    /// Tip Mach limit at the loaded top speed (in (0, 0.7]; the rotor tables stop at 0.7).
-    pub tip_mach_max: f64,
-}
-
-impl Default for ConstraintSection {
-    fn default() -> Self {
-        ConstraintSection {
-            thrust_to_weight_min: 1.5,
-            rotor_clearance_min: 0.05,
-            tip_mach_max: flyby_sim::rotor::limits::TIP_MACH_MAX,
-        }
-    }
-}
-
 /// `[search]`: NSGA-II's budget.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -145,8 +123,10 @@ pub struct StudyFile {
     pub genome: Vec<GeneSection>,
     #[serde(rename = "objective")]
     pub objectives: Vec<ObjectiveSection>,
-    #[serde(default)]
-    pub constraints: ConstraintSection,
+    /// `[constraints]` (each `g <= 0` feasible; see [`crate::Margins`]); absent keys take
+    /// [`FeasibilityLimits::study`]'s values.
+    #[serde(default = "FeasibilityLimits::study")]
+    pub constraints: FeasibilityLimits,
 }
 
 /// A validated study: everything derived once from the file.
@@ -338,29 +318,9 @@ impl Study {
                 format!("must lie in 1..={MAX_EVAL_EPISODES} (got {})", e.episodes),
             ));
         }
-        // constraints
-        let c = &file.constraints;
-        if !(c.thrust_to_weight_min.is_finite() && c.thrust_to_weight_min >= 1.0) {
-            return Err(bad(
-                "constraints.thrust_to_weight_min",
-                format!("must be >= 1 (got {})", c.thrust_to_weight_min),
-            ));
-        }
-        if !(c.rotor_clearance_min.is_finite() && (0.0..=10.0).contains(&c.rotor_clearance_min)) {
-            return Err(bad(
-                "constraints.rotor_clearance_min",
-                format!(
-                    "must lie in [0, 10] rotor diameters (got {})",
-                    c.rotor_clearance_min
-                ),
-            ));
-        }
-        let mach_max = flyby_sim::rotor::limits::TIP_MACH_MAX;
-        if !(c.tip_mach_max.is_finite() && c.tip_mach_max > 0.0 && c.tip_mach_max <= mach_max) {
-            return Err(bad(
-                "constraints.tip_mach_max",
-                format!("must lie in (0, {mach_max}] (got {})", c.tip_mach_max),
-            ));
+        // constraints: the simulator's rule, naming the study key
+        if let Err((key, rule)) = file.constraints.check() {
+            return Err(bad(&format!("constraints.{key}"), rule));
         }
         let study = Study {
             origin: origin.to_string(),

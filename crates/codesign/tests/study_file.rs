@@ -225,3 +225,43 @@ fn an_overspeeding_rotor_gets_a_tip_mach_margin_not_an_error() {
     let g = flyby_sim::vehicle::feasibility(&spec, &Default::default()).unwrap();
     assert!(g.margins.tip_mach < f.margins.tip_mach && g.margins.tip_mach > 0.0);
 }
+
+#[test]
+fn the_study_files_constraint_rule_is_the_vehicles() {
+    use flyby_sim::FeasibilityLimits;
+    let study = FeasibilityLimits::study();
+    let parse = |extra: &str| Study::from_toml_str(&format!("{BASE}{extra}"), "study.toml");
+    // absent keys take the study's defaults, not the vehicle's
+    assert_eq!(parse("").unwrap().file.constraints, study);
+    assert_eq!(
+        parse("[constraints]\ntip_mach_max = 0.6\n").unwrap().file.constraints,
+        FeasibilityLimits {
+            tip_mach_max: 0.6,
+            ..study
+        }
+    );
+    assert!(FeasibilityLimits::vehicle().check().is_ok());
+    let cases: [(&str, &[f64]); 3] = [
+        ("thrust_to_weight_min", &[-1.0, 0.0, 0.5, 0.999, 1.0, 1.5, 20.0]),
+        ("rotor_clearance_min", &[-0.1, 0.0, 0.05, 10.0, 10.5]),
+        ("tip_mach_max", &[-0.1, 0.0, 0.3, 0.7, 0.71, 0.9]),
+    ];
+    for (key, values) in cases {
+        for &v in values {
+            let mut lim = study;
+            *match key {
+                "thrust_to_weight_min" => &mut lim.thrust_to_weight_min,
+                "rotor_clearance_min" => &mut lim.rotor_clearance_min,
+                _ => &mut lim.tip_mach_max,
+            } = v;
+            match (lim.check(), parse(&format!("[constraints]\n{key} = {v:?}\n"))) {
+                (Ok(()), Ok(s)) => assert_eq!(s.file.constraints, lim),
+                (Err((k, rule)), Err(e)) => {
+                    let e = e.to_string();
+                    assert!(e.contains(&format!("constraints.{k}")) && e.contains(&rule), "{e}");
+                }
+                (a, b) => panic!("{key} = {v}: the vehicle's rule says {a:?}, the study file {:?}", b.err()),
+            }
+        }
+    }
+}

@@ -205,7 +205,7 @@ fn parametric(spec: &mut VehicleSpec, radius_m: f64) {
 #[test]
 fn feasibility_margins_agree_with_from_spec_on_a_sweep() {
     let base = VehicleSpec::preset("quad450").unwrap();
-    let lim = FeasibilityLimits::default();
+    let lim = FeasibilityLimits::vehicle();
     let mut seen = [false; 4]; // which margins were positive somewhere
     let mut built = 0;
     for r in [0.10, 0.127, 0.15] {
@@ -278,7 +278,7 @@ fn feasibility_margins_agree_with_from_spec_on_a_sweep() {
 #[test]
 fn invalid_input_is_an_error_not_a_margin() {
     let base = VehicleSpec::preset("quad450").unwrap();
-    let lim = FeasibilityLimits::default();
+    let lim = FeasibilityLimits::vehicle();
     let err = |s: &VehicleSpec| feasibility(s, &lim).unwrap_err().to_string();
     let mut s = base.clone();
     s.mass.payload_kg = -1.0;
@@ -313,7 +313,7 @@ fn invalid_input_is_an_error_not_a_margin() {
     // invalid limits
     let bad = FeasibilityLimits {
         tip_mach_max: 0.9,
-        ..FeasibilityLimits::default()
+        ..FeasibilityLimits::vehicle()
     };
     assert!(
         feasibility(&base, &bad)
@@ -325,7 +325,7 @@ fn invalid_input_is_an_error_not_a_margin() {
     let strict = FeasibilityLimits {
         thrust_to_weight_min: 4.0,
         rotor_clearance_min: 0.5,
-        ..FeasibilityLimits::default()
+        ..FeasibilityLimits::vehicle()
     };
     let f = feasibility(&base, &strict).unwrap();
     let f1 = feasibility(&base, &lim).unwrap();
@@ -363,7 +363,7 @@ fn catalogues_are_valid_and_indexed() {
     assert_eq!(spec.motor_name().as_deref(), Some("2216-880kv"));
     assert_eq!(spec.battery_name().as_deref(), Some("4s-1500"));
     assert_eq!(spec.mass.motor_kg, None);
-    let f = feasibility(&spec, &FeasibilityLimits::default()).unwrap();
+    let f = feasibility(&spec, &FeasibilityLimits::vehicle()).unwrap();
     assert!(f.hover_endurance_min.is_some());
     assert!(spec.set_catalogue_battery(b.len()).is_err());
 }

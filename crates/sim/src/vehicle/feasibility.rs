@@ -13,7 +13,7 @@
 //!
 //! It builds no lookup table: the rotor is solved directly (BEM, V = 0) at the few speeds the
 //! loaded top speed, the thrust-to-weight and the hover point need (about 30 solves).
-//! [`crate::Vehicle::from_spec`] calls the same function with [`FeasibilityLimits::default`]
+//! [`crate::Vehicle::from_spec`] calls the same function with [`FeasibilityLimits::vehicle`]
 //! (T/W >= 1, no extra clearance, tip Mach 0.7) and turns a positive margin into the error
 //! naming the field, so the two never disagree.
 
@@ -25,54 +25,70 @@ use super::{BladeKind, GRAVITY, RHO, VehicleSpec};
 use crate::error::SimError;
 use crate::rotor_api::{ParametricBlade, Rotor, limits};
 
-/// The caller's constraint levels.
+/// The caller's constraint levels: the vehicle's own ([`FeasibilityLimits::vehicle`], what
+/// [`crate::Vehicle::from_spec`] checks) or a study's ([`FeasibilityLimits::study`]: a study
+/// file's `[constraints]` section is this type, with the same keys).
+///
+/// Deserialising (a study file's `[constraints]`: unknown keys refused) fills a missing key
+/// from [`FeasibilityLimits::study`]. [`FeasibilityLimits::check`] is the one rule for both.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields, default = "FeasibilityLimits::study")]
 pub struct FeasibilityLimits {
-    /// Thrust-to-weight floor at the top speed (> 0; `from_spec` uses 1).
+    /// Thrust-to-weight floor at the loaded top speed (>= 1).
     pub thrust_to_weight_min: f64,
-    /// Gap between neighbouring rotor disks as a fraction of the rotor diameter (>= 0).
+    /// Gap between neighbouring rotor disks as a fraction of the rotor diameter, in [0, 10].
     pub rotor_clearance_min: f64,
-    /// Highest tip Mach number at the top speed, in (0, [`limits::TIP_MACH_MAX`]].
+    /// Highest tip Mach number at the loaded top speed, in (0, [`limits::TIP_MACH_MAX`]] (the
+    /// rotor tables stop there).
     pub tip_mach_max: f64,
 }
 
-impl Default for FeasibilityLimits {
-    fn default() -> Self {
+impl FeasibilityLimits {
+    /// The vehicle's own limits: T/W >= 1, no extra clearance, tip Mach
+    /// [`limits::TIP_MACH_MAX`].
+    pub const fn vehicle() -> FeasibilityLimits {
         FeasibilityLimits {
             thrust_to_weight_min: 1.0,
             rotor_clearance_min: 0.0,
             tip_mach_max: limits::TIP_MACH_MAX,
         }
     }
-}
 
-impl FeasibilityLimits {
-    fn validate(&self) -> Result<(), SimError> {
-        let bad = |f: &str, r: String| SimError::invalid("feasibility limits", f, r);
-        if !(self.thrust_to_weight_min.is_finite() && self.thrust_to_weight_min > 0.0) {
-            return Err(bad(
-                "thrust_to_weight_min",
-                format!("must be > 0 (got {})", self.thrust_to_weight_min),
-            ));
+    /// A study's defaults (a study file's `[constraints]` keys when absent): T/W >= 1.5, 5 %
+    /// of a rotor diameter between neighbouring disks, tip Mach [`limits::TIP_MACH_MAX`].
+    pub const fn study() -> FeasibilityLimits {
+        FeasibilityLimits {
+            thrust_to_weight_min: 1.5,
+            rotor_clearance_min: 0.05,
+            tip_mach_max: limits::TIP_MACH_MAX,
         }
-        if !(self.rotor_clearance_min.is_finite() && self.rotor_clearance_min >= 0.0) {
-            return Err(bad(
+    }
+
+    /// The rule of the three levels: `Err((key, rule))` for the first one outside its range,
+    /// `key` being the field's name (a study file's key under `[constraints]`).
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        let t = self.thrust_to_weight_min;
+        if !(t.is_finite() && t >= 1.0) {
+            return Err(("thrust_to_weight_min", format!("must be >= 1 (got {t})")));
+        }
+        let c = self.rotor_clearance_min;
+        if !(c.is_finite() && (0.0..=10.0).contains(&c)) {
+            return Err((
                 "rotor_clearance_min",
-                format!("must be >= 0 (got {})", self.rotor_clearance_min),
+                format!("must lie in [0, 10] rotor diameters (got {c})"),
             ));
         }
-        if !(self.tip_mach_max > 0.0 && self.tip_mach_max <= limits::TIP_MACH_MAX) {
-            return Err(bad(
-                "tip_mach_max",
-                format!(
-                    "must lie in (0, {}] (got {})",
-                    limits::TIP_MACH_MAX,
-                    self.tip_mach_max
-                ),
-            ));
+        let m = self.tip_mach_max;
+        let mach_max = limits::TIP_MACH_MAX;
+        if !(m.is_finite() && m > 0.0 && m <= mach_max) {
+            return Err(("tip_mach_max", format!("must lie in (0, {mach_max}] (got {m})")));
         }
         Ok(())
+    }
+
+    fn validate(&self) -> Result<(), SimError> {
+        self.check()
+            .map_err(|(field, rule)| SimError::invalid("feasibility limits", field, rule))
     }
 }
 

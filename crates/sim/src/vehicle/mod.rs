@@ -432,7 +432,7 @@ impl Vehicle {
     pub fn from_spec_with(spec: VehicleSpec, origin: &str, tables: &TableCache) -> Result<Vehicle, SimError> {
         let bad = |field: &str, rule: String| SimError::invalid(origin, field, rule);
         let res = feasibility::resolve(&spec, origin)?;
-        let lim = FeasibilityLimits::default();
+        let lim = FeasibilityLimits::vehicle();
         let feas = feasibility::evaluate(&spec, &res, &lim, origin)?;
         if let Some(e) = feasibility::first_violation(&res, &feas, &lim, origin) {
             return Err(e);
