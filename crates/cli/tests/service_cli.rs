@@ -469,18 +469,11 @@ fn one_server_three_workers_give_the_local_runners_answer() {
     // quad450's rotor).
     let key = flyby_sim::VehicleSpec::preset("quad450")
         .unwrap()
-        .table_key()
+        .rotor_table_key()
         .unwrap();
-    let segment: String = key
-        .bytes()
-        .map(|b| {
-            if b.is_ascii_alphanumeric() {
-                (b as char).to_string()
-            } else {
-                format!("%{b:02X}")
-            }
-        })
-        .collect();
+    // The key's text is one URL path segment as it is.
+    let segment = key.to_string();
+    assert!(segment.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-'), "{segment}");
     let table = http()
         .get(format!("{}/v1/rotor-tables/{segment}", server.url))
         .bearer_auth(WORKER)
@@ -489,7 +482,7 @@ fn one_server_three_workers_give_the_local_runners_answer() {
     assert_eq!(table.status(), 200, "no worker stored the rotor table");
     let cache = flyby_sim::TableCache::default();
     cache.insert_bytes(&table.bytes().unwrap()).unwrap();
-    assert!(cache.contains_key(&key));
+    assert!(cache.contains(&key));
     // CSV through the server is what the local command writes for the same front.
     let csv = flyby(
         d,
@@ -1039,8 +1032,17 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
             Some("generation"),
         ),
         (
-            "a table that is not a table",
+            "a table key without the version prefix",
             u("/v1/rotor-tables/abc"),
+            Some(WORKER),
+            None,
+            422,
+            "invalid_value",
+            Some("key"),
+        ),
+        (
+            "a table that is not a table",
+            u("/v1/rotor-tables/rt1-0000000000000000000000000000000000000000000000000000000000000000"),
             Some(WORKER),
             Some(("application/octet-stream", b"junk".to_vec())),
             422,
@@ -1049,7 +1051,7 @@ fn bad_input_gets_the_right_error_and_changes_nothing() {
         ),
         (
             "a table nobody stored",
-            u("/v1/rotor-tables/abc"),
+            u("/v1/rotor-tables/rt1-0000000000000000000000000000000000000000000000000000000000000000"),
             Some(WORKER),
             None,
             404,

@@ -594,7 +594,7 @@ mod tests {
         assert_eq!(c.url(&["healthz"]).as_str(), "http://h:1/base/healthz");
         let c = Client::new("http://h:1", None).unwrap();
         assert_eq!(c.v1(&["studies"]).as_str(), "http://h:1/v1/studies");
-        // A table key (geometry hash | grid, Debug-formatted) is one path segment.
+        // Any key text is one encoded path segment (a TableKey needs no encoding).
         let key = "ab12|TableSpec { v_min: -10.0, dv: 0.5 }/x?y#z%";
         let u = c.v1(&["rotor-tables", key]);
         assert_eq!(u.path_segments().unwrap().count(), 3);

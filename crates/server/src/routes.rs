@@ -472,16 +472,15 @@ pub async fn fail_job(
     Ok(Json(FailResponse { requeued }))
 }
 
-/// A rotor table key (`flyby_sim::table_key`: the geometry hash and the grid, e.g.
-/// `"<hash>|TableSpec { ... }"`), percent-encoded as one path segment by clients.
-fn table_key(key: &str) -> Res<()> {
-    if key.is_empty() || key.len() > 1024 || key.chars().any(char::is_control) {
-        return Err(AppError(ApiError::invalid(
-            "key",
-            "a rotor table key has 1..=1024 characters and no control characters",
-        )));
-    }
-    Ok(())
+/// A rotor table key ([`flyby_sim::TableKey`]'s text form, `rt1-` and 64 hex digits).
+fn table_key(key: &str) -> Res<flyby_sim::TableKey> {
+    key.parse().map_err(|e: flyby_sim::SimError| {
+        let rule = match e {
+            flyby_sim::SimError::Invalid { rule, .. } => rule,
+            other => other.to_string(),
+        };
+        AppError(ApiError::invalid("key", rule))
+    })
 }
 
 #[utoipa::path(get, path = "/v1/rotor-tables/{key}", tag = "workers", params(("key" = String, Path)),
@@ -492,8 +491,8 @@ pub async fn get_table(
     _: WorkerAuth,
     axum::extract::Path(key): axum::extract::Path<String>,
 ) -> Res<Response> {
-    table_key(&key)?;
-    match st.store.rotor_table(&key).await? {
+    let key = table_key(&key)?;
+    match st.store.rotor_table(key.as_str()).await? {
         Some(bytes) => Ok(octets(bytes)),
         None => Err(AppError::new(
             ErrorCode::NotFound,
@@ -512,18 +511,19 @@ pub async fn put_table(
     axum::extract::Path(key): axum::extract::Path<String>,
     RawBody(body): RawBody,
 ) -> Res<Json<TableStored>> {
-    table_key(&key)?;
+    let key = table_key(&key)?;
     // The bytes must be a table, and the table the one the key names.
     let cache = flyby_sim::TableCache::default();
     cache
         .insert_bytes(&body)
         .map_err(|e| AppError(ApiError::invalid("body", e.to_string())))?;
-    if !cache.contains_key(&key) {
+    if !cache.contains(&key) {
         return Err(AppError(ApiError::invalid(
             "key",
             "the table is not the one this key names (another rotor geometry or grid)",
         )));
     }
+    let key = key.to_string();
     let stored = st.store.rotor_table(&key).await?.is_none();
     if stored {
         st.store.put_rotor_table(&key, &body, now_ms()).await?;

@@ -30,7 +30,7 @@ pub use env::{BatchEnv, DomainRandomization, EnvConfig, EnvEpisode, EpisodeSumma
 pub use error::SimError;
 pub use task::{Task, TaskKind, TaskSpec};
 pub use vehicle::{
-    Derived, Feasibility, FeasibilityLimits, Layout, MassProperties, TableCache, Vehicle, VehicleSpec,
+    Derived, Feasibility, FeasibilityLimits, Layout, MassProperties, TableCache, TableKey, Vehicle, VehicleSpec,
     battery_catalogue, feasibility, motor_catalogue,
 };
 

@@ -3,7 +3,7 @@
 
 use flyby_sim::rotor::RotorTable;
 use flyby_sim::vehicle::{CRAZYFLIE_TOML, DEFAULT_450_TOML, PRESETS};
-use flyby_sim::{TableCache, Vehicle, VehicleSpec};
+use flyby_sim::{TableCache, TableKey, Vehicle, VehicleSpec};
 
 fn err(text: &str) -> String {
     match Vehicle::from_toml_str(text, "bad.toml") {
@@ -159,6 +159,11 @@ fn a_caller_fed_cache_gives_the_same_vehicle_and_its_bytes_back() {
             .content_hash(),
         v.table_hash()
     );
+    // the spec names the key the table is kept under before it is built
+    let key = spec.rotor_table_key().unwrap();
+    assert!(cache.contains(&key));
+    assert_eq!(cache.bytes_of(&key).unwrap(), bytes);
+    assert_eq!(key, TableKey::for_rotor(v.rotor()));
     // a second cache pre-filled from the bytes serves the same table
     let fed = TableCache::default();
     let h = fed.insert_bytes(&bytes).unwrap();
@@ -205,4 +210,48 @@ fn the_cache_is_bounded_oldest_first() {
     assert_eq!(cache.len(), 2);
     assert_eq!(cache.hashes(), hashes[1..].to_vec());
     assert!(cache.bytes(&hashes[0]).is_none());
+}
+
+#[test]
+fn a_table_key_has_a_versioned_url_safe_text_form() {
+    let quad = VehicleSpec::preset("quad450").unwrap().rotor_table_key().unwrap();
+    let cf = VehicleSpec::preset("crazyflie").unwrap().rotor_table_key().unwrap();
+    assert_ne!(quad, cf);
+    let text = quad.to_string();
+    assert_eq!(text.len(), TableKey::LEN);
+    assert!(text.starts_with("rt1-"), "{text}");
+    assert!(text[4..].bytes().all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase()), "{text}");
+    assert_eq!(text.parse::<TableKey>().unwrap(), quad);
+    assert_eq!(quad.as_str(), text);
+    // the same rotor on another grid is another table
+    let rotor = flyby_sim::rotor::Rotor::parametric(&Default::default()).unwrap();
+    let spec = flyby_sim::rotor::TableSpec::for_rotor(&rotor);
+    let finer = flyby_sim::rotor::TableSpec {
+        omega_cells: spec.omega_cells * 2,
+        ..spec.clone()
+    };
+    assert_eq!(TableKey::new(rotor.geometry_hash(), &spec), TableKey::for_rotor(&rotor));
+    assert_ne!(TableKey::new(rotor.geometry_hash(), &finer), TableKey::for_rotor(&rotor));
+    // serde is the text form
+    #[derive(serde::Serialize, serde::Deserialize, PartialEq, Debug)]
+    struct W {
+        key: TableKey,
+    }
+    let w = W { key: quad.clone() };
+    let t = toml::to_string(&w).unwrap();
+    assert_eq!(t.trim(), format!("key = \"{text}\""));
+    assert_eq!(toml::from_str::<W>(&t).unwrap(), w);
+    assert!(toml::from_str::<W>("key = \"abc\"").is_err());
+    // each rule is named
+    let old = format!("{}|TableSpec {{ v_min: -10.0 }}", rotor.geometry_hash());
+    for (bad, rule) in [
+        (old.as_str(), "version prefix `rt1-`"),
+        ("rt2-00", "version prefix"),
+        ("rt1-00", "68 characters"),
+        (&*format!("rt1-{}", "A".repeat(64)), "lowercase hex"),
+        (&*format!("rt1-{}", "0".repeat(63) + "/"), "lowercase hex"),
+    ] {
+        let e = bad.parse::<TableKey>().unwrap_err().to_string();
+        assert!(e.contains(rule) && e.contains("rotor table key"), "{bad}: {e}");
+    }
 }

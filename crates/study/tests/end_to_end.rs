@@ -148,7 +148,7 @@ async fn tiny_study_completes_and_the_front_matches_the_database() {
             .map(|(g, _, _)| genome[g.name()].as_f64().unwrap())
             .collect();
         let job = study.prepare(&x).job.unwrap();
-        let key = job.vehicle.table_key().unwrap();
+        let key = job.vehicle.rotor_table_key().unwrap().to_string();
         let bytes = store.rotor_table(&key).await.unwrap().expect("table stored");
         let table = flyby_sim::rotor::RotorTable::from_bytes(&bytes, None).unwrap();
         assert!(table.max_abs_thrust() > 0.0);

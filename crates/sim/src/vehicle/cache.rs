@@ -11,9 +11,15 @@
 //!
 //! Two threads asking at the same time for a rotor that is not cached may both build it; the
 //! tables are identical (a build does not depend on the thread count), so either is kept.
+//!
+//! Tables are kept under a [`TableKey`], the name a store and the server use too.
 
 use std::collections::VecDeque;
+use std::fmt;
+use std::str::FromStr;
 use std::sync::{Arc, Mutex, OnceLock};
+
+use sha2::{Digest, Sha256};
 
 use crate::dynamics::table::SimTable;
 use crate::error::SimError;
@@ -24,7 +30,7 @@ pub const DEFAULT_TABLE_CACHE_CAPACITY: usize = 32;
 
 #[derive(Clone)]
 struct Entry {
-    key: String,
+    key: TableKey,
     content_hash: String,
     table: Arc<RotorTable>,
     sim: Arc<SimTable>,
@@ -59,14 +65,126 @@ impl Default for TableCache {
 
 pub(crate) type Tables = (Arc<RotorTable>, Arc<SimTable>);
 
-fn key(geometry_hash: &str, spec: &TableSpec) -> String {
-    format!("{geometry_hash}|{spec:?}")
+/// The name of a rotor lookup table: which rotor (its geometry hash) on which grid (its
+/// [`TableSpec`]), known before the table is built so that a store can be asked for it first.
+/// The cache, the store (`rotor_tables.hash`) and the server (`/v1/rotor-tables/{key}`) use it.
+///
+/// Text form (`Display`, `FromStr`, serde): `rt1-` then 64 lowercase hex digits, the SHA-256
+/// of a canonical serialisation of the rotor and grid: the bytes of
+/// `flyby rotor table key v1\n`, the rotor's geometry hash (UTF-8) and a newline, then each
+/// field of the [`TableSpec`] in declaration order (`v_min`, `v_fine_lo`, `v_fine_hi`,
+/// `v_max`, `dv_fine`, `dv_coarse`, `omega_max` as the little-endian bits of the `f64`,
+/// `omega_cells` as a little-endian `u64`, `rho` as `f64` bits). URL-safe as it is (one path
+/// segment, no encoding). A new version (another serialisation) gets another prefix.
+///
+/// Keys before version 1 were the Debug text `"<geometry hash>|TableSpec { .. }"`: a database
+/// that holds tables under those old keys keeps them, but no new key matches one, so those
+/// tables are simply rebuilt (and stored under their new key) the first time they are needed.
+#[derive(Clone, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(into = "String", try_from = "String")]
+pub struct TableKey(String);
+
+impl TableKey {
+    /// The version prefix of the text form.
+    pub const PREFIX: &'static str = "rt1-";
+    /// Characters of the text form: the prefix and 64 hex digits.
+    pub const LEN: usize = 4 + 64;
+
+    /// The key of the table of the rotor with this geometry hash on `spec`'s grid.
+    pub fn new(geometry_hash: &str, spec: &TableSpec) -> TableKey {
+        let TableSpec {
+            v_min,
+            v_fine_lo,
+            v_fine_hi,
+            v_max,
+            dv_fine,
+            dv_coarse,
+            omega_max,
+            omega_cells,
+            rho,
+        } = *spec;
+        let mut h = Sha256::new();
+        h.update(b"flyby rotor table key v1\n");
+        h.update(geometry_hash.as_bytes());
+        h.update(b"\n");
+        for v in [v_min, v_fine_lo, v_fine_hi, v_max, dv_fine, dv_coarse, omega_max] {
+            h.update(v.to_bits().to_le_bytes());
+        }
+        h.update((omega_cells as u64).to_le_bytes());
+        h.update(rho.to_bits().to_le_bytes());
+        let mut text = String::with_capacity(Self::LEN);
+        text.push_str(Self::PREFIX);
+        for b in h.finalize() {
+            text.push_str(&format!("{b:02x}"));
+        }
+        TableKey(text)
+    }
+
+    /// The key of `rotor`'s default-grid table ([`TableSpec::for_rotor`]).
+    pub fn for_rotor(rotor: &Rotor) -> TableKey {
+        TableKey::new(rotor.geometry_hash(), &TableSpec::for_rotor(rotor))
+    }
+
+    /// The text form.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
 }
 
-/// The key a rotor's default-grid table is kept under (its geometry hash and grid): known
-/// before the table is built, so a store can be asked for it first.
-pub fn table_key(rotor: &Rotor) -> String {
-    key(rotor.geometry_hash(), &TableSpec::for_rotor(rotor))
+impl fmt::Display for TableKey {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl fmt::Debug for TableKey {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "TableKey({})", self.0)
+    }
+}
+
+impl FromStr for TableKey {
+    type Err = SimError;
+    /// Checks the version prefix, the length and the characters (lowercase hex).
+    fn from_str(s: &str) -> Result<TableKey, SimError> {
+        let bad = |rule: String| SimError::invalid("rotor table key", "key", rule);
+        let Some(hex) = s.strip_prefix(Self::PREFIX) else {
+            return Err(bad(format!(
+                "must start with the version prefix `{}` (got `{}`)",
+                Self::PREFIX,
+                s.escape_debug()
+            )));
+        };
+        if s.len() != Self::LEN {
+            return Err(bad(format!(
+                "must have {} characters, `{}` and 64 hex digits (got {})",
+                Self::LEN,
+                Self::PREFIX,
+                s.len()
+            )));
+        }
+        if !hex.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)) {
+            return Err(bad(format!(
+                "must be `{}` followed by lowercase hex digits 0-9 a-f only (got `{}`)",
+                Self::PREFIX,
+                s.escape_debug()
+            )));
+        }
+        Ok(TableKey(s.to_string()))
+    }
+}
+
+impl From<TableKey> for String {
+    fn from(k: TableKey) -> String {
+        k.0
+    }
+}
+
+impl TryFrom<String> for TableKey {
+    type Error = SimError;
+    fn try_from(s: String) -> Result<TableKey, SimError> {
+        s.parse()
+    }
 }
 
 impl TableCache {
@@ -137,7 +255,7 @@ impl TableCache {
             SimError::invalid("table bytes", "rotor table", "the table's grid is inconsistent")
         })?;
         let entry = Entry {
-            key: key(table.geometry_hash(), table.spec()),
+            key: TableKey::new(table.geometry_hash(), table.spec()),
             content_hash: table.content_hash(),
             table: Arc::new(table),
             sim: Arc::new(sim),
@@ -167,25 +285,37 @@ impl TableCache {
         Some(t.to_bytes())
     }
 
-    /// The bytes of the table kept under `key` ([`table_key`]), if held.
-    pub fn bytes_for_key(&self, key: &str) -> Option<Vec<u8>> {
+    /// The bytes of the table kept under `key`, if held.
+    pub fn bytes_of(&self, key: &TableKey) -> Option<Vec<u8>> {
         let t = self
             .lock()
             .entries
             .iter()
-            .find(|e| e.key == key)
+            .find(|e| e.key == *key)
             .map(|e| e.table.clone())?;
         Some(t.to_bytes())
     }
 
-    /// Whether a table is kept under `key` ([`table_key`]).
+    /// Whether a table is kept under `key`.
+    pub fn contains(&self, key: &TableKey) -> bool {
+        self.lock().entries.iter().any(|e| e.key == *key)
+    }
+
+    /// [`TableCache::bytes_of`] for a key in its text form (`None` for text that is no key),
+    /// for the callers that still hold keys as text (the study runner, the worker).
+    pub fn bytes_for_key(&self, key: &str) -> Option<Vec<u8>> {
+        self.bytes_of(&key.parse().ok()?)
+    }
+
+    /// [`TableCache::contains`] for a key in its text form (`false` for text that is no key),
+    /// for the callers that still hold keys as text (the study runner, the worker).
     pub fn contains_key(&self, key: &str) -> bool {
-        self.lock().entries.iter().any(|e| e.key == key)
+        key.parse().is_ok_and(|k| self.contains(&k))
     }
 
     /// The default-grid table ([`TableSpec::for_rotor`]) of `rotor`, if held.
     pub fn get(&self, rotor: &Rotor) -> Option<Arc<RotorTable>> {
-        let k = key(rotor.geometry_hash(), &TableSpec::for_rotor(rotor));
+        let k = TableKey::for_rotor(rotor);
         self.lock()
             .entries
             .iter()
@@ -199,7 +329,7 @@ impl TableCache {
         rotor: &Rotor,
     ) -> Result<(Tables, String), Option<flyby_rotor::RotorError>> {
         let spec = TableSpec::for_rotor(rotor);
-        let k = key(rotor.geometry_hash(), &spec);
+        let k = TableKey::new(rotor.geometry_hash(), &spec);
         if let Some(e) = self.lock().entries.iter().find(|e| e.key == k) {
             return Ok(((e.table.clone(), e.sim.clone()), e.content_hash.clone()));
         }

@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::SimError;
 use crate::rotor_api::{Rotor, RotorTable};
-pub use cache::{DEFAULT_TABLE_CACHE_CAPACITY, TableCache};
+pub use cache::{DEFAULT_TABLE_CACHE_CAPACITY, TableCache, TableKey};
 pub use feasibility::{Feasibility, FeasibilityLimits, Margins, feasibility};
 pub use layout::Layout;
 pub use mass::MassProperties;
@@ -198,8 +198,14 @@ impl VehicleSpec {
 
     /// The key its rotor's table is kept under in a [`TableCache`] (and a store), without
     /// building the table.
+    pub fn rotor_table_key(&self) -> Result<TableKey, SimError> {
+        Ok(TableKey::for_rotor(&feasibility::resolve(self, "vehicle")?.rotor))
+    }
+
+    /// [`VehicleSpec::rotor_table_key`] in its text form, for the callers that still hold keys
+    /// as text (the study runner, the worker).
     pub fn table_key(&self) -> Result<String, SimError> {
-        Ok(cache::table_key(&feasibility::resolve(self, "vehicle")?.rotor))
+        Ok(self.rotor_table_key()?.to_string())
     }
 
     /// Replaces the motor by motor catalogue entry `index` (a genome's integer), keeping the
