@@ -4,7 +4,7 @@
 use std::fmt;
 use std::sync::Arc;
 
-use crate::context::{AdapterChoice, Gpu, hardware_present};
+use crate::context::{AdapterChoice, Gpu, list_adapters};
 use crate::error::Result;
 
 /// What the user asked for (`--backend`).
@@ -73,25 +73,40 @@ impl Backend {
         let wanted = adapter
             .map(AdapterChoice::parse)
             .unwrap_or(AdapterChoice::Hardware);
+        // What `auto` found, for the one log line below.
+        let mut probe = None;
         let b = match choice {
             BackendChoice::Cpu => Backend::Cpu,
             BackendChoice::Gpu => Backend::Gpu(Arc::new(Gpu::new(&wanted)?)),
             BackendChoice::Auto => {
-                if adapter.is_none() && !hardware_present() {
-                    tracing::info!("backend auto: no hardware GPU, using the CPU");
+                let present = if adapter.is_none() { list_adapters() } else { Vec::new() };
+                if adapter.is_none() && !present.iter().any(|i| !i.software) {
+                    probe = Some(if present.is_empty() {
+                        "no GPU adapter".to_string()
+                    } else {
+                        let names: Vec<String> = present.iter().map(|i| i.to_string()).collect();
+                        format!("no hardware GPU (software only: {})", names.join("; "))
+                    });
                     Backend::Cpu
                 } else {
                     match Gpu::new(&wanted) {
-                        Ok(g) => Backend::Gpu(Arc::new(g)),
+                        Ok(g) => {
+                            probe = Some("adapter found".to_string());
+                            Backend::Gpu(Arc::new(g))
+                        }
                         Err(e) => {
                             tracing::warn!("backend auto: {e}; using the CPU");
+                            probe = Some("the GPU could not be opened".to_string());
                             Backend::Cpu
                         }
                     }
                 }
             }
         };
-        tracing::info!(backend = %b, "training backend");
+        match probe {
+            Some(p) => tracing::info!(backend = %b, "backend auto: {p}; training backend {}", b.kind()),
+            None => tracing::info!(backend = %b, "training backend"),
+        }
         Ok(b)
     }
 

@@ -207,7 +207,55 @@ fn instance() -> wgpu::Instance {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
     desc.flags = wgpu::InstanceFlags::from_build_config().with_env();
     desc.backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
+    #[cfg(all(unix, not(target_os = "android"), not(target_os = "macos"), not(target_os = "ios")))]
+    if desc.backends == wgpu::Backends::VULKAN || desc.backends == wgpu::Backends::PRIMARY {
+        if let Some(inst) = compute_only_vulkan(desc.flags) {
+            return inst;
+        }
+    }
     wgpu::Instance::new(desc)
+}
+
+/// The window-system surface extensions of a Linux Vulkan instance. A compute backend never
+/// creates a surface, and enabling `VK_KHR_wayland_surface` makes Mesa's device-select layer
+/// connect to a Wayland display while adapters are enumerated: without a session
+/// (`XDG_RUNTIME_DIR` unset, a server, CI) libwayland prints `error: XDG_RUNTIME_DIR is invalid
+/// or not set in the environment.` to stderr on every probe.
+#[cfg(all(unix, not(target_os = "android"), not(target_os = "macos"), not(target_os = "ios")))]
+const WSI_EXTENSIONS: [&std::ffi::CStr; 3] =
+    [c"VK_KHR_wayland_surface", c"VK_KHR_xcb_surface", c"VK_KHR_xlib_surface"];
+
+/// A Vulkan instance (the only backend of a Linux build) without the window-system surface
+/// extensions ([`WSI_EXTENSIONS`]), so probing for adapters is quiet; `None` when Vulkan cannot
+/// be loaded (then `wgpu::Instance::new` reports the same absence of adapters).
+///
+/// wgpu-hal asks callbacks not to remove extensions; these three are safe to leave out: wgpu-hal
+/// 30 reads each of them only in the matching `create_surface_from_*`, after checking that the
+/// instance enabled it, and FlyBy creates no surface.
+#[cfg(all(unix, not(target_os = "android"), not(target_os = "macos"), not(target_os = "ios")))]
+fn compute_only_vulkan(flags: wgpu::InstanceFlags) -> Option<wgpu::Instance> {
+    use wgpu::hal;
+    let desc = hal::InstanceDescriptor {
+        name: "flyby",
+        flags,
+        memory_budget_thresholds: Default::default(),
+        backend_options: Default::default(),
+        telemetry: None,
+        display: None,
+    };
+    let drop_wsi: Box<hal::vulkan::CreateInstanceCallback<'_>> = Box::new(|args| {
+        args.extensions.retain(|e| !WSI_EXTENSIONS.contains(e));
+    });
+    // SAFETY: the callback only removes surface extensions no code path of this process uses
+    // (see above); the instance is handed to wgpu, which owns and destroys it.
+    let raw = unsafe { hal::vulkan::Instance::init_with_callback(&desc, Some(drop_wsi)) };
+    match raw {
+        Ok(raw) => Some(unsafe { wgpu::Instance::from_hal::<hal::api::Vulkan>(raw) }),
+        Err(e) => {
+            tracing::debug!("Vulkan instance: {e}");
+            None
+        }
+    }
 }
 
 fn adapters() -> Vec<wgpu::Adapter> {
@@ -231,11 +279,6 @@ fn adapters() -> Vec<wgpu::Adapter> {
 /// The adapters present, in the order [`AdapterChoice`] considers them.
 pub fn list_adapters() -> Vec<GpuInfo> {
     adapters().iter().map(|a| info_of(&a.get_info())).collect()
-}
-
-/// Whether a hardware GPU is present (what `--backend auto` asks).
-pub fn hardware_present() -> bool {
-    list_adapters().iter().any(|i| !i.software)
 }
 
 impl Gpu {
@@ -312,7 +355,7 @@ impl Gpu {
             let mut g = f.lock().unwrap_or_else(|p| p.into_inner());
             g.get_or_insert(e.to_string());
         }));
-        tracing::info!(adapter = %info, "GPU backend: opened adapter");
+        tracing::debug!(adapter = %info, "GPU backend: opened adapter");
         let fault_after = std::env::var("FLYBY_GPU_FAULT_AFTER_SUBMITS")
             .ok()
             .and_then(|v| v.parse().ok());

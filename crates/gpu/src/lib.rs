@@ -11,7 +11,7 @@ mod error;
 mod trainer;
 
 pub use backend::{Backend, BackendChoice};
-pub use context::{AdapterChoice, Binding, Gpu, GpuInfo, Kernel, WORKGROUP, hardware_present, list_adapters};
+pub use context::{AdapterChoice, Binding, Gpu, GpuInfo, Kernel, WORKGROUP, list_adapters};
 pub use error::{GpuError, Result};
 pub use trainer::{AgentSpec, AgentUpdate, GpuTrainer, MAX_AGENTS};
 mod net;
