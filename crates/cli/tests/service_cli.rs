@@ -473,7 +473,10 @@ fn one_server_three_workers_give_the_local_runners_answer() {
         .unwrap();
     // The key's text is one URL path segment as it is.
     let segment = key.to_string();
-    assert!(segment.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-'), "{segment}");
+    assert!(
+        segment.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-'),
+        "{segment}"
+    );
     let table = http()
         .get(format!("{}/v1/rotor-tables/{segment}", server.url))
         .bearer_auth(WORKER)

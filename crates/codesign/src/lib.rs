@@ -34,10 +34,10 @@ pub use prepare::{Margins, Prepared, VehicleSummary, describe_violations};
 pub use recipe::{BUNDLED_CONFIGS, Recipe, bundled_config};
 pub use study::{
     EvaluationSection, GeneSection, MAX_EVAL_EPISODES, MAX_GENERATIONS, MAX_SEARCH_POPULATION,
-    MAX_TRAINING_SEEDS, MIN_SEARCH_POPULATION, ObjectiveSection, SearchSection, Study, StudyFile, TrainingSection,
-    VehicleSection,
+    MAX_TRAINING_SEEDS, MIN_SEARCH_POPULATION, ObjectiveSection, SearchSection, Study, StudyFile,
+    TrainingSection, VehicleSection,
 };
 pub use training::{
-    NoHooks, PeriodicEval, RunOutcome, RunSpec, StopReason, TrainHooks, evaluate_policy, train, train_on,
-    train_cohort,
+    NoHooks, PeriodicEval, RunOutcome, RunSpec, StopReason, TrainHooks, evaluate_policy, train, train_cohort,
+    train_on,
 };

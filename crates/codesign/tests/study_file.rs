@@ -234,7 +234,10 @@ fn the_study_files_constraint_rule_is_the_vehicles() {
     // absent keys take the study's defaults, not the vehicle's
     assert_eq!(parse("").unwrap().file.constraints, study);
     assert_eq!(
-        parse("[constraints]\ntip_mach_max = 0.6\n").unwrap().file.constraints,
+        parse("[constraints]\ntip_mach_max = 0.6\n")
+            .unwrap()
+            .file
+            .constraints,
         FeasibilityLimits {
             tip_mach_max: 0.6,
             ..study
@@ -258,9 +261,15 @@ fn the_study_files_constraint_rule_is_the_vehicles() {
                 (Ok(()), Ok(s)) => assert_eq!(s.file.constraints, lim),
                 (Err((k, rule)), Err(e)) => {
                     let e = e.to_string();
-                    assert!(e.contains(&format!("constraints.{k}")) && e.contains(&rule), "{e}");
+                    assert!(
+                        e.contains(&format!("constraints.{k}")) && e.contains(&rule),
+                        "{e}"
+                    );
                 }
-                (a, b) => panic!("{key} = {v}: the vehicle's rule says {a:?}, the study file {:?}", b.err()),
+                (a, b) => panic!(
+                    "{key} = {v}: the vehicle's rule says {a:?}, the study file {:?}",
+                    b.err()
+                ),
             }
         }
     }

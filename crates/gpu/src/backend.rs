@@ -79,7 +79,11 @@ impl Backend {
             BackendChoice::Cpu => Backend::Cpu,
             BackendChoice::Gpu => Backend::Gpu(Arc::new(Gpu::new(&wanted)?)),
             BackendChoice::Auto => {
-                let present = if adapter.is_none() { list_adapters() } else { Vec::new() };
+                let present = if adapter.is_none() {
+                    list_adapters()
+                } else {
+                    Vec::new()
+                };
                 if adapter.is_none() && !present.iter().any(|i| !i.software) {
                     probe = Some(if present.is_empty() {
                         "no GPU adapter".to_string()

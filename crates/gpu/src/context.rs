@@ -207,7 +207,12 @@ fn instance() -> wgpu::Instance {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
     desc.flags = wgpu::InstanceFlags::from_build_config().with_env();
     desc.backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
-    #[cfg(all(unix, not(target_os = "android"), not(target_os = "macos"), not(target_os = "ios")))]
+    #[cfg(all(
+        unix,
+        not(target_os = "android"),
+        not(target_os = "macos"),
+        not(target_os = "ios")
+    ))]
     if desc.backends == wgpu::Backends::VULKAN || desc.backends == wgpu::Backends::PRIMARY {
         if let Some(inst) = compute_only_vulkan(desc.flags) {
             return inst;
@@ -221,9 +226,17 @@ fn instance() -> wgpu::Instance {
 /// connect to a Wayland display while adapters are enumerated: without a session
 /// (`XDG_RUNTIME_DIR` unset, a server, CI) libwayland prints `error: XDG_RUNTIME_DIR is invalid
 /// or not set in the environment.` to stderr on every probe.
-#[cfg(all(unix, not(target_os = "android"), not(target_os = "macos"), not(target_os = "ios")))]
-const WSI_EXTENSIONS: [&std::ffi::CStr; 3] =
-    [c"VK_KHR_wayland_surface", c"VK_KHR_xcb_surface", c"VK_KHR_xlib_surface"];
+#[cfg(all(
+    unix,
+    not(target_os = "android"),
+    not(target_os = "macos"),
+    not(target_os = "ios")
+))]
+const WSI_EXTENSIONS: [&std::ffi::CStr; 3] = [
+    c"VK_KHR_wayland_surface",
+    c"VK_KHR_xcb_surface",
+    c"VK_KHR_xlib_surface",
+];
 
 /// A Vulkan instance (the only backend of a Linux build) without the window-system surface
 /// extensions ([`WSI_EXTENSIONS`]), so probing for adapters is quiet; `None` when Vulkan cannot
@@ -232,7 +245,12 @@ const WSI_EXTENSIONS: [&std::ffi::CStr; 3] =
 /// wgpu-hal asks callbacks not to remove extensions; these three are safe to leave out: wgpu-hal
 /// 30 reads each of them only in the matching `create_surface_from_*`, after checking that the
 /// instance enabled it, and FlyBy creates no surface.
-#[cfg(all(unix, not(target_os = "android"), not(target_os = "macos"), not(target_os = "ios")))]
+#[cfg(all(
+    unix,
+    not(target_os = "android"),
+    not(target_os = "macos"),
+    not(target_os = "ios")
+))]
 fn compute_only_vulkan(flags: wgpu::InstanceFlags) -> Option<wgpu::Instance> {
     use wgpu::hal;
     let desc = hal::InstanceDescriptor {

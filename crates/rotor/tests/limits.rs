@@ -1,7 +1,10 @@
 //! The parametric blade's one check uses the documented ranges of `flyby_rotor::limits`, and
 //! the default table ends at the documented tip Mach limit.
 
-use flyby_rotor::{ParametricBlade, Rotor, TableSpec, limits::{self, SPEED_OF_SOUND}};
+use flyby_rotor::{
+    ParametricBlade, Rotor, TableSpec,
+    limits::{self, SPEED_OF_SOUND},
+};
 
 type Setter = fn(&mut ParametricBlade, f64);
 

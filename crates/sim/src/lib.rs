@@ -30,8 +30,8 @@ pub use env::{BatchEnv, DomainRandomization, EnvConfig, EnvEpisode, EpisodeSumma
 pub use error::SimError;
 pub use task::{Task, TaskKind, TaskSpec};
 pub use vehicle::{
-    Derived, Feasibility, FeasibilityLimits, Layout, MassProperties, TableCache, TableKey, Vehicle, VehicleSpec,
-    battery_catalogue, feasibility, motor_catalogue,
+    Derived, Feasibility, FeasibilityLimits, Layout, MassProperties, TableCache, TableKey, Vehicle,
+    VehicleSpec, battery_catalogue, feasibility, motor_catalogue,
 };
 
 /// Observation size: position, velocity, Euler angles, body rates, unit vector to the current

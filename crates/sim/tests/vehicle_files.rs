@@ -215,12 +215,20 @@ fn the_cache_is_bounded_oldest_first() {
 #[test]
 fn a_table_key_has_a_versioned_url_safe_text_form() {
     let quad = VehicleSpec::preset("quad450").unwrap().rotor_table_key().unwrap();
-    let cf = VehicleSpec::preset("crazyflie").unwrap().rotor_table_key().unwrap();
+    let cf = VehicleSpec::preset("crazyflie")
+        .unwrap()
+        .rotor_table_key()
+        .unwrap();
     assert_ne!(quad, cf);
     let text = quad.to_string();
     assert_eq!(text.len(), TableKey::LEN);
     assert!(text.starts_with("rt1-"), "{text}");
-    assert!(text[4..].bytes().all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase()), "{text}");
+    assert!(
+        text[4..]
+            .bytes()
+            .all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase()),
+        "{text}"
+    );
     assert_eq!(text.parse::<TableKey>().unwrap(), quad);
     assert_eq!(quad.as_str(), text);
     // the same rotor on another grid is another table
@@ -230,8 +238,14 @@ fn a_table_key_has_a_versioned_url_safe_text_form() {
         omega_cells: spec.omega_cells * 2,
         ..spec.clone()
     };
-    assert_eq!(TableKey::new(rotor.geometry_hash(), &spec), TableKey::for_rotor(&rotor));
-    assert_ne!(TableKey::new(rotor.geometry_hash(), &finer), TableKey::for_rotor(&rotor));
+    assert_eq!(
+        TableKey::new(rotor.geometry_hash(), &spec),
+        TableKey::for_rotor(&rotor)
+    );
+    assert_ne!(
+        TableKey::new(rotor.geometry_hash(), &finer),
+        TableKey::for_rotor(&rotor)
+    );
     // serde is the text form
     #[derive(serde::Serialize, serde::Deserialize, PartialEq, Debug)]
     struct W {

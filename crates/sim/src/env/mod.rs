@@ -26,9 +26,9 @@ mod state;
 mod step;
 mod task_rt;
 
+use config::check_setup;
 pub use config::{DomainRandomization, EnvConfig, MAX_INIT_SCALE};
 pub use image::{GpuGate, GpuImage, GpuLevel, GpuParams, GpuTable, GpuTask, GpuVehicle, rng_key};
-use config::check_setup;
 use state::{Chunk, F32_FIELDS, U32_FIELDS};
 use task_rt::TaskRt;
 

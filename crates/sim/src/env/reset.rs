@@ -3,9 +3,9 @@
 
 use rand::Rng;
 
+use super::Ctx;
 use super::state::Chunk;
 use super::task_rt::dot;
-use super::Ctx;
 use crate::dynamics::RigidState;
 use crate::task::TaskKind;
 

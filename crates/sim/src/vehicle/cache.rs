@@ -163,7 +163,10 @@ impl FromStr for TableKey {
                 s.len()
             )));
         }
-        if !hex.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)) {
+        if !hex
+            .bytes()
+            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+        {
             return Err(bad(format!(
                 "must be `{}` followed by lowercase hex digits 0-9 a-f only (got `{}`)",
                 Self::PREFIX,
