@@ -213,10 +213,10 @@ fn instance() -> wgpu::Instance {
         not(target_os = "macos"),
         not(target_os = "ios")
     ))]
-    if desc.backends == wgpu::Backends::VULKAN || desc.backends == wgpu::Backends::PRIMARY {
-        if let Some(inst) = compute_only_vulkan(desc.flags) {
-            return inst;
-        }
+    if (desc.backends == wgpu::Backends::VULKAN || desc.backends == wgpu::Backends::PRIMARY)
+        && let Some(inst) = compute_only_vulkan(desc.flags)
+    {
+        return inst;
     }
     wgpu::Instance::new(desc)
 }
