@@ -68,7 +68,7 @@
 //!   cancellation as [`TrainHooks`]. One per-update rule (evaluation due, stop rule, hooks,
 //!   checkpoints) serves both backends.
 //! - **Backends**: [`train_on`] runs one run on the CPU, or on the GPU as a cohort of one;
-//!   `train_population` runs several runs (same task, env settings and training config) as
+//!   `train_cohort` runs several runs (same task, env settings and training config) as
 //!   one GPU cohort, its periodic evaluations that fall due together running in parallel on
 //!   the CPU (they would outlast the GPU's updates otherwise); [`train_candidates`] trains
 //!   several candidates, on a GPU every seed of every candidate as one agent of one cohort.
@@ -96,11 +96,11 @@ pub use objective::{Direction, ObjectiveKind};
 pub use prepare::{Margins, Prepared, VehicleSummary, describe_violations};
 pub use recipe::{BUNDLED_CONFIGS, Recipe, bundled_config};
 pub use study::{
-    ConstraintSection, EvaluationSection, GeneSection, MAX_EVAL_EPISODES, MAX_GENERATIONS, MAX_POPULATION,
-    MAX_TRAINING_SEEDS, MIN_POPULATION, ObjectiveSection, SearchSection, Study, StudyFile, TrainingSection,
-    VehicleSection,
+    EvaluationSection, GeneSection, MAX_EVAL_EPISODES, MAX_GENERATIONS, MAX_SEARCH_POPULATION,
+    MAX_TRAINING_SEEDS, MIN_SEARCH_POPULATION, ObjectiveSection, SearchSection, Study, StudyFile,
+    TrainingSection, VehicleSection,
 };
 pub use training::{
-    NoHooks, PeriodicEval, RunOutcome, RunSpec, StopReason, TrainHooks, evaluate_policy, train, train_on,
-    train_population,
+    NoHooks, PeriodicEval, RunOutcome, RunSpec, StopReason, TrainHooks, evaluate_policy, train, train_cohort,
+    train_on,
 };
