@@ -65,7 +65,14 @@ fn dependency_graph() -> std::collections::BTreeMap<String, Vec<String>> {
         .to_string();
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = std::process::Command::new(cargo)
-        .args(["metadata", "--format-version", "1", "--locked", "--filter-platform", &host])
+        .args([
+            "metadata",
+            "--format-version",
+            "1",
+            "--locked",
+            "--filter-platform",
+            &host,
+        ])
         .current_dir(workspace_root())
         .output()
         .expect("cargo metadata runs");

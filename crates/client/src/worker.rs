@@ -24,7 +24,7 @@ use flyby_api::{
     RegisterResponse, Validate,
 };
 use flyby_codesign::CandidateResult;
-use flyby_sim::TableCache;
+use flyby_sim::{TableCache, TableKey};
 use flyby_worker::{
     Backoff, ClaimedJob, Completed, JobQueue, Lease, NoEvents, QueueError, RunError, seed_from_name,
 };
@@ -378,14 +378,14 @@ impl JobQueue for HttpQueue {
             .map_err(|e| job_error(e, "the failure report"))
     }
 
-    async fn rotor_table(&self, key: &str) -> Result<Option<Vec<u8>>, QueueError> {
-        self.client.rotor_table(key).await.map_err(table_error)
+    async fn rotor_table(&self, key: &TableKey) -> Result<Option<Vec<u8>>, QueueError> {
+        self.client.rotor_table(key.as_str()).await.map_err(table_error)
     }
 
-    async fn put_rotor_table(&self, key: &str, bytes: Vec<u8>) -> Result<(), QueueError> {
+    async fn put_rotor_table(&self, key: &TableKey, bytes: Vec<u8>) -> Result<(), QueueError> {
         let stored = self
             .client
-            .put_rotor_table(key, &bytes)
+            .put_rotor_table(key.as_str(), &bytes)
             .await
             .map_err(table_error)?;
         tracing::info!(

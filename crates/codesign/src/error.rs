@@ -47,7 +47,7 @@ pub enum CodesignError {
     Checkpoint(String),
     /// The GPU cohort this candidate trained in failed as a whole (the device's error).
     #[error("the GPU cohort failed: {0}")]
-    Population(String),
+    Cohort(String),
     /// The caller's hooks asked to stop.
     #[error("cancelled")]
     Cancelled,

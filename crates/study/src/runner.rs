@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use flyby_codesign::{CandidateResult, Study};
 use flyby_gpu::Backend;
-use flyby_sim::TableCache;
+use flyby_sim::{TableCache, TableKey};
 use flyby_store::{Store, StoreError, StudyRow};
 use flyby_worker::{ClaimedJob, Completed, Events, JobQueue, Lease, QueueError, RunError};
 
@@ -182,13 +182,16 @@ impl JobQueue for StoreQueue {
             .map_err(|e| self.error(e))
     }
 
-    async fn rotor_table(&self, key: &str) -> Result<Option<Vec<u8>>, QueueError> {
-        self.store.rotor_table(key).await.map_err(|e| self.error(e))
+    async fn rotor_table(&self, key: &TableKey) -> Result<Option<Vec<u8>>, QueueError> {
+        self.store
+            .rotor_table(key.as_str())
+            .await
+            .map_err(|e| self.error(e))
     }
 
-    async fn put_rotor_table(&self, key: &str, bytes: Vec<u8>) -> Result<(), QueueError> {
+    async fn put_rotor_table(&self, key: &TableKey, bytes: Vec<u8>) -> Result<(), QueueError> {
         self.store
-            .put_rotor_table(key, &bytes, now_ms())
+            .put_rotor_table(key.as_str(), &bytes, now_ms())
             .await
             .map_err(|e| self.error(e))
     }

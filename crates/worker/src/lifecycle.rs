@@ -473,7 +473,7 @@ async fn train<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, ready: &[Begun]) -> V
         // Anything else that concerns the whole cohort (its sizes past a device limit): each
         // candidate fails with it (training is deterministic, it would fail again).
         Ok(Err(e)) => {
-            let reason = CodesignError::Population(e.to_string()).to_string();
+            let reason = CodesignError::Cohort(e.to_string()).to_string();
             (0..n).map(|_| Trained::Failed(reason.clone())).collect()
         }
         Err(join) => (0..n)
@@ -487,9 +487,9 @@ async fn train<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, ready: &[Begun]) -> V
 async fn ensure_table<Q: JobQueue>(sh: &Arc<Shared<Q>>, spec: &CandidateSpec) -> Result<(), Trained> {
     let key = spec
         .vehicle
-        .table_key()
+        .rotor_table_key()
         .map_err(|e| Trained::Failed(format!("vehicle: {e}")))?;
-    if sh.tables.contains_key(&key) {
+    if sh.tables.contains(&key) {
         return Ok(());
     }
     let limit = Instant::now() + sh.opts.table_budget;
@@ -515,7 +515,7 @@ async fn ensure_table<Q: JobQueue>(sh: &Arc<Shared<Q>>, spec: &CandidateSpec) ->
             )));
         }
     }
-    if let Some(bytes) = sh.tables.bytes_for_key(&key) {
+    if let Some(bytes) = sh.tables.bytes_of(&key) {
         let limit = Instant::now() + sh.opts.table_budget;
         let n = bytes.len();
         match retry_transient(sh, "offering a rotor table", limit, || {

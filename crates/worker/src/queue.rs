@@ -7,6 +7,7 @@ use std::future::Future;
 use std::time::Duration;
 
 use flyby_codesign::CandidateResult;
+use flyby_sim::TableKey;
 
 /// One attempt at one job: what every heartbeat, completion and failure names. The queue's
 /// fencing token is `attempt`: a call with an attempt that no longer holds the lease is
@@ -101,12 +102,13 @@ pub trait JobQueue: Send + Sync + 'static {
     ) -> impl Future<Output = Result<bool, QueueError>> + Send;
 
     /// The queue's copy of a rotor table (the bytes `flyby_sim::TableCache` writes), if any.
-    fn rotor_table(&self, key: &str) -> impl Future<Output = Result<Option<Vec<u8>>, QueueError>> + Send;
+    fn rotor_table(&self, key: &TableKey)
+    -> impl Future<Output = Result<Option<Vec<u8>>, QueueError>> + Send;
 
     /// Offers a rotor table built here, so that no other worker builds it again.
     fn put_rotor_table(
         &self,
-        key: &str,
+        key: &TableKey,
         bytes: Vec<u8>,
     ) -> impl Future<Output = Result<(), QueueError>> + Send;
 }

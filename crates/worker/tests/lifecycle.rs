@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use flyby_codesign::{CandidateHooks, CandidateResult, CandidateSpec, Study, train_candidate};
 use flyby_gpu::Backend;
-use flyby_sim::TableCache;
+use flyby_sim::{TableCache, TableKey};
 use flyby_worker::{
     ClaimedJob, Completed, Events, JobEnd, JobQueue, Lease, Options, QueueError, RunError, run,
 };
@@ -88,7 +88,7 @@ struct FakeQueue {
     /// Answers to completions, in order, before they succeed.
     complete_errors: Mutex<VecDeque<QueueError>>,
     heartbeat_lost: AtomicBool,
-    tables: Mutex<BTreeMap<String, Vec<u8>>>,
+    tables: Mutex<BTreeMap<TableKey, Vec<u8>>>,
     calls: Mutex<Vec<Call>>,
     delivered: Mutex<Vec<CandidateResult>>,
 }
@@ -157,14 +157,14 @@ impl JobQueue for FakeQueue {
         Ok(retry)
     }
 
-    async fn rotor_table(&self, key: &str) -> Result<Option<Vec<u8>>, QueueError> {
+    async fn rotor_table(&self, key: &TableKey) -> Result<Option<Vec<u8>>, QueueError> {
         self.log(Call::GetTable);
         Ok(self.tables.lock().unwrap().get(key).cloned())
     }
 
-    async fn put_rotor_table(&self, key: &str, bytes: Vec<u8>) -> Result<(), QueueError> {
+    async fn put_rotor_table(&self, key: &TableKey, bytes: Vec<u8>) -> Result<(), QueueError> {
         self.log(Call::PutTable);
-        self.tables.lock().unwrap().insert(key.to_string(), bytes);
+        self.tables.lock().unwrap().insert(key.clone(), bytes);
         Ok(())
     }
 }
@@ -255,11 +255,12 @@ async fn a_result_survives_transient_errors_and_equals_the_candidate_trained_dir
         &[(1, JobEnd::Completed(direct.objectives.clone()))]
     );
     // The offered table is the one this spec needs: a fresh cache built from it trains the same.
+    let key = spec.vehicle.rotor_table_key().unwrap();
+    let offered = queue.tables.lock().unwrap().clone();
+    assert_eq!(offered.keys().collect::<Vec<_>>(), vec![&key]);
     let tables = TableCache::default();
-    for bytes in queue.tables.lock().unwrap().values() {
-        tables.insert_bytes(bytes).unwrap();
-    }
-    assert!(tables.contains_key(&spec.vehicle.table_key().unwrap()));
+    tables.insert_bytes(&offered[&key]).unwrap();
+    assert!(tables.contains(&key));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

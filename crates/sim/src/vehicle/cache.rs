@@ -304,18 +304,6 @@ impl TableCache {
         self.lock().entries.iter().any(|e| e.key == *key)
     }
 
-    /// [`TableCache::bytes_of`] for a key in its text form (`None` for text that is no key),
-    /// for the callers that still hold keys as text (the study runner, the worker).
-    pub fn bytes_for_key(&self, key: &str) -> Option<Vec<u8>> {
-        self.bytes_of(&key.parse().ok()?)
-    }
-
-    /// [`TableCache::contains`] for a key in its text form (`false` for text that is no key),
-    /// for the callers that still hold keys as text (the study runner, the worker).
-    pub fn contains_key(&self, key: &str) -> bool {
-        key.parse().is_ok_and(|k| self.contains(&k))
-    }
-
     /// The default-grid table ([`TableSpec::for_rotor`]) of `rotor`, if held.
     pub fn get(&self, rotor: &Rotor) -> Option<Arc<RotorTable>> {
         let k = TableKey::for_rotor(rotor);

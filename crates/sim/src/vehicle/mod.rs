@@ -202,12 +202,6 @@ impl VehicleSpec {
         Ok(TableKey::for_rotor(&feasibility::resolve(self, "vehicle")?.rotor))
     }
 
-    /// [`VehicleSpec::rotor_table_key`] in its text form, for the callers that still hold keys
-    /// as text (the study runner, the worker).
-    pub fn table_key(&self) -> Result<String, SimError> {
-        Ok(self.rotor_table_key()?.to_string())
-    }
-
     /// Replaces the motor by motor catalogue entry `index` (a genome's integer), keeping the
     /// speed response (`min_speed_rad_s`, `time_constant_s`); clears `mass.motor_kg` (the
     /// catalogue motor has its own mass). Errors name the index and the catalogue size.
