@@ -1,0 +1,101 @@
+//! Candidates, read with their job's state.
+
+use crate::error::{Result, StoreError};
+use crate::types::*;
+use crate::{Store, u64_from_db};
+use sqlx::sqlite::{SqliteConnection, SqliteRow};
+
+const SELECT_CANDIDATE: &str = "SELECT c.id, c.study_id, c.generation, c.evo_id, c.genome_json, \
+     c.vehicle_json, c.objectives_json, c.margins_json, c.metrics_summary_json, c.rank, \
+     c.crowding, c.status, c.failure_reason, c.policy_id, c.created_at, c.updated_at, \
+     j.id AS job_id, j.state AS job_state, j.attempt, j.max_attempts, j.lease_owner, \
+     j.lease_expires_at, j.last_error \
+     FROM candidates c LEFT JOIN jobs j ON j.candidate_id = c.id";
+
+impl Store {
+    fn candidate_row(&self, row: &SqliteRow) -> Result<CandidateRow> {
+        let job_state: Option<String> = self.get(row, "job_state")?;
+        Ok(CandidateRow {
+            id: self.get(row, "id")?,
+            study_id: self.get(row, "study_id")?,
+            generation: self.get_u32(row, "generation")?,
+            evo_id: u64_from_db(self.get(row, "evo_id")?),
+            genome_json: self.get(row, "genome_json")?,
+            vehicle_json: self.get(row, "vehicle_json")?,
+            objectives_json: self.get(row, "objectives_json")?,
+            margins_json: self.get(row, "margins_json")?,
+            metrics_summary_json: self.get(row, "metrics_summary_json")?,
+            rank: self.get_opt_u32(row, "rank")?,
+            crowding: self.get(row, "crowding")?,
+            status: self.parse("candidates.status", &self.get::<String>(row, "status")?)?,
+            failure_reason: self.get(row, "failure_reason")?,
+            policy_id: self.get(row, "policy_id")?,
+            created_at: self.get(row, "created_at")?,
+            updated_at: self.get(row, "updated_at")?,
+            job_id: self.get(row, "job_id")?,
+            job_state: job_state.map(|s| self.parse("jobs.state", &s)).transpose()?,
+            attempt: self.get_opt_u32(row, "attempt")?,
+            max_attempts: self.get_opt_u32(row, "max_attempts")?,
+            lease_owner: self.get(row, "lease_owner")?,
+            lease_expires_at: self.get(row, "lease_expires_at")?,
+            last_error: self.get(row, "last_error")?,
+        })
+    }
+
+    /// The study's candidates (of one generation, or all), by id; `NotFound`
+    /// if the study does not exist.
+    pub async fn candidates(&self, study: i64, generation: Option<u32>) -> Result<Vec<CandidateRow>> {
+        let mut conn = self.pool.acquire().await.map_err(self.e())?;
+        self.study_status(&mut conn, study).await?;
+        let sql = format!(
+            "{SELECT_CANDIDATE} WHERE c.study_id = ?1 AND (?2 IS NULL OR c.generation = ?2) ORDER BY c.id"
+        );
+        let rows = sqlx::query(&sql)
+            .bind(study)
+            .bind(generation.map(i64::from))
+            .fetch_all(&mut *conn)
+            .await
+            .map_err(self.e())?;
+        rows.iter().map(|row| self.candidate_row(row)).collect()
+    }
+
+    /// Candidates of `study`'s generation `generation` still queued or running.
+    pub async fn unfinished_candidates(&self, study: i64, generation: u32) -> Result<i64> {
+        sqlx::query_scalar(
+            "SELECT count(*) FROM candidates WHERE study_id = ?1 AND generation = ?2 \
+             AND status IN ('queued', 'running')",
+        )
+        .bind(study)
+        .bind(i64::from(generation))
+        .fetch_one(&self.pool)
+        .await
+        .map_err(self.e())
+    }
+
+    /// One candidate; `NotFound` if there is none.
+    pub async fn candidate(&self, id: i64) -> Result<CandidateRow> {
+        let sql = format!("{SELECT_CANDIDATE} WHERE c.id = ?1");
+        let row = sqlx::query(&sql)
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await
+            .map_err(self.e())?
+            .ok_or(StoreError::NotFound {
+                what: "candidate",
+                id,
+            })?;
+        self.candidate_row(&row)
+    }
+
+    pub(crate) async fn require_candidate(&self, conn: &mut SqliteConnection, id: i64) -> Result<()> {
+        let found: Option<i64> = sqlx::query_scalar("SELECT id FROM candidates WHERE id = ?1")
+            .bind(id)
+            .fetch_optional(&mut *conn)
+            .await
+            .map_err(self.e())?;
+        found.map(|_| ()).ok_or(StoreError::NotFound {
+            what: "candidate",
+            id,
+        })
+    }
+}

@@ -1,0 +1,210 @@
+//! Studies: creation, listing, status changes (terminal studies accept none).
+
+use crate::error::{Result, StoreError, invalid};
+use crate::types::*;
+use crate::{Store, u64_from_db, u64_to_db};
+use sqlx::sqlite::SqliteConnection;
+
+impl Store {
+    /// Inserts a running study; returns its id.
+    pub async fn create_study(&self, s: &NewStudy) -> Result<i64> {
+        if s.population == 0 {
+            return Err(invalid("new study", "population must be at least 1"));
+        }
+        let reference = match &s.reference_point {
+            Some(r) => {
+                if let Some(x) = r.iter().find(|x| !x.is_finite()) {
+                    return Err(invalid(
+                        "new study",
+                        format!("reference point has a non-finite value {x}"),
+                    ));
+                }
+                Some(serde_json::to_string(r).map_err(|e| invalid("reference point", e.to_string()))?)
+            }
+            None => None,
+        };
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO studies (name, config_toml, config_json, seed, population, generations, \
+             status, reference_point_json, optimizer_state_json, created_at, updated_at) \
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, 'running', ?7, ?8, ?9, ?9) RETURNING id",
+        )
+        .bind(&s.name)
+        .bind(&s.config_toml)
+        .bind(&s.config_json)
+        .bind(u64_to_db(s.seed))
+        .bind(i64::from(s.population))
+        .bind(i64::from(s.generations))
+        .bind(reference)
+        .bind(&s.optimizer_state_json)
+        .bind(s.now)
+        .fetch_one(&self.writer)
+        .await
+        .map_err(self.e())?;
+        Ok(id)
+    }
+
+    /// Every study, oldest first.
+    pub async fn list_studies(&self) -> Result<Vec<StudySummary>> {
+        let rows = sqlx::query(
+            "SELECT id, name, status, population, generations, created_at, updated_at \
+             FROM studies ORDER BY id",
+        )
+        .fetch_all(&self.pool)
+        .await
+        .map_err(self.e())?;
+        rows.iter()
+            .map(|row| {
+                Ok(StudySummary {
+                    id: self.get(row, "id")?,
+                    name: self.get(row, "name")?,
+                    status: self.parse("studies.status", &self.get::<String>(row, "status")?)?,
+                    population: self.get_u32(row, "population")?,
+                    generations: self.get_u32(row, "generations")?,
+                    created_at: self.get(row, "created_at")?,
+                    updated_at: self.get(row, "updated_at")?,
+                })
+            })
+            .collect()
+    }
+
+    /// One study with its progress counts; `NotFound` if there is none.
+    pub async fn study(&self, id: i64) -> Result<StudyRow> {
+        let row = sqlx::query(
+            "SELECT s.*, \
+             (SELECT count(*) FROM generations g WHERE g.study_id = s.id AND g.status = 'completed') \
+               AS generations_completed, \
+             (SELECT count(*) FROM candidates c WHERE c.study_id = s.id \
+               AND c.status IN ('evaluated', 'infeasible', 'failed')) AS candidates_evaluated \
+             FROM studies s WHERE s.id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(self.e())?
+        .ok_or(StoreError::NotFound { what: "study", id })?;
+        let reference: Option<String> = self.get(&row, "reference_point_json")?;
+        let reference_point = reference
+            .map(|r| {
+                serde_json::from_str::<Vec<f64>>(&r)
+                    .map_err(|e| self.corrupt("studies.reference_point_json", e.to_string()))
+            })
+            .transpose()?;
+        let candidates_evaluated: i64 = self.get(&row, "candidates_evaluated")?;
+        Ok(StudyRow {
+            id: self.get(&row, "id")?,
+            name: self.get(&row, "name")?,
+            config_toml: self.get(&row, "config_toml")?,
+            config_json: self.get(&row, "config_json")?,
+            seed: u64_from_db(self.get(&row, "seed")?),
+            population: self.get_u32(&row, "population")?,
+            generations: self.get_u32(&row, "generations")?,
+            status: self.parse("studies.status", &self.get::<String>(&row, "status")?)?,
+            failure_reason: self.get(&row, "failure_reason")?,
+            reference_point,
+            optimizer_state_json: self.get(&row, "optimizer_state_json")?,
+            created_at: self.get(&row, "created_at")?,
+            updated_at: self.get(&row, "updated_at")?,
+            generations_completed: self.get_u32(&row, "generations_completed")?,
+            candidates_evaluated: candidates_evaluated as u64,
+        })
+    }
+
+    pub(crate) async fn study_status(&self, conn: &mut SqliteConnection, id: i64) -> Result<StudyStatus> {
+        let s: Option<String> = sqlx::query_scalar("SELECT status FROM studies WHERE id = ?1")
+            .bind(id)
+            .fetch_optional(&mut *conn)
+            .await
+            .map_err(self.e())?;
+        let s = s.ok_or(StoreError::NotFound { what: "study", id })?;
+        self.parse("studies.status", &s)
+    }
+
+    pub(crate) async fn require_running(&self, conn: &mut SqliteConnection, id: i64) -> Result<()> {
+        let status = self.study_status(conn, id).await?;
+        if status != StudyStatus::Running {
+            return Err(invalid(
+                format!("study {id}"),
+                format!("is {status}, not running"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Moves a running study to `status` (same status again: no change).
+    /// A terminal study accepts no change. Completing requires that no job is
+    /// queued or leased; failing or cancelling cancels those jobs (and their
+    /// candidates) in the same transaction. `reason` is stored as
+    /// `failure_reason`.
+    pub async fn set_study_status(
+        &self,
+        id: i64,
+        status: StudyStatus,
+        reason: Option<&str>,
+        now: i64,
+    ) -> Result<()> {
+        let mut tx = self.begin().await?;
+        let current = self.study_status(&mut tx, id).await?;
+        if current == status {
+            return Ok(());
+        }
+        if current.is_terminal() {
+            return Err(invalid(
+                format!("study {id}"),
+                format!("is {current}; cannot become {status}"),
+            ));
+        }
+        match status {
+            StudyStatus::Running => unreachable!("current is running and differs from status"),
+            StudyStatus::Completed => {
+                let open: i64 = sqlx::query_scalar(
+                    "SELECT count(*) FROM jobs WHERE study_id = ?1 AND state IN ('queued', 'leased')",
+                )
+                .bind(id)
+                .fetch_one(&mut *tx)
+                .await
+                .map_err(self.e())?;
+                if open > 0 {
+                    return Err(invalid(
+                        format!("study {id}"),
+                        format!("cannot complete: {open} jobs are still queued or leased"),
+                    ));
+                }
+            }
+            StudyStatus::Failed | StudyStatus::Cancelled => {
+                sqlx::query(
+                    "UPDATE candidates SET status = 'cancelled', updated_at = ?2 WHERE id IN \
+                     (SELECT candidate_id FROM jobs WHERE study_id = ?1 AND state IN ('queued', 'leased'))",
+                )
+                .bind(id)
+                .bind(now)
+                .execute(&mut *tx)
+                .await
+                .map_err(self.e())?;
+                sqlx::query(
+                    "UPDATE jobs SET state = 'cancelled', lease_owner = NULL, lease_expires_at = NULL, \
+                     updated_at = ?2 WHERE study_id = ?1 AND state IN ('queued', 'leased')",
+                )
+                .bind(id)
+                .bind(now)
+                .execute(&mut *tx)
+                .await
+                .map_err(self.e())?;
+            }
+        }
+        sqlx::query("UPDATE studies SET status = ?2, failure_reason = ?3, updated_at = ?4 WHERE id = ?1")
+            .bind(id)
+            .bind(status.as_str())
+            .bind(reason)
+            .bind(now)
+            .execute(&mut *tx)
+            .await
+            .map_err(self.e())?;
+        tx.commit().await.map_err(self.e())
+    }
+
+    /// Cancels a running study and its queued/leased jobs in one transaction
+    /// (already cancelled: no change; completed or failed: `InvalidState`).
+    pub async fn cancel_study(&self, id: i64, now: i64) -> Result<()> {
+        self.set_study_status(id, StudyStatus::Cancelled, None, now).await
+    }
+}
