@@ -16,6 +16,7 @@
 
 mod candidate;
 mod error;
+mod experiment;
 mod genome;
 mod objective;
 mod prepare;
@@ -28,6 +29,9 @@ pub use candidate::{
     objective_noise, train_candidate, train_candidates,
 };
 pub use error::{CodesignError, DivergedRun};
+pub use experiment::{
+    EXPERIMENTS, ExperimentHooks, Variant, VariantRuns, experiment_variants, mean_band, run_experiment,
+};
 pub use genome::{ARM_LENGTH_M, Gene};
 pub use objective::{Direction, ObjectiveKind};
 pub use prepare::{Margins, Prepared, VehicleSummary, describe_violations};

@@ -25,6 +25,7 @@ pub mod policy;
 pub mod ppo;
 pub mod real;
 pub mod sim_env;
+mod train_bench;
 pub mod trainer;
 
 pub use config::TrainConfig;
@@ -33,4 +34,5 @@ pub use error::{Result, RlError};
 pub use net::{ActorCritic, Arch};
 pub use policy::{EvalReport, Policy, PolicyInfo, evaluate};
 pub use sim_env::SimVecEnv;
+pub use train_bench::{TrainBenchReport, bench_train, train_bench_config};
 pub use trainer::{AgentJob, AgentResult, Trainer, UpdateMetrics, initial_net, train_many};

@@ -12,6 +12,7 @@
 //! ```
 
 pub mod bench;
+mod bench_sweep;
 pub mod dynamics;
 pub mod env;
 pub mod error;
@@ -25,6 +26,7 @@ pub mod vehicle;
 pub use flyby_rotor as rotor;
 pub(crate) use flyby_rotor as rotor_api;
 
+pub use bench_sweep::{bench_sweep, sweep_runs};
 pub use dynamics::{Dynamics, Model, RigidState, rotation_matrix};
 pub use env::{BatchEnv, DomainRandomization, EnvConfig, EnvEpisode, EpisodeSummary, GpuImage, StepOutput};
 pub use error::SimError;
