@@ -13,9 +13,10 @@
 //! it reads, so a file it could not read would fail the "finds every invocation" check
 //! instead of passing unchecked.
 
+mod common;
+
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 const SUBCOMMANDS: [&str; 2] = ["serve", "worker"];
 /// The worker's `--grace-s` when an invocation does not pass one.
@@ -63,14 +64,7 @@ fn deploy_files() -> Vec<DeployFile> {
 
 /// `flyby SUB --help`, run with no FLYBY_* variable set (clap prints their values).
 fn help(sub: &str) -> String {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_flyby"));
-    cmd.args([sub, "--help"]);
-    for (k, _) in std::env::vars_os() {
-        if k.to_string_lossy().starts_with("FLYBY_") {
-            cmd.env_remove(k);
-        }
-    }
-    let out = cmd.output().expect("run flyby");
+    let out = common::flyby_anywhere(&[sub, "--help"]);
     assert!(
         out.status.success(),
         "`flyby {sub} --help` failed ({}): {}",

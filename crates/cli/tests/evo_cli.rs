@@ -1,11 +1,9 @@
 //! Runs the built `flyby evo bench` command: JSON shape, values that make sense against the
 //! problem's known front, the plot, and bad input.
 
-use std::process::Command;
+mod common;
 
-fn flyby() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_flyby"))
-}
+use common::flyby_cmd as flyby;
 
 #[test]
 fn bench_json_has_the_issue_shape() {

@@ -11,15 +11,14 @@
 //!
 //! Every wait is bounded; every process is killed when its handle drops.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Output, Stdio};
-use std::sync::{Mutex, MutexGuard, OnceLock};
-use std::time::{Duration, Instant};
+use std::process::{Command, Output};
+use std::time::Duration;
 
+use common::{Server, TinyStudy, USER, spawn, text, wait_for};
 use serde_json::Value;
-
-const USER: &str = "user-token-for-gpu-tests-01";
-const WORKER: &str = "worker-token-for-gpu-tests-01";
 
 /// A small training configuration (32 envs x 16 steps = 512 samples an update, 4 updates).
 const SMALL_TRAIN: &str = r#"
@@ -32,89 +31,37 @@ normalize_obs = true
 log_std_init = -1.0
 "#;
 
-/// A tiny study: 4 candidates a generation.
+/// The tiny study of these tests: one training seed of 2,048 steps, no periodic evaluation.
 fn tiny_study(name: &str, generations: u32) -> String {
-    format!(
-        r#"
-name = "{name}"
-[search]
-population = 4
-generations = {generations}
-seed = 21
-[vehicle]
-base = "quad450"
-[training]
-task = "hover"
-steps = 2048
-envs = 32
-seeds = 1
-[evaluation]
-episodes = 8
-seed = 5
-[[genome]]
-name = "arm_length_m"
-lower = 0.17
-upper = 0.32
-[[genome]]
-name = "battery"
-lower = 0
-upper = 3
-[[objective]]
-name = "mean_return"
-direction = "maximize"
-[[objective]]
-name = "hover_endurance_min"
-direction = "maximize"
-"#
-    )
+    TinyStudy {
+        generations,
+        steps: 2048,
+        training_seeds: Some(1),
+        eval_every: None,
+        episodes: 8,
+        ..TinyStudy::new(name)
+    }
+    .toml()
 }
 
 /// lavapipe uses every core and the tests share two: one at a time.
-fn serial() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    common::heavy()
 }
 
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_flyby")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
-
-/// A `flyby` command with none of the backend's environment variables inherited.
+/// A `flyby` command (see `common::command`) with the user token.
 fn command(dir: &Path, args: &[&str]) -> Command {
-    let mut c = Command::new(bin());
-    c.args(args)
-        .current_dir(dir)
-        .env_remove("FLYBY_GPU_ADAPTER")
-        .env_remove("FLYBY_GPU_FAULT_AFTER_SUBMITS")
-        .env_remove("FLYBY_SERVER")
-        .env_remove("FLYBY_WORKER_TOKEN")
-        .env("FLYBY_USER_TOKEN", USER)
-        .stdin(Stdio::null());
+    let mut c = common::command(dir, args);
+    c.env("FLYBY_USER_TOKEN", USER);
     c
 }
 
 fn flyby(dir: &Path, args: &[&str]) -> Output {
-    command(dir, args).output().expect("run flyby")
+    common::flyby_as_user(dir, args)
 }
 
 fn ok_json(what: &str, out: &Output) -> Value {
-    assert!(
-        out.status.success(),
-        "{what} failed ({}):\n{}\n{}",
-        out.status,
-        text(&out.stderr),
-        text(&out.stdout)
-    );
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!(
-            "{what}: stdout is not one JSON object ({e}):\n{}",
-            text(&out.stdout)
-        )
-    })
+    common::json_of(what, out)
 }
 
 fn small_config(dir: &Path) -> PathBuf {
@@ -129,153 +76,6 @@ fn positive(v: &Value, what: &str) -> f64 {
         .unwrap_or_else(|| panic!("{what} is not a number: {v}"));
     assert!(x.is_finite() && x > 0.0, "{what} = {x}");
     x
-}
-
-// ----------------------------------------------------------------------------- processes
-
-/// A child process killed (SIGKILL) when dropped, with its log file.
-struct Proc {
-    child: Child,
-    log: PathBuf,
-}
-
-impl Proc {
-    fn kill(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-    fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-    /// The exit status once it exits within `within`, else `None` (still running).
-    fn wait_exit(&mut self, within: Duration) -> Option<ExitStatus> {
-        let t = Instant::now();
-        loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                return Some(s);
-            }
-            if t.elapsed() > within {
-                return None;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
-
-fn spawn(dir: &Path, args: &[&str], env: &[(&str, &str)], log_name: &str) -> Proc {
-    let log = dir.join(log_name);
-    let mut c = command(dir, args);
-    c.env("FLYBY_WORKER_TOKEN", WORKER)
-        .env("FLYBY_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(&log).unwrap());
-    for (k, v) in env {
-        c.env(k, v);
-    }
-    Proc {
-        child: c.spawn().expect("start flyby"),
-        log,
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn http() -> reqwest::blocking::Client {
-    static C: OnceLock<reqwest::blocking::Client> = OnceLock::new();
-    C.get_or_init(|| {
-        reqwest::blocking::Client::builder()
-            .timeout(Duration::from_secs(30))
-            .build()
-            .unwrap()
-    })
-    .clone()
-}
-
-struct Server {
-    proc: Proc,
-    url: String,
-}
-
-impl Server {
-    fn start(dir: &Path) -> Server {
-        let listen = format!("127.0.0.1:{}", free_port());
-        let mut proc = spawn(
-            dir,
-            &["serve", "--listen", &listen, "--db", "server.db"],
-            &[],
-            "server.log",
-        );
-        let url = format!("http://{listen}");
-        let t = Instant::now();
-        loop {
-            if let Ok(Some(status)) = proc.child.try_wait() {
-                panic!("the server exited ({status}):\n{}", proc.log());
-            }
-            if let Ok(r) = http().get(format!("{url}/healthz")).send()
-                && r.status() == 200
-            {
-                return Server { proc, url };
-            }
-            assert!(
-                t.elapsed() < Duration::from_secs(60),
-                "the server did not become healthy:\n{}",
-                proc.log()
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-
-    fn get(&self, path: &str) -> Value {
-        let r = http()
-            .get(format!("{}{path}", self.url))
-            .bearer_auth(USER)
-            .send()
-            .unwrap();
-        let status = r.status().as_u16();
-        let v: Value = serde_json::from_slice(&r.bytes().unwrap()).unwrap_or(Value::Null);
-        assert_eq!(status, 200, "GET {path}: {v}");
-        v
-    }
-
-    fn submit(&self, toml_text: &str) -> i64 {
-        let r = http()
-            .post(format!("{}/v1/studies", self.url))
-            .bearer_auth(USER)
-            .header("content-type", "application/toml")
-            .body(toml_text.to_string())
-            .send()
-            .unwrap();
-        let status = r.status().as_u16();
-        let v: Value = serde_json::from_slice(&r.bytes().unwrap()).unwrap_or(Value::Null);
-        assert_eq!(status, 201, "submitting the study: {v}");
-        v["id"].as_i64().unwrap()
-    }
-}
-
-fn wait_for(what: &str, limit: Duration, logs: &[&Proc], mut done: impl FnMut() -> bool) {
-    let t = Instant::now();
-    while !done() {
-        if t.elapsed() > limit {
-            let all: Vec<String> = logs
-                .iter()
-                .map(|p| format!("--- {}\n{}", p.log.display(), p.log()))
-                .collect();
-            panic!("timed out waiting for {what}\n{}", all.join("\n"));
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
 }
 
 // ----------------------------------------------------------------------------- tests

@@ -3,23 +3,12 @@
 //! infinity are refused, sizes are checked before work starts (no abort, no hang), a rollout
 //! outside the model's range fails without writing its output.
 
-use std::process::{Command, Output};
+mod common;
 
-fn flyby(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_flyby"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+use common::flyby_anywhere as flyby;
 
 fn fails_with(args: &[&str], needles: &[&str]) {
-    let out = flyby(args);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{args:?} succeeded: {err}");
-    for n in needles {
-        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
-    }
-    assert!(!err.contains("panicked"), "{args:?}: {err}");
+    common::fails_with(common::scratch(), args, needles);
 }
 
 #[test]

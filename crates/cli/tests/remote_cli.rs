@@ -3,72 +3,29 @@
 //! study file), and an unreachable server giving a clear error naming its URL after a few
 //! seconds of retries, not a hang. The service itself is tested in service_cli.rs.
 
-use std::process::{Command, Output};
+mod common;
+
 use std::time::{Duration, Instant};
 
-fn flyby_in(dir: &std::path::Path, args: &[&str]) -> Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_flyby"));
-    cmd.args(args).current_dir(dir);
-    for (k, _) in std::env::vars_os() {
-        if k.to_string_lossy().starts_with("FLYBY_") {
-            cmd.env_remove(k);
-        }
+use common::{TinyStudy, closed_port, command, fails_with, flyby as flyby_in};
+
+/// The tiny study of these tests: no battery gene, no periodic evaluation.
+fn study() -> String {
+    TinyStudy {
+        search_seed: 1,
+        eval_every: None,
+        episodes: 4,
+        battery: None,
+        ..TinyStudy::new("remote-cli")
     }
-    cmd.output().unwrap()
+    .toml()
 }
-
-fn fails_with(dir: &std::path::Path, args: &[&str], needles: &[&str]) -> String {
-    let out = flyby_in(dir, args);
-    let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(!out.status.success(), "{args:?} succeeded: {err}");
-    for n in needles {
-        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
-    }
-    assert!(!err.contains("panicked"), "{args:?}: {err}");
-    err
-}
-
-/// A loopback port nothing listens on.
-fn closed_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-const STUDY: &str = r#"
-name = "remote-cli"
-[search]
-population = 4
-generations = 2
-seed = 1
-[vehicle]
-base = "quad450"
-[training]
-task = "hover"
-steps = 4096
-envs = 32
-[evaluation]
-episodes = 4
-seed = 5
-[[genome]]
-name = "arm_length_m"
-lower = 0.17
-upper = 0.32
-[[objective]]
-name = "mean_return"
-direction = "maximize"
-[[objective]]
-name = "hover_endurance_min"
-direction = "maximize"
-"#;
 
 #[test]
 fn an_unreachable_server_is_a_clear_error_after_a_few_seconds() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    std::fs::write(d.join("s.toml"), STUDY).unwrap();
+    std::fs::write(d.join("s.toml"), study()).unwrap();
     let url = format!("http://127.0.0.1:{}", closed_port());
     let started = Instant::now();
     let err = fails_with(
@@ -96,7 +53,7 @@ fn a_bad_study_file_is_refused_before_anything_is_sent() {
     let d = dir.path();
     std::fs::write(
         d.join("bad.toml"),
-        STUDY.replace("population = 4", "population = 2"),
+        study().replace("population = 4", "population = 2"),
     )
     .unwrap();
     let url = format!("http://127.0.0.1:{}", closed_port());
@@ -189,7 +146,7 @@ fn server_and_db_together_are_refused() {
 fn bad_server_urls_are_refused_naming_the_flag() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    std::fs::write(d.join("s.toml"), STUDY).unwrap();
+    std::fs::write(d.join("s.toml"), study()).unwrap();
     for (url, rule) in [
         ("localhost:8080", "http or https"),
         ("ftp://h/", "http or https"),
@@ -210,10 +167,8 @@ fn bad_server_urls_are_refused_naming_the_flag() {
         );
     }
     // The worker reads the URL from FLYBY_SERVER too, checked the same way.
-    let out = Command::new(env!("CARGO_BIN_EXE_flyby"))
-        .args(["worker", "--token", "t"])
+    let out = command(d, &["worker", "--token", "t"])
         .env("FLYBY_SERVER", "ftp://h")
-        .env_remove("FLYBY_WORKER_TOKEN")
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -315,14 +270,12 @@ fn service_help_names_the_environment() {
         assert!(worker.contains(f), "worker --help lacks {f}");
     }
     // The token's value is never shown, even when it is set.
-    let out = Command::new(env!("CARGO_BIN_EXE_flyby"))
-        .args(["worker", "--help"])
+    let out = command(dir.path(), &["worker", "--help"])
         .env("FLYBY_WORKER_TOKEN", "very-secret-token-value")
         .output()
         .unwrap();
     assert!(!String::from_utf8_lossy(&out.stdout).contains("very-secret"));
-    let out = Command::new(env!("CARGO_BIN_EXE_flyby"))
-        .args(["study", "list", "--help"])
+    let out = command(dir.path(), &["study", "list", "--help"])
         .env("FLYBY_USER_TOKEN", "very-secret-token-value")
         .output()
         .unwrap();
@@ -341,7 +294,7 @@ fn local_cancel_and_watch_work_on_a_database() {
     let rt = tokio::runtime::Runtime::new().unwrap();
     rt.block_on(async {
         let store = flyby_store::Store::open(&d.join("s.db")).await.unwrap();
-        flyby_study::create_study(&store, STUDY, "s.toml", 1)
+        flyby_study::create_study(&store, &study(), "s.toml", 1)
             .await
             .unwrap();
     });

@@ -1,17 +1,8 @@
 //! `flyby train`, `flyby eval` and `flyby bench train` end to end, with tiny budgets.
 
-use std::process::Command;
+mod common;
 
-fn flyby(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_flyby"))
-        .args(args)
-        .output()
-        .expect("run flyby")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
+use common::{flyby_anywhere as flyby, text};
 
 #[test]
 fn train_then_eval_round_trip() {
@@ -304,7 +295,7 @@ fn failed_or_interrupted_training_leaves_existing_files_alone() {
 
     // SIGTERM mid-training: exit non-zero, the old policy and metrics stay as they were, no
     // temporary file is left.
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_flyby"))
+    let child = common::command(dir.path(), &[])
         .args([
             "train",
             "--task",
@@ -354,7 +345,7 @@ fn failed_or_interrupted_training_leaves_existing_files_alone() {
 fn concurrent_runs_in_one_folder_both_succeed() {
     let dir = tempfile::tempdir().unwrap();
     let spawn = |name: &str| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_flyby"))
+        common::command(dir.path(), &[])
             .args([
                 "train",
                 "--task",
@@ -368,7 +359,6 @@ fn concurrent_runs_in_one_folder_both_succeed() {
                 "--out",
                 name,
             ])
-            .current_dir(dir.path())
             .output()
     };
     let (a, b) = std::thread::scope(|s| {

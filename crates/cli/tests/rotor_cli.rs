@@ -1,12 +1,11 @@
 //! Runs the built `flyby rotor ...` commands: JSON shape of `validate --json`,
 //! its agreement with the measured APC 10x4.7 SF data, tables, bad input.
 
-use std::path::PathBuf;
-use std::process::Command;
+mod common;
 
-fn flyby() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_flyby"))
-}
+use std::path::PathBuf;
+
+use common::flyby_cmd as flyby;
 
 /// The reference data: `../shared/data` beside the checkout when it is there (CI), else the
 /// copy in the repo's `tests/data` (a fresh clone).

@@ -7,281 +7,47 @@
 //! - a worker SIGKILLed mid-job loses its lease to another worker, and the result it would send
 //!   afterwards with its old attempt number is refused with 409 and changes nothing;
 //! - a server SIGKILLed mid-study and started again completes the study, with the same front;
-//! - bad input gets the right status and error code, and leaves the database as it was;
-//! - the OpenAPI document lists exactly the routes the server answers.
+//! - workers and the server stop cleanly on SIGTERM.
+//!
+//! The API's edge cases (bad input, auth, the OpenAPI table) are tested in process in
+//! crates/server/tests/api.rs.
 //!
 //! Every wait is bounded; every process is killed when its handle drops.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Mutex, MutexGuard, OnceLock};
-use std::time::{Duration, Instant};
+mod common;
 
+use std::path::Path;
+use std::sync::OnceLock;
+use std::time::Duration;
+
+use common::{
+    Proc, Server, TinyStudy, USER, WORKER, flyby_as_user, front_key, heavy, http, ok_json, start_worker,
+    wait_for,
+};
 use serde_json::{Value, json};
 
-const USER: &str = "user-token-for-tests-0001";
-const WORKER: &str = "worker-token-for-tests-0001";
-
-const TINY: &str = r#"
-name = "tiny-service"
-[search]
-population = 6
-generations = 2
-seed = 21
-[vehicle]
-base = "quad450"
-[training]
-task = "hover"
-steps = 4096
-envs = 32
-eval_every = 2
-[evaluation]
-episodes = 12
-seed = 5
-[[genome]]
-name = "arm_length_m"
-lower = 0.22
-upper = 0.32
-[[genome]]
-name = "battery"
-lower = 0
-upper = 2
-[[objective]]
-name = "mean_return"
-direction = "maximize"
-[[objective]]
-name = "hover_endurance_min"
-direction = "maximize"
-"#;
-
-/// The tests that train share two cores: one at a time keeps their leases honest.
-fn heavy() -> MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_flyby")
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// A child process killed (SIGKILL) when dropped, with its log file.
-struct Proc {
-    child: Child,
-    log: PathBuf,
-}
-
-impl Proc {
-    fn kill(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-    fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-    /// SIGTERM, then wait up to `within` for a clean exit; returns whether it exited 0.
-    fn terminate(&mut self, within: Duration) -> bool {
-        // SAFETY: sending a signal to our own child process.
-        unsafe {
-            libc::kill(self.child.id() as i32, libc::SIGTERM);
-        }
-        let t = Instant::now();
-        while t.elapsed() < within {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                return s.success();
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        self.kill();
-        false
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
-
-fn spawn(dir: &Path, args: &[&str], log_name: &str) -> Proc {
-    let log = dir.join(log_name);
-    let child = Command::new(bin())
-        .args(args)
-        .current_dir(dir)
-        .env("FLYBY_USER_TOKEN", USER)
-        .env("FLYBY_WORKER_TOKEN", WORKER)
-        .env("FLYBY_LOG", "info")
-        .env_remove("FLYBY_SERVER")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .expect("start flyby");
-    Proc { child, log }
-}
-
-struct Server {
-    proc: Proc,
-    url: String,
-}
-
-fn start_server(dir: &Path, port: u16, config: Option<&str>, log_name: &str) -> Server {
-    let listen = format!("127.0.0.1:{port}");
-    let mut args = vec!["serve", "--listen", &listen, "--db", "server.db"];
-    let cfg_path;
-    if let Some(text) = config {
-        cfg_path = dir.join("server.toml");
-        std::fs::write(&cfg_path, text).unwrap();
-        args.extend(["--config", cfg_path.to_str().unwrap()]);
-    }
-    let mut proc = spawn(dir, &args, log_name);
-    let url = format!("http://{listen}");
-    let t = Instant::now();
-    loop {
-        if let Ok(Some(status)) = proc.child.try_wait() {
-            panic!("the server exited ({status}):\n{}", proc.log());
-        }
-        if let Ok(r) = http().get(format!("{url}/healthz")).send()
-            && r.status() == 200
-        {
-            return Server { proc, url };
-        }
-        assert!(
-            t.elapsed() < Duration::from_secs(60),
-            "the server did not become healthy:\n{}",
-            proc.log()
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-fn start_worker(dir: &Path, url: &str, name: &str) -> Proc {
-    spawn(
-        dir,
-        &[
-            "worker",
-            "--server",
-            url,
-            "--name",
-            name,
-            "--concurrency",
-            "1",
-            "--grace-s",
-            "5",
-        ],
-        &format!("{name}.log"),
-    )
-}
-
-fn http() -> reqwest::blocking::Client {
-    static C: OnceLock<reqwest::blocking::Client> = OnceLock::new();
-    C.get_or_init(|| {
-        reqwest::blocking::Client::builder()
-            .timeout(Duration::from_secs(60))
-            .build()
-            .unwrap()
-    })
-    .clone()
-}
-
-/// `(status, JSON body or Null)`.
-fn call(method: &str, url: &str, token: Option<&str>, body: Option<(&str, Vec<u8>)>) -> (u16, Value) {
-    let c = http();
-    let mut req = match method {
-        "GET" => c.get(url),
-        "POST" => c.post(url),
-        "PUT" => c.put(url),
-        "DELETE" => c.delete(url),
-        m => panic!("method {m}"),
-    };
-    if let Some(t) = token {
-        req = req.bearer_auth(t);
-    }
-    if let Some((ct, b)) = body {
-        req = req.header("content-type", ct).body(b);
-    }
-    let r = req.send().unwrap();
-    let status = r.status().as_u16();
-    let bytes = r.bytes().unwrap();
-    (status, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
-}
-
-fn get(s: &Server, path: &str) -> Value {
-    let (status, v) = call("GET", &format!("{}{path}", s.url), Some(USER), None);
-    assert_eq!(status, 200, "GET {path}: {v}");
-    v
-}
-
-fn post_json(s: &Server, path: &str, token: &str, body: &Value) -> (u16, Value) {
-    call(
-        "POST",
-        &format!("{}{path}", s.url),
-        Some(token),
-        Some(("application/json", serde_json::to_vec(body).unwrap())),
-    )
-}
-
-fn submit(s: &Server, toml_text: &str) -> i64 {
-    let (status, v) = call(
-        "POST",
-        &format!("{}/v1/studies", s.url),
-        Some(USER),
-        Some(("application/toml", toml_text.as_bytes().to_vec())),
-    );
-    assert_eq!(status, 201, "{v}");
-    v["id"].as_i64().unwrap()
-}
-
-fn wait_for(what: &str, limit: Duration, logs: &[&Proc], mut done: impl FnMut() -> bool) {
-    let t = Instant::now();
-    while !done() {
-        if t.elapsed() > limit {
-            let all: Vec<String> = logs
-                .iter()
-                .map(|p| format!("--- {}\n{}", p.log.display(), p.log()))
-                .collect();
-            panic!("timed out waiting for {what}\n{}", all.join("\n"));
-        }
-        std::thread::sleep(Duration::from_millis(100));
+/// The tiny study of these tests: 6 candidates a generation, narrower genes.
+fn tiny() -> TinyStudy {
+    TinyStudy {
+        population: 6,
+        arm_length_m: (0.22, 0.32),
+        battery: Some((0, 2)),
+        ..TinyStudy::new("tiny-service")
     }
 }
 
 fn flyby(dir: &Path, args: &[&str]) -> std::process::Output {
-    Command::new(bin())
-        .args(args)
-        .current_dir(dir)
-        .env("FLYBY_USER_TOKEN", USER)
-        .env_remove("FLYBY_WORKER_TOKEN")
-        .stdin(Stdio::null())
-        .output()
-        .expect("run flyby")
+    flyby_as_user(dir, args)
 }
 
-fn ok_json(out: &std::process::Output) -> Value {
-    assert!(
-        out.status.success(),
-        "flyby failed: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    serde_json::from_slice(&out.stdout).unwrap_or(Value::Null)
-}
-
-/// The local runner's answer for TINY, computed once: `(pareto export JSON, candidates by
+/// The local runner's answer for the tiny study, computed once: `(pareto export JSON, candidates by
 /// evo id -> (genome, status, objectives))`.
 fn local_reference() -> &'static (Value, Vec<String>) {
     static REF: OnceLock<(Value, Vec<String>)> = OnceLock::new();
     REF.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
-        std::fs::write(d.join("tiny.toml"), TINY).unwrap();
+        tiny().write(d, "tiny.toml");
         let done = ok_json(&flyby(
             d,
             &["study", "run", "tiny.toml", "--db", "local.db", "--json"],
@@ -345,21 +111,6 @@ fn local_candidate_keys() -> Vec<String> {
     local_reference().1.clone()
 }
 
-/// The front without policy ids (those follow completion order).
-fn front_key(v: &Value) -> Vec<String> {
-    v["front"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|m| {
-            format!(
-                "{} {} {} {}",
-                m["candidate"], m["genome"], m["objectives"], m["vehicle"]
-            )
-        })
-        .collect()
-}
-
 /// Every candidate has a final state; each evaluated one exactly one accepted result (a done
 /// job, a policy); no job was claimed more than `max_attempt` times.
 fn assert_complete_once(s: &Server, id: i64, max_attempt: u64) -> Value {
@@ -394,10 +145,10 @@ fn one_server_three_workers_give_the_local_runners_answer() {
     let _g = heavy();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    std::fs::write(d.join("tiny.toml"), TINY).unwrap();
-    let server = start_server(d, free_port(), None, "server.log");
+    tiny().write(d, "tiny.toml");
+    let server = Server::start(d);
     let workers: Vec<Proc> = (0..3)
-        .map(|k| start_worker(d, &server.url, &format!("w{k}")))
+        .map(|k| start_worker(d, &server.url, &format!("w{k}"), &[], &[]))
         .collect();
 
     let sub = ok_json(&flyby(
@@ -516,9 +267,14 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
     let _g = heavy();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let server = start_server(d, free_port(), Some("[leases]\nlease_ms = 2000\n"), "server.log");
-    let id = submit(&server, TINY);
-    let mut a = start_worker(d, &server.url, "doomed");
+    let server = Server::start_on(
+        d,
+        common::free_port(),
+        Some("[leases]\nlease_ms = 2000\n"),
+        "server.log",
+    );
+    let id = server.submit(&tiny().toml());
+    let mut a = start_worker(d, &server.url, "doomed", &[], &[]);
     // Wait until `doomed` holds a lease, then SIGKILL it mid-job.
     let mut held: Option<Value> = None;
     wait_for(
@@ -526,7 +282,7 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
         Duration::from_secs(120),
         &[&a, &server.proc],
         || {
-            let list = get(&server, &format!("/v1/studies/{id}/candidates"));
+            let list = server.get(&format!("/v1/studies/{id}/candidates"));
             held = list["candidates"]
                 .as_array()
                 .unwrap()
@@ -541,12 +297,12 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
     let (job, candidate) = (held["job_id"].as_i64().unwrap(), held["id"].as_i64().unwrap());
     assert_eq!(held["attempt"], 1);
 
-    let b = start_worker(d, &server.url, "survivor");
+    let b = start_worker(d, &server.url, "survivor", &[], &[]);
     wait_for(
         "the study to complete",
         Duration::from_secs(300),
         &[&b, &server.proc],
-        || get(&server, &format!("/v1/studies/{id}"))["status"] == "completed",
+        || server.get(&format!("/v1/studies/{id}"))["status"] == "completed",
     );
     let list = assert_complete_once(&server, id, 2);
     let taken = list["candidates"]
@@ -567,8 +323,7 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
     );
     // The same (job, candidate, result) with the same name and the same result as the first
     // worker would send it, had it only been cut off: the lease moved on, 409, nothing changes.
-    let (status, reg) = post_json(
-        &server,
+    let (status, reg) = server.post_json(
         "/v1/workers/register",
         WORKER,
         &json!({"name": "doomed", "cores": 1, "backend": "cpu", "version": "0.1.0"}),
@@ -582,23 +337,22 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
     assert_eq!(policy.status(), 200);
     use base64::Engine;
     let policy = base64::engine::general_purpose::STANDARD.encode(policy.bytes().unwrap());
-    let before = get(&server, &format!("/v1/studies/{id}/candidates"));
+    let before = server.get(&format!("/v1/studies/{id}/candidates"));
     let late = json!({
         "worker_id": reg["worker_id"], "attempt": 1,
         "objectives": {"mean_return": 1.0e6}, "seeds": [{"seed": 1}], "policy_seed": 1,
         "wall_s": 1.0, "metrics": [], "policy": policy,
     });
-    let (status, err) = post_json(&server, &format!("/v1/jobs/{job}/complete"), WORKER, &late);
+    let (status, err) = server.post_json(&format!("/v1/jobs/{job}/complete"), WORKER, &late);
     assert_eq!(status, 409, "{err}");
     assert_eq!(err["error"]["code"], "lease_lost");
-    let (status, err) = post_json(
-        &server,
+    let (status, err) = server.post_json(
         &format!("/v1/jobs/{job}/heartbeat"),
         WORKER,
         &json!({"worker_id": reg["worker_id"], "attempt": 1}),
     );
     assert_eq!((status, err["error"]["code"].as_str()), (409, Some("lease_lost")));
-    assert_eq!(get(&server, &format!("/v1/studies/{id}/candidates")), before);
+    assert_eq!(server.get(&format!("/v1/studies/{id}/candidates")), before);
     // The expiry is counted.
     let metrics = http()
         .get(format!("{}/metrics", server.url))
@@ -619,37 +373,37 @@ fn a_killed_server_started_again_completes_the_study() {
     let _g = heavy();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let port = free_port();
-    let mut first = start_server(d, port, Some("[leases]\nlease_ms = 5000\n"), "server-1.log");
-    let id = submit(&first, TINY);
-    let w0 = start_worker(d, &first.url, "w0");
-    let w1 = start_worker(d, &first.url, "w1");
+    let port = common::free_port();
+    let mut first = Server::start_on(d, port, Some("[leases]\nlease_ms = 5000\n"), "server-1.log");
+    let id = first.submit(&tiny().toml());
+    let w0 = start_worker(d, &first.url, "w0", &[], &[]);
+    let w1 = start_worker(d, &first.url, "w1", &[], &[]);
     wait_for(
         "a first result",
         Duration::from_secs(180),
         &[&w0, &w1, &first.proc],
         || {
-            get(&first, &format!("/v1/studies/{id}"))["candidates"]["evaluated"]
+            first.get(&format!("/v1/studies/{id}"))["candidates"]["evaluated"]
                 .as_u64()
                 .unwrap_or(0)
                 >= 1
         },
     );
-    let at = get(&first, &format!("/v1/studies/{id}"));
+    let at = first.get(&format!("/v1/studies/{id}"));
     first.proc.kill();
     assert_eq!(at["status"], "running", "killed too late: {at}");
     // Down for a while: the workers keep their results and retry.
     std::thread::sleep(Duration::from_millis(1500));
-    let second = start_server(d, port, Some("[leases]\nlease_ms = 5000\n"), "server-2.log");
+    let second = Server::start_on(d, port, Some("[leases]\nlease_ms = 5000\n"), "server-2.log");
     wait_for(
         "the study to complete",
         Duration::from_secs(300),
         &[&w0, &w1, &second.proc],
-        || get(&second, &format!("/v1/studies/{id}"))["status"] == "completed",
+        || second.get(&format!("/v1/studies/{id}"))["status"] == "completed",
     );
     let list = assert_complete_once(&second, id, 2);
     assert_eq!(candidate_keys(&list), local_candidate_keys());
-    let front = get(&second, &format!("/v1/studies/{id}/pareto"));
+    let front = second.get(&format!("/v1/studies/{id}/pareto"));
     assert_eq!(front_key(&front), front_key(&reference.0));
 }
 
@@ -658,8 +412,8 @@ fn workers_stop_cleanly_on_sigterm() {
     let _g = heavy();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let server = start_server(d, free_port(), None, "server.log");
-    let mut w = start_worker(d, &server.url, "idle");
+    let server = Server::start(d);
+    let mut w = start_worker(d, &server.url, "idle", &[], &[]);
     wait_for(
         "the worker to register",
         Duration::from_secs(60),
@@ -678,479 +432,4 @@ fn workers_stop_cleanly_on_sigterm() {
         s.proc.log()
     );
     assert!(s.proc.log().contains("stopped"), "{}", s.proc.log());
-}
-
-/// Everything a user or worker can get wrong, each with its status and code, and the database
-/// (as the API shows it) unchanged afterwards.
-#[test]
-fn bad_input_gets_the_right_error_and_changes_nothing() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let server = start_server(
-        d,
-        free_port(),
-        Some("[limits]\nmax_body_bytes = 65536\n"),
-        "server.log",
-    );
-    let id = submit(&server, TINY);
-    let (status, reg) = post_json(
-        &server,
-        "/v1/workers/register",
-        WORKER,
-        &json!({"name": "w-bad", "cores": 2, "backend": "cpu", "version": "0.1.0"}),
-    );
-    assert_eq!(status, 200, "{reg}");
-    let me = reg["worker_id"].as_i64().unwrap();
-    let (_, other) = post_json(
-        &server,
-        "/v1/workers/register",
-        WORKER,
-        &json!({"name": "w-other", "cores": 2, "backend": "cpu", "version": "0.1.0"}),
-    );
-    let (status, job) = post_json(&server, "/v1/jobs/claim", WORKER, &json!({"worker_id": me}));
-    assert_eq!(status, 200, "{job}");
-    let job_id = job["job_id"].as_i64().unwrap();
-    let seed = job["spec"]["seeds"][0].as_u64().unwrap();
-    let snapshot = || {
-        json!({
-            "studies": get(&server, "/v1/studies"),
-            "show": get(&server, &format!("/v1/studies/{id}")),
-            "candidates": get(&server, &format!("/v1/studies/{id}/candidates")),
-            "generations": get(&server, &format!("/v1/studies/{id}/generations")),
-        })
-    };
-    let before = snapshot();
-    let u = |p: &str| format!("{}{p}", server.url);
-    let json_body = |v: Value| Some(("application/json", serde_json::to_vec(&v).unwrap()));
-    let complete = json!({
-        "worker_id": other["worker_id"], "attempt": 1, "objectives": {"mean_return": 1.0},
-        "seeds": [{}], "policy_seed": 1, "wall_s": 1.0, "metrics": [], "policy": "AAAA",
-    });
-    let big = vec![b'x'; 100_000];
-    // A completion from the lease holder, with one part varied per case.
-    let from_me = |objectives: Value, policy_seed: u64, policy: &str| {
-        json_body(json!({
-            "worker_id": me, "attempt": 1, "objectives": objectives, "seeds": [{}],
-            "policy_seed": policy_seed, "wall_s": 1.0, "metrics": [], "policy": policy,
-        }))
-    };
-    type Case<'a> = (
-        &'a str,
-        String,
-        Option<&'a str>,
-        Option<(&'a str, Vec<u8>)>,
-        u16,
-        &'a str,
-        Option<&'a str>,
-    );
-    let cases: Vec<Case> = vec![
-        (
-            "malformed JSON",
-            u("/v1/jobs/claim"),
-            Some(WORKER),
-            Some(("application/json", b"{\"worker_id\": ".to_vec())),
-            400,
-            "malformed_body",
-            None,
-        ),
-        (
-            "unknown field",
-            u("/v1/jobs/claim"),
-            Some(WORKER),
-            json_body(json!({"worker_id": me, "wait": 1})),
-            422,
-            "unknown_field",
-            Some("wait"),
-        ),
-        (
-            "out of range",
-            u("/v1/jobs/claim"),
-            Some(WORKER),
-            json_body(json!({"worker_id": me, "wait_ms": 999_999})),
-            422,
-            "invalid_value",
-            Some("wait_ms"),
-        ),
-        (
-            "wrong type",
-            u("/v1/workers/register"),
-            Some(WORKER),
-            json_body(json!({"name": "x", "cores": "many", "backend": "cpu", "version": "1"})),
-            422,
-            "invalid_value",
-            Some("cores"),
-        ),
-        (
-            "oversized body",
-            u("/v1/jobs/claim"),
-            Some(WORKER),
-            Some(("application/json", big.clone())),
-            413,
-            "payload_too_large",
-            None,
-        ),
-        (
-            "oversized study",
-            u("/v1/studies"),
-            Some(USER),
-            Some(("application/toml", big)),
-            413,
-            "payload_too_large",
-            None,
-        ),
-        (
-            "no token",
-            u("/v1/studies"),
-            None,
-            None,
-            401,
-            "unauthorized",
-            None,
-        ),
-        (
-            "wrong token",
-            u("/v1/studies"),
-            Some("not-a-token-at-all-0000"),
-            None,
-            401,
-            "unauthorized",
-            None,
-        ),
-        (
-            "claim with a user token",
-            u("/v1/jobs/claim"),
-            Some(USER),
-            json_body(json!({"worker_id": me})),
-            403,
-            "forbidden",
-            None,
-        ),
-        (
-            "submit with a worker token",
-            u("/v1/studies"),
-            Some(WORKER),
-            Some(("application/toml", TINY.as_bytes().to_vec())),
-            403,
-            "forbidden",
-            None,
-        ),
-        (
-            "completion for a job leased to someone else",
-            u(&format!("/v1/jobs/{job_id}/complete")),
-            Some(WORKER),
-            json_body(complete.clone()),
-            409,
-            "lease_lost",
-            None,
-        ),
-        (
-            "heartbeat for a job leased to someone else",
-            u(&format!("/v1/jobs/{job_id}/heartbeat")),
-            Some(WORKER),
-            json_body(json!({"worker_id": other["worker_id"], "attempt": 1})),
-            409,
-            "lease_lost",
-            None,
-        ),
-        (
-            "failure for a job leased to someone else",
-            u(&format!("/v1/jobs/{job_id}/fail")),
-            Some(WORKER),
-            json_body(json!({"worker_id": other["worker_id"], "attempt": 1, "reason": "x", "retry": false})),
-            409,
-            "lease_lost",
-            None,
-        ),
-        (
-            "the right worker with a stale attempt",
-            u(&format!("/v1/jobs/{job_id}/fail")),
-            Some(WORKER),
-            json_body(json!({"worker_id": me, "attempt": 2, "reason": "x", "retry": false})),
-            409,
-            "lease_lost",
-            None,
-        ),
-        (
-            "an unknown job",
-            u("/v1/jobs/999999/heartbeat"),
-            Some(WORKER),
-            json_body(json!({"worker_id": me, "attempt": 1})),
-            404,
-            "not_found",
-            None,
-        ),
-        (
-            "an unknown worker",
-            u("/v1/jobs/claim"),
-            Some(WORKER),
-            json_body(json!({"worker_id": 999_999})),
-            404,
-            "unknown_worker",
-            None,
-        ),
-        (
-            "a bad result from the lease holder",
-            u(&format!("/v1/jobs/{job_id}/complete")),
-            Some(WORKER),
-            from_me(json!({"mean_return": 1.0}), seed, "not base64!"),
-            422,
-            "invalid_value",
-            Some("policy"),
-        ),
-        (
-            "a policy that is not a policy",
-            u(&format!("/v1/jobs/{job_id}/complete")),
-            Some(WORKER),
-            from_me(json!({"mean_return": 1.0}), seed, "AAAA"),
-            422,
-            "invalid_value",
-            Some("policy"),
-        ),
-        (
-            "a policy seed the job does not train",
-            u(&format!("/v1/jobs/{job_id}/complete")),
-            Some(WORKER),
-            from_me(json!({"mean_return": 1.0}), seed.wrapping_add(1), "AAAA"),
-            422,
-            "invalid_value",
-            Some("policy_seed"),
-        ),
-        (
-            "an objective the job did not ask for",
-            u(&format!("/v1/jobs/{job_id}/complete")),
-            Some(WORKER),
-            from_me(json!({"mean_return": 1.0, "speed": 2.0}), seed, "AAAA"),
-            422,
-            "invalid_value",
-            Some("objectives.speed"),
-        ),
-        (
-            "policy of a candidate that does not exist",
-            u("/v1/candidates/999999/policy"),
-            Some(USER),
-            None,
-            404,
-            "not_found",
-            None,
-        ),
-        (
-            "an unknown study",
-            u("/v1/studies/999999"),
-            Some(USER),
-            None,
-            404,
-            "not_found",
-            None,
-        ),
-        (
-            "an id that is not a number",
-            u("/v1/studies/abc"),
-            Some(USER),
-            None,
-            422,
-            "invalid_value",
-            Some("id"),
-        ),
-        (
-            "a study key that breaks a rule",
-            u("/v1/studies"),
-            Some(USER),
-            Some((
-                "application/toml",
-                TINY.replace("population = 6", "population = 1").into_bytes(),
-            )),
-            422,
-            "invalid_value",
-            Some("search.population"),
-        ),
-        (
-            "an unknown study key",
-            u("/v1/studies"),
-            Some(USER),
-            Some((
-                "application/toml",
-                TINY.replace("seed = 21", "seed = 21\nelitism = 3").into_bytes(),
-            )),
-            422,
-            "unknown_field",
-            Some("search.elitism"),
-        ),
-        (
-            "an unknown study key in JSON",
-            u("/v1/studies"),
-            Some(USER),
-            json_body(json!({"name": "j", "searchh": {}})),
-            422,
-            "unknown_field",
-            Some("searchh"),
-        ),
-        (
-            "a study that is not TOML",
-            u("/v1/studies"),
-            Some(USER),
-            Some(("application/toml", b"name = [".to_vec())),
-            400,
-            "malformed_body",
-            None,
-        ),
-        (
-            "a study as XML",
-            u("/v1/studies"),
-            Some(USER),
-            Some(("application/xml", b"<study/>".to_vec())),
-            415,
-            "unsupported_media_type",
-            None,
-        ),
-        (
-            "a claim that is not JSON",
-            u("/v1/jobs/claim"),
-            Some(WORKER),
-            Some(("text/plain", b"worker_id=1".to_vec())),
-            415,
-            "unsupported_media_type",
-            None,
-        ),
-        (
-            "an unknown route",
-            u("/v1/nothing"),
-            Some(USER),
-            None,
-            404,
-            "not_found",
-            None,
-        ),
-        (
-            "a wrong method",
-            u("/v1/jobs/claim"),
-            Some(WORKER),
-            None,
-            405,
-            "method_not_allowed",
-            None,
-        ),
-        (
-            "a bad query",
-            u(&format!("/v1/studies/{id}/candidates?generation=x")),
-            Some(USER),
-            None,
-            422,
-            "invalid_value",
-            Some("generation"),
-        ),
-        (
-            "a table that is not a table",
-            u("/v1/rotor-tables/abc"),
-            Some(WORKER),
-            Some(("application/octet-stream", b"junk".to_vec())),
-            422,
-            "invalid_value",
-            Some("body"),
-        ),
-        (
-            "a table nobody stored",
-            u("/v1/rotor-tables/abc"),
-            Some(WORKER),
-            None,
-            404,
-            "not_found",
-            None,
-        ),
-    ];
-    for (what, url, token, body, want_status, want_code, want_field) in cases {
-        let method = if what == "a wrong method" || what == "a table nobody stored" || body.is_none() {
-            if what == "a wrong method" { "DELETE" } else { "GET" }
-        } else if url.contains("rotor-tables") {
-            "PUT"
-        } else {
-            "POST"
-        };
-        let (status, v) = call(method, &url, token, body);
-        assert_eq!(status, want_status, "{what}: {v}");
-        assert_eq!(v["error"]["code"], want_code, "{what}: {v}");
-        assert!(
-            v["error"]["message"].as_str().is_some_and(|m| !m.is_empty()),
-            "{what}: {v}"
-        );
-        if let Some(f) = want_field {
-            assert_eq!(v["error"]["field"], f, "{what}: {v}");
-        }
-    }
-    assert_eq!(snapshot(), before, "a refused request changed the database");
-    // A cancelled study cannot be cancelled into another state, and its lease is gone.
-    let (status, v) = post_json(&server, &format!("/v1/studies/{id}/cancel"), USER, &json!({}));
-    assert_eq!((status, v["status"].as_str()), (200, Some("cancelled")), "{v}");
-    let (status, v) = post_json(
-        &server,
-        &format!("/v1/jobs/{job_id}/heartbeat"),
-        WORKER,
-        &json!({"worker_id": me, "attempt": 1}),
-    );
-    assert_eq!(
-        (status, v["error"]["code"].as_str()),
-        (409, Some("lease_lost")),
-        "{v}"
-    );
-}
-
-/// The OpenAPI document and the router are one table: every documented operation is served
-/// (never "no such route" / "method not allowed"), undocumented ones are not, and the error
-/// codes listed are exactly the stable ones.
-#[test]
-fn openapi_lists_exactly_what_the_server_serves() {
-    let dir = tempfile::tempdir().unwrap();
-    let server = start_server(dir.path(), free_port(), None, "server.log");
-    let (status, doc) = call("GET", &format!("{}/openapi.json", server.url), None, None);
-    assert_eq!(status, 200);
-    let paths = doc["paths"].as_object().unwrap();
-    let mut ops = 0;
-    for (path, item) in paths {
-        for method in ["get", "post", "put", "delete"] {
-            let url = format!(
-                "{}{}",
-                server.url,
-                path.replace("{id}", "1").replace("{key}", "k")
-            );
-            let (status, v) = call(&method.to_uppercase(), &url, None, None);
-            let documented = item.get(method).is_some();
-            if documented {
-                ops += 1;
-                let secured = item[method]["security"].as_array().is_some_and(|s| !s.is_empty());
-                if secured {
-                    assert_eq!(
-                        (status, v["error"]["code"].as_str()),
-                        (401, Some("unauthorized")),
-                        "{method} {path}"
-                    );
-                } else {
-                    assert!(status < 400, "{method} {path}: {status} {v}");
-                }
-            } else {
-                assert_eq!(status, 405, "{method} {path} is served but not documented: {v}");
-            }
-        }
-    }
-    assert!(ops >= 18, "only {ops} operations documented");
-    let codes: Vec<&str> = doc["components"]["schemas"]["ErrorCode"]["enum"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| c.as_str().unwrap())
-        .collect();
-    let ours: Vec<&str> = flyby_api::ErrorCode::ALL.iter().map(|c| c.as_str()).collect();
-    assert_eq!(codes, ours);
-    // Request bodies refuse unknown fields, as the server does.
-    for name in [
-        "ClaimRequest",
-        "CompleteRequest",
-        "FailRequest",
-        "HeartbeatRequest",
-        "RegisterRequest",
-    ] {
-        assert_eq!(
-            doc["components"]["schemas"][name]["additionalProperties"], false,
-            "{name}: {}",
-            doc["components"]["schemas"][name]
-        );
-    }
 }

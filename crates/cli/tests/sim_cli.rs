@@ -1,11 +1,9 @@
 //! `flyby vehicle show --json` and `flyby sim rollout` end to end, checked against the file's
 //! own numbers and the semi-implicit Euler free-fall closed form.
 
-use std::process::Command;
+mod common;
 
-fn flyby() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_flyby"))
-}
+use common::flyby_cmd as flyby;
 
 fn vehicles() -> String {
     format!("{}/../../configs/vehicles", env!("CARGO_MANIFEST_DIR"))
@@ -200,4 +198,69 @@ fn rollout_rejects_bad_arguments() {
     let out = run("0,0,3");
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("12 comma-separated"));
+}
+
+/// A vehicle that breaks a limit (the 450 quad on 4S: its motors would draw about 20 A at full
+/// throttle, over their 15 A) is still shown, the broken limit marked, with exit status 3 and
+/// the file named once in the error.
+#[test]
+fn vehicle_show_marks_a_broken_limit_and_exits_3() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(format!("{}/quad450.toml", vehicles())).unwrap();
+    assert!(text.contains("catalogue = \"3s-3000\""));
+    let hot = dir.path().join("hot.toml");
+    std::fs::write(
+        &hot,
+        text.replace("catalogue = \"3s-3000\"", "catalogue = \"4s-3000\""),
+    )
+    .unwrap();
+    let path = hot.to_str().unwrap();
+
+    let out = flyby().args(["vehicle", "show", path]).output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let shown = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        shown.contains("mass") && shown.contains("thrust-to-weight"),
+        "{shown}"
+    );
+    let marked: Vec<&str> = shown.lines().filter(|l| l.contains("BREAKS")).collect();
+    assert_eq!(marked.len(), 1, "{shown}");
+    assert!(
+        marked[0].contains("motor_current") && marked[0].contains("full throttle"),
+        "{shown}"
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.matches(path).count(), 1, "the path once: {err}");
+    assert!(err.contains("motor_current"), "{err}");
+
+    let out = flyby()
+        .args(["vehicle", "show", path, "--json"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(3));
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
+    assert!(j["mass_kg"].as_f64().unwrap() > 1.0, "{j}");
+    let v = j["violations"].as_array().unwrap();
+    assert_eq!(v.len(), 1, "{j}");
+    assert_eq!(v[0]["limit"], "motor_current");
+    assert_eq!(v[0]["kind"], "max");
+    let (value, bound) = (v[0]["value"].as_f64().unwrap(), v[0]["bound"].as_f64().unwrap());
+    assert_eq!(bound, 15.0, "{j}");
+    assert!(value > bound, "{j}");
+    assert_eq!(j["full_throttle_current_a"].as_f64().unwrap(), value);
+    assert!(j["margins"]["motor_current"].as_f64().unwrap() > 0.0, "{j}");
+
+    // A vehicle within its limits lists none, and exits 0.
+    let out = flyby()
+        .args(["vehicle", "show", "default", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(j["violations"], serde_json::json!([]));
 }

@@ -2,81 +2,23 @@
 //! SIGKILL mid-generation resumes to the same front as an uninterrupted run, with every
 //! candidate evaluated exactly once; exports, plots and policies come out of the database.
 
+mod common;
+
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-const TINY: &str = r#"
-name = "tiny-cli"
-[search]
-population = 4
-generations = 2
-seed = 21
-[vehicle]
-base = "quad450"
-[training]
-task = "hover"
-steps = 4096
-envs = 32
-eval_every = 2
-[evaluation]
-episodes = 12
-seed = 5
-[[genome]]
-name = "arm_length_m"
-lower = 0.17
-upper = 0.32
-[[genome]]
-name = "battery"
-lower = 0
-upper = 3
-[[objective]]
-name = "mean_return"
-direction = "maximize"
-[[objective]]
-name = "hover_endurance_min"
-direction = "maximize"
-"#;
+use common::{TinyStudy, front_key, ok_json as ok};
 
 fn flyby(args: &[&str], dir: &Path) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_flyby"))
-        .args(args)
-        .current_dir(dir)
-        .stdin(Stdio::null())
-        .output()
-        .expect("run flyby")
-}
-
-fn ok(out: &std::process::Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "flyby failed: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null)
-}
-
-/// The front without policy ids (those follow completion order).
-fn front_key(v: &serde_json::Value) -> Vec<String> {
-    v["front"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|m| {
-            format!(
-                "{} {} {} {}",
-                m["candidate"], m["genome"], m["objectives"], m["vehicle"]
-            )
-        })
-        .collect()
+    common::flyby(dir, args)
 }
 
 #[test]
 fn sigkill_mid_generation_then_resume_gives_the_same_front() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    std::fs::write(d.join("tiny.toml"), TINY).unwrap();
+    TinyStudy::new("tiny-cli").write(d, "tiny.toml");
 
     // Uninterrupted reference run (default database name in the working directory).
     let done = ok(&flyby(&["study", "run", "tiny.toml", "--json"], d));
@@ -88,10 +30,7 @@ fn sigkill_mid_generation_then_resume_gives_the_same_front() {
     assert!(!reference["front"].as_array().unwrap().is_empty());
 
     // The same study, killed with SIGKILL once a candidate of the first generation is stored.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_flyby"))
-        .args(["study", "run", "tiny.toml", "--db", "cut.db"])
-        .current_dir(d)
-        .stdin(Stdio::null())
+    let mut child = common::command(d, &["study", "run", "tiny.toml", "--db", "cut.db"])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -210,11 +149,11 @@ fn sigkill_mid_generation_then_resume_gives_the_same_front() {
 fn bad_study_input_is_refused_before_the_database_is_touched() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    std::fs::write(
-        d.join("bad.toml"),
-        TINY.replace("population = 4", "population = 2"),
-    )
-    .unwrap();
+    TinyStudy {
+        population: 2,
+        ..TinyStudy::new("tiny-cli")
+    }
+    .write(d, "bad.toml");
     let out = flyby(&["study", "run", "bad.toml", "--db", "x.db"], d);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
@@ -225,7 +164,7 @@ fn bad_study_input_is_refused_before_the_database_is_touched() {
     );
     // A file that is not a FlyBy database is refused and left as it was.
     std::fs::write(d.join("notes.db"), b"just some text, not sqlite at all").unwrap();
-    std::fs::write(d.join("ok.toml"), TINY).unwrap();
+    TinyStudy::new("tiny-cli").write(d, "ok.toml");
     let out = flyby(&["study", "run", "ok.toml", "--db", "notes.db"], d);
     assert!(!out.status.success());
     assert_eq!(

@@ -173,6 +173,16 @@ fn router(st: Arc<AppState>) -> Router {
         .with_state(st)
 }
 
+/// The service in process, without a listener: the router over `store` and its orchestrator,
+/// spawned on the current tokio runtime, which runs until the returned sender sends `true` or
+/// is dropped. For driving the API through `tower::ServiceExt::oneshot` (tests).
+pub fn app(store: Store, config: Config) -> (Router, tokio::sync::watch::Sender<bool>) {
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    let st = Arc::new(AppState::new(store, config, rx));
+    tokio::spawn(orchestrator::run(st.clone()));
+    (router(st), tx)
+}
+
 /// Serves on `listener` until `shutdown` resolves, then stops taking requests, lets the ones in
 /// flight finish (waiting claims answer at once) and closes the store.
 pub async fn serve(

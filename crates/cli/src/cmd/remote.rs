@@ -1,6 +1,7 @@
-//! The flags that point a study command at a server instead of a local database, and the one
-//! way those commands call it (bounded retries, errors that name the server, the code, the
-//! message and the field).
+//! The flags that point a study command at a local database (`--db`, default `flyby.db`) or at
+//! a server instead, and the one way those commands call the server (bounded retries, errors
+//! that name the server, the code, the message and the field). The study commands build on
+//! this module; it uses none of theirs.
 
 use std::future::Future;
 use std::path::PathBuf;
@@ -8,8 +9,6 @@ use std::time::Duration;
 
 use anyhow::anyhow;
 use flyby_client::{Backoff, Client, ClientError, Retry};
-
-use super::study::DEFAULT_DB;
 
 /// How long a user command retries a server that does not answer (connection refused, 503)
 /// before it gives up: a few seconds, not forever.
@@ -23,6 +22,16 @@ pub fn server_url(s: &str) -> Result<String, String> {
         ClientError::BadUrl { rule, .. } => rule,
         other => other.to_string(),
     })
+}
+
+/// Default database file, in the working directory.
+pub const DEFAULT_DB: &str = "flyby.db";
+
+#[derive(clap::Args, Clone, Debug)]
+pub struct DbArg {
+    /// SQLite database file (created if missing)
+    #[arg(long, default_value = DEFAULT_DB)]
+    pub db: PathBuf,
 }
 
 /// A reading or writing study command's source: a local database or a server.

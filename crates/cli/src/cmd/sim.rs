@@ -167,20 +167,19 @@ pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
             flyby_sim::bench::MAX_BENCH_SECONDS
         );
     }
-    let runs: Vec<(usize, usize)> = envs
-        .iter()
-        .flat_map(|&n| threads.iter().map(move |&k| (n, k)))
-        .collect();
+    let runs = flyby_sim::sweep_runs(&envs, &threads);
     let bar = indicatif::ProgressBar::new(runs.len() as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}").expect("template"));
-    let mut results = Vec::new();
-    for (n, k) in runs {
-        bar.set_message(format!("N={n} threads={k}"));
-        let r = flyby_sim::bench::measure(&vehicle, &task, &cfg, n, k, a.seconds)
-            .with_context(|| format!("benchmark N={n} threads={k}"))?;
-        results.push(r);
-        bar.inc(1);
-    }
+    let results = flyby_sim::bench_sweep(
+        &vehicle,
+        &task,
+        &cfg,
+        &runs,
+        a.seconds,
+        &mut |n, k| bar.set_message(format!("N={n} threads={k}")),
+        &mut |_| bar.inc(1),
+    )
+    .map_err(|((n, k), e)| anyhow::Error::new(e).context(format!("benchmark N={n} threads={k}")))?;
     bar.finish_and_clear();
     if a.json {
         let j = serde_json::json!({

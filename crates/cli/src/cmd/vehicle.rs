@@ -2,11 +2,20 @@
 
 use anyhow::Context;
 use clap::Subcommand;
-use flyby_sim::Vehicle;
+use flyby_sim::{Feasibility, FeasibilityLimits, Vehicle, VehicleSpec};
+
+use crate::output::Failure;
+
+/// `vehicle show`'s exit status for a vehicle that breaks a limit (its numbers still printed).
+pub const EXIT_INFEASIBLE: u8 = 3;
 
 #[derive(Subcommand)]
 pub enum VehicleCommand {
     /// Derived quantities of a vehicle: mass, inertia, rotor limits, hover trim, T/W
+    ///
+    /// A vehicle that breaks a limit (rotors overlap, tip Mach, thrust-to-weight, motor
+    /// current) is still shown, with each broken limit marked (`violations` in --json), and the
+    /// command exits with status 3. Other errors (an unreadable or invalid file) exit with 1.
     Show(ShowArgs),
 }
 
@@ -31,7 +40,16 @@ pub fn run(command: VehicleCommand) -> anyhow::Result<()> {
 }
 
 fn show(args: ShowArgs) -> anyhow::Result<()> {
-    let v = load_vehicle(&args.file)?;
+    let v = match Vehicle::load(&args.file) {
+        Ok(v) => v,
+        Err(e) => {
+            // A valid design that breaks a limit: its numbers, the limits marked.
+            if let Some((spec, f)) = infeasible(&args.file) {
+                return show_infeasible(&args, &spec, &f);
+            }
+            return Err(anyhow::Error::new(e).context(format!("loading vehicle {}", args.file)));
+        }
+    };
     let d = &v.derived;
     let m = &v.mass;
     let rpm = |w: f64| w * 60.0 / std::f64::consts::TAU;
@@ -72,6 +90,7 @@ fn show(args: ShowArgs) -> anyhow::Result<()> {
             "motor": v.motor(),
             "battery": v.battery(),
             "margins": d.feasibility.margins,
+            "violations": [],
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
         return Ok(());
@@ -144,4 +163,185 @@ fn show(args: ShowArgs) -> anyhow::Result<()> {
         d.torque_max_xy_nm, d.torque_max_z_nm
     );
     Ok(())
+}
+
+/// The spec and its feasibility when `file` (as [`Vehicle::load`] reads it) is a valid design
+/// with at least one positive margin; `None` otherwise (the load error stands).
+fn infeasible(file: &str) -> Option<(VehicleSpec, Feasibility)> {
+    let is_preset = flyby_sim::vehicle::PRESETS.iter().any(|(n, _)| *n == file);
+    let p = std::path::Path::new(file);
+    let spec = if !is_preset
+        && (file.ends_with(".toml") || file.contains(std::path::MAIN_SEPARATOR) || p.is_file())
+    {
+        let text = std::fs::read_to_string(p).ok()?;
+        VehicleSpec::from_toml_str(&text, file).ok()?
+    } else {
+        VehicleSpec::preset(file).ok()?
+    };
+    let f = flyby_sim::feasibility(&spec, &FeasibilityLimits::default()).ok()?;
+    (!f.margins.feasible()).then_some((spec, f))
+}
+
+/// One broken limit: which, the vehicle's value, the bound it breaks.
+#[derive(serde::Serialize)]
+struct Violation {
+    limit: &'static str,
+    /// What is compared, in words, with its unit.
+    quantity: &'static str,
+    value: f64,
+    /// `min` or `max`.
+    kind: &'static str,
+    bound: f64,
+    /// The constraint margin, `required / available - 1` (> 0: broken).
+    margin: f64,
+}
+
+/// The broken limits, in the order of `Margins::NAMES`.
+fn violations(f: &Feasibility) -> Vec<Violation> {
+    let lim = FeasibilityLimits::default();
+    let g = &f.margins;
+    let mut out = Vec::new();
+    if g.rotor_clearance > 0.0 {
+        out.push(Violation {
+            limit: "rotor_clearance",
+            quantity: "distance between neighbouring rotor hubs, m",
+            value: f.hub_distance_m,
+            kind: "min",
+            bound: 2.0 * f.rotor_radius_m * (1.0 + lim.rotor_clearance_min),
+            margin: g.rotor_clearance,
+        });
+    }
+    if g.tip_mach > 0.0 {
+        out.push(Violation {
+            limit: "tip_mach",
+            quantity: "tip Mach number at the top speed",
+            value: f.tip_mach,
+            kind: "max",
+            bound: lim.tip_mach_max,
+            margin: g.tip_mach,
+        });
+    }
+    if g.thrust_to_weight > 0.0 {
+        out.push(Violation {
+            limit: "thrust_to_weight",
+            quantity: "thrust-to-weight at the top speed",
+            value: f.thrust_to_weight,
+            kind: "min",
+            bound: lim.thrust_to_weight_min,
+            margin: g.thrust_to_weight,
+        });
+    }
+    if g.motor_current > 0.0 {
+        out.push(Violation {
+            limit: "motor_current",
+            quantity: "full-throttle current per motor, A",
+            value: f.full_throttle_current_a.unwrap_or(f64::NAN),
+            kind: "max",
+            bound: f.max_current_a.unwrap_or(f64::NAN),
+            margin: g.motor_current,
+        });
+    }
+    out
+}
+
+fn show_infeasible(args: &ShowArgs, spec: &VehicleSpec, f: &Feasibility) -> anyhow::Result<()> {
+    let v = violations(f);
+    let rpm = |w: f64| w * 60.0 / std::f64::consts::TAU;
+    if args.json {
+        let j = serde_json::json!({
+            "name": spec.name,
+            "origin": args.file,
+            "layout": spec.layout,
+            "arm_length_m": spec.arm_length_m,
+            "rotor_radius_m": f.rotor_radius_m,
+            "blades": f.blades,
+            "mass_kg": f.mass_kg,
+            "span_m": f.span_m,
+            "hub_distance_m": f.hub_distance_m,
+            "max_thrust_per_rotor_n": f.max_thrust_per_rotor_n,
+            "hover_omega_rad_s": f.hover_omega_rad_s,
+            "hover_rpm": rpm(f.hover_omega_rad_s),
+            "hover_power_w": f.hover_shaft_power_w,
+            "thrust_to_weight": f.thrust_to_weight,
+            "loaded_max_speed_rad_s": f.loaded_max_speed_rad_s,
+            "tip_mach": f.tip_mach,
+            "hover_electrical_power_w": f.hover_electrical_power_w,
+            "hover_current_a": f.hover_current_a,
+            "hover_endurance_min": f.hover_endurance_min,
+            "full_throttle_current_a": f.full_throttle_current_a,
+            "max_current_a": f.max_current_a,
+            "margins": f.margins,
+            "violations": v,
+        });
+        println!("{}", serde_json::to_string_pretty(&j)?);
+    } else {
+        let broken = |limit: &str| {
+            v.iter().find(|x| x.limit == limit).map_or(String::new(), |x| {
+                format!(
+                    "   <-- BREAKS {}: {} {:.4} vs {} {:.4}",
+                    x.limit, x.quantity, x.value, x.kind, x.bound
+                )
+            })
+        };
+        println!(
+            "vehicle {} ({}): breaks {} limit(s)",
+            spec.name,
+            args.file,
+            v.len()
+        );
+        println!(
+            "  layout                {:?}, arm {:.4} m, hubs {:.4} m apart{}",
+            spec.layout,
+            spec.arm_length_m,
+            f.hub_distance_m,
+            broken("rotor_clearance")
+        );
+        println!(
+            "  rotor                 radius {:.4} m, {} blades",
+            f.rotor_radius_m, f.blades
+        );
+        println!("  mass                  {:.4} kg", f.mass_kg);
+        println!(
+            "  max thrust per rotor  {:.3} N at {:.0} rad/s ({:.0} rpm)",
+            f.max_thrust_per_rotor_n,
+            f.loaded_max_speed_rad_s,
+            rpm(f.loaded_max_speed_rad_s)
+        );
+        println!("  tip Mach              {:.3}{}", f.tip_mach, broken("tip_mach"));
+        if let (Some(i), Some(max)) = (f.full_throttle_current_a, f.max_current_a) {
+            println!(
+                "  full throttle         {i:.2} A per motor (limit {max:.2} A){}",
+                broken("motor_current")
+            );
+        }
+        println!(
+            "  thrust-to-weight      {:.3}{}",
+            f.thrust_to_weight,
+            broken("thrust_to_weight")
+        );
+        println!(
+            "  hover                 {:.1} rad/s ({:.0} rpm), {:.1} W total shaft power",
+            f.hover_omega_rad_s,
+            rpm(f.hover_omega_rad_s),
+            f.hover_shaft_power_w
+        );
+        if let (Some(p), Some(i), Some(t)) = (
+            f.hover_electrical_power_w,
+            f.hover_current_a,
+            f.hover_endurance_min,
+        ) {
+            println!("  hover electrical      {p:.1} W from the battery ({i:.2} A), endurance {t:.1} min");
+        }
+    }
+    let names: Vec<&str> = v.iter().map(|x| x.limit).collect();
+    Err(Failure {
+        code: EXIT_INFEASIBLE,
+        message: format!(
+            "vehicle {} breaks {} limit(s): {}",
+            args.file,
+            v.len(),
+            names.join(", ")
+        ),
+    }
+    .into())
 }

@@ -1,0 +1,400 @@
+//! `flyby study run|resume|submit|list|show|watch|cancel`, `flyby pareto export|plot`,
+//! `flyby policy export`: co-design studies on the embedded SQLite store, or on a FlyBy server
+//! (`--server`). Logic is in `flyby-study`, `flyby-codesign` and `flyby-client`; this module
+//! parses, calls and prints.
+
+mod drive;
+mod noise;
+mod print;
+mod reader;
+mod submit;
+mod watch;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use flyby_sim::TableCache;
+use flyby_store::Store;
+use flyby_study::report;
+use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::args::{BackendArgs, int_in};
+use crate::cmd::remote::{DbArg, Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
+use crate::plot::{self, Panel, Series};
+
+use drive::drive;
+use noise::noise;
+use print::{plot_front, print_show};
+use reader::Reader;
+use submit::{cancel, submit};
+use watch::watch;
+
+fn workers(s: &str) -> Result<usize, String> {
+    int_in(s, 1, flyby_study::MAX_LOCAL_WORKERS as u64).map(|v| v as usize)
+}
+
+/// A database id (>= 1).
+fn id(s: &str) -> Result<i64, String> {
+    int_in(s, 1, i64::MAX as u64).map(|v| v as i64)
+}
+
+#[derive(clap::Subcommand)]
+pub enum StudyCommand {
+    /// Run a whole study in this process, with progress, and print a summary
+    Run(RunArgs),
+    /// Carry on with a study that was interrupted
+    Resume(ResumeArgs),
+    /// Submit a study file to a FlyBy server (its workers train it); prints the study's id
+    Submit(SubmitArgs),
+    /// List the studies of a database or a server
+    List(ListArgs),
+    /// Show one study's status and progress
+    Show(ShowArgs),
+    /// Follow a study until it ends: progress bar, each generation's hypervolume; exit status
+    /// 0 when it completed, non-zero when it failed or was cancelled
+    Watch(WatchArgs),
+    /// Cancel a running study (its queued and running candidates stop)
+    Cancel(CancelArgs),
+    /// Measure objective noise: train the study's centre genome once per seed and report each
+    /// objective's spread (to choose seeds per candidate and evaluation episodes)
+    Noise(NoiseArgs),
+}
+
+#[derive(clap::Args)]
+pub struct NoiseArgs {
+    /// Study file (its training, evaluation and objectives are used)
+    pub file: PathBuf,
+    /// Training seeds
+    #[arg(long, default_value_t = 5, allow_negative_numbers = true,
+          value_parser = |s: &str| int_in(s, 2, flyby_codesign::MAX_TRAINING_SEEDS as u64))]
+    pub seeds: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// Study file (TOML; see configs/studies/)
+    pub file: PathBuf,
+    #[command(flatten)]
+    pub drive: DriveArgs,
+}
+
+/// How `study run` and `study resume` run a study, and what they write at the end.
+#[derive(clap::Args)]
+pub struct DriveArgs {
+    #[command(flatten)]
+    pub db: DbArg,
+    /// Candidates trained at once (2 measured 1.15x faster than 1 on 2 cores: BENCHMARKS.md)
+    #[arg(long, default_value_t = 2, allow_negative_numbers = true, value_parser = workers)]
+    pub workers: usize,
+    #[command(flatten)]
+    pub backend: BackendArgs,
+    /// Print the final summary as JSON (the `study show --json` object)
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub outputs: FinalOutputs,
+}
+
+/// What a finished run also writes.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct FinalOutputs {
+    /// Write the Pareto front here when the study completes (CSV or JSON by extension)
+    #[arg(long)]
+    pub export: Option<PathBuf>,
+    /// Plot the front and the hypervolume here when the study completes (.svg or .png)
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+impl FinalOutputs {
+    /// Checked before the study starts.
+    fn check(&self) -> anyhow::Result<()> {
+        if let Some(p) = &self.export {
+            export_format(p)?;
+            crate::output::check_writable(p, "--export")?;
+        }
+        if let Some(p) = &self.plot {
+            plot::check_path(p).context("--plot")?;
+        }
+        Ok(())
+    }
+}
+
+fn export_format(path: &Path) -> anyhow::Result<&'static str> {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
+        Some("csv") => Ok("csv"),
+        Some("json") => Ok("json"),
+        _ => bail!(
+            "--export {}: the file name must end in .csv or .json",
+            path.display()
+        ),
+    }
+}
+
+#[derive(clap::Args)]
+pub struct ResumeArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub id: i64,
+    #[command(flatten)]
+    pub drive: DriveArgs,
+}
+
+#[derive(clap::Args)]
+pub struct SubmitArgs {
+    /// Study file (TOML; see configs/studies/), checked here before it is sent
+    pub file: PathBuf,
+    /// The FlyBy server (http://HOST:PORT)
+    #[arg(long, value_name = "URL", value_parser = server_url)]
+    pub server: String,
+    /// The user role's bearer token
+    #[arg(long, env = "FLYBY_USER_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Print `{"id": N}`
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct ListArgs {
+    #[command(flatten)]
+    pub source: SourceArgs,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct ShowArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub id: i64,
+    #[command(flatten)]
+    pub source: SourceArgs,
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn interval(s: &str) -> Result<f64, String> {
+    let v = crate::args::positive_f64(s)?;
+    if !(0.1..=3600.0).contains(&v) {
+        return Err(format!("must lie in 0.1..=3600 seconds (got {v})"));
+    }
+    Ok(v)
+}
+
+#[derive(clap::Args)]
+pub struct WatchArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub id: i64,
+    #[command(flatten)]
+    pub source: SourceArgs,
+    /// Seconds between two looks at the study
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true, value_parser = interval)]
+    pub interval_s: f64,
+    /// Print the final `study show --json` object
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct CancelArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub id: i64,
+    #[command(flatten)]
+    pub source: SourceArgs,
+    /// Print `{"id", "status"}`
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Subcommand)]
+pub enum ParetoCommand {
+    /// The non-dominated set with genome, derived vehicle, objectives, margins, rank, policy id
+    Export(ExportArgs),
+    /// The front (objective pairs) and hypervolume by generation
+    Plot(PlotArgs),
+}
+
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub id: i64,
+    #[arg(long, value_parser = ["csv", "json"], default_value = "json")]
+    pub format: String,
+    /// Output file (default: standard output)
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub source: SourceArgs,
+}
+
+#[derive(clap::Args)]
+pub struct PlotArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub id: i64,
+    /// Output image (.svg or .png)
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub source: SourceArgs,
+}
+
+#[derive(clap::Subcommand)]
+pub enum PolicyCommand {
+    /// Write a candidate's trained policy to a file that `flyby eval` accepts
+    Export(PolicyExportArgs),
+}
+
+#[derive(clap::Args)]
+pub struct PolicyExportArgs {
+    /// Candidate id (from `flyby pareto export`)
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub candidate: i64,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub source: SourceArgs,
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+async fn open(db: &Path, announce: bool) -> anyhow::Result<Store> {
+    let store = Store::open(db).await?;
+    if announce {
+        let shown = std::path::absolute(db).unwrap_or_else(|_| db.to_path_buf());
+        eprintln!("database: {}", shown.display());
+    }
+    Ok(store)
+}
+
+/// An existing database (reading commands never create one).
+async fn open_existing(db: &Path) -> anyhow::Result<Store> {
+    if !db.exists() {
+        bail!("database {} does not exist (give --db)", db.display());
+    }
+    open(db, false).await
+}
+
+pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
+    let rt = runtime()?;
+    rt.block_on(async move {
+        match cmd {
+            StudyCommand::Run(a) => {
+                let text = std::fs::read_to_string(&a.file)
+                    .with_context(|| format!("reading {}", a.file.display()))?;
+                // The whole file and the outputs are checked before the database is touched.
+                flyby_codesign::Study::from_toml_str(&text, &a.file.display().to_string())?;
+                a.drive.outputs.check()?;
+                let store = open(&a.drive.db.db, true).await?;
+                let (id, _) = flyby_study::create_study(
+                    &store,
+                    &text,
+                    &a.file.display().to_string(),
+                    flyby_study::now_ms(),
+                )
+                .await?;
+                eprintln!(
+                    "study {id} created; resume with `flyby study resume {id} --db {}`",
+                    a.drive.db.db.display()
+                );
+                drive(&store, id, &a.drive).await
+            }
+            StudyCommand::Resume(a) => {
+                a.drive.outputs.check()?;
+                let store = open_existing(&a.drive.db.db).await?;
+                drive(&store, a.id, &a.drive).await
+            }
+            StudyCommand::Submit(a) => submit(a).await,
+            StudyCommand::List(a) => {
+                let l = match a.source.source()? {
+                    Source::Local(db) => report::list(&open_existing(&db).await?).await?,
+                    Source::Remote(r) => r.call("listing the studies", || r.client.list_studies()).await?,
+                };
+                if a.json {
+                    println!("{}", serde_json::to_string(&l)?);
+                } else {
+                    for s in &l.studies {
+                        println!("{:>5}  {:<10}  {}", s.id, s.status, s.name);
+                    }
+                }
+                Ok(())
+            }
+            // Synchronous training on this thread; no store involved.
+            StudyCommand::Noise(a) => noise(a),
+            StudyCommand::Show(a) => {
+                let s = Reader::new(&a.source).await?.show(a.id).await?;
+                if a.json {
+                    println!("{}", serde_json::to_string(&s)?);
+                } else {
+                    print_show(&s);
+                }
+                Ok(())
+            }
+            StudyCommand::Watch(a) => watch(a).await,
+            StudyCommand::Cancel(a) => cancel(a).await,
+        }
+    })
+}
+
+pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
+    let rt = runtime()?;
+    rt.block_on(async move {
+        match cmd {
+            ParetoCommand::Export(a) => {
+                if let Some(o) = &a.out {
+                    crate::output::check_writable(o, "--out")?;
+                }
+                let text = Reader::new(&a.source).await?.export_text(a.id, &a.format).await?;
+                match &a.out {
+                    Some(path) => crate::output::write_atomic(path, text.as_bytes())?,
+                    None => print!("{text}"),
+                }
+                Ok(())
+            }
+            ParetoCommand::Plot(a) => {
+                plot::check_path(&a.out)?;
+                let data = Reader::new(&a.source).await?.plot_data(a.id).await?;
+                plot_front(&data, &a.out)
+            }
+        }
+    })
+}
+
+pub fn policy(cmd: PolicyCommand) -> anyhow::Result<()> {
+    let rt = runtime()?;
+    rt.block_on(async move {
+        match cmd {
+            PolicyCommand::Export(a) => {
+                crate::output::check_writable(&a.out, "--out")?;
+                let bytes = match a.source.source()? {
+                    Source::Local(db) => report::policy(&open_existing(&db).await?, a.candidate).await?,
+                    // Checked against the server's SHA-256 header and loaded as a policy first.
+                    Source::Remote(r) => {
+                        let c = a.candidate;
+                        r.call(&format!("the policy of candidate {c}"), || r.client.policy(c))
+                            .await?
+                    }
+                };
+                crate::output::write_atomic(&a.out, &bytes)?;
+                eprintln!("wrote {} ({} bytes)", a.out.display(), bytes.len());
+                Ok(())
+            }
+        }
+    })
+}

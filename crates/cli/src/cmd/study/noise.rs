@@ -1,0 +1,75 @@
+//! `study noise`: objective noise of a study's centre genome.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use flyby_sim::TableCache;
+use flyby_store::Store;
+use flyby_study::report;
+use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use super::NoiseArgs;
+use crate::args::{BackendArgs, int_in};
+use crate::cmd::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
+use crate::plot::{self, Panel, Series};
+
+pub(super) fn noise(a: NoiseArgs) -> anyhow::Result<()> {
+    if !(2..=flyby_codesign::MAX_TRAINING_SEEDS as u64).contains(&a.seeds) {
+        bail!(
+            "--seeds must lie in 2..={} (got {})",
+            flyby_codesign::MAX_TRAINING_SEEDS,
+            a.seeds
+        );
+    }
+    let study = flyby_codesign::Study::from_path(&a.file)?;
+    let x = study.center_genome();
+    let seeds: Vec<u64> = (1..=a.seeds).collect();
+    struct Bar(ProgressBar);
+    impl flyby_codesign::CandidateHooks for Bar {
+        fn update(&mut self, _seed: usize, m: &flyby_rl::UpdateMetrics) {
+            self.0.set_position(m.steps);
+        }
+    }
+    let bar = ProgressBar::new(study.train_config.total_steps);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {human_pos}/{human_len} steps (one seed)")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let r =
+        flyby_codesign::objective_noise(&study, &x, &seeds, &TableCache::default(), &mut Bar(bar.clone()))?;
+    bar.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "genome {} over seeds {:?} ({:.0} s)",
+            serde_json::Value::Object(r.genome.clone()),
+            r.seeds,
+            r.wall_s
+        );
+        println!(
+            "  over training seeds (each scored on {} episodes):",
+            r.eval_episodes
+        );
+        for (k, o) in &r.objectives {
+            println!(
+                "    {k}: mean {:.4}, std {:.4}; std error of a 3-seed mean {:.4} (values {:?})",
+                o.mean, o.std, o.std_error_of_mean["3"], o.values
+            );
+        }
+        println!("  over evaluation seeds alone (one policy):");
+        for (k, o) in &r.evaluation_only {
+            println!(
+                "    {k}: mean {:.4}, std {:.4} (values {:?})",
+                o.mean, o.std, o.values
+            );
+        }
+    }
+    Ok(())
+}

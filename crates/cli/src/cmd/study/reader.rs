@@ -1,0 +1,142 @@
+//! Where a study command reads: a local database or a server, one interface.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use flyby_sim::TableCache;
+use flyby_store::Store;
+use flyby_study::report;
+use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use super::open_existing;
+use crate::args::{BackendArgs, int_in};
+use crate::cmd::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
+use crate::plot::{self, Panel, Series};
+
+/// A study's reports, from a local database or a server.
+pub(super) enum Reader {
+    Local(Store),
+    Remote(crate::cmd::remote::Remote),
+}
+
+impl Reader {
+    pub(super) async fn new(source: &SourceArgs) -> anyhow::Result<Reader> {
+        Ok(match source.source()? {
+            Source::Local(db) => Reader::Local(open_existing(&db).await?),
+            Source::Remote(r) => Reader::Remote(r),
+        })
+    }
+
+    pub(super) async fn show(&self, id: i64) -> anyhow::Result<report::StudyShow> {
+        Ok(match self {
+            Reader::Local(store) => report::show(store, id).await?,
+            Reader::Remote(r) => r.call(&format!("study {id}"), || r.client.study(id)).await?,
+        })
+    }
+
+    /// One look for `study watch`: a server that restarts is waited for.
+    pub(super) async fn poll(&self, id: i64) -> anyhow::Result<report::StudyShow> {
+        match self {
+            Reader::Local(_) => self.show(id).await,
+            Reader::Remote(r) => {
+                r.call_with(
+                    &format!("study {id}"),
+                    WATCH_RETRY_BUDGET,
+                    flyby_client::ClientError::is_transient,
+                    || r.client.study(id),
+                )
+                .await
+            }
+        }
+    }
+
+    pub(super) async fn export_text(&self, id: i64, format: &str) -> anyhow::Result<String> {
+        match self {
+            Reader::Local(store) => export_text(store, id, format).await,
+            Reader::Remote(r) => {
+                let f = if format == "csv" {
+                    flyby_client::ParetoFormat::Csv
+                } else {
+                    flyby_client::ParetoFormat::Json
+                };
+                r.call(&format!("the Pareto front of study {id}"), || {
+                    r.client.pareto_text(id, f)
+                })
+                .await
+            }
+        }
+    }
+
+    /// What the plot shows: the front, every evaluated candidate's objectives, and the
+    /// hypervolume by generation.
+    pub(super) async fn plot_data(&self, id: i64) -> anyhow::Result<PlotData> {
+        Ok(match self {
+            Reader::Local(store) => {
+                let pareto = report::pareto(store, id).await?;
+                let evaluated = store
+                    .candidates(id, None)
+                    .await?
+                    .iter()
+                    .filter(|c| c.status == flyby_store::CandidateStatus::Evaluated)
+                    .filter_map(flyby_study::stored_objectives)
+                    .collect();
+                let hypervolume = report::hypervolume_by_generation(store, id).await?;
+                PlotData {
+                    pareto,
+                    evaluated,
+                    hypervolume,
+                }
+            }
+            Reader::Remote(r) => {
+                let what = format!("study {id}");
+                let pareto = r.call(&what, || r.client.pareto(id)).await?;
+                let evaluated = r
+                    .call(&what, || r.client.candidates(id, None))
+                    .await?
+                    .candidates
+                    .into_iter()
+                    .filter(|c| c.status == flyby_store::CandidateStatus::Evaluated.as_str())
+                    .filter_map(|c| c.objectives)
+                    .collect();
+                let hypervolume = r
+                    .call(&what, || r.client.generations(id))
+                    .await?
+                    .generations
+                    .into_iter()
+                    .filter_map(|g| g.hypervolume.map(|h| (g.generation, h)))
+                    .collect();
+                PlotData {
+                    pareto,
+                    evaluated,
+                    hypervolume,
+                }
+            }
+        })
+    }
+}
+
+pub(super) async fn export_text(store: &Store, id: i64, format: &str) -> anyhow::Result<String> {
+    let p = report::pareto(store, id).await?;
+    Ok(match format {
+        "csv" => p.to_csv(),
+        _ => {
+            let mut s = serde_json::to_string_pretty(&p)?;
+            s.push('\n');
+            s
+        }
+    })
+}
+
+/// What `pareto plot` draws.
+pub(super) struct PlotData {
+    pub(super) pareto: report::ParetoExport,
+    /// Objectives of every evaluated candidate.
+    pub(super) evaluated: Vec<BTreeMap<String, f64>>,
+    /// (generation, hypervolume) of the generations that have one.
+    pub(super) hypervolume: Vec<(u32, f64)>,
+}

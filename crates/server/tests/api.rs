@@ -1,0 +1,481 @@
+//! The API's edge cases, in process: the router flyby-server builds, over an in-memory store,
+//! driven request by request (`tower::ServiceExt::oneshot`; no listener, no process). Every
+//! refusal gets its status, its stable error code, a message and the field at fault, and
+//! leaves the database as the API shows it; the OpenAPI document lists exactly the routes the
+//! router answers. The kill tests and end-to-end runs with real processes are the CLI's
+//! (crates/cli/tests/service_cli.rs).
+
+mod common;
+
+use common::{App, TINY, USER, WORKER};
+use serde_json::{Value, json};
+
+/// Everything a user or worker can get wrong, each with its status and code, and the database
+/// (as the API shows it) unchanged afterwards.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_gets_the_right_error_and_changes_nothing() {
+    let server = App::new(65536).await;
+    let id = server.submit(TINY).await;
+    let (status, reg) = server
+        .post_json(
+            "/v1/workers/register",
+            WORKER,
+            &json!({"name": "w-bad", "cores": 2, "backend": "cpu", "version": "0.1.0"}),
+        )
+        .await;
+    assert_eq!(status, 200, "{reg}");
+    let me = reg["worker_id"].as_i64().unwrap();
+    let (_, other) = server
+        .post_json(
+            "/v1/workers/register",
+            WORKER,
+            &json!({"name": "w-other", "cores": 2, "backend": "cpu", "version": "0.1.0"}),
+        )
+        .await;
+    let (status, job) = server
+        .post_json("/v1/jobs/claim", WORKER, &json!({"worker_id": me}))
+        .await;
+    assert_eq!(status, 200, "{job}");
+    let job_id = job["job_id"].as_i64().unwrap();
+    let seed = job["spec"]["seeds"][0].as_u64().unwrap();
+    let snapshot = || async {
+        json!({
+            "studies": server.get("/v1/studies").await,
+            "show": server.get(&format!("/v1/studies/{id}")).await,
+            "candidates": server.get(&format!("/v1/studies/{id}/candidates")).await,
+            "generations": server.get(&format!("/v1/studies/{id}/generations")).await,
+        })
+    };
+    let before = snapshot().await;
+    let u = |p: &str| p.to_string();
+    let json_body = |v: Value| Some(("application/json", serde_json::to_vec(&v).unwrap()));
+    let complete = json!({
+        "worker_id": other["worker_id"], "attempt": 1, "objectives": {"mean_return": 1.0},
+        "seeds": [{}], "policy_seed": 1, "wall_s": 1.0, "metrics": [], "policy": "AAAA",
+    });
+    let big = vec![b'x'; 100_000];
+    // A completion from the lease holder, with one part varied per case.
+    let from_me = |objectives: Value, policy_seed: u64, policy: &str| {
+        json_body(json!({
+            "worker_id": me, "attempt": 1, "objectives": objectives, "seeds": [{}],
+            "policy_seed": policy_seed, "wall_s": 1.0, "metrics": [], "policy": policy,
+        }))
+    };
+    type Case<'a> = (
+        &'a str,
+        String,
+        Option<&'a str>,
+        Option<(&'a str, Vec<u8>)>,
+        u16,
+        &'a str,
+        Option<&'a str>,
+    );
+    let cases: Vec<Case> = vec![
+        (
+            "malformed JSON",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            Some(("application/json", b"{\"worker_id\": ".to_vec())),
+            400,
+            "malformed_body",
+            None,
+        ),
+        (
+            "unknown field",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            json_body(json!({"worker_id": me, "wait": 1})),
+            422,
+            "unknown_field",
+            Some("wait"),
+        ),
+        (
+            "out of range",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            json_body(json!({"worker_id": me, "wait_ms": 999_999})),
+            422,
+            "invalid_value",
+            Some("wait_ms"),
+        ),
+        (
+            "wrong type",
+            u("/v1/workers/register"),
+            Some(WORKER),
+            json_body(json!({"name": "x", "cores": "many", "backend": "cpu", "version": "1"})),
+            422,
+            "invalid_value",
+            Some("cores"),
+        ),
+        (
+            "oversized body",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            Some(("application/json", big.clone())),
+            413,
+            "payload_too_large",
+            None,
+        ),
+        (
+            "oversized study",
+            u("/v1/studies"),
+            Some(USER),
+            Some(("application/toml", big)),
+            413,
+            "payload_too_large",
+            None,
+        ),
+        (
+            "no token",
+            u("/v1/studies"),
+            None,
+            None,
+            401,
+            "unauthorized",
+            None,
+        ),
+        (
+            "wrong token",
+            u("/v1/studies"),
+            Some("not-a-token-at-all-0000"),
+            None,
+            401,
+            "unauthorized",
+            None,
+        ),
+        (
+            "claim with a user token",
+            u("/v1/jobs/claim"),
+            Some(USER),
+            json_body(json!({"worker_id": me})),
+            403,
+            "forbidden",
+            None,
+        ),
+        (
+            "submit with a worker token",
+            u("/v1/studies"),
+            Some(WORKER),
+            Some(("application/toml", TINY.as_bytes().to_vec())),
+            403,
+            "forbidden",
+            None,
+        ),
+        (
+            "completion for a job leased to someone else",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            json_body(complete.clone()),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "heartbeat for a job leased to someone else",
+            u(&format!("/v1/jobs/{job_id}/heartbeat")),
+            Some(WORKER),
+            json_body(json!({"worker_id": other["worker_id"], "attempt": 1})),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "failure for a job leased to someone else",
+            u(&format!("/v1/jobs/{job_id}/fail")),
+            Some(WORKER),
+            json_body(json!({"worker_id": other["worker_id"], "attempt": 1, "reason": "x", "retry": false})),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "the right worker with a stale attempt",
+            u(&format!("/v1/jobs/{job_id}/fail")),
+            Some(WORKER),
+            json_body(json!({"worker_id": me, "attempt": 2, "reason": "x", "retry": false})),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "an unknown job",
+            u("/v1/jobs/999999/heartbeat"),
+            Some(WORKER),
+            json_body(json!({"worker_id": me, "attempt": 1})),
+            404,
+            "not_found",
+            None,
+        ),
+        (
+            "an unknown worker",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            json_body(json!({"worker_id": 999_999})),
+            404,
+            "unknown_worker",
+            None,
+        ),
+        (
+            "a bad result from the lease holder",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            from_me(json!({"mean_return": 1.0}), seed, "not base64!"),
+            422,
+            "invalid_value",
+            Some("policy"),
+        ),
+        (
+            "a policy that is not a policy",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            from_me(json!({"mean_return": 1.0}), seed, "AAAA"),
+            422,
+            "invalid_value",
+            Some("policy"),
+        ),
+        (
+            "a policy seed the job does not train",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            from_me(json!({"mean_return": 1.0}), seed.wrapping_add(1), "AAAA"),
+            422,
+            "invalid_value",
+            Some("policy_seed"),
+        ),
+        (
+            "an objective the job did not ask for",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            from_me(json!({"mean_return": 1.0, "speed": 2.0}), seed, "AAAA"),
+            422,
+            "invalid_value",
+            Some("objectives.speed"),
+        ),
+        (
+            "policy of a candidate that does not exist",
+            u("/v1/candidates/999999/policy"),
+            Some(USER),
+            None,
+            404,
+            "not_found",
+            None,
+        ),
+        (
+            "an unknown study",
+            u("/v1/studies/999999"),
+            Some(USER),
+            None,
+            404,
+            "not_found",
+            None,
+        ),
+        (
+            "an id that is not a number",
+            u("/v1/studies/abc"),
+            Some(USER),
+            None,
+            422,
+            "invalid_value",
+            Some("id"),
+        ),
+        (
+            "a study key that breaks a rule",
+            u("/v1/studies"),
+            Some(USER),
+            Some((
+                "application/toml",
+                TINY.replace("population = 6", "population = 1").into_bytes(),
+            )),
+            422,
+            "invalid_value",
+            Some("search.population"),
+        ),
+        (
+            "an unknown study key",
+            u("/v1/studies"),
+            Some(USER),
+            Some((
+                "application/toml",
+                TINY.replace("seed = 21", "seed = 21\nelitism = 3").into_bytes(),
+            )),
+            422,
+            "unknown_field",
+            Some("search.elitism"),
+        ),
+        (
+            "an unknown study key in JSON",
+            u("/v1/studies"),
+            Some(USER),
+            json_body(json!({"name": "j", "searchh": {}})),
+            422,
+            "unknown_field",
+            Some("searchh"),
+        ),
+        (
+            "a study that is not TOML",
+            u("/v1/studies"),
+            Some(USER),
+            Some(("application/toml", b"name = [".to_vec())),
+            400,
+            "malformed_body",
+            None,
+        ),
+        (
+            "a study as XML",
+            u("/v1/studies"),
+            Some(USER),
+            Some(("application/xml", b"<study/>".to_vec())),
+            415,
+            "unsupported_media_type",
+            None,
+        ),
+        (
+            "a claim that is not JSON",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            Some(("text/plain", b"worker_id=1".to_vec())),
+            415,
+            "unsupported_media_type",
+            None,
+        ),
+        (
+            "an unknown route",
+            u("/v1/nothing"),
+            Some(USER),
+            None,
+            404,
+            "not_found",
+            None,
+        ),
+        (
+            "a wrong method",
+            u("/v1/jobs/claim"),
+            Some(WORKER),
+            None,
+            405,
+            "method_not_allowed",
+            None,
+        ),
+        (
+            "a bad query",
+            u(&format!("/v1/studies/{id}/candidates?generation=x")),
+            Some(USER),
+            None,
+            422,
+            "invalid_value",
+            Some("generation"),
+        ),
+        (
+            "a table that is not a table",
+            u("/v1/rotor-tables/abc"),
+            Some(WORKER),
+            Some(("application/octet-stream", b"junk".to_vec())),
+            422,
+            "invalid_value",
+            Some("body"),
+        ),
+        (
+            "a table nobody stored",
+            u("/v1/rotor-tables/abc"),
+            Some(WORKER),
+            None,
+            404,
+            "not_found",
+            None,
+        ),
+    ];
+    for (what, url, token, body, want_status, want_code, want_field) in cases {
+        let method = if what == "a wrong method" || what == "a table nobody stored" || body.is_none() {
+            if what == "a wrong method" { "DELETE" } else { "GET" }
+        } else if url.contains("rotor-tables") {
+            "PUT"
+        } else {
+            "POST"
+        };
+        let (status, v) = server.call(method, &url, token, body).await;
+        assert_eq!(status, want_status, "{what}: {v}");
+        assert_eq!(v["error"]["code"], want_code, "{what}: {v}");
+        assert!(
+            v["error"]["message"].as_str().is_some_and(|m| !m.is_empty()),
+            "{what}: {v}"
+        );
+        if let Some(f) = want_field {
+            assert_eq!(v["error"]["field"], f, "{what}: {v}");
+        }
+    }
+    assert_eq!(snapshot().await, before, "a refused request changed the database");
+    // A cancelled study cannot be cancelled into another state, and its lease is gone.
+    let (status, v) = server
+        .post_json(&format!("/v1/studies/{id}/cancel"), USER, &json!({}))
+        .await;
+    assert_eq!((status, v["status"].as_str()), (200, Some("cancelled")), "{v}");
+    let (status, v) = server
+        .post_json(
+            &format!("/v1/jobs/{job_id}/heartbeat"),
+            WORKER,
+            &json!({"worker_id": me, "attempt": 1}),
+        )
+        .await;
+    assert_eq!(
+        (status, v["error"]["code"].as_str()),
+        (409, Some("lease_lost")),
+        "{v}"
+    );
+}
+
+/// The OpenAPI document and the router are one table: every documented operation is served
+/// (never "no such route" / "method not allowed"), undocumented ones are not, and the error
+/// codes listed are exactly the stable ones.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openapi_lists_exactly_what_the_server_serves() {
+    let server = App::new(64 << 20).await;
+    let (status, doc) = server.call("GET", "/openapi.json", None, None).await;
+    assert_eq!(status, 200);
+    let paths = doc["paths"].as_object().unwrap();
+    let mut ops = 0;
+    for (path, item) in paths {
+        for method in ["get", "post", "put", "delete"] {
+            let url = path.replace("{id}", "1").replace("{key}", "k");
+            let (status, v) = server.call(&method.to_uppercase(), &url, None, None).await;
+            let documented = item.get(method).is_some();
+            if documented {
+                ops += 1;
+                let secured = item[method]["security"].as_array().is_some_and(|s| !s.is_empty());
+                if secured {
+                    assert_eq!(
+                        (status, v["error"]["code"].as_str()),
+                        (401, Some("unauthorized")),
+                        "{method} {path}"
+                    );
+                } else {
+                    assert!(status < 400, "{method} {path}: {status} {v}");
+                }
+            } else {
+                assert_eq!(status, 405, "{method} {path} is served but not documented: {v}");
+            }
+        }
+    }
+    assert!(ops >= 18, "only {ops} operations documented");
+    let codes: Vec<&str> = doc["components"]["schemas"]["ErrorCode"]["enum"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_str().unwrap())
+        .collect();
+    let ours: Vec<&str> = flyby_api::ErrorCode::ALL.iter().map(|c| c.as_str()).collect();
+    assert_eq!(codes, ours);
+    // Request bodies refuse unknown fields, as the server does.
+    for name in [
+        "ClaimRequest",
+        "CompleteRequest",
+        "FailRequest",
+        "HeartbeatRequest",
+        "RegisterRequest",
+    ] {
+        assert_eq!(
+            doc["components"]["schemas"][name]["additionalProperties"], false,
+            "{name}: {}",
+            doc["components"]["schemas"][name]
+        );
+    }
+}
