@@ -1,24 +1,11 @@
 //! `flyby eval`: a policy's success rate and return on a task.
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
-
-use anyhow::{Context, bail};
-use flyby_codesign::{
-    self as codesign, CodesignError, PeriodicEval, Recipe, RunSpec, StopReason, TrainHooks,
-};
-use flyby_rl::{EvalReport, PointMass, Policy, SimVecEnv, TrainConfig, Trainer, UpdateMetrics, VecEnv};
-use flyby_sim::{EnvConfig, Model, Task, Vehicle, VehicleSpec};
-use indicatif::{ProgressBar, ProgressStyle};
+use anyhow::Context;
+use flyby_codesign::{self as codesign};
+use flyby_rl::Policy;
+use flyby_sim::Task;
 
 use super::{EvalArgs, env_config_from, vehicle_from};
-use crate::args::{BackendArgs, int_in, non_negative_f64, positive_f64, positive_usize, seed, unit_f64};
-use crate::cmd::vehicle::load_vehicle;
-use crate::output::Staged;
-use crate::plot::{self, Panel, Series};
 
 pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let policy = Policy::load(&args.policy)?;

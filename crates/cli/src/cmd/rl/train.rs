@@ -1,7 +1,7 @@
 //! `flyby train`: one PPO run with a progress bar, checkpoints and staged output files.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -10,13 +10,11 @@ use anyhow::{Context, bail};
 use flyby_codesign::{
     self as codesign, CodesignError, PeriodicEval, Recipe, RunSpec, StopReason, TrainHooks,
 };
-use flyby_rl::{EvalReport, PointMass, Policy, SimVecEnv, TrainConfig, Trainer, UpdateMetrics, VecEnv};
-use flyby_sim::{EnvConfig, Model, Task, Vehicle, VehicleSpec};
+use flyby_rl::{EvalReport, Policy, TrainConfig, UpdateMetrics};
+use flyby_sim::Task;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::{TrainArgs, checkpoint_path, env_config_from, metrics_path, vehicle_from};
-use crate::args::{BackendArgs, int_in, non_negative_f64, positive_f64, positive_usize, seed, unit_f64};
-use crate::cmd::vehicle::load_vehicle;
 use crate::output::Staged;
 use crate::plot::{self, Panel, Series};
 

@@ -1,13 +1,12 @@
 //! `study run` / `study resume`: run a study in this process with progress bars, then
 //! print and write its results.
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use flyby_sim::TableCache;
 use flyby_store::Store;
 use flyby_study::report;
@@ -17,9 +16,6 @@ use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use super::print::{fmt_objectives, plot_front, print_show};
 use super::reader::{Reader, export_text};
 use super::{DriveArgs, export_format};
-use crate::args::{BackendArgs, int_in};
-use crate::cmd::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
-use crate::plot::{self, Panel, Series};
 
 /// Progress bars: the generation's candidates and one line per worker.
 struct Bars {

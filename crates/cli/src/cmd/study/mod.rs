@@ -10,22 +10,15 @@ mod reader;
 mod submit;
 mod watch;
 
-use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
-use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use flyby_sim::TableCache;
 use flyby_store::Store;
 use flyby_study::report;
-use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
-use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::args::{BackendArgs, int_in};
-use crate::cmd::remote::{DbArg, Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
-use crate::plot::{self, Panel, Series};
+use crate::cmd::remote::{DbArg, Source, SourceArgs, server_url};
+use crate::plot::{self};
 
 use drive::drive;
 use noise::noise;

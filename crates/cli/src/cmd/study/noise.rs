@@ -1,22 +1,10 @@
 //! `study noise`: objective noise of a study's centre genome.
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
-use std::time::{Duration, Instant};
-
-use anyhow::{Context, bail};
+use anyhow::bail;
 use flyby_sim::TableCache;
-use flyby_store::Store;
-use flyby_study::report;
-use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
-use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{ProgressBar, ProgressStyle};
 
 use super::NoiseArgs;
-use crate::args::{BackendArgs, int_in};
-use crate::cmd::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
-use crate::plot::{self, Panel, Series};
 
 pub(super) fn noise(a: NoiseArgs) -> anyhow::Result<()> {
     if !(2..=flyby_codesign::MAX_TRAINING_SEEDS as u64).contains(&a.seeds) {

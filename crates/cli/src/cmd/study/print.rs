@@ -1,21 +1,10 @@
 //! What study commands print and draw: a study's summary, objectives, the front's plot.
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
-use std::time::{Duration, Instant};
+use std::path::Path;
 
-use anyhow::{Context, bail};
-use flyby_sim::TableCache;
-use flyby_store::Store;
 use flyby_study::report;
-use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
-use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use super::reader::PlotData;
-use crate::args::{BackendArgs, int_in};
-use crate::cmd::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
 use crate::plot::{self, Panel, Series};
 
 pub(super) fn print_show(s: &report::StudyShow) {

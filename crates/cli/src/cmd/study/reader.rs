@@ -1,22 +1,12 @@
 //! Where a study command reads: a local database or a server, one interface.
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
-use std::time::{Duration, Instant};
+use std::collections::BTreeMap;
 
-use anyhow::{Context, bail};
-use flyby_sim::TableCache;
 use flyby_store::Store;
 use flyby_study::report;
-use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
-use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use super::open_existing;
-use crate::args::{BackendArgs, int_in};
-use crate::cmd::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
-use crate::plot::{self, Panel, Series};
+use crate::cmd::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET};
 
 /// A study's reports, from a local database or a server.
 pub(super) enum Reader {

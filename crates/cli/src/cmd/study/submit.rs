@@ -1,22 +1,9 @@
 //! `study submit` and `study cancel`.
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
-use std::time::{Duration, Instant};
-
-use anyhow::{Context, bail};
-use flyby_sim::TableCache;
-use flyby_store::Store;
-use flyby_study::report;
-use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
-use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use anyhow::Context;
 
 use super::{CancelArgs, SubmitArgs, open_existing};
-use crate::args::{BackendArgs, int_in};
-use crate::cmd::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
-use crate::plot::{self, Panel, Series};
+use crate::cmd::remote::Source;
 
 pub(super) async fn submit(a: SubmitArgs) -> anyhow::Result<()> {
     let text = std::fs::read_to_string(&a.file).with_context(|| format!("reading {}", a.file.display()))?;

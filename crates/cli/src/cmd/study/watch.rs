@@ -1,22 +1,13 @@
 //! `study watch`: follow a study until it ends.
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
-use std::time::{Duration, Instant};
+use std::collections::BTreeSet;
+use std::time::Duration;
 
-use anyhow::{Context, bail};
-use flyby_sim::TableCache;
-use flyby_store::Store;
+use anyhow::bail;
 use flyby_study::report;
-use flyby_study::{CandidateEnd, GenerationDone, Progress, RunOptions, StudyError};
-use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use super::{Reader, WatchArgs, print_show};
-use crate::args::{BackendArgs, int_in};
-use crate::cmd::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET, server_url};
-use crate::plot::{self, Panel, Series};
 
 /// Candidates counted as done for a study's progress.
 fn finished(s: &report::StudyShow) -> u64 {
