@@ -114,7 +114,7 @@ fn local_candidate_keys() -> Vec<String> {
 /// Every candidate has a final state; each evaluated one exactly one accepted result (a done
 /// job, a policy); no job was claimed more than `max_attempt` times.
 fn assert_complete_once(s: &Server, id: i64, max_attempt: u64) -> Value {
-    let list = get(s, &format!("/v1/studies/{id}/candidates"));
+    let list = s.get(&format!("/v1/studies/{id}/candidates"));
     for c in list["candidates"].as_array().unwrap() {
         match c["status"].as_str().unwrap() {
             "evaluated" => {

@@ -2,8 +2,6 @@
 
 use std::path::Path;
 
-use flyby_study::report;
-
 use super::reader::PlotData;
 use crate::plot::{self, Panel, Series};
 
