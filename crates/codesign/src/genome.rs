@@ -2,7 +2,7 @@
 
 use flyby_sim::VehicleSpec;
 use flyby_sim::rotor::{ParametricBlade, limits};
-use flyby_sim::vehicle::{BladeKind, battery_catalogue, motor_catalogue};
+use flyby_sim::{BladeKind, battery_catalogue, motor_catalogue};
 use serde::{Deserialize, Serialize};
 
 use crate::error::CodesignError;
@@ -114,7 +114,10 @@ impl Gene {
 }
 
 /// A genome's values by gene name (as stored and exported).
-pub fn genome_map(genes: &[(Gene, f64, f64)], x: &[f64]) -> serde_json::Map<String, serde_json::Value> {
+pub(crate) fn genome_map(
+    genes: &[(Gene, f64, f64)],
+    x: &[f64],
+) -> serde_json::Map<String, serde_json::Value> {
     genes
         .iter()
         .zip(x)
@@ -132,7 +135,7 @@ pub fn genome_map(genes: &[(Gene, f64, f64)], x: &[f64]) -> serde_json::Map<Stri
 /// The base vehicle changed by a genome. Any rotor gene turns a measured blade into the
 /// parametric blade built on the same base shape (whose other parameters then keep the base
 /// blade's values).
-pub fn apply(
+pub(crate) fn apply(
     genes: &[(Gene, f64, f64)],
     x: &[f64],
     base: &VehicleSpec,

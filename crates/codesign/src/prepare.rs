@@ -4,8 +4,8 @@
 use std::collections::BTreeMap;
 
 use flyby_evo::EvalResult;
-pub use flyby_sim::vehicle::Margins;
-use flyby_sim::vehicle::{Feasibility, feasibility};
+pub use flyby_sim::Margins;
+use flyby_sim::{Feasibility, feasibility};
 use serde::{Deserialize, Serialize};
 
 use crate::candidate::CandidateSpec;

@@ -213,7 +213,7 @@ fn an_overspeeding_rotor_gets_a_tip_mach_margin_not_an_error() {
     // positive tip-Mach margin, so NSGA-II sees how far off it is.
     let mut spec = flyby_sim::VehicleSpec::preset("crazyflie").unwrap();
     spec.motor.max_speed_rad_s = Some(20_000.0);
-    let f = flyby_sim::vehicle::feasibility(&spec, &flyby_sim::FeasibilityLimits::vehicle())
+    let f = flyby_sim::feasibility(&spec, &flyby_sim::FeasibilityLimits::vehicle())
         .expect("margins, not an error");
     assert!(
         f.margins.tip_mach > 0.8 && f.margins.tip_mach.is_finite(),
@@ -223,7 +223,7 @@ fn an_overspeeding_rotor_gets_a_tip_mach_margin_not_an_error() {
     assert!(f.thrust_to_weight.is_finite() && f.thrust_to_weight > 1.0);
     // Slower, the margin shrinks: the search has a direction.
     spec.motor.max_speed_rad_s = Some(12_000.0);
-    let g = flyby_sim::vehicle::feasibility(&spec, &flyby_sim::FeasibilityLimits::vehicle()).unwrap();
+    let g = flyby_sim::feasibility(&spec, &flyby_sim::FeasibilityLimits::vehicle()).unwrap();
     assert!(g.margins.tip_mach < f.margins.tip_mach && g.margins.tip_mach > 0.0);
 }
 

@@ -17,9 +17,9 @@
 use std::sync::Mutex;
 use std::time::Instant;
 
-use flyby_sim::dynamics::{RATE_LIMIT, THETA_LIMIT};
-use flyby_sim::env::{EnvEpisode, GpuImage, GpuTask, GpuVehicle, rng_key};
 use flyby_sim::{ACT_DIM, EnvConfig, Model, OBS_DIM, RigidState, Task, TaskKind, Vehicle};
+use flyby_sim::{EnvEpisode, GpuImage, GpuTask, GpuVehicle, rng_key};
+use flyby_sim::{RATE_LIMIT, THETA_LIMIT};
 
 use crate::context::{Binding, Gpu, Kernel};
 use crate::error::{GpuError, Result};

@@ -81,24 +81,40 @@
 //! tests bound the agreement with the CPU at 1e-6 (one env step) and 1e-4 (100 steps, network
 //! outputs and gradients, a full PPO update's parameters and Adam moments).
 
+// The kernels' test accessors (read back a buffer, write a state) are used by the integration
+// tests only, through the `testing` feature; without it they are unreachable by design.
 mod backend;
 pub mod bench;
+#[cfg_attr(not(feature = "testing"), allow(unreachable_pub, dead_code))]
 mod context;
+#[cfg_attr(not(feature = "testing"), allow(unreachable_pub, dead_code))]
+mod env;
 mod error;
+#[cfg_attr(not(feature = "testing"), allow(unreachable_pub, dead_code))]
+mod net;
+#[cfg_attr(not(feature = "testing"), allow(unreachable_pub, dead_code))]
+mod ppo;
 mod trainer;
 
 pub use backend::{Backend, BackendChoice};
-pub use context::{AdapterChoice, Binding, Gpu, GpuInfo, Kernel, WORKGROUP, list_adapters};
+pub use context::{AdapterChoice, Gpu, GpuInfo, list_adapters};
+pub use env::MAX_GPU_ENVS;
 pub use error::{GpuError, Result};
 pub use trainer::{AgentSpec, AgentUpdate, GpuTrainer, MAX_AGENTS};
-mod net;
-pub use net::{
-    AdamBinding, ClipBinding, GpuAdam, GpuNet, NetBinding, bench_forward_backward, read_params, upload_params,
-};
-mod ppo;
-pub use ppo::{
-    AgentPpo, Gae, GaeBuffers, ObsNormGpu, ObsNormTarget, PpoSetup, PpoShape, PpoUpdate, RewardNormGpu,
-    RewardNormState, Sampler, SamplerBuffers, UpdateBuffers, ValueCopy, noise, philox4x32,
-};
-mod env;
-pub use env::{GpuEnv, GpuEnvState, GpuEpisode, MAX_GPU_ENVS, bench_steps};
+
+/// The kernels and buffers behind [`GpuTrainer`], for this crate's integration tests, which
+/// check each one against the CPU implementation (flyby-rl, flyby-sim). Not part of the API:
+/// enabled by the `testing` feature, which only the crate's own dev-dependency turns on.
+#[cfg(feature = "testing")]
+pub mod testing {
+    pub use crate::context::{Binding, Kernel, WORKGROUP};
+    pub use crate::env::{GpuEnv, GpuEnvState, GpuEpisode, bench_steps};
+    pub use crate::net::{
+        AdamBinding, ClipBinding, GpuAdam, GpuNet, NetBinding, bench_forward_backward, read_params,
+        upload_params,
+    };
+    pub use crate::ppo::{
+        AgentPpo, Gae, GaeBuffers, ObsNormGpu, ObsNormTarget, PpoSetup, PpoShape, PpoUpdate, RewardNormGpu,
+        RewardNormState, Sampler, SamplerBuffers, UpdateBuffers, ValueCopy, noise, philox4x32,
+    };
+}

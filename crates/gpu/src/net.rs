@@ -17,7 +17,7 @@
 
 use std::time::Instant;
 
-use flyby_rl::net::Arch;
+use flyby_rl::Arch;
 use flyby_rl::ppo::Adam;
 use wgpu::{BindGroup, Buffer, CommandEncoder, ComputePass};
 

@@ -15,8 +15,8 @@
 
 use bytemuck::{Pod, Zeroable};
 use flyby_rl::Arch;
-use flyby_rl::config::TrainConfig;
-use flyby_rl::norm::ObsNorm;
+use flyby_rl::ObsNorm;
+use flyby_rl::TrainConfig;
 use flyby_rl::ppo::LossStats;
 
 use crate::context::{Binding, Gpu, Kernel};
@@ -30,9 +30,9 @@ const REC_STRIDE: u64 = 256;
 /// f32 words of per-agent constants.
 const CFG_WORDS: usize = 16;
 /// f32 words per agent and update of the loss statistics buffer.
-pub const STATS_WORDS: usize = 8;
+pub(crate) const STATS_WORDS: usize = 8;
 /// f32 words per gathered minibatch row of the scalar buffer (logp_old, adv, ret, valid).
-pub const MB_SCALARS: usize = 4;
+pub(crate) const MB_SCALARS: usize = 4;
 
 /// The cohort's shape and the update schedule.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

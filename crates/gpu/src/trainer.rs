@@ -12,8 +12,8 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use flyby_rl::curriculum::Curriculum;
-use flyby_rl::norm::ObsNorm;
+use flyby_rl::Curriculum;
+use flyby_rl::ObsNorm;
 use flyby_rl::ppo::LossStats;
 use flyby_rl::{ActorCritic, Arch, Episode, Policy, PolicyInfo, RlError, TrainConfig, UpdateMetrics};
 use flyby_sim::{EnvConfig, Task, Vehicle};
@@ -141,7 +141,7 @@ impl GpuTrainer {
         let mut hosts = Vec::new();
         let mut nets = Vec::new();
         for a in agents {
-            let (net, rng) = flyby_rl::initial_net(&cfg, od, &flyby_rl::sim_env::ACTION_CENTER, a.seed)?;
+            let (net, rng) = flyby_rl::initial_net(&cfg, od, &flyby_rl::ACTION_CENTER, a.seed)?;
             nets.push(net);
             hosts.push(Agent {
                 seed: a.seed,
@@ -417,7 +417,7 @@ impl GpuTrainer {
                 seed: self.agents[a].seed,
                 steps: self.agents[a].steps,
                 level: self.level(a),
-                code_version: flyby_rl::policy::code_version(),
+                code_version: flyby_rl::code_version(),
             },
         })
     }

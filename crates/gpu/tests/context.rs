@@ -1,7 +1,8 @@
 //! The device layer on whatever adapter the machine has (CI: Mesa lavapipe). No adapter at
 //! all fails these tests: the GPU backend is never "tested" by being skipped.
 
-use flyby_gpu::{AdapterChoice, Binding, Gpu, GpuError};
+use flyby_gpu::testing::Binding;
+use flyby_gpu::{AdapterChoice, Gpu, GpuError};
 
 fn gpu() -> Gpu {
     Gpu::new(&AdapterChoice::for_tests()).unwrap_or_else(|e| {

@@ -6,7 +6,8 @@
 // index loops walk the CPU's and the GPU's arrays side by side
 #![allow(clippy::needless_range_loop)]
 
-use flyby_gpu::{AdapterChoice, Gpu, GpuEnv, GpuError};
+use flyby_gpu::testing::GpuEnv;
+use flyby_gpu::{AdapterChoice, Gpu, GpuError};
 use flyby_sim::{
     ACT_DIM, BatchEnv, DomainRandomization, Dynamics, EnvConfig, Model, OBS_DIM, StepOutput, Task, Vehicle,
     VehicleSpec,
@@ -565,7 +566,7 @@ fn bench_steps_reports_a_rate() {
     let g = gpu();
     let v = Vehicle::default_450();
     let task = Task::from_name("figure8").unwrap();
-    let r = flyby_gpu::bench_steps(&g, &v, &task, &EnvConfig::default(), 4096, 10, 2).unwrap();
+    let r = flyby_gpu::testing::bench_steps(&g, &v, &task, &EnvConfig::default(), 4096, 10, 2).unwrap();
     eprintln!("bench_steps on {}: {r:.3e} env steps/s (4096 envs)", g.info());
     assert!(r.is_finite() && r > 0.0);
 }
@@ -607,7 +608,8 @@ fn bench_sizes() {
     let v = Vehicle::default_450();
     let task = Task::from_name("figure8").unwrap();
     for (envs, steps, submits) in [(4096, 20, 3), (65536, 10, 2), (1 << 20, 2, 2)] {
-        let r = flyby_gpu::bench_steps(&g, &v, &task, &EnvConfig::default(), envs, steps, submits).unwrap();
+        let r = flyby_gpu::testing::bench_steps(&g, &v, &task, &EnvConfig::default(), envs, steps, submits)
+            .unwrap();
         eprintln!("bench_steps on {}: {envs} envs: {r:.3e} env steps/s", g.info());
     }
 }

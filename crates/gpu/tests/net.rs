@@ -1,8 +1,9 @@
 //! The GPU actor-critic, gradient clipping and Adam against the CPU learner (flyby_rl).
 
-use flyby_gpu::{AdapterChoice, Gpu, GpuAdam, GpuNet, bench_forward_backward, read_params, upload_params};
-use flyby_rl::net::{ActorCritic, Arch, Workspace};
+use flyby_gpu::testing::{GpuAdam, GpuNet, bench_forward_backward, read_params, upload_params};
+use flyby_gpu::{AdapterChoice, Gpu};
 use flyby_rl::ppo::{Adam, clip_grad_norm};
+use flyby_rl::{ActorCritic, Arch, Workspace};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

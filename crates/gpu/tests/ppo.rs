@@ -3,13 +3,14 @@
 
 use bytemuck::Pod;
 use flyby_gpu::AdapterChoice;
-use flyby_gpu::{
-    AgentPpo, Gae, GaeBuffers, Gpu, ObsNormGpu, PpoSetup, PpoShape, PpoUpdate, RewardNormGpu, Sampler,
+use flyby_gpu::Gpu;
+use flyby_gpu::testing::{
+    AgentPpo, Gae, GaeBuffers, ObsNormGpu, PpoSetup, PpoShape, PpoUpdate, RewardNormGpu, Sampler,
     SamplerBuffers, UpdateBuffers, ValueCopy, noise, philox4x32,
 };
-use flyby_rl::norm::{ObsNorm, RewardNorm};
 use flyby_rl::ppo::{self, HALF_LN_2PI, LossCoefs, Samples};
 use flyby_rl::{ActorCritic, Arch};
+use flyby_rl::{ObsNorm, RewardNorm};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -580,7 +581,7 @@ fn minibatch_gather_and_loss_match_the_cpu_gradient_with_padded_minibatches() {
     // logp_old = the current policy's log-probability plus noise, so ratios spread past the clip
     let logp_l: Vec<Vec<f32>> = (0..k)
         .map(|ag| {
-            let mut ws = flyby_rl::net::Workspace::new(&a, bs);
+            let mut ws = flyby_rl::Workspace::new(&a, bs);
             nets[ag].forward(Some(&obs_l[ag]), bs, &mut ws);
             let ls = nets[ag].log_std();
             (0..bs)
@@ -678,7 +679,7 @@ fn minibatch_gather_and_loss_match_the_cpu_gradient_with_padded_minibatches() {
                     xa[count * od..].iter().all(|&v| v == 0.0),
                     "padded rows are zeros"
                 );
-                let mut ws = flyby_rl::net::Workspace::new(&a, mb);
+                let mut ws = flyby_rl::Workspace::new(&a, mb);
                 nets[ag].forward(Some(xa), mb, &mut ws);
                 heads[ag * mb * ho..(ag + 1) * mb * ho].copy_from_slice(&ws.out[..mb * ho]);
                 wss.push(ws);

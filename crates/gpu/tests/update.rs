@@ -5,10 +5,10 @@
 //! samples and minibatch permutations, for a cohort of two different agents.
 //! Runs on whatever adapter the machine has (CI: Mesa lavapipe); no adapter fails the tests.
 
+use flyby_gpu::AdapterChoice;
 use flyby_gpu::Gpu;
-use flyby_gpu::{
-    AdapterChoice, AgentPpo, GpuAdam, GpuNet, PpoSetup, PpoShape, PpoUpdate, UpdateBuffers, read_params,
-    upload_params,
+use flyby_gpu::testing::{
+    AgentPpo, GpuAdam, GpuNet, PpoSetup, PpoShape, PpoUpdate, UpdateBuffers, read_params, upload_params,
 };
 use flyby_rl::ppo::{self, Adam, HALF_LN_2PI, LossCoefs, LossStats, Samples};
 use flyby_rl::{ActorCritic, Arch, TrainConfig};
@@ -88,8 +88,7 @@ struct Outcome {
 /// advantages and returns around the values.
 fn make_agent(case: &Case, cfg: &TrainConfig, a: usize, seed: u64) -> Agent {
     let od = flyby_sim::OBS_DIM;
-    let (mut net, mut shuffle_rng) =
-        flyby_rl::initial_net(cfg, od, &flyby_rl::sim_env::ACTION_CENTER, seed).unwrap();
+    let (mut net, mut shuffle_rng) = flyby_rl::initial_net(cfg, od, &flyby_rl::ACTION_CENTER, seed).unwrap();
     let arch = net.arch;
     let (ad, ho) = (arch.act_dim, arch.head_out());
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_DA7A);
@@ -125,7 +124,7 @@ fn make_agent(case: &Case, cfg: &TrainConfig, a: usize, seed: u64) -> Agent {
     }
     let bs = case.envs * case.steps;
     let obs: Vec<f32> = (0..bs * od).map(|_| normal(&mut rng) as f32).collect();
-    let mut ws = flyby_rl::net::Workspace::new(&arch, bs);
+    let mut ws = flyby_rl::Workspace::new(&arch, bs);
     net.forward(Some(&obs), bs, &mut ws);
     let ls: Vec<f64> = net.log_std().iter().map(|&v| f64::from(v)).collect();
     let mut act = vec![0.0f32; bs * ad];

@@ -11,7 +11,7 @@ use crate::real::Real;
 /// per epoch one forward and one backward pass (weight gradients for every layer,
 /// input gradients for all but the first), 2 FLOP per multiply-add. Element-wise
 /// work (tanh, loss, Adam) is not counted.
-pub fn flops_per_sample(arch: &Arch, epochs: usize) -> f64 {
+pub(crate) fn flops_per_sample(arch: &Arch, epochs: usize) -> f64 {
     let fwd = arch.forward_macs() as f64;
     let bwd = 2.0 * fwd - (arch.obs_dim * arch.hidden) as f64;
     2.0 * (fwd + epochs as f64 * (fwd + bwd))
@@ -20,7 +20,7 @@ pub fn flops_per_sample(arch: &Arch, epochs: usize) -> f64 {
 /// Measured f32 matrix-multiply rate (GFLOP/s) at the trainer's hidden-layer shape
 /// (`rows x hidden` times `hidden x hidden`), running `parallel` independent
 /// multiplies at once on the current rayon pool, for about `seconds`.
-pub fn sgemm_gflops(rows: usize, hidden: usize, parallel: usize, seconds: f64) -> f64 {
+pub(crate) fn sgemm_gflops(rows: usize, hidden: usize, parallel: usize, seconds: f64) -> f64 {
     let a: Vec<f32> = (0..rows * hidden)
         .map(|i| ((i % 13) as f32 - 6.0) * 0.01)
         .collect();
@@ -52,7 +52,7 @@ pub fn sgemm_gflops(rows: usize, hidden: usize, parallel: usize, seconds: f64) -
 }
 
 /// Threads of the current rayon pool.
-pub fn threads() -> usize {
+pub(crate) fn threads() -> usize {
     rayon::current_num_threads()
 }
 

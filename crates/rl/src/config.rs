@@ -11,29 +11,29 @@ use crate::error::{Result, RlError};
 /// per second). A bigger budget is refused before anything is built.
 pub const MAX_TOTAL_STEPS: u64 = 10_000_000_000;
 /// Largest `num_envs`.
-pub const MAX_NUM_ENVS: usize = 65_536;
+pub(crate) const MAX_NUM_ENVS: usize = 65_536;
 /// Largest `rollout_steps`.
-pub const MAX_ROLLOUT_STEPS: usize = 65_536;
+pub(crate) const MAX_ROLLOUT_STEPS: usize = 65_536;
 /// Largest rollout, `num_envs * rollout_steps` samples (2^22; the rollout buffer of the
 /// simulator's 16 observations and 4 actions then takes about 0.4 GB).
-pub const MAX_BATCH_SAMPLES: usize = 1 << 22;
+pub(crate) const MAX_BATCH_SAMPLES: usize = 1 << 22;
 /// Largest trunk width.
-pub const MAX_HIDDEN: usize = 4096;
+pub(crate) const MAX_HIDDEN: usize = 4096;
 /// Largest number of trunk layers.
-pub const MAX_LAYERS: usize = 16;
+pub(crate) const MAX_LAYERS: usize = 16;
 /// Largest `epochs`.
-pub const MAX_EPOCHS: usize = 1000;
+pub(crate) const MAX_EPOCHS: usize = 1000;
 /// Largest `curriculum_window` (episodes).
-pub const MAX_CURRICULUM_WINDOW: usize = 1_000_000;
+pub(crate) const MAX_CURRICULUM_WINDOW: usize = 1_000_000;
 /// Largest `start_level` a configuration may name (the task's own level count is checked
 /// when the trainer is built).
-pub const MAX_LEVEL: usize = 1024;
+pub(crate) const MAX_LEVEL: usize = 1024;
 /// Memory a trainer may allocate for its rollout buffer, network copies, optimiser state and
 /// minibatch workspaces (8 GiB); see [`TrainConfig::memory_estimate`].
 pub const MAX_TRAIN_MEMORY_BYTES: u128 = 8 << 30;
 
 /// `n` bytes in the largest binary unit that keeps it >= 1 (for error messages).
-pub fn human_bytes(n: u128) -> String {
+pub(crate) fn human_bytes(n: u128) -> String {
     let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
     let mut v = n as f64;
     let mut k = 0;

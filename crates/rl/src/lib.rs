@@ -94,25 +94,28 @@
 // Index loops over several parallel arrays read better than zipped iterators here.
 #![allow(clippy::needless_range_loop)]
 
-pub mod bench;
-pub mod config;
-pub mod curriculum;
-pub mod env;
-pub mod error;
-pub mod net;
-pub mod norm;
-pub mod policy;
+mod bench;
+mod config;
+mod curriculum;
+mod env;
+mod error;
+mod net;
+mod norm;
+mod policy;
 pub mod ppo;
-pub mod real;
-pub mod sim_env;
+mod real;
+mod sim_env;
 mod train_bench;
-pub mod trainer;
+mod trainer;
 
-pub use config::TrainConfig;
+pub use config::{MAX_TOTAL_STEPS, MAX_TRAIN_MEMORY_BYTES, TrainConfig};
+pub use curriculum::Curriculum;
 pub use env::{Episode, PointMass, VecEnv, VecStep};
 pub use error::{Result, RlError};
-pub use net::{ActorCritic, Arch};
-pub use policy::{EvalReport, Policy, PolicyInfo, evaluate};
-pub use sim_env::SimVecEnv;
+pub use net::{ActorCritic, Arch, Workspace};
+pub use norm::{ObsNorm, RewardNorm};
+pub use policy::{EvalReport, Policy, PolicyInfo, code_version, evaluate, write_atomic};
+pub use real::Real;
+pub use sim_env::{ACTION_CENTER, SimVecEnv};
 pub use train_bench::{TrainBenchReport, bench_train, train_bench_config};
 pub use trainer::{AgentJob, AgentResult, Trainer, UpdateMetrics, initial_net, train_many};

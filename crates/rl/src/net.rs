@@ -98,7 +98,7 @@ impl Arch {
 /// orthonormal columns when `rows >= cols`, orthonormal rows otherwise. Gaussian
 /// entries, modified Gram-Schmidt twice (the Haar distribution, as QR with the
 /// sign correction gives).
-pub fn orthogonal<R: Rng + ?Sized>(rng: &mut R, rows: usize, cols: usize, gain: f64) -> Vec<f64> {
+pub(crate) fn orthogonal<R: Rng + ?Sized>(rng: &mut R, rows: usize, cols: usize, gain: f64) -> Vec<f64> {
     let (p, q) = (rows.max(cols), rows.min(cols));
     // q vectors of length p
     let mut vecs: Vec<Vec<f64>> = (0..q)

@@ -4,15 +4,15 @@
 use serde::{Deserialize, Serialize};
 
 /// Smallest normalised-observation clip accepted from a file.
-pub const MIN_CLIP: f64 = 1.0;
+pub(crate) const MIN_CLIP: f64 = 1.0;
 /// Largest normalised-observation clip accepted from a file.
-pub const MAX_CLIP: f64 = 1000.0;
+pub(crate) const MAX_CLIP: f64 = 1000.0;
 /// Largest |mean| of a stored observation statistic.
-pub const MAX_ABS_MEAN: f64 = 1e12;
+pub(crate) const MAX_ABS_MEAN: f64 = 1e12;
 /// Largest stored observation variance.
-pub const MAX_VAR: f64 = 1e24;
+pub(crate) const MAX_VAR: f64 = 1e24;
 /// Largest stored sample count.
-pub const MAX_COUNT: f64 = 1e15;
+pub(crate) const MAX_COUNT: f64 = 1e15;
 
 /// Running mean / variance per observation component.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

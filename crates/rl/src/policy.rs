@@ -50,25 +50,25 @@ use crate::norm::ObsNorm;
 use crate::trainer::Trainer;
 
 /// `format` metadata value of a FlyBy policy file.
-pub const FORMAT: &str = "flyby-policy";
+pub(crate) const FORMAT: &str = "flyby-policy";
 /// Version of the layout written (and the only one read) by this code. Version 2 hashes
 /// the metadata as well as the tensors (`content_sha256`).
-pub const FORMAT_VERSION: u32 = 2;
+pub(crate) const FORMAT_VERSION: u32 = 2;
 /// Largest policy file read, bytes (2 GiB; the largest architecture the limits allow,
 /// 1024 observations into 16 x 4096, takes about 1 GiB).
-pub const MAX_POLICY_FILE_BYTES: u64 = 1 << 31;
+pub(crate) const MAX_POLICY_FILE_BYTES: u64 = 1 << 31;
 /// Largest observation size of a policy.
-pub const MAX_OBS_DIM: usize = 1024;
+pub(crate) const MAX_OBS_DIM: usize = 1024;
 /// Largest action size of a policy.
-pub const MAX_ACT_DIM: usize = 16;
+pub(crate) const MAX_ACT_DIM: usize = 16;
 /// Largest |weight| accepted from a file (trained weights are O(1)).
-pub const MAX_ABS_WEIGHT: f32 = 1e4;
+pub(crate) const MAX_ABS_WEIGHT: f32 = 1e4;
 /// Range of the policy's log standard deviation accepted from a file.
-pub const LOG_STD_MIN: f32 = -20.0;
+pub(crate) const LOG_STD_MIN: f32 = -20.0;
 /// See [`LOG_STD_MIN`].
-pub const LOG_STD_MAX: f32 = 5.0;
+pub(crate) const LOG_STD_MAX: f32 = 5.0;
 /// Largest `vehicle`, `task`, `env_config`, `train_config` or `code_version` metadata value, bytes.
-pub const MAX_META_STRING: usize = 1 << 20;
+pub(crate) const MAX_META_STRING: usize = 1 << 20;
 
 /// Version of the code that wrote a file (crate version, plus the git revision when
 /// the build sets `FLYBY_GIT_REV`).
@@ -755,9 +755,9 @@ pub struct EvalReport {
 }
 
 /// Largest number of evaluation episodes (one per environment) of [`evaluate`].
-pub const MAX_EVAL_EPISODES: usize = 1 << 20;
+pub(crate) const MAX_EVAL_EPISODES: usize = 1 << 20;
 /// Largest `max_steps` of [`evaluate`] (the longest episode the simulator allows plus slack).
-pub const MAX_EVAL_STEPS: usize = 2_000_000;
+pub(crate) const MAX_EVAL_STEPS: usize = 2_000_000;
 /// Rows of one policy forward pass in [`evaluate`] (bounds its workspace).
 const EVAL_BLOCK_ROWS: usize = 4096;
 

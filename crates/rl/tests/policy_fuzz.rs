@@ -159,8 +159,8 @@ proptest! {
         match TrainConfig::from_toml_str(&text, "fuzz.toml") {
             Ok(c) => {
                 c.validate("again").unwrap();
-                prop_assert!(c.total_steps <= flyby_rl::config::MAX_TOTAL_STEPS);
-                prop_assert!(c.memory_estimate(16, 4) <= flyby_rl::config::MAX_TRAIN_MEMORY_BYTES);
+                prop_assert!(c.total_steps <= flyby_rl::MAX_TOTAL_STEPS);
+                prop_assert!(c.memory_estimate(16, 4) <= flyby_rl::MAX_TRAIN_MEMORY_BYTES);
             }
             Err(e) => prop_assert!(e.to_string().starts_with("fuzz.toml"), "{}", e),
         }

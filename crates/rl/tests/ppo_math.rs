@@ -5,8 +5,8 @@
 
 #![allow(clippy::needless_range_loop, clippy::type_complexity)]
 
-use flyby_rl::net::{ActorCritic, Arch};
 use flyby_rl::ppo::{self, Adam, HALF_LN_2PI, LossCoefs, Samples};
+use flyby_rl::{ActorCritic, Arch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -235,7 +235,7 @@ fn random_problem(
     let adv: Vec<f64> = (0..rows).map(|_| rng.random_range(-2.0..2.0)).collect();
     let ret: Vec<f64> = (0..rows).map(|_| rng.random_range(-2.0..2.0)).collect();
     // log pi_old = log pi + noise, with ratios both inside and well outside [0.8, 1.2]
-    let mut ws = flyby_rl::net::Workspace::new(&arch, rows);
+    let mut ws = flyby_rl::Workspace::new(&arch, rows);
     net.forward(Some(&obs), rows, &mut ws);
     let ls = net.log_std().to_vec();
     let logp_old: Vec<f64> = (0..rows)

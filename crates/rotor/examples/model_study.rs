@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use flyby_rotor::measured::{self, Sweep};
 use flyby_rotor::{
-    Airfoil, BladeGeometry, LowReynolds, RotationalAugmentation, Rotor, SolverOptions, geometry,
+    Airfoil, BladeGeometry, LowReynolds, RotationalAugmentation, Rotor, SolverOptions, parse_uiuc_geometry,
 };
 
 /// The reference data: `../shared/data` beside the checkout when it is there (CI), else the
@@ -52,7 +52,7 @@ fn load(name: &'static str, radius: f64) -> Prop {
     Prop {
         name,
         radius,
-        stations: geometry::parse_uiuc_geometry(&text, "geom").unwrap(),
+        stations: parse_uiuc_geometry(&text, "geom").unwrap(),
         stat: measured::read_static(&files(name, "static")[0]).unwrap(),
         sweeps: files(name, "Jsweep")
             .iter()

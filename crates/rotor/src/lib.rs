@@ -143,23 +143,25 @@
 //! `MAX_TABLE_NODES` = 10^6 (`TableSpec::validate` refuses a larger grid before allocating
 //! it). Numeric-table readers share one parser whose errors name file, line and column.
 
-pub mod airfoil;
+mod airfoil;
 mod bem;
-pub mod error;
-pub mod geometry;
+mod error;
+mod geometry;
 pub mod limits;
 pub mod measured;
-pub mod table;
+mod table;
 mod text;
 
 use serde::{Deserialize, Serialize};
 use sha2::Digest;
 
-pub use airfoil::{Airfoil, AnalyticAirfoil, Extension, LowReynolds, Polar};
+pub use airfoil::{
+    Airfoil, AnalyticAirfoil, CD_MAX, Extension, LOW_RE_FLOOR, LowReynolds, Polar, parse_polar,
+};
 pub use bem::FlowState;
-pub use error::RotorError;
-pub use geometry::{BladeGeometry, ParametricBlade, Station};
-pub use table::{AccuracyReport, RotorTable, TableSpec};
+pub use error::{RotorError, read_text};
+pub use geometry::{BladeGeometry, ParametricBlade, Station, parse_uiuc_geometry};
+pub use table::{AccuracyReport, RotorTable, TABLE_FORMAT, TABLE_VERSION, TableSpec};
 
 /// Sea-level standard air density, kg/m^3.
 pub const RHO_SEA_LEVEL: f64 = 1.225;

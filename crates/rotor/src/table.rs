@@ -877,7 +877,7 @@ impl RotorTable {
 
 /// Points whose table error exceeds this are scanned for a discontinuity of
 /// the exact solution in their cell.
-pub const JUMP_SCAN_ERR: f64 = 0.005;
+pub(crate) const JUMP_SCAN_ERR: f64 = 0.005;
 
 struct Sample {
     v: f64,

@@ -3,8 +3,8 @@
 //! rotational augmentation (zero where the section is attached) and the
 //! Prandtl-Glauert factor.
 
-use flyby_rotor::geometry::parse_uiuc_geometry;
 use flyby_rotor::limits::SPEED_OF_SOUND;
+use flyby_rotor::parse_uiuc_geometry;
 use flyby_rotor::{
     APC_10X4_7_GEOMETRY, Airfoil, AnalyticAirfoil, BladeGeometry, LowReynolds, RotationalAugmentation, Rotor,
     SolverOptions,

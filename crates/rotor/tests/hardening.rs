@@ -1,6 +1,6 @@
 //! Inputs outside the model's documented range are refused before any work, with the rule.
 
-use flyby_rotor::airfoil::parse_polar;
+use flyby_rotor::parse_polar;
 use flyby_rotor::{Rotor, RotorError, RotorTable, TableSpec, limits};
 
 #[test]

@@ -6,7 +6,7 @@
 
 mod common;
 
-use flyby_rotor::geometry::parse_uiuc_geometry;
+use flyby_rotor::parse_uiuc_geometry;
 use flyby_rotor::{Airfoil, AnalyticAirfoil, BladeGeometry, LowReynolds, Rotor, SolverOptions};
 
 #[derive(serde::Deserialize)]

@@ -84,7 +84,7 @@ fn sweeps_fall_with_advance_ratio_and_cross_zero_near_the_measurement() {
 /// with RPM only through the laminar drag scaling and the Mach correction.
 #[test]
 fn da4002_static_errors_stay_within_the_achieved_bounds() {
-    let st = flyby_rotor::geometry::parse_uiuc_geometry(
+    let st = flyby_rotor::parse_uiuc_geometry(
         &std::fs::read_to_string(common::prop_file("da4002_5x3.75", "geometry")).unwrap(),
         "da4002",
     )

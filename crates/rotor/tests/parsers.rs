@@ -2,9 +2,9 @@
 
 mod common;
 
-use flyby_rotor::airfoil::parse_polar;
-use flyby_rotor::geometry::parse_uiuc_geometry;
 use flyby_rotor::measured::{parse_static, parse_sweep, read_sweep, rpm_from_file_name};
+use flyby_rotor::parse_polar;
+use flyby_rotor::parse_uiuc_geometry;
 use flyby_rotor::{Airfoil, BladeGeometry, Extension, Polar, Rotor, SolverOptions};
 
 fn err(s: Result<impl std::fmt::Debug, flyby_rotor::RotorError>) -> String {
@@ -172,7 +172,7 @@ fn extension_is_continuous_and_covers_180_degrees() {
         }
         // Flat plate at 90 deg: no lift, drag = cd_max.
         let (l, d) = af.eval(std::f64::consts::FRAC_PI_2, 1e5);
-        assert!(l.abs() < 1e-9 && (d - flyby_rotor::airfoil::CD_MAX).abs() < 1e-9);
+        assert!(l.abs() < 1e-9 && (d - flyby_rotor::CD_MAX).abs() < 1e-9);
     }
     // Interpolation in Re lies between the two polars.
     let af = Airfoil::builtin("naca4412").unwrap();

@@ -155,7 +155,7 @@ fn invalid_operating_points_are_errors() {
 
 #[test]
 fn analytic_airfoil_rotor_solves_and_respects_momentum() {
-    let stations = flyby_rotor::geometry::parse_uiuc_geometry(flyby_rotor::APC_10X4_7_GEOMETRY, "g").unwrap();
+    let stations = flyby_rotor::parse_uiuc_geometry(flyby_rotor::APC_10X4_7_GEOMETRY, "g").unwrap();
     let geom = BladeGeometry::new(stations, 0.127, 2).unwrap();
     let af = Airfoil::analytic(&AnalyticAirfoil::default()).unwrap();
     let rotor = Rotor::new(geom, af, SolverOptions::default()).unwrap();

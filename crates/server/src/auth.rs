@@ -45,7 +45,7 @@ pub fn hash_token(token: &str) -> [u8; 32] {
 }
 
 /// A digest written as 64 hex digits.
-pub fn parse_hash(hex: &str) -> Result<[u8; 32], String> {
+pub(crate) fn parse_hash(hex: &str) -> Result<[u8; 32], String> {
     let hex = hex.trim();
     if hex.len() != 64 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
         return Err(format!(

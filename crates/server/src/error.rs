@@ -28,10 +28,10 @@ pub enum ServerError {
 
 /// A request's error.
 #[derive(Debug)]
-pub struct AppError(pub ApiError);
+pub(crate) struct AppError(pub ApiError);
 
 impl AppError {
-    pub fn new(code: ErrorCode, message: impl Into<String>) -> AppError {
+    pub(crate) fn new(code: ErrorCode, message: impl Into<String>) -> AppError {
         AppError(ApiError::new(code, message))
     }
 }

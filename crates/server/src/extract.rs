@@ -56,7 +56,7 @@ fn require(parts: &Parts, state: &AppState, want: Role) -> Result<(), AppError> 
 }
 
 /// A request with a user token (submit, read, cancel).
-pub struct UserAuth;
+pub(crate) struct UserAuth;
 
 impl FromRequestParts<Arc<AppState>> for UserAuth {
     type Rejection = AppError;
@@ -66,7 +66,7 @@ impl FromRequestParts<Arc<AppState>> for UserAuth {
 }
 
 /// A request with a worker token (register, claim, heartbeat, complete, fail, tables).
-pub struct WorkerAuth;
+pub(crate) struct WorkerAuth;
 
 impl FromRequestParts<Arc<AppState>> for WorkerAuth {
     type Rejection = AppError;
@@ -76,7 +76,7 @@ impl FromRequestParts<Arc<AppState>> for WorkerAuth {
 }
 
 /// The raw body, within the server's body limit (`payload_too_large` past it).
-pub struct RawBody(pub Bytes);
+pub(crate) struct RawBody(pub Bytes);
 
 impl<S: Send + Sync> FromRequest<S> for RawBody {
     type Rejection = AppError;
@@ -96,7 +96,7 @@ impl<S: Send + Sync> FromRequest<S> for RawBody {
 }
 
 /// The media type of a request, lower case, without parameters.
-pub fn media_type(headers: &axum::http::HeaderMap) -> Option<String> {
+pub(crate) fn media_type(headers: &axum::http::HeaderMap) -> Option<String> {
     headers
         .get(CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
@@ -104,7 +104,7 @@ pub fn media_type(headers: &axum::http::HeaderMap) -> Option<String> {
 }
 
 /// A JSON body decoded into `T` and checked against its rules ([`flyby_api::decode`]).
-pub struct JsonBody<T>(pub T);
+pub(crate) struct JsonBody<T>(pub T);
 
 impl<S: Send + Sync, T: DeserializeOwned + Validate> FromRequest<S> for JsonBody<T> {
     type Rejection = AppError;
@@ -127,7 +127,7 @@ impl<S: Send + Sync, T: DeserializeOwned + Validate> FromRequest<S> for JsonBody
 }
 
 /// A positive integer id from the path (`/v1/studies/{id}`).
-pub struct Id(pub i64);
+pub(crate) struct Id(pub i64);
 
 impl<S: Send + Sync> FromRequestParts<S> for Id {
     type Rejection = AppError;

@@ -17,7 +17,7 @@ use crate::state::{AppState, off_runtime};
 /// Results arriving faster than this are handled together.
 const COALESCE: Duration = Duration::from_millis(20);
 
-pub async fn run(st: Arc<AppState>) {
+pub(crate) async fn run(st: Arc<AppState>) {
     let mut shutdown = st.shutdown.clone();
     let tick = Duration::from_millis(st.config.tick_ms);
     let mut started: HashSet<i64> = HashSet::new();

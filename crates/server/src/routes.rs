@@ -132,7 +132,7 @@ fn file_error(path: &str, message: &str) -> ApiError {
     responses((status = 201, body = SubmitResponse), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
         (status = 403, body = ErrorBody), (status = 413, body = ErrorBody), (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)),
     security(("user" = [])))]
-pub async fn submit_study(
+pub(crate) async fn submit_study(
     State(st): St,
     _: UserAuth,
     headers: HeaderMap,
@@ -168,25 +168,25 @@ pub async fn submit_study(
 #[utoipa::path(get, path = "/v1/studies", tag = "studies",
     responses((status = 200, body = StudyList), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)),
     security(("user" = [])))]
-pub async fn list_studies(State(st): St, _: UserAuth) -> Res<Json<StudyList>> {
+pub(crate) async fn list_studies(State(st): St, _: UserAuth) -> Res<Json<StudyList>> {
     Ok(Json(flyby_study::report::list(&st.store).await?))
 }
 
 #[utoipa::path(get, path = "/v1/studies/{id}", tag = "studies", params(("id" = i64, Path)),
     responses((status = 200, body = StudyShow), (status = 404, body = ErrorBody)), security(("user" = [])))]
-pub async fn show_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<StudyShow>> {
+pub(crate) async fn show_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<StudyShow>> {
     Ok(Json(flyby_study::report::show(&st.store, id).await?))
 }
 
 #[utoipa::path(get, path = "/v1/studies/{id}/generations", tag = "studies", params(("id" = i64, Path)),
     responses((status = 200, body = GenerationList), (status = 404, body = ErrorBody)), security(("user" = [])))]
-pub async fn study_generations(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<GenerationList>> {
+pub(crate) async fn study_generations(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<GenerationList>> {
     Ok(Json(flyby_study::report::generations(&st.store, id).await?))
 }
 
 #[derive(serde::Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
-pub struct CandidateQuery {
+pub(crate) struct CandidateQuery {
     /// Only this generation's candidates.
     generation: Option<u32>,
 }
@@ -194,7 +194,7 @@ pub struct CandidateQuery {
 #[utoipa::path(get, path = "/v1/studies/{id}/candidates", tag = "studies", params(("id" = i64, Path), CandidateQuery),
     responses((status = 200, body = CandidateList), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)),
     security(("user" = [])))]
-pub async fn study_candidates(
+pub(crate) async fn study_candidates(
     State(st): St,
     _: UserAuth,
     Id(id): Id,
@@ -223,7 +223,12 @@ pub async fn study_candidates(
         content((ParetoExport = "application/json"), (String = "text/csv"))),
         (status = 404, body = ErrorBody), (status = 406, body = ErrorBody)),
     security(("user" = [])))]
-pub async fn study_pareto(State(st): St, _: UserAuth, Id(id): Id, headers: HeaderMap) -> Res<Response> {
+pub(crate) async fn study_pareto(
+    State(st): St,
+    _: UserAuth,
+    Id(id): Id,
+    headers: HeaderMap,
+) -> Res<Response> {
     let accept = headers
         .get(ACCEPT)
         .and_then(|v| v.to_str().ok())
@@ -260,7 +265,7 @@ pub async fn study_pareto(State(st): St, _: UserAuth, Id(id): Id, headers: Heade
     responses((status = 200, body = CancelResponse), (status = 404, body = ErrorBody),
         (status = 409, body = ErrorBody, description = "The study already completed or failed")),
     security(("user" = [])))]
-pub async fn cancel_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<CancelResponse>> {
+pub(crate) async fn cancel_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<CancelResponse>> {
     st.store.cancel_study(id, now_ms()).await?;
     tracing::info!(study = id, "study cancelled");
     let row = st.store.study(id).await?;
@@ -275,7 +280,7 @@ pub async fn cancel_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<Ca
         description = "The policy file (safetensors); its SHA-256 in `x-flyby-sha256`"),
         (status = 404, body = ErrorBody)),
     security(("user" = [])))]
-pub async fn candidate_policy(State(st): St, _: UserAuth, Id(id): Id) -> Res<Response> {
+pub(crate) async fn candidate_policy(State(st): St, _: UserAuth, Id(id): Id) -> Res<Response> {
     Ok(octets(flyby_study::report::policy(&st.store, id).await?))
 }
 
@@ -285,7 +290,7 @@ pub async fn candidate_policy(State(st): St, _: UserAuth, Id(id): Id) -> Res<Res
     responses((status = 200, body = RegisterResponse), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
         (status = 422, body = ErrorBody)),
     security(("worker" = [])))]
-pub async fn register_worker(
+pub(crate) async fn register_worker(
     State(st): St,
     _: WorkerAuth,
     JsonBody(r): JsonBody<RegisterRequest>,
@@ -319,7 +324,11 @@ pub async fn register_worker(
     responses((status = 200, body = Job), (status = 204, description = "No job is queued (after waiting `wait_ms`)"),
         (status = 404, body = ErrorBody, description = "`unknown_worker`"), (status = 422, body = ErrorBody)),
     security(("worker" = [])))]
-pub async fn claim_job(State(st): St, _: WorkerAuth, JsonBody(r): JsonBody<ClaimRequest>) -> Res<Response> {
+pub(crate) async fn claim_job(
+    State(st): St,
+    _: WorkerAuth,
+    JsonBody(r): JsonBody<ClaimRequest>,
+) -> Res<Response> {
     let owner = st.worker_name(r.worker_id, now_ms()).await?;
     let deadline = tokio::time::Instant::now() + Duration::from_millis(r.wait_ms);
     let mut shutdown = st.shutdown.clone();
@@ -383,7 +392,7 @@ pub async fn claim_job(State(st): St, _: WorkerAuth, JsonBody(r): JsonBody<Claim
     responses((status = 200, body = HeartbeatResponse), (status = 404, body = ErrorBody),
         (status = 409, body = ErrorBody, description = "`lease_lost`: stop working on this job")),
     security(("worker" = [])))]
-pub async fn heartbeat(
+pub(crate) async fn heartbeat(
     State(st): St,
     _: WorkerAuth,
     Id(job): Id,
@@ -406,7 +415,7 @@ pub async fn heartbeat(
         (status = 409, body = ErrorBody, description = "`lease_lost`: the result is refused, nothing changes"),
         (status = 413, body = ErrorBody), (status = 422, body = ErrorBody)),
     security(("worker" = [])))]
-pub async fn complete_job(
+pub(crate) async fn complete_job(
     State(st): St,
     _: WorkerAuth,
     Id(job): Id,
@@ -450,7 +459,7 @@ pub async fn complete_job(
     responses((status = 200, body = FailResponse), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody),
         (status = 422, body = ErrorBody)),
     security(("worker" = [])))]
-pub async fn fail_job(
+pub(crate) async fn fail_job(
     State(st): St,
     _: WorkerAuth,
     Id(job): Id,
@@ -486,7 +495,7 @@ fn table_key(key: &str) -> Res<flyby_sim::TableKey> {
 #[utoipa::path(get, path = "/v1/rotor-tables/{key}", tag = "workers", params(("key" = String, Path)),
     responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>), (status = 404, body = ErrorBody)),
     security(("worker" = [])))]
-pub async fn get_table(
+pub(crate) async fn get_table(
     State(st): St,
     _: WorkerAuth,
     axum::extract::Path(key): axum::extract::Path<String>,
@@ -505,7 +514,7 @@ pub async fn get_table(
     request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "The table's bytes (`RotorTable::to_bytes`)"),
     responses((status = 200, body = TableStored), (status = 413, body = ErrorBody), (status = 422, body = ErrorBody)),
     security(("worker" = [])))]
-pub async fn put_table(
+pub(crate) async fn put_table(
     State(st): St,
     _: WorkerAuth,
     axum::extract::Path(key): axum::extract::Path<String>,
@@ -535,7 +544,7 @@ pub async fn put_table(
 
 #[utoipa::path(get, path = "/healthz", tag = "operations",
     responses((status = 200, body = Health), (status = 503, body = ErrorBody)))]
-pub async fn healthz(State(st): St) -> Res<Json<Health>> {
+pub(crate) async fn healthz(State(st): St) -> Res<Json<Health>> {
     if st.shutting_down() {
         return Err(AppError::new(ErrorCode::Unavailable, "shutting down"));
     }
@@ -552,7 +561,7 @@ pub async fn healthz(State(st): St) -> Res<Json<Health>> {
 
 #[utoipa::path(get, path = "/metrics", tag = "operations",
     responses((status = 200, content_type = "text/plain", body = String, description = "Prometheus text format")))]
-pub async fn metrics(State(st): St) -> Res<Response> {
+pub(crate) async fn metrics(State(st): St) -> Res<Response> {
     let counts = st.store.job_counts().await?;
     for (state, n) in counts {
         st.metrics
@@ -572,7 +581,7 @@ pub async fn metrics(State(st): St) -> Res<Response> {
 }
 
 /// Counts what the orchestrator's lease expiry did.
-pub fn count_expiries(st: &AppState, requeued: usize, failed: usize) {
+pub(crate) fn count_expiries(st: &AppState, requeued: usize, failed: usize) {
     for (outcome, n) in [("requeued", requeued), ("failed", failed)] {
         if n > 0 {
             st.metrics

@@ -11,7 +11,7 @@ use crate::config::Config;
 use crate::error::AppError;
 use crate::metrics::Metrics;
 
-pub struct AppState {
+pub(crate) struct AppState {
     pub store: Store,
     pub config: Config,
     pub metrics: Metrics,
@@ -34,7 +34,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 }
 
 impl AppState {
-    pub fn new(store: Store, config: Config, shutdown: watch::Receiver<bool>) -> AppState {
+    pub(crate) fn new(store: Store, config: Config, shutdown: watch::Receiver<bool>) -> AppState {
         AppState {
             store,
             config,
@@ -49,7 +49,7 @@ impl AppState {
     }
 
     /// The study's validated file, loaded once.
-    pub async fn study(&self, id: i64) -> Result<Arc<Study>, flyby_study::StudyError> {
+    pub(crate) async fn study(&self, id: i64) -> Result<Arc<Study>, flyby_study::StudyError> {
         if let Some(s) = lock(&self.studies).get(&id) {
             return Ok(s.clone());
         }
@@ -59,17 +59,17 @@ impl AppState {
         Ok(study)
     }
 
-    pub fn remember_study(&self, id: i64, study: Study) {
+    pub(crate) fn remember_study(&self, id: i64, study: Study) {
         lock(&self.studies).insert(id, Arc::new(study));
     }
 
-    pub fn remember_worker(&self, id: i64, name: &str, now: i64) {
+    pub(crate) fn remember_worker(&self, id: i64, name: &str, now: i64) {
         lock(&self.workers).insert(id, (Arc::from(name), now));
     }
 
     /// The name (the lease owner) of registered worker `id`, noting that it was seen `now`;
     /// `unknown_worker` if it never registered.
-    pub async fn worker_name(&self, id: i64, now: i64) -> Result<Arc<str>, AppError> {
+    pub(crate) async fn worker_name(&self, id: i64, now: i64) -> Result<Arc<str>, AppError> {
         if let Some(e) = lock(&self.workers).get_mut(&id) {
             e.1 = now;
             return Ok(e.0.clone());
@@ -88,22 +88,22 @@ impl AppState {
     }
 
     /// Workers that made a request at or after `since` (unix ms).
-    pub fn workers_seen_since(&self, since: i64) -> usize {
+    pub(crate) fn workers_seen_since(&self, since: i64) -> usize {
         lock(&self.workers).values().filter(|(_, t)| *t >= since).count()
     }
 
     /// A result or failure of study `id` arrived (or the study is new): wake the orchestrator.
-    pub fn touch_study(&self, id: i64) {
+    pub(crate) fn touch_study(&self, id: i64) {
         lock(&self.touched).insert(id);
         self.results_arrived.notify_one();
     }
 
     /// The studies touched since the last call.
-    pub fn take_touched(&self) -> std::collections::HashSet<i64> {
+    pub(crate) fn take_touched(&self) -> std::collections::HashSet<i64> {
         std::mem::take(&mut *lock(&self.touched))
     }
 
-    pub fn shutting_down(&self) -> bool {
+    pub(crate) fn shutting_down(&self) -> bool {
         *self.shutdown.borrow()
     }
 }
@@ -111,7 +111,7 @@ impl AppState {
 /// Runs `f` on the blocking pool (with the runtime's handle, so it may still await the store):
 /// for work that computes for a long time between awaits (a generation's NSGA-II step and the
 /// next batch's rotor and motor solves), which must not stall the threads serving requests.
-pub async fn off_runtime<F, T>(f: F) -> Result<T, AppError>
+pub(crate) async fn off_runtime<F, T>(f: F) -> Result<T, AppError>
 where
     F: std::future::Future<Output = T> + Send + 'static,
     T: Send + 'static,

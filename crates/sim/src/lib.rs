@@ -159,28 +159,42 @@
 
 pub mod bench;
 mod bench_sweep;
-pub mod dynamics;
-pub mod env;
-pub mod error;
+mod dynamics;
+mod env;
+mod error;
 mod fastmath;
 mod lanes;
 pub mod reward;
-pub mod task;
-pub mod vehicle;
+mod task;
+mod vehicle;
 
 /// The rotor crate, re-exported (blades, BEM solve, lookup tables).
 pub use flyby_rotor as rotor;
 pub(crate) use flyby_rotor as rotor_api;
 
 pub use bench_sweep::{bench_sweep, sweep_runs};
-pub use dynamics::{Dynamics, Model, RigidState, rotation_matrix};
-pub use env::{BatchEnv, DomainRandomization, EnvConfig, EnvEpisode, EpisodeSummary, GpuImage, StepOutput};
-pub use error::SimError;
-pub use task::{Task, TaskKind, TaskSpec};
-pub use vehicle::{
-    Derived, Feasibility, FeasibilityLimits, Layout, MassProperties, TableCache, TableKey, Vehicle,
-    VehicleSpec, battery_catalogue, feasibility, motor_catalogue,
+pub use dynamics::{
+    Dynamics, MAX_ANGLE_RAD, Model, RATE_LIMIT, RigidState, THETA_LIMIT, parse_actions, rotation_matrix,
 };
+pub use env::{
+    BatchEnv, DomainRandomization, EnvConfig, EnvEpisode, EpisodeSummary, GpuGate, GpuImage, GpuLevel,
+    GpuParams, GpuTable, GpuTask, GpuVehicle, MAX_ENVS, StepOutput, rng_key,
+};
+pub use error::SimError;
+pub use task::{BUILTIN_TASKS, MAX_EPISODE_STEPS, Task, TaskKind, TaskSpec};
+pub use vehicle::{
+    BATTERIES_TOML, BatteryModel, BladeKind, CRAZYFLIE_TOML, Catalogue, DEFAULT_450_TOML, Derived,
+    Feasibility, FeasibilityLimits, FullThrottle, HoverElectrical, Layout, MOTORS_TOML, Margins,
+    MassProperties, MotorModel, PRESETS, RotorSpec, TableCache, TableKey, USABLE_FRACTION, Vehicle,
+    VehicleSpec, battery_catalogue, feasibility, full_throttle, motor_catalogue,
+};
+
+/// Internals that the crate's integration tests check against independent results (the
+/// control-allocation matrix and its inverse). Not part of the API.
+#[cfg(feature = "testing")]
+pub mod testing {
+    pub use crate::vehicle::layout::{effectiveness, invert4};
+}
 
 /// Observation size: position, velocity, Euler angles, body rates, unit vector to the current
 /// target (eq. 33), target index.

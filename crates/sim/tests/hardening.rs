@@ -2,13 +2,13 @@
 //! model's range refused up front, a state that turns non-finite stops with its step, task
 //! targets inside their own bounds.
 
-use flyby_sim::dynamics::{MAX_ANGLE_RAD, RATE_LIMIT, THETA_LIMIT};
-use flyby_sim::env::MAX_ENVS;
-use flyby_sim::task::MAX_EPISODE_STEPS;
+use flyby_sim::MAX_ENVS;
+use flyby_sim::MAX_EPISODE_STEPS;
 use flyby_sim::{BatchEnv, Dynamics, EnvConfig, Model, RigidState, SimError, Task, Vehicle};
+use flyby_sim::{MAX_ANGLE_RAD, RATE_LIMIT, THETA_LIMIT};
 
 fn hover_text() -> String {
-    flyby_sim::task::BUILTIN_TASKS
+    flyby_sim::BUILTIN_TASKS
         .iter()
         .find(|(n, _)| *n == "hover")
         .unwrap()
@@ -165,7 +165,7 @@ fn a_state_that_turns_non_finite_stops_with_its_step() {
 
 #[test]
 fn task_targets_outside_their_bounds_are_refused_when_loaded() {
-    let reach = flyby_sim::task::BUILTIN_TASKS
+    let reach = flyby_sim::BUILTIN_TASKS
         .iter()
         .find(|(n, _)| *n == "reach-10")
         .unwrap()
@@ -211,7 +211,7 @@ fn task_targets_outside_their_bounds_are_refused_when_loaded() {
         msg.contains("waypoints[0]") && msg.contains("inside the bounds"),
         "{msg}"
     );
-    for (n, _) in flyby_sim::task::BUILTIN_TASKS {
+    for (n, _) in flyby_sim::BUILTIN_TASKS {
         Task::from_name(n).unwrap();
     }
 }

@@ -4,9 +4,9 @@
 //! inputs give `Ok` or an error, never a panic, and stay small (bounded case counts, inputs of
 //! at most a few kB).
 
-use flyby_sim::dynamics::actions::parse_actions;
+use flyby_sim::BUILTIN_TASKS;
+use flyby_sim::parse_actions;
 use flyby_sim::rotor::{self as rotor, RotorTable};
-use flyby_sim::task::BUILTIN_TASKS;
 use flyby_sim::{Task, VehicleSpec};
 use proptest::prelude::*;
 
@@ -107,7 +107,7 @@ proptest! {
                         prop_assert!(inside(*w));
                     }
                 }
-                prop_assert!(s.episode_steps <= flyby_sim::task::MAX_EPISODE_STEPS);
+                prop_assert!(s.episode_steps <= flyby_sim::MAX_EPISODE_STEPS);
             }
             Err(e) => prop_assert!(e.to_string().starts_with("fuzz.toml"), "{}", e),
         }
@@ -157,7 +157,7 @@ proptest! {
             text.push_str(&r.join("  "));
             text.push('\n');
         }
-        let _ = rotor::airfoil::parse_polar(&text, "p.txt");
+        let _ = rotor::parse_polar(&text, "p.txt");
     }
 
     #[test]
@@ -171,7 +171,7 @@ proptest! {
             text.push_str(&r.join(" "));
             text.push('\n');
         }
-        let _ = rotor::geometry::parse_uiuc_geometry(&text, "g.txt");
+        let _ = rotor::parse_uiuc_geometry(&text, "g.txt");
         let _ = rotor::measured::parse_static(&text, "s.txt");
         let _ = rotor::measured::parse_sweep(&text, "j.txt", rpm.parse().unwrap_or(f64::NAN));
     }

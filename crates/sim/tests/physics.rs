@@ -3,7 +3,7 @@
 
 use std::sync::OnceLock;
 
-use flyby_sim::vehicle::layout::{effectiveness, invert4};
+use flyby_sim::testing::{effectiveness, invert4};
 use flyby_sim::{Dynamics, Layout, Model, RigidState, Vehicle, rotation_matrix};
 use rand::{Rng, SeedableRng};
 
@@ -285,8 +285,8 @@ fn mass_model_matches_hand_computation() {
     }
     // a larger rotor makes blades heavier by (R / R_ref)^2; an electrical motor keeps its mass
     let mut spec = v.spec.clone();
-    spec.rotor = flyby_sim::vehicle::RotorSpec {
-        blade: flyby_sim::vehicle::BladeKind::Parametric,
+    spec.rotor = flyby_sim::RotorSpec {
+        blade: flyby_sim::BladeKind::Parametric,
         radius_m: Some(0.1524),
         chord_scale: Some(1.0),
         pitch_delta_deg: Some(0.0),

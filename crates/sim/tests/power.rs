@@ -3,8 +3,8 @@
 //! accept / reject.
 
 use flyby_sim::rotor::{ParametricBlade, Rotor, limits};
-use flyby_sim::vehicle::power::{self, BatteryModel, MotorModel};
-use flyby_sim::vehicle::{
+use flyby_sim::{BatteryModel, MotorModel, full_throttle};
+use flyby_sim::{
     BladeKind, FeasibilityLimits, RotorSpec, USABLE_FRACTION, battery_catalogue, feasibility, motor_catalogue,
 };
 use flyby_sim::{Vehicle, VehicleSpec};
@@ -92,7 +92,7 @@ fn motor_equations_match_hand_computation() {
     // no load (i0 = 0, Q = 0): the speed is Kv V, current zero
     let b = ideal_pack(3, 0.0);
     let v = 3.0 * 3.7;
-    let ft = power::full_throttle::<String>(&m, &b, 4, |_| Ok(0.0)).unwrap();
+    let ft = full_throttle::<String>(&m, &b, 4, |_| Ok(0.0)).unwrap();
     assert!((ft.omega_rad_s - kv * v).abs() < 1e-6 * kv * v, "{ft:?}");
     assert!(ft.motor_current_a.abs() < 1e-6);
     // a linear load Q = c omega with i0 and pack sag: i = (V - w / Kv) / (R + 4 R_int),
@@ -103,7 +103,7 @@ fn motor_equations_match_hand_computation() {
     let kv = m.kv_rad();
     let r_eff = 0.12 + 4.0 * 0.024;
     let w_hand = (v / r_eff - 0.4) / (kv * (c + 1.0 / (r_eff * kv * kv)));
-    let ft = power::full_throttle::<String>(&m, &b, 4, |w| Ok(c * w)).unwrap();
+    let ft = full_throttle::<String>(&m, &b, 4, |w| Ok(c * w)).unwrap();
     assert!(
         (ft.omega_rad_s - w_hand).abs() < 1e-6 * w_hand,
         "{} vs {w_hand}",
@@ -116,7 +116,7 @@ fn motor_equations_match_hand_computation() {
     assert!((m.torque_nm(ft.battery_voltage_v, ft.omega_rad_s) - c * ft.omega_rad_s).abs() < 1e-9);
     // a motor whose no-load current cannot flow is an error, not a NaN
     let dead = ideal_motor(920.0, 40.0, 0.4);
-    assert!(power::full_throttle::<String>(&dead, &b, 4, |w| Ok(c * w)).is_err());
+    assert!(full_throttle::<String>(&dead, &b, 4, |w| Ok(c * w)).is_err());
 }
 
 #[test]
@@ -126,8 +126,7 @@ fn a_larger_rotor_on_the_same_motor_turns_slower_and_the_torques_meet() {
     let mut last = f64::INFINITY;
     for r in [0.10, 0.127, 0.15] {
         let rot = rotor(r);
-        let ft = power::full_throttle::<String>(m, b, 4, |w| Ok(rot.solve(0.0, w, RHO).unwrap().torque_nm))
-            .unwrap();
+        let ft = full_throttle::<String>(m, b, 4, |w| Ok(rot.solve(0.0, w, RHO).unwrap().torque_nm)).unwrap();
         let q_rotor = rot.solve(0.0, ft.omega_rad_s, RHO).unwrap().torque_nm;
         let q_motor = m.torque_nm(ft.battery_voltage_v, ft.omega_rad_s);
         assert!(

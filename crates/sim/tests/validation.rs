@@ -1,6 +1,6 @@
 //! Bad vehicle and task files give errors that name the field and the rule.
 
-use flyby_sim::{SimError, Task, Vehicle, vehicle::CRAZYFLIE_TOML, vehicle::DEFAULT_450_TOML};
+use flyby_sim::{CRAZYFLIE_TOML, DEFAULT_450_TOML, SimError, Task, Vehicle};
 
 fn err(text: &str) -> String {
     match Vehicle::from_toml_str(text, "bad.toml") {
@@ -117,7 +117,7 @@ fn missing_vehicle_file_names_the_path() {
 
 #[test]
 fn bad_task_files_are_rejected_with_the_field() {
-    let base = flyby_sim::task::BUILTIN_TASKS[4].1; // figure8
+    let base = flyby_sim::BUILTIN_TASKS[4].1; // figure8
     let bad = |from: &str, to: &str| {
         assert!(base.contains(from), "{from}");
         Task::from_toml_str(&base.replacen(from, to, 1), "t.toml")
@@ -139,7 +139,7 @@ fn bad_task_files_are_rejected_with_the_field() {
     assert!(e.contains("level[0].waypoints[0]") && e.contains("bounds"), "{e}");
     let e = Task::from_name("loop").unwrap_err().to_string();
     assert!(e.contains("loop") && e.contains("figure8"), "{e}");
-    for (name, _) in flyby_sim::task::BUILTIN_TASKS {
+    for (name, _) in flyby_sim::BUILTIN_TASKS {
         let t = Task::from_name(name).unwrap();
         let file = format!("{}/../../configs/tracks/{name}.toml", env!("CARGO_MANIFEST_DIR"));
         assert_eq!(Task::from_file(std::path::Path::new(&file)).unwrap().spec, t.spec);

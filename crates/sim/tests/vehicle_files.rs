@@ -2,7 +2,7 @@
 //! caller-fed rotor table cache.
 
 use flyby_sim::rotor::RotorTable;
-use flyby_sim::vehicle::{CRAZYFLIE_TOML, DEFAULT_450_TOML, PRESETS};
+use flyby_sim::{CRAZYFLIE_TOML, DEFAULT_450_TOML, PRESETS};
 use flyby_sim::{TableCache, TableKey, Vehicle, VehicleSpec};
 
 fn err(text: &str) -> String {

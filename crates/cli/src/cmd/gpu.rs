@@ -50,8 +50,8 @@ pub fn bench(a: BenchGpuArgs) -> anyhow::Result<()> {
         .map(AdapterChoice::parse)
         .unwrap_or(AdapterChoice::Hardware);
     let gpu = Arc::new(Gpu::new(&choice).context("--gpu-adapter")?);
-    if a.envs.iter().any(|&n| n > flyby_sim::env::MAX_ENVS) {
-        bail!("--envs: each count must be at most {}", flyby_sim::env::MAX_ENVS);
+    if a.envs.iter().any(|&n| n > flyby_sim::MAX_ENVS) {
+        bail!("--envs: each count must be at most {}", flyby_sim::MAX_ENVS);
     }
     let train = TrainConfig {
         num_envs: a.train_envs,

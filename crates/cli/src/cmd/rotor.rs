@@ -81,10 +81,10 @@ impl RotorArgs {
         let blades = u32::try_from(self.blades).context("--blades: too large")?;
         let stations = match &self.geometry {
             Some(p) => {
-                let text = flyby_rotor::error::read_text(p)?;
-                flyby_rotor::geometry::parse_uiuc_geometry(&text, &p.display().to_string())?
+                let text = flyby_rotor::read_text(p)?;
+                flyby_rotor::parse_uiuc_geometry(&text, &p.display().to_string())?
             }
-            None => flyby_rotor::geometry::parse_uiuc_geometry(
+            None => flyby_rotor::parse_uiuc_geometry(
                 flyby_rotor::APC_10X4_7_GEOMETRY,
                 "<built-in>/apcsf_10x4.7_geom.txt",
             )?,

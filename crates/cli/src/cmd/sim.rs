@@ -60,10 +60,7 @@ fn parse_row(line: &str) -> Result<Vec<f32>, usize> {
 fn read_actions(path: &Path) -> anyhow::Result<Vec<[f32; 4]>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading actions {}", path.display()))?;
-    Ok(flyby_sim::dynamics::actions::parse_actions(
-        &text,
-        &path.display().to_string(),
-    )?)
+    Ok(flyby_sim::parse_actions(&text, &path.display().to_string())?)
 }
 
 fn rollout(a: RolloutArgs) -> anyhow::Result<()> {
@@ -101,8 +98,7 @@ fn rollout(a: RolloutArgs) -> anyhow::Result<()> {
             .with_context(|| format!("rollout stopped; {} not written", a.out.display()))?;
         write(&mut csv, &s);
     }
-    flyby_rl::policy::write_atomic(&a.out, csv.as_bytes())
-        .with_context(|| format!("writing {}", a.out.display()))?;
+    flyby_rl::write_atomic(&a.out, csv.as_bytes()).with_context(|| format!("writing {}", a.out.display()))?;
     tracing::info!(steps = actions.len(), out = %a.out.display(), "rollout written");
     Ok(())
 }
@@ -144,10 +140,10 @@ pub fn bench(a: BenchSimArgs) -> anyhow::Result<()> {
     let envs = a.envs.map_or(vec![160, 4096, 65536], |n| vec![n]);
     let threads = a.threads.map_or(vec![1, 2], |k| vec![k]);
     // everything is checked before the first configuration runs
-    if let Some(&n) = envs.iter().find(|&&n| n == 0 || n > flyby_sim::env::MAX_ENVS) {
+    if let Some(&n) = envs.iter().find(|&&n| n == 0 || n > flyby_sim::MAX_ENVS) {
         bail!(
             "--envs {n}: must lie in 1..={} (it would need about {:.1} GB)",
-            flyby_sim::env::MAX_ENVS,
+            flyby_sim::MAX_ENVS,
             flyby_sim::BatchEnv::memory_estimate(n) as f64 / 1e9
         );
     }

@@ -168,7 +168,7 @@ fn show(args: ShowArgs) -> anyhow::Result<()> {
 /// The spec and its feasibility when `file` (as [`Vehicle::load`] reads it) is a valid design
 /// with at least one positive margin; `None` otherwise (the load error stands).
 fn infeasible(file: &str) -> Option<(VehicleSpec, Feasibility)> {
-    let is_preset = flyby_sim::vehicle::PRESETS.iter().any(|(n, _)| *n == file);
+    let is_preset = flyby_sim::PRESETS.iter().any(|(n, _)| *n == file);
     let p = std::path::Path::new(file);
     let spec = if !is_preset
         && (file.ends_with(".toml") || file.contains(std::path::MAIN_SEPARATOR) || p.is_file())

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use flyby_rl::{PointMass, Policy, TrainConfig, Trainer};
 use sha2::{Digest, Sha256};
 
-pub fn trained(normalize: bool) -> Policy {
+pub(crate) fn trained(normalize: bool) -> Policy {
     let cfg = TrainConfig {
         num_envs: 8,
         rollout_steps: 16,
@@ -25,7 +25,7 @@ pub fn trained(normalize: bool) -> Policy {
 }
 
 /// The documented content hash of format version 2 (module docs of `flyby_rl::policy`).
-pub fn content_hash(
+pub(crate) fn content_hash(
     meta: &BTreeMap<String, String>,
     header: &serde_json::Map<String, serde_json::Value>,
     data: &[u8],
@@ -64,7 +64,7 @@ pub fn content_hash(
 
 /// Edits a policy file's metadata (and optionally its tensor bytes), then recomputes the hash
 /// when `resign` (as a forger would).
-pub fn craft(
+pub(crate) fn craft(
     bytes: &[u8],
     edit_meta: impl FnOnce(&mut BTreeMap<String, String>),
     edit_data: impl FnOnce(&serde_json::Map<String, serde_json::Value>, &mut Vec<u8>),

@@ -14,11 +14,11 @@ fn data_root() -> PathBuf {
     }
 }
 
-pub fn data(rel: &str) -> PathBuf {
+pub(crate) fn data(rel: &str) -> PathBuf {
     data_root().join(rel)
 }
 
-pub fn prop_file(prefix: &str, contains: &str) -> PathBuf {
+pub(crate) fn prop_file(prefix: &str, contains: &str) -> PathBuf {
     let dir = data("props");
     let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
@@ -38,7 +38,7 @@ pub fn prop_file(prefix: &str, contains: &str) -> PathBuf {
     v.pop().unwrap()
 }
 
-pub fn sweeps(prefix: &str) -> Vec<PathBuf> {
+pub(crate) fn sweeps(prefix: &str) -> Vec<PathBuf> {
     let dir = data("props");
     let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap()
@@ -52,4 +52,4 @@ pub fn sweeps(prefix: &str) -> Vec<PathBuf> {
     v
 }
 
-pub const RPM_TO_RAD: f64 = std::f64::consts::PI / 30.0;
+pub(crate) const RPM_TO_RAD: f64 = std::f64::consts::PI / 30.0;

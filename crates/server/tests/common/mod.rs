@@ -11,11 +11,11 @@ use flyby_store::Store;
 use serde_json::Value;
 use tower::ServiceExt;
 
-pub const USER: &str = "user-token-for-tests-0001";
-pub const WORKER: &str = "worker-token-for-tests-0001";
+pub(crate) const USER: &str = "user-token-for-tests-0001";
+pub(crate) const WORKER: &str = "worker-token-for-tests-0001";
 
 /// A study small enough to train in seconds: 6 candidates, 2 generations, 4,096 steps each.
-pub const TINY: &str = r#"
+pub(crate) const TINY: &str = r#"
 name = "tiny-service"
 [search]
 population = 6
@@ -49,7 +49,7 @@ direction = "maximize"
 
 /// The server's defaults (as `Config::from_sources` gives them without a file), the test
 /// tokens, and `max_body_bytes`.
-pub fn config(max_body_bytes: u64) -> Config {
+pub(crate) fn config(max_body_bytes: u64) -> Config {
     Config {
         listen: "127.0.0.1:0".parse().unwrap(),
         db: ":memory:".into(),
@@ -63,13 +63,13 @@ pub fn config(max_body_bytes: u64) -> Config {
 }
 
 /// The service over a fresh in-memory store; its orchestrator stops when the app drops.
-pub struct App {
+pub(crate) struct App {
     pub router: Router,
     _shutdown: tokio::sync::watch::Sender<bool>,
 }
 
 impl App {
-    pub async fn new(max_body_bytes: u64) -> App {
+    pub(crate) async fn new(max_body_bytes: u64) -> App {
         let store = Store::open_memory().await.unwrap();
         let (router, shutdown) = flyby_server::app(store, config(max_body_bytes));
         App {
@@ -79,7 +79,7 @@ impl App {
     }
 
     /// `(status, JSON body or Null)` of one request.
-    pub async fn call(
+    pub(crate) async fn call(
         &self,
         method: &str,
         path: &str,
@@ -101,13 +101,13 @@ impl App {
         (status, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
     }
 
-    pub async fn get(&self, path: &str) -> Value {
+    pub(crate) async fn get(&self, path: &str) -> Value {
         let (status, v) = self.call("GET", path, Some(USER), None).await;
         assert_eq!(status, 200, "GET {path}: {v}");
         v
     }
 
-    pub async fn post_json(&self, path: &str, token: &str, body: &Value) -> (u16, Value) {
+    pub(crate) async fn post_json(&self, path: &str, token: &str, body: &Value) -> (u16, Value) {
         self.call(
             "POST",
             path,
@@ -117,7 +117,7 @@ impl App {
         .await
     }
 
-    pub async fn submit(&self, toml_text: &str) -> i64 {
+    pub(crate) async fn submit(&self, toml_text: &str) -> i64 {
         let (status, v) = self
             .call(
                 "POST",

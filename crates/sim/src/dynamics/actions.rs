@@ -3,7 +3,7 @@
 use crate::error::SimError;
 
 /// Most action rows of one file (one rollout step each).
-pub const MAX_ACTION_ROWS: usize = 1_000_000;
+pub(super) const MAX_ACTION_ROWS: usize = 1_000_000;
 
 const NAMES: [&str; 4] = ["T", "tx", "ty", "tz"];
 

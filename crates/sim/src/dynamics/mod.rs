@@ -11,7 +11,8 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-pub mod actions;
+mod actions;
+pub use actions::parse_actions;
 pub(crate) mod table;
 
 use crate::error::SimError;
@@ -50,16 +51,16 @@ pub const THETA_LIMIT: f32 = std::f32::consts::FRAC_PI_2 - 0.01;
 pub const RATE_LIMIT: f32 = 100.0;
 
 /// Largest |x|, |y|, |z| of a state given from outside (`flyby sim rollout --init`), m.
-pub const MAX_POSITION_M: f32 = 1.0e4;
+pub(crate) const MAX_POSITION_M: f32 = 1.0e4;
 /// Largest |vx|, |vy|, |vz| of a state given from outside, m/s.
-pub const MAX_SPEED_M_S: f32 = 1.0e3;
+pub(crate) const MAX_SPEED_M_S: f32 = 1.0e3;
 /// Largest |phi| and |psi| of a state given from outside, rad (two turns; the step wraps
 /// them into [-pi, pi]). |theta| must stay below [`THETA_LIMIT`] and every body rate within
 /// [`RATE_LIMIT`].
 pub const MAX_ANGLE_RAD: f32 = 2.0 * std::f32::consts::TAU;
 
 /// Names of the 12 components of [`RigidState::state12`], with their units.
-pub const STATE12_NAMES: [(&str, &str); 12] = [
+pub(crate) const STATE12_NAMES: [(&str, &str); 12] = [
     ("x", "m"),
     ("y", "m"),
     ("z", "m"),
@@ -92,7 +93,7 @@ pub(crate) struct Consts {
 }
 
 impl Consts {
-    pub fn new(v: &Vehicle) -> Consts {
+    pub(crate) fn new(v: &Vehicle) -> Consts {
         let d = &v.derived;
         Consts {
             alloc: v.allocation.map(|r| r.map(|x| x as f32)),
@@ -134,7 +135,7 @@ pub(crate) struct Nominal {
 }
 
 impl Nominal {
-    pub fn new(v: &Vehicle, dt: f64) -> Nominal {
+    pub(crate) fn new(v: &Vehicle, dt: f64) -> Nominal {
         Nominal {
             mass_kg: v.mass.total_kg,
             inertia: v.mass.inertia_kg_m2,
@@ -144,7 +145,13 @@ impl Nominal {
     }
 
     /// Parameters with the given multipliers (all 1 = nominal).
-    pub fn params(&self, mass_scale: f64, inertia_scale: f64, tau_scale: f64, thrust_scale: f64) -> Params {
+    pub(crate) fn params(
+        &self,
+        mass_scale: f64,
+        inertia_scale: f64,
+        tau_scale: f64,
+        thrust_scale: f64,
+    ) -> Params {
         let m = self.mass_kg * mass_scale;
         let i = self.inertia.map(|x| x * inertia_scale);
         Params {
@@ -266,7 +273,7 @@ pub(crate) struct Trig<R = f32> {
 
 impl<R: Real> Trig<R> {
     #[inline(always)]
-    pub fn of(e: [R; 3]) -> Trig<R> {
+    pub(crate) fn of(e: [R; 3]) -> Trig<R> {
         let (sf, cf) = fastmath::sin_cos(e[0]);
         let (st, ct) = fastmath::sin_cos(e[1]);
         let (sp, cp) = fastmath::sin_cos(e[2]);
@@ -310,10 +317,6 @@ pub(crate) fn body_z<R: Real>(t: &Trig<R>) -> (R, R, R) {
 
 /// Clips an action to T in [0, 1], torques in [-1, 1]; NaN becomes the lower bound
 /// (`max` ignores NaN where `clamp` would propagate it).
-pub fn clip_action(a: [f32; 4]) -> [f32; 4] {
-    clip::<f32>(a)
-}
-
 #[inline(always)]
 pub(crate) fn clip<R: Real>(a: [R; 4]) -> [R; 4] {
     let (z, o, m) = (R::splat(0.0), R::splat(1.0), R::splat(-1.0));

@@ -30,7 +30,7 @@ pub(crate) struct SimTable {
 
 impl SimTable {
     /// `None` if the table's spec or nodes are inconsistent.
-    pub fn new(t: &RotorTable) -> Option<SimTable> {
+    pub(crate) fn new(t: &RotorTable) -> Option<SimTable> {
         let spec = t.spec();
         let [a, b, _] = spec.validate().ok()?;
         let n_v = spec.v_nodes().ok()?.len();
@@ -67,7 +67,7 @@ impl SimTable {
 
     /// (thrust N, torque N m) at axial inflow `v` (m/s) and rotor speed `w` (rad/s).
     #[inline(always)]
-    pub fn lookup<R: Real>(&self, v: R, w: R) -> (R, R) {
+    pub(crate) fn lookup<R: Real>(&self, v: R, w: R) -> (R, R) {
         let sp = R::splat;
         let v = v.max(sp(self.v0)).min(sp(self.v3));
         let xa = (v - sp(self.v0)) * sp(self.inv_coarse);

@@ -8,7 +8,7 @@ use crate::error::SimError;
 use crate::task::{MAX_EPISODE_STEPS, Task};
 
 /// Largest [`DomainRandomization::init_scale`].
-pub const MAX_INIT_SCALE: f64 = 10.0;
+pub(crate) const MAX_INIT_SCALE: f64 = 10.0;
 
 /// Domain randomisation, drawn per episode per environment; everything off by default.
 /// Fractions are half-widths: a value is scaled by U(1 - f, 1 + f).

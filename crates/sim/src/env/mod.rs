@@ -27,13 +27,13 @@ mod step;
 mod task_rt;
 
 use config::check_setup;
-pub use config::{DomainRandomization, EnvConfig, MAX_INIT_SCALE};
+pub use config::{DomainRandomization, EnvConfig};
 pub use image::{GpuGate, GpuImage, GpuLevel, GpuParams, GpuTable, GpuTask, GpuVehicle, rng_key};
 use state::{Chunk, F32_FIELDS, U32_FIELDS};
 use task_rt::TaskRt;
 
 /// Environments per chunk (the unit of parallel work).
-pub const CHUNK: usize = 128;
+pub(crate) const CHUNK: usize = 128;
 
 /// Largest number of environments of one [`BatchEnv`] (2^20, about 0.3 GB of state and step
 /// buffers); see [`BatchEnv::memory_estimate`].

@@ -26,10 +26,10 @@ pub const BUILTIN_TASKS: [(&str, &str); 6] = [
 /// flight at dt = 0.02 s.
 pub const MAX_EPISODE_STEPS: u32 = 1_000_000;
 /// Largest |coordinate| of a task's bounds, m (positions stay exact to a millimetre in f32).
-pub const MAX_COORD_M: f64 = 10_000.0;
+pub(crate) const MAX_COORD_M: f64 = 10_000.0;
 /// Largest reward coefficient, speed or penalty of a task file (`v_opt_m_s`, `final_bonus`,
 /// `crash_penalty`, `waypoint_reward`, `progress_scale`, ...), so that rewards stay finite in f32.
-pub const MAX_REWARD_COEF: f64 = 1e6;
+pub(crate) const MAX_REWARD_COEF: f64 = 1e6;
 
 /// What ends an episode successfully.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

@@ -26,7 +26,7 @@ use crate::error::SimError;
 use crate::rotor_api::{Rotor, RotorTable, TableSpec};
 
 /// Tables kept by the process default cache and by [`TableCache::default`].
-pub const DEFAULT_TABLE_CACHE_CAPACITY: usize = 32;
+pub(crate) const DEFAULT_TABLE_CACHE_CAPACITY: usize = 32;
 
 #[derive(Clone)]
 struct Entry {

@@ -20,7 +20,7 @@ pub enum Layout {
 }
 
 /// Spin sign of each rotor: drag torque on the body along +z (+1) or -z (-1).
-pub const SPIN: [f64; 4] = [1.0, -1.0, 1.0, -1.0];
+pub(crate) const SPIN: [f64; 4] = [1.0, -1.0, 1.0, -1.0];
 
 impl Layout {
     /// Rotor positions (x, y) in the body frame for arm length `l`, m.

@@ -7,11 +7,12 @@
 //! margins without tables), [`power`] (DC motor, battery, catalogues), [`cache`]
 //! ([`TableCache`]), [`mass`], [`layout`].
 
-pub mod cache;
-pub mod feasibility;
-pub mod layout;
-pub mod mass;
-pub mod power;
+mod cache;
+mod feasibility;
+#[cfg_attr(not(feature = "testing"), allow(unreachable_pub))]
+pub(crate) mod layout;
+mod mass;
+mod power;
 
 use std::path::Path;
 use std::sync::Arc;
@@ -20,19 +21,19 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::SimError;
 use crate::rotor_api::{Rotor, RotorTable};
-pub use cache::{DEFAULT_TABLE_CACHE_CAPACITY, TableCache, TableKey};
+pub use cache::{TableCache, TableKey};
 pub use feasibility::{Feasibility, FeasibilityLimits, Margins, feasibility};
 pub use layout::Layout;
 pub use mass::MassProperties;
 pub use power::{
-    BATTERIES_TOML, BatteryModel, CELL_NOMINAL_V, Catalogue, ESC_EFFICIENCY, FullThrottle, HoverElectrical,
-    MOTORS_TOML, MotorModel, USABLE_FRACTION, battery_catalogue, motor_catalogue,
+    BATTERIES_TOML, BatteryModel, Catalogue, FullThrottle, HoverElectrical, MOTORS_TOML, MotorModel,
+    USABLE_FRACTION, battery_catalogue, full_throttle, motor_catalogue,
 };
 
 /// Standard gravity used everywhere in the simulator, m/s^2.
-pub const GRAVITY: f64 = 9.81;
+pub(crate) const GRAVITY: f64 = 9.81;
 /// Air density, kg/m^3.
-pub const RHO: f64 = 1.225;
+pub(crate) const RHO: f64 = 1.225;
 
 /// The default 450-class quad with APC 10x4.7 SF rotors (`configs/vehicles/quad450.toml`).
 pub const DEFAULT_450_TOML: &str = include_str!("../../../../configs/vehicles/quad450.toml");

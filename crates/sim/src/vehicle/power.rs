@@ -31,11 +31,11 @@ use serde::{Deserialize, Serialize};
 use crate::error::SimError;
 
 /// Nominal LiPo cell voltage, V.
-pub const CELL_NOMINAL_V: f64 = 3.7;
+pub(crate) const CELL_NOMINAL_V: f64 = 3.7;
 /// Share of the rated capacity that is used (LiPo packs are not discharged below ~20 %).
 pub const USABLE_FRACTION: f64 = 0.8;
 /// ESC efficiency: the ESC is modelled as lossless.
-pub const ESC_EFFICIENCY: f64 = 1.0;
+pub(crate) const ESC_EFFICIENCY: f64 = 1.0;
 
 /// The bundled motor catalogue (`configs/catalogue/motors.toml`).
 pub const MOTORS_TOML: &str = include_str!("../../../../configs/catalogue/motors.toml");
@@ -255,7 +255,7 @@ pub fn full_throttle<E: From<String>>(
 /// Electrical hover figures for `n_motors` motors each turning at `omega_rad_s` against the
 /// rotor torque `torque_nm`; `None` when the pack cannot deliver that power (the motor would
 /// need more than the sagging pack voltage): such a vehicle cannot hover.
-pub fn hover_electrical(
+pub(super) fn hover_electrical(
     motor: &MotorModel,
     battery: &BatteryModel,
     n_motors: u32,
@@ -439,7 +439,7 @@ struct BatteryFile {
 }
 
 /// Parses and checks a motor catalogue (the format of `configs/catalogue/motors.toml`).
-pub fn parse_motor_catalogue(text: &str, origin: &str) -> Result<Catalogue<MotorModel>, SimError> {
+pub(super) fn parse_motor_catalogue(text: &str, origin: &str) -> Result<Catalogue<MotorModel>, SimError> {
     let f: MotorFile = toml::from_str(text).map_err(|e| SimError::from_toml(origin, text, e))?;
     for (k, m) in f.motor.iter().enumerate() {
         m.validate(origin, &format!("motor[{k}]"))?;
@@ -452,7 +452,7 @@ pub fn parse_motor_catalogue(text: &str, origin: &str) -> Result<Catalogue<Motor
 }
 
 /// Parses and checks a battery catalogue (the format of `configs/catalogue/batteries.toml`).
-pub fn parse_battery_catalogue(text: &str, origin: &str) -> Result<Catalogue<BatteryModel>, SimError> {
+pub(super) fn parse_battery_catalogue(text: &str, origin: &str) -> Result<Catalogue<BatteryModel>, SimError> {
     let f: BatteryFile = toml::from_str(text).map_err(|e| SimError::from_toml(origin, text, e))?;
     for (k, b) in f.battery.iter().enumerate() {
         b.validate(origin, &format!("battery[{k}]"))?;

@@ -50,7 +50,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = seed)]
     pub seed: u64,
     /// Total environment steps (samples)
-    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 1, flyby_rl::config::MAX_TOTAL_STEPS))]
+    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 1, flyby_rl::MAX_TOTAL_STEPS))]
     pub steps: Option<u64>,
     /// Advance through the task's curriculum levels (`--curriculum=false` turns a config's off)
     #[arg(long, num_args = 0..=1, default_missing_value = "true")]
@@ -129,7 +129,7 @@ pub struct ExperimentArgs {
     #[arg(long, default_value_t = 3, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 1, 1000))]
     pub seeds: u64,
     /// Environment steps per run (default depends on the study)
-    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 1, flyby_rl::config::MAX_TOTAL_STEPS))]
+    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 1, flyby_rl::MAX_TOTAL_STEPS))]
     pub steps: Option<u64>,
     /// Output directory for metrics, policies and the plot
     #[arg(long, default_value = "out/experiments")]
