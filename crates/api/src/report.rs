@@ -113,6 +113,10 @@ pub struct CandidateInfo {
     #[schema(value_type = Object)]
     pub vehicle: serde_json::Value,
     pub objectives: Option<BTreeMap<String, f64>>,
+    /// Each objective's standard error over the evaluation episodes (0 for the vehicle's own);
+    /// null when not stored (evaluated before schema 3, or not yet evaluated).
+    #[serde(default)]
+    pub objective_stderr: Option<BTreeMap<String, f64>>,
     #[schema(value_type = Object)]
     pub margins: serde_json::Value,
     pub rank: Option<u32>,
@@ -147,6 +151,10 @@ pub struct FrontMember {
     #[schema(value_type = Object)]
     pub vehicle: serde_json::Value,
     pub objectives: BTreeMap<String, f64>,
+    /// Each objective's standard error over the evaluation episodes (0 for the vehicle's
+    /// own); empty when not stored.
+    #[serde(default)]
+    pub objective_stderr: BTreeMap<String, f64>,
     #[schema(value_type = Object)]
     pub margins: serde_json::Value,
     /// NSGA-II rank in the population when last ranked (0 = first front); null once it left
@@ -188,7 +196,8 @@ fn csv_field(s: &str) -> String {
 
 impl ParetoExport {
     /// The front as CSV: one row per member; columns `candidate`, `generation`, `genome.*`,
-    /// `vehicle.*`, `objective.*`, `margin.*`, `rank`, `policy_id`.
+    /// `vehicle.*`, `objective.*`, `objective_stderr.*` (empty where not stored), `margin.*`,
+    /// `rank`, `policy_id`.
     pub fn to_csv(&self) -> String {
         let rows: Vec<Vec<(String, String)>> = self
             .front
@@ -204,6 +213,13 @@ impl ParetoExport {
                     let v = m.objectives.get(&o.name).map_or(String::new(), |v| v.to_string());
                     cols.push((format!("objective.{}", o.name), v));
                 }
+                for o in &self.objectives {
+                    let v = m
+                        .objective_stderr
+                        .get(&o.name)
+                        .map_or(String::new(), |v| v.to_string());
+                    cols.push((format!("objective_stderr.{}", o.name), v));
+                }
                 flatten("margin.", &m.margins, &mut cols);
                 cols.push(("rank".into(), m.rank.map_or(String::new(), |r| r.to_string())));
                 cols.push((
@@ -218,6 +234,11 @@ impl ParetoExport {
             None => {
                 let mut h = vec!["candidate".to_string(), "generation".to_string()];
                 h.extend(self.objectives.iter().map(|o| format!("objective.{}", o.name)));
+                h.extend(
+                    self.objectives
+                        .iter()
+                        .map(|o| format!("objective_stderr.{}", o.name)),
+                );
                 h
             }
         };

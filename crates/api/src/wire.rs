@@ -275,6 +275,10 @@ pub struct CompleteRequest {
     /// The training-based objectives the job asked for (`flyby_codesign::CandidateResult`),
     /// averaged over its seeds. The server adds the vehicle's own objectives.
     pub objectives: BTreeMap<String, f64>,
+    /// Each of those objectives' standard error over the evaluation episodes, same keys;
+    /// optional (a worker that omits it stores none).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub objective_stderr: BTreeMap<String, f64>,
     /// One outcome object per training seed (stored as given).
     #[schema(value_type = Vec<Object>)]
     pub seeds: Vec<serde_json::Value>,
@@ -296,6 +300,14 @@ impl Validate for CompleteRequest {
         for (k, v) in &self.objectives {
             if !v.is_finite() {
                 return Err(ApiError::invalid(format!("objectives.{k}"), "must be finite"));
+            }
+        }
+        for (k, v) in &self.objective_stderr {
+            if !(v.is_finite() && *v >= 0.0) {
+                return Err(ApiError::invalid(
+                    format!("objective_stderr.{k}"),
+                    "must be finite and >= 0",
+                ));
             }
         }
         if self.seeds.is_empty() || self.seeds.len() > MAX_SEEDS {

@@ -56,7 +56,31 @@ fn train_then_eval_round_trip() {
     let j: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
     let mut keys: Vec<&str> = j.as_object().unwrap().keys().map(|k| k.as_str()).collect();
     keys.sort();
-    assert_eq!(keys, ["episodes", "mean_length", "mean_return", "success_rate"]);
+    let mut want = vec!["episodes", "mean_length"];
+    for k in [
+        "energy_per_lap_wh",
+        "flight_endurance_min",
+        "lap_time_s",
+        "max_tilt_deg",
+        "mean_return",
+        "mission_energy_wh",
+        "position_rmse_m",
+        "success_rate",
+    ] {
+        want.push(k);
+    }
+    let stderr: Vec<String> = want[2..].iter().map(|k| format!("{k}_stderr")).collect();
+    want.extend(stderr.iter().map(|s| s.as_str()));
+    want.sort();
+    assert_eq!(keys, want);
+    // hover on the default (electrical) quad: energy metered, no laps
+    assert!(j["mission_energy_wh"].as_f64().unwrap() > 0.0, "{j}");
+    assert!(j["flight_endurance_min"].as_f64().unwrap() > 0.0, "{j}");
+    assert!(j["position_rmse_m_stderr"].as_f64().unwrap() >= 0.0, "{j}");
+    assert!(
+        j["lap_time_s"].is_null() && j["energy_per_lap_wh"].is_null(),
+        "{j}"
+    );
     assert_eq!(j["episodes"], 8);
     let len = j["mean_length"].as_f64().unwrap();
     assert!((1.0..=500.0).contains(&len), "{len}");

@@ -176,3 +176,60 @@ fn bad_study_input_is_refused_before_the_database_is_touched() {
     assert!(!out.status.success());
     assert!(!d.join("none.db").exists());
 }
+
+#[test]
+fn compare_trains_the_baseline_like_a_candidate_and_says_who_dominates_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut s = TinyStudy::new("tiny-compare");
+    s.generations = 1;
+    s.write(d, "tiny.toml");
+    ok(&flyby(&["study", "run", "tiny.toml", "--json"], d));
+    let export = ok(&flyby(&["pareto", "export", "1", "--format", "json"], d));
+    // every front member carries a standard error per objective: the vehicle's own is exact
+    for m in export["front"].as_array().unwrap() {
+        let se = &m["objective_stderr"];
+        assert_eq!(se["hover_endurance_min"], 0.0, "{m}");
+        assert!(se["mean_return"].as_f64().unwrap() > 0.0, "12 episodes vary: {m}");
+    }
+    let r = ok(&flyby(
+        &[
+            "study",
+            "compare",
+            "1",
+            "--baseline",
+            "quad450",
+            "--json",
+            "--plot",
+            "cmp.svg",
+        ],
+        d,
+    ));
+    let base = &r["objectives"];
+    assert!(base["mean_return"].as_f64().unwrap().is_finite(), "{r}");
+    assert!(base["hover_endurance_min"].as_f64().unwrap() > 0.0, "{r}");
+    // the verdicts, recomputed here from the numbers (both objectives are maximised)
+    let members = r["members"].as_array().unwrap();
+    assert_eq!(members.len(), export["front"].as_array().unwrap().len());
+    let mut dominating = 0;
+    for m in members {
+        let o = &m["objectives"];
+        let cmp = |k: &str| o[k].as_f64().unwrap().total_cmp(&base[k].as_f64().unwrap());
+        let (a, b) = (cmp("mean_return"), cmp("hover_endurance_min"));
+        use std::cmp::Ordering::*;
+        let dominates = a != Less && b != Less && (a == Greater || b == Greater);
+        assert_eq!(m["dominates"].as_bool().unwrap(), dominates, "{m} vs {base}");
+        dominating += usize::from(dominates);
+    }
+    assert_eq!(r["dominating"], dominating);
+    let svg = std::fs::read_to_string(d.join("cmp.svg")).unwrap();
+    assert!(svg.contains("baseline quad450"), "the plot marks the baseline");
+    // a baseline that is neither a preset nor a file: named in the error
+    let bad = flyby(&["study", "compare", "1", "--baseline", "nope-450"], d);
+    assert!(!bad.status.success());
+    assert!(
+        common::text(&bad.stderr).contains("--baseline `nope-450`"),
+        "{}",
+        common::text(&bad.stderr)
+    );
+}

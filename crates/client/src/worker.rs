@@ -139,6 +139,7 @@ pub fn complete_request(
         worker_id,
         attempt,
         objectives: result.objectives,
+        objective_stderr: result.objective_stderr,
         seeds,
         policy_seed: result.policy_seed,
         wall_s: result.wall_s,
@@ -541,11 +542,18 @@ mod tests {
             mean_length: 100.0,
             mean_success_length: Some(80.5),
             episodes: 4,
+            success_rate_stderr: 0.25,
+            mean_return_stderr: 1.5,
+            flight: None,
         };
         CandidateResult {
             objectives: BTreeMap::from([
                 ("success_rate".to_string(), 0.5),
                 ("mean_return".to_string(), -12.345678901234567),
+            ]),
+            objective_stderr: BTreeMap::from([
+                ("success_rate".to_string(), 0.25),
+                ("mean_return".to_string(), 1.5),
             ]),
             seeds: vec![flyby_codesign::SeedOutcome {
                 seed: u64::MAX - 3,

@@ -55,6 +55,10 @@ pub struct SeedOutcome {
 pub struct CandidateResult {
     /// The training-based objectives asked for, averaged over the seeds.
     pub objectives: BTreeMap<String, f64>,
+    /// Standard error of each of those over the evaluation episodes (`sqrt(sum se_i^2) / k`
+    /// over the k seeds: the episode noise of the averaged value; the spread between seeds
+    /// is `flyby study noise`'s).
+    pub objective_stderr: BTreeMap<String, f64>,
     pub seeds: Vec<SeedOutcome>,
     /// The policy of the seed with the highest held-out mean return.
     pub policy: Policy,
@@ -174,30 +178,30 @@ impl Scores {
         let time_limit_s = f64::from(spec.env.episode_steps.unwrap_or(task.spec.episode_steps)) * dt;
         let n = seeds.len() as f64;
         let mut objectives = BTreeMap::new();
+        let mut objective_stderr = BTreeMap::new();
         for kind in &spec.objectives {
-            let value = match kind {
-                ObjectiveKind::SuccessRate => seeds.iter().map(|s| s.eval.success_rate).sum::<f64>() / n,
-                ObjectiveKind::MeanReturn => seeds.iter().map(|s| s.eval.mean_return).sum::<f64>() / n,
-                ObjectiveKind::LapTime => {
-                    seeds
-                        .iter()
-                        .map(|s| lap_time_s(&s.eval, dt, time_limit_s))
-                        .sum::<f64>()
-                        / n
-                }
-                other => {
-                    return Err(CodesignError::invalid(
+            let (mut sum, mut var) = (0.0, 0.0);
+            for s in &seeds {
+                let (v, se) = kind.from_eval(&s.eval, dt, time_limit_s).ok_or_else(|| {
+                    CodesignError::invalid(
                         "candidate",
                         "objectives",
-                        format!("{} does not come from training", other.name()),
-                    ));
-                }
-            };
-            objectives.insert(kind.name().to_string(), value);
+                        format!(
+                            "{} does not come from this candidate's evaluation episodes",
+                            kind.name()
+                        ),
+                    )
+                })?;
+                sum += v;
+                var += se * se;
+            }
+            objectives.insert(kind.name().to_string(), sum / n);
+            objective_stderr.insert(kind.name().to_string(), var.sqrt() / n);
         }
         let (_, policy_seed, policy) = self.best.expect("at least one seed");
         Ok(CandidateResult {
             objectives,
+            objective_stderr,
             seeds,
             policy,
             policy_seed,
@@ -365,15 +369,6 @@ impl TrainHooks for SharedSeedHooks<'_, '_, '_> {
     }
 }
 
-/// Mean completion time with failures counted at the time limit: success_rate x (mean length of
-/// the successful episodes) + (1 - success_rate) x the limit.
-fn lap_time_s(e: &EvalReport, dt: f64, time_limit_s: f64) -> f64 {
-    match e.mean_success_length {
-        Some(len) => e.success_rate * len * dt + (1.0 - e.success_rate) * time_limit_s,
-        None => time_limit_s,
-    }
-}
-
 /// Spread of each objective over training seeds for one genome.
 #[derive(Clone, Debug, Serialize)]
 pub struct NoiseReport {
@@ -442,10 +437,15 @@ pub fn objective_noise(
             format!("the genome is not trained: {}", p.reason.unwrap_or_default()),
         )
     })?;
-    let mut kinds = vec![ObjectiveKind::SuccessRate, ObjectiveKind::MeanReturn];
-    if study.task.spec.kind != flyby_sim::TaskKind::Hover {
-        kinds.push(ObjectiveKind::LapTime);
-    }
+    // every training objective this task and vehicle can produce
+    let hover = study.task.spec.kind == flyby_sim::TaskKind::Hover;
+    let vehicle = job.vehicle(tables)?;
+    let electrical = vehicle.battery().is_some();
+    let kinds: Vec<ObjectiveKind> = ObjectiveKind::ALL
+        .into_iter()
+        .filter(|k| k.needs_training() && !(hover && k.needs_lap()))
+        .filter(|k| electrical || k.needs_electrical() == (false, false))
+        .collect();
     let mut values: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     let mut first_policy = None;
     for &seed in seeds {
@@ -462,7 +462,6 @@ pub fn objective_noise(
     }
     // The same policy on fresh evaluation episodes.
     let policy = first_policy.expect("at least one seed");
-    let vehicle = job.vehicle(tables)?;
     let task = job.task()?;
     let dt = job.env.dt;
     let limit_s = f64::from(job.env.episode_steps.unwrap_or(task.spec.episode_steps)) * dt;
@@ -478,12 +477,9 @@ pub fn objective_noise(
             task.num_levels() - 1,
         )?;
         for kind in &kinds {
-            let v = match kind {
-                ObjectiveKind::SuccessRate => e.success_rate,
-                ObjectiveKind::MeanReturn => e.mean_return,
-                _ => lap_time_s(&e, dt, limit_s),
-            };
-            eval_values.entry(kind.name().to_string()).or_default().push(v);
+            if let Some((v, _)) = kind.from_eval(&e, dt, limit_s) {
+                eval_values.entry(kind.name().to_string()).or_default().push(v);
+            }
         }
     }
     Ok(NoiseReport {

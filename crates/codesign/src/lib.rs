@@ -33,10 +33,19 @@
 //!   (integer), `motor`, `battery` (integer catalogue indices). Bounds must lie inside the
 //!   rule's one home (the rotor crate's limits, the catalogues' sizes). Any rotor gene turns
 //!   the measured APC blade into the parametric blade on the same base shape.
-//! - **Objectives**: `success_rate`, `mean_return`, `lap_time_s` (failures count as the time
-//!   limit, so it is defined for every policy) from the trained policy;
-//!   `hover_electrical_power_w`, `hover_endurance_min`, `mass_kg`, `span_m` from the vehicle
-//!   (direct BEM solves, deterministic).
+//! - **Objectives** from the flights the trained policy flies on the held-out episodes
+//!   ([`ObjectiveKind::from_eval`], each with its standard error over the episodes, stored
+//!   beside it): `mission_energy_wh`, `energy_per_lap_wh` (tracks), `flight_endurance_min`
+//!   (usable pack energy over the flown mean power), `position_rmse_m`, `max_tilt_deg`,
+//!   `lap_time_s` (failures count as the time limit, so it is defined for every policy),
+//!   `success_rate` and `mean_return` (a reward-shaping sum: available, used by no bundled
+//!   study); from the vehicle (direct BEM solves, deterministic, standard error 0):
+//!   `hover_electrical_power_w`, `hover_endurance_min`, `mass_kg`, `span_m`. A study file is
+//!   refused, naming `objective[k].name`, when its task cannot give an objective (a lap on
+//!   hover) or its vehicle cannot meter it (energy without an electrical motor and battery).
+//! - **Stop rule**: a periodic evaluation at or above `stop_at` stops training only when a
+//!   second, independent episode set agrees (the first is looked at every few updates, so
+//!   its maximum is optimistic).
 //! - **Constraints** are the simulator's margins (`flyby_sim::feasibility`), told to NSGA-II
 //!   as `g` values. **An infeasible genome is not trained** (geometry or otherwise): Deb's
 //!   rules rank an infeasible candidate by its violation alone and never compare its
@@ -78,6 +87,7 @@
 //!   without `--config`, and every study, train as well as the tuned commands.
 
 mod candidate;
+mod compare;
 mod error;
 mod experiment;
 mod genome;
@@ -91,6 +101,7 @@ pub use candidate::{
     CandidateHooks, CandidateResult, CandidateSpec, NoiseReport, ObjectiveSpread, SeedOutcome,
     objective_noise, train_candidate, train_candidates,
 };
+pub use compare::{BaselineComparison, MemberVsBaseline, compare_baseline};
 pub use error::{CodesignError, DivergedRun};
 pub use experiment::{
     EXPERIMENTS, ExperimentHooks, Variant, VariantRuns, experiment_variants, mean_band, run_experiment,

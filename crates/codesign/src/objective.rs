@@ -28,10 +28,30 @@ pub enum ObjectiveKind {
     /// Tip-to-tip span (rotor disks included), m.
     #[serde(rename = "span_m")]
     Span,
+    /// Electrical energy drawn from the battery per evaluation episode, Wh, metered step by
+    /// step in the simulator (needs an electrical motor and a battery). A short, crashed
+    /// episode costs less: pair it with `success_rate`, or use `energy_per_lap_wh`.
+    #[serde(rename = "mission_energy_wh")]
+    MissionEnergy,
+    /// Energy per lap of the track, Wh: the episodes' energy over their laps, a failed
+    /// episode counting the fraction of its targets it passed (at least one target). Track
+    /// and reach tasks only; needs an electrical motor and a battery.
+    #[serde(rename = "energy_per_lap_wh")]
+    EnergyPerLap,
+    /// Usable battery energy over the mean electrical power of the flown episodes, min: the
+    /// endurance of this airframe flying this mission with this controller.
+    #[serde(rename = "flight_endurance_min")]
+    FlightEndurance,
+    /// Root-mean-square distance to the reference path (hover: the hold point), m.
+    #[serde(rename = "position_rmse_m")]
+    PositionRmse,
+    /// Largest tilt from vertical over an episode, deg (mean over episodes).
+    #[serde(rename = "max_tilt_deg")]
+    MaxTilt,
 }
 
 impl ObjectiveKind {
-    pub const ALL: [ObjectiveKind; 7] = [
+    pub const ALL: [ObjectiveKind; 12] = [
         ObjectiveKind::SuccessRate,
         ObjectiveKind::MeanReturn,
         ObjectiveKind::LapTime,
@@ -39,6 +59,11 @@ impl ObjectiveKind {
         ObjectiveKind::HoverEndurance,
         ObjectiveKind::Mass,
         ObjectiveKind::Span,
+        ObjectiveKind::MissionEnergy,
+        ObjectiveKind::EnergyPerLap,
+        ObjectiveKind::FlightEndurance,
+        ObjectiveKind::PositionRmse,
+        ObjectiveKind::MaxTilt,
     ];
 
     /// The name used in study files, JSON output and the database.
@@ -51,6 +76,11 @@ impl ObjectiveKind {
             ObjectiveKind::HoverEndurance => "hover_endurance_min",
             ObjectiveKind::Mass => "mass_kg",
             ObjectiveKind::Span => "span_m",
+            ObjectiveKind::MissionEnergy => "mission_energy_wh",
+            ObjectiveKind::EnergyPerLap => "energy_per_lap_wh",
+            ObjectiveKind::FlightEndurance => "flight_endurance_min",
+            ObjectiveKind::PositionRmse => "position_rmse_m",
+            ObjectiveKind::MaxTilt => "max_tilt_deg",
         }
     }
 
@@ -58,21 +88,74 @@ impl ObjectiveKind {
         ObjectiveKind::ALL.into_iter().find(|k| k.name() == name)
     }
 
-    /// Whether the value needs a trained policy.
+    /// Whether the value needs a trained policy (it comes from the evaluation episodes).
     pub fn needs_training(self) -> bool {
-        matches!(
+        !matches!(
             self,
-            ObjectiveKind::SuccessRate | ObjectiveKind::MeanReturn | ObjectiveKind::LapTime
+            ObjectiveKind::HoverPower
+                | ObjectiveKind::HoverEndurance
+                | ObjectiveKind::Mass
+                | ObjectiveKind::Span
         )
+    }
+
+    /// Whether the value needs laps (a reach, waypoint or gate task; hover has none).
+    pub fn needs_lap(self) -> bool {
+        matches!(self, ObjectiveKind::LapTime | ObjectiveKind::EnergyPerLap)
+    }
+
+    /// What the vehicle must have for the value: an electrical motor, and a battery.
+    pub fn needs_electrical(self) -> (bool, bool) {
+        match self {
+            ObjectiveKind::HoverPower => (true, false),
+            ObjectiveKind::HoverEndurance
+            | ObjectiveKind::MissionEnergy
+            | ObjectiveKind::EnergyPerLap
+            | ObjectiveKind::FlightEndurance => (true, true),
+            _ => (false, false),
+        }
+    }
+
+    /// The value of a training objective from one evaluation, with its standard error over
+    /// the episodes; `None` for a vehicle objective, or when the evaluation has no flight
+    /// metrics for it (no electrical drive metered). `time_limit_s` is what a failed
+    /// episode counts for `lap_time_s`.
+    pub fn from_eval(self, e: &flyby_rl::EvalReport, dt: f64, time_limit_s: f64) -> Option<(f64, f64)> {
+        let stat = |s: Option<flyby_rl::Stat>| s.map(|s| (s.mean, s.stderr));
+        let flight = e.flight.as_ref();
+        match self {
+            ObjectiveKind::SuccessRate => Some((e.success_rate, e.success_rate_stderr)),
+            ObjectiveKind::MeanReturn => Some((e.mean_return, e.mean_return_stderr)),
+            ObjectiveKind::LapTime => {
+                // the mean as the success split (bit for bit what studies stored before the
+                // per-episode lap times), the standard error from those
+                let lap = match e.mean_success_length {
+                    Some(len) => e.success_rate * len * dt + (1.0 - e.success_rate) * time_limit_s,
+                    None => time_limit_s,
+                };
+                let stderr = flight.and_then(|f| f.lap_time_s).map_or(0.0, |s| s.stderr);
+                Some((lap, stderr))
+            }
+            ObjectiveKind::MissionEnergy => stat(flight?.mission_energy_wh),
+            ObjectiveKind::EnergyPerLap => stat(flight?.energy_per_lap_wh),
+            ObjectiveKind::FlightEndurance => stat(flight?.flight_endurance_min),
+            ObjectiveKind::PositionRmse => stat(flight.map(|f| f.position_rmse_m)),
+            ObjectiveKind::MaxTilt => stat(flight.map(|f| f.max_tilt_deg)),
+            ObjectiveKind::HoverPower
+            | ObjectiveKind::HoverEndurance
+            | ObjectiveKind::Mass
+            | ObjectiveKind::Span => None,
+        }
     }
 
     /// The sense in which the quantity is better (used only to warn about a study that
     /// optimises it the other way round).
     pub fn natural_direction(self) -> Direction {
         match self {
-            ObjectiveKind::SuccessRate | ObjectiveKind::MeanReturn | ObjectiveKind::HoverEndurance => {
-                Direction::Maximize
-            }
+            ObjectiveKind::SuccessRate
+            | ObjectiveKind::MeanReturn
+            | ObjectiveKind::HoverEndurance
+            | ObjectiveKind::FlightEndurance => Direction::Maximize,
             _ => Direction::Minimize,
         }
     }

@@ -97,16 +97,35 @@ impl Study {
     /// feasibility.
     pub fn prepare(&self, x: &[f64]) -> Prepared {
         let genome = genome::genome_map(&self.genes, x);
+        match genome::apply(&self.genes, x, &self.base_vehicle) {
+            Ok(spec) => self.prepare_spec(genome, spec),
+            Err(e) => Prepared {
+                genome,
+                vehicle: None,
+                margins: None,
+                job: None,
+                reason: Some(e.to_string()),
+            },
+        }
+    }
+
+    /// A whole vehicle (no genome: a baseline such as the stock base vehicle) under this
+    /// study's constraints, training recipe, seeds and evaluation episodes.
+    pub fn prepare_vehicle(&self, spec: flyby_sim::VehicleSpec) -> Prepared {
+        self.prepare_spec(serde_json::Map::new(), spec)
+    }
+
+    fn prepare_spec(
+        &self,
+        genome: serde_json::Map<String, serde_json::Value>,
+        spec: flyby_sim::VehicleSpec,
+    ) -> Prepared {
         let fail = |reason: String| Prepared {
             genome: genome.clone(),
             vehicle: None,
             margins: None,
             job: None,
             reason: Some(reason),
-        };
-        let spec = match genome::apply(&self.genes, x, &self.base_vehicle) {
-            Ok(s) => s,
-            Err(e) => return fail(e.to_string()),
         };
         let f = match feasibility(&spec, &self.file.constraints) {
             Ok(f) => f,

@@ -303,11 +303,15 @@ impl Study {
             stop_at: t.stop_at.unwrap_or(recipe.eval.stop_at),
         };
         periodic_eval.validate(&format!("{origin} [training]"))?;
-        let needs_track = objectives.iter().any(|(k, _)| *k == ObjectiveKind::LapTime);
-        if needs_track && task.spec.kind == flyby_sim::TaskKind::Hover {
+        if task.spec.kind == flyby_sim::TaskKind::Hover
+            && let Some(k) = objectives.iter().position(|(k, _)| k.needs_lap())
+        {
             return Err(bad(
-                "objective",
-                "lap_time_s needs a reach, waypoint or gate task (hover has no lap)".into(),
+                &format!("objective[{k}].name"),
+                format!(
+                    "{} needs a reach, waypoint or gate task (hover has no lap)",
+                    objectives[k].0.name()
+                ),
             ));
         }
         // evaluation
@@ -344,16 +348,12 @@ impl Study {
             self.base_vehicle.is_electrical() || self.genes.iter().any(|(g, _, _)| *g == Gene::Motor);
         let battery =
             self.base_vehicle.battery.is_some() || self.genes.iter().any(|(g, _, _)| *g == Gene::Battery);
-        for (k, _) in &self.objectives {
-            let ok = match k {
-                ObjectiveKind::HoverPower => electrical,
-                ObjectiveKind::HoverEndurance => electrical && battery,
-                _ => true,
-            };
-            if !ok {
+        for (i, (k, _)) in self.objectives.iter().enumerate() {
+            let (needs_motor, needs_battery) = k.needs_electrical();
+            if (needs_motor && !electrical) || (needs_battery && !battery) {
                 return Err(CodesignError::invalid(
                     &self.origin,
-                    "objective",
+                    &format!("objective[{i}].name"),
                     format!(
                         "{} needs an electrical motor and a battery: give the base vehicle a [motor] with kv and a [battery], or evolve `motor` and `battery`",
                         k.name()

@@ -153,16 +153,32 @@ fn eval_due(spec: &RunSpec<'_>, upd: usize) -> bool {
     spec.eval.as_ref().is_some_and(|pe| upd.is_multiple_of(pe.every))
 }
 
-/// The periodic evaluation of `policy` at `level` (seed `seed ^ 0xE7A1`).
-fn periodic_eval(spec: &RunSpec<'_>, policy: &Policy, level: usize) -> Result<EvalReport, CodesignError> {
+/// Seed of the periodic evaluations' episodes (the same set every time).
+const PERIODIC_EVAL_SEED: u64 = 0xE7A1;
+/// Seed of the stop rule's confirming episodes: a second set, independent of the first.
+const CONFIRM_EVAL_SEED: u64 = 0xC0F1_5EED;
+
+/// The periodic evaluation of `policy` at `level` (seed `seed ^ 0xE7A1`), or the stop rule's
+/// confirmation on independent episodes (`confirm`).
+fn periodic_eval(
+    spec: &RunSpec<'_>,
+    policy: &Policy,
+    level: usize,
+    confirm: bool,
+) -> Result<EvalReport, CodesignError> {
     let pe = spec.eval.as_ref().expect("an evaluation is configured");
+    let salt = if confirm {
+        CONFIRM_EVAL_SEED
+    } else {
+        PERIODIC_EVAL_SEED
+    };
     evaluate_policy(
         policy,
         spec.vehicle,
         spec.task,
         spec.env_cfg,
         pe.episodes,
-        spec.seed ^ 0xE7A1,
+        spec.seed ^ salt,
         level,
     )
 }
@@ -209,7 +225,7 @@ impl RunState {
         {
             let r = match done_eval {
                 Some(r) => r?,
-                None => periodic_eval(spec, &snapshot()?, level)?,
+                None => periodic_eval(spec, &snapshot()?, level, false)?,
             };
             line["eval_success_rate"] = r.success_rate.into();
             line["eval_mean_return"] = r.mean_return.into();
@@ -217,8 +233,15 @@ impl RunState {
             line["eval_wall_s"] = self.started.elapsed().as_secs_f64().into();
             // Stop only once the curriculum (if any) is at its last level.
             let top = level + 1 >= levels || !spec.cfg.curriculum;
+            // The evaluation that fires the rule is a maximum over many looks at one episode
+            // set, so it is optimistic: the stop holds only if a second, independent set of
+            // episodes agrees (BENCHMARKS.md, "Stop rule").
             if top && r.success_rate >= pe.stop_at {
-                self.stop = Some(StopReason::Target);
+                let c = periodic_eval(spec, &snapshot()?, level, true)?;
+                line["eval_confirm_success_rate"] = c.success_rate.into();
+                if c.success_rate >= pe.stop_at {
+                    self.stop = Some(StopReason::Target);
+                }
             }
             this_eval = Some(r);
             self.eval = Some(r);
@@ -383,7 +406,12 @@ pub fn train_cohort(
         let mut evals: Vec<Option<Result<EvalReport, CodesignError>>> = (0..k).map(|_| None).collect();
         let done: Vec<(usize, Result<EvalReport, CodesignError>)> = due
             .into_par_iter()
-            .map(|(a, p)| (a, p.and_then(|p| periodic_eval(&specs[a], &p, levels_now[a]))))
+            .map(|(a, p)| {
+                (
+                    a,
+                    p.and_then(|p| periodic_eval(&specs[a], &p, levels_now[a], false)),
+                )
+            })
             .collect();
         for (a, r) in done {
             evals[a] = Some(r);

@@ -38,6 +38,31 @@ name = "success_rate"
 direction = "maximize"
 "#;
 
+/// `text` on the fixed-speed micro quad (no motor model, no battery), its genome without
+/// rotor genes.
+fn crazyflie(text: &str) -> String {
+    let s = text.replace("base = \"quad450\"", "base = \"crazyflie\"");
+    let cut = s.find("[[genome]]").unwrap();
+    let end = s.find("[[objective]]").unwrap();
+    format!(
+        "{}[[genome]]\nname = \"arm_length_m\"\nlower = 0.03\nupper = 0.05\n{}",
+        &s[..cut],
+        &s[end..]
+    )
+}
+
+#[test]
+fn flight_metrics_are_objectives_where_the_task_and_vehicle_give_them() {
+    // tracks give laps and energy; any vehicle gives tracking and tilt
+    let track = BASE.replace("task = \"hover\"", "task = \"figure8\"").replace(
+        "name = \"success_rate\"",
+        "name = \"energy_per_lap_wh\"\ndirection = \"minimize\"\n[[objective]]\nname = \"position_rmse_m\"",
+    );
+    Study::from_toml_str(&track, "t.toml").unwrap();
+    let micro = crazyflie(&BASE.replace("name = \"success_rate\"", "name = \"max_tilt_deg\""));
+    Study::from_toml_str(&micro, "t.toml").unwrap();
+}
+
 fn err(text: &str) -> String {
     match Study::from_toml_str(text, "study.toml") {
         Ok(_) => panic!("accepted:\n{text}"),
@@ -127,7 +152,20 @@ fn bad_input_names_the_key_and_the_rule() {
         ),
         (
             BASE.replace("name = \"success_rate\"", "name = \"lap_time_s\""),
-            &["lap_time_s", "hover"],
+            &["objective[1].name", "lap_time_s", "hover"],
+        ),
+        // a flight metric the task cannot produce, one the vehicle cannot meter
+        (
+            BASE.replace("name = \"success_rate\"", "name = \"energy_per_lap_wh\""),
+            &["objective[1].name", "energy_per_lap_wh", "hover has no lap"],
+        ),
+        (
+            crazyflie(&BASE.replace("name = \"success_rate\"", "name = \"mission_energy_wh\"")),
+            &["objective[1].name", "mission_energy_wh", "electrical motor"],
+        ),
+        (
+            crazyflie(&BASE.replace("name = \"success_rate\"", "name = \"flight_endurance_min\"")),
+            &["objective[1].name", "flight_endurance_min", "battery"],
         ),
     ];
     for (text, needles) in cases {

@@ -619,6 +619,8 @@ impl GpuTrainer {
                     length: e.length,
                     success: e.success,
                     level: e.level,
+                    // training episodes; flight metrics come from the CPU evaluation
+                    flight: None,
                 })
                 .collect();
             let thresholds = &self.thresholds;

@@ -13,6 +13,8 @@ pub struct Episode {
     pub length: u32,
     pub success: bool,
     pub level: usize,
+    /// The simulator's flight metrics of the episode (`None` from environments without them).
+    pub flight: Option<flyby_sim::FlightStats>,
 }
 
 /// Output buffers of one batched step (reused between steps).
@@ -73,6 +75,11 @@ pub trait VecEnv: Send {
     fn level_success_threshold(&self, _level: usize) -> f32 {
         1.0
     }
+    /// Usable energy of the vehicle's pack, J (`None` without one): turns the flown mean
+    /// power into a flight endurance.
+    fn usable_energy_j(&self) -> Option<f64> {
+        None
+    }
 }
 
 impl<E: VecEnv + ?Sized> VecEnv for Box<E> {
@@ -105,6 +112,9 @@ impl<E: VecEnv + ?Sized> VecEnv for Box<E> {
     }
     fn level_success_threshold(&self, level: usize) -> f32 {
         (**self).level_success_threshold(level)
+    }
+    fn usable_energy_j(&self) -> Option<f64> {
+        (**self).usable_energy_j()
     }
 }
 
@@ -230,6 +240,7 @@ impl VecEnv for PointMass {
                     length: self.t[e],
                     success: !crashed && d < 0.1,
                     level: self.level,
+                    flight: None,
                 });
                 self.reset(e);
             }

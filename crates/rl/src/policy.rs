@@ -752,6 +752,112 @@ pub struct EvalReport {
     /// Mean length of the successful episodes, steps (`None` when none succeeded).
     pub mean_success_length: Option<f64>,
     pub episodes: usize,
+    /// Standard errors of the success rate and the mean return over the episodes.
+    pub success_rate_stderr: f64,
+    pub mean_return_stderr: f64,
+    /// Flight metrics over the episodes (`None` from environments without them).
+    pub flight: Option<FlightReport>,
+}
+
+/// A mean over evaluation episodes with its standard error (sample standard deviation over
+/// `sqrt(n)`; 0 for a single episode).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Stat {
+    pub mean: f64,
+    pub stderr: f64,
+}
+
+impl Stat {
+    /// The mean of `values` and its standard error; `values` must not be empty.
+    pub fn of(values: &[f64]) -> Stat {
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let stderr = if values.len() > 1 {
+            let ss: f64 = values.iter().map(|v| (v - mean).powi(2)).sum();
+            (ss / (n - 1.0) / n).sqrt()
+        } else {
+            0.0
+        };
+        Stat { mean, stderr }
+    }
+}
+
+/// The flight metrics of an evaluation, each a mean over its episodes with a standard error.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct FlightReport {
+    /// Electrical energy drawn from the pack per episode, Wh (`None` without an electrical
+    /// drive; short, crashed episodes cost less: pair it with the success rate).
+    pub mission_energy_wh: Option<Stat>,
+    /// Mean electrical power of each episode (its energy over its duration), W.
+    pub mean_power_w: Option<Stat>,
+    /// Usable pack energy over the mean power, min: how long this airframe flies this
+    /// mission with this controller (standard error by the delta method).
+    pub flight_endurance_min: Option<Stat>,
+    /// Energy per lap, Wh (tracks only): the episodes' energy over their laps, a failed
+    /// episode counting the fraction of its targets it passed (a ratio estimator with its
+    /// delta-method standard error; at least one target is counted); `None` on hover.
+    pub energy_per_lap_wh: Option<Stat>,
+    /// Root-mean-square distance to the reference path, m.
+    pub position_rmse_m: Stat,
+    /// Largest tilt from vertical, deg.
+    pub max_tilt_deg: Stat,
+    /// Lap time, s, a failed episode counting the time limit (`None` on hover).
+    pub lap_time_s: Option<Stat>,
+}
+
+impl FlightReport {
+    /// The report over `eps` (every one with its flight metrics, at least one), for a pack of
+    /// `usable_energy_j` and a track (`laps`) or hover task.
+    fn of(eps: &[flyby_sim::FlightStats], usable_energy_j: Option<f64>, laps: bool) -> FlightReport {
+        let col = |f: &dyn Fn(&flyby_sim::FlightStats) -> f64| eps.iter().map(f).collect::<Vec<f64>>();
+        let energy: Option<Vec<f64>> = eps.iter().map(|e| e.energy_j).collect();
+        let power = energy.as_ref().map(|en| {
+            let p: Vec<f64> = en.iter().zip(eps).map(|(e, s)| e / s.duration_s).collect();
+            Stat::of(&p)
+        });
+        let endurance = match (power, usable_energy_j) {
+            (Some(p), Some(u)) if p.mean > 0.0 => Some(Stat {
+                mean: u / p.mean / 60.0,
+                stderr: u * p.stderr / (p.mean * p.mean) / 60.0,
+            }),
+            _ => None,
+        };
+        let per_lap = energy.as_ref().filter(|_| laps).map(|en| {
+            let frac = col(&|s| f64::from(s.targets_passed) / f64::from(s.targets_total.max(1)));
+            let (se, mut sf): (f64, f64) = (en.iter().sum(), frac.iter().sum());
+            // no episode passed a target: count one target, so the value stays finite and
+            // grows with the energy spent going nowhere
+            sf = sf.max(1.0 / f64::from(eps[0].targets_total.max(1)));
+            let n = en.len() as f64;
+            let r = se / sf;
+            let stderr = if en.len() > 1 {
+                let ss: f64 = en.iter().zip(&frac).map(|(e, f)| (e - r * f).powi(2)).sum();
+                (ss / (n * (n - 1.0))).sqrt() / (sf / n)
+            } else {
+                0.0
+            };
+            Stat {
+                mean: r / 3600.0,
+                stderr: stderr / 3600.0,
+            }
+        });
+        FlightReport {
+            mission_energy_wh: energy.as_ref().map(|en| {
+                let wh: Vec<f64> = en.iter().map(|e| e / 3600.0).collect();
+                Stat::of(&wh)
+            }),
+            mean_power_w: power,
+            flight_endurance_min: endurance,
+            energy_per_lap_wh: per_lap,
+            position_rmse_m: Stat::of(&col(&|s| s.position_rmse_m)),
+            max_tilt_deg: Stat::of(&col(&|s| s.max_tilt_deg)),
+            lap_time_s: eps
+                .iter()
+                .map(|s| s.lap_time_s)
+                .collect::<Option<Vec<f64>>>()
+                .map(|v| Stat::of(&v)),
+        }
+    }
 }
 
 /// Largest number of evaluation episodes (one per environment) of [`evaluate`].
@@ -795,6 +901,10 @@ pub fn evaluate(policy: &Policy, env: &mut dyn VecEnv, max_steps: usize) -> Resu
     let mut out = VecStep::default();
     let mut done = vec![false; n];
     let (mut left, mut succ, mut ret, mut len, mut succ_len) = (n, 0usize, 0.0f64, 0.0f64, 0.0f64);
+    // per episode, in finish order: return, success, flight metrics
+    let mut returns = Vec::with_capacity(n);
+    let mut successes = Vec::with_capacity(n);
+    let mut flights = Vec::with_capacity(n);
     for _ in 0..max_steps {
         if left == 0 {
             break;
@@ -810,6 +920,9 @@ pub fn evaluate(policy: &Policy, env: &mut dyn VecEnv, max_steps: usize) -> Resu
                 left -= 1;
                 succ += ep.success as usize;
                 ret += ep.episode_return as f64;
+                returns.push(ep.episode_return as f64);
+                successes.push(if ep.success { 1.0 } else { 0.0 });
+                flights.extend(ep.flight);
                 len += ep.length as f64;
                 if ep.success {
                     succ_len += ep.length as f64;
@@ -830,5 +943,11 @@ pub fn evaluate(policy: &Policy, env: &mut dyn VecEnv, max_steps: usize) -> Resu
         mean_length: len / nf,
         mean_success_length: (succ > 0).then(|| succ_len / succ as f64),
         episodes: n,
+        success_rate_stderr: Stat::of(&successes).stderr,
+        mean_return_stderr: Stat::of(&returns).stderr,
+        flight: (flights.len() == n).then(|| {
+            let laps = flights[0].task != flyby_sim::TaskKind::Hover;
+            FlightReport::of(&flights, env.usable_energy_j(), laps)
+        }),
     })
 }

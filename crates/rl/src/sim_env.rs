@@ -47,6 +47,9 @@ impl VecEnv for SimVecEnv {
     fn num_envs(&self) -> usize {
         self.env.num_envs()
     }
+    fn usable_energy_j(&self) -> Option<f64> {
+        self.env.usable_energy_j()
+    }
     fn obs_dim(&self) -> usize {
         flyby_sim::OBS_DIM
     }
@@ -78,6 +81,7 @@ impl VecEnv for SimVecEnv {
                 length: s.length,
                 success: s.success,
                 level: s.level,
+                flight: Some(s.flight),
             });
         }
     }

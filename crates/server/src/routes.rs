@@ -437,6 +437,7 @@ pub(crate) async fn complete_job(
     let study = st.study(row.study_id).await?;
     let result = TrainedResult {
         objectives: r.objectives,
+        objective_stderr: r.objective_stderr,
         seeds: r.seeds,
         policy_seed: r.policy_seed,
         wall_s: r.wall_s,

@@ -131,6 +131,16 @@
 //! `truncated` (bootstrap); `EpisodeSummary::final_obs` holds the last observation before
 //! the automatic reset.
 //!
+//! **Flight metrics** (`EpisodeSummary::flight`, [`FlightStats`]), accumulated every step:
+//! the electrical energy drawn from the pack (each motor's current `Q kv + i0` and voltage
+//! `w / kv + i R` from the rotor's speed and the shaft torque the table gave the step, the
+//! ESCs' input, the pack current with its internal-resistance sag, in f64), the squared
+//! distance to the reference path (the hold point, or the current leg of spawn -> target 1
+//! -> target 2 ...), the lowest cos(tilt), and targets passed. A steady hover meters the
+//! vehicle's direct-BEM `hover_electrical_power_w` (tested); the model has no rotor inertia
+//! and axial inflow only, so spinning up is free and forward flight gains no translational
+//! lift.
+//!
 //! # The batched environment
 //! Structure-of-arrays chunks of 128 environments (one `Vec<f32>` per field), rayon over
 //! chunks. Inside a chunk the physics, reward and observation passes run 8 lanes at a time
@@ -177,8 +187,8 @@ pub use dynamics::{
     Dynamics, MAX_ANGLE_RAD, Model, RATE_LIMIT, RigidState, THETA_LIMIT, parse_actions, rotation_matrix,
 };
 pub use env::{
-    BatchEnv, DomainRandomization, EnvConfig, EnvEpisode, EpisodeSummary, GpuGate, GpuImage, GpuLevel,
-    GpuParams, GpuTable, GpuTask, GpuVehicle, MAX_ENVS, StepOutput, rng_key,
+    BatchEnv, DomainRandomization, EnvConfig, EnvEpisode, EpisodeSummary, FlightStats, GpuGate, GpuImage,
+    GpuLevel, GpuParams, GpuTable, GpuTask, GpuVehicle, MAX_ENVS, StepOutput, rng_key,
 };
 pub use error::SimError;
 pub use task::{BUILTIN_TASKS, MAX_EPISODE_STEPS, Task, TaskKind, TaskSpec};

@@ -6,7 +6,7 @@ use crate::{Store, u64_from_db};
 use sqlx::sqlite::{SqliteConnection, SqliteRow};
 
 const SELECT_CANDIDATE: &str = "SELECT c.id, c.study_id, c.generation, c.evo_id, c.genome_json, \
-     c.vehicle_json, c.objectives_json, c.margins_json, c.metrics_summary_json, c.rank, \
+     c.vehicle_json, c.objectives_json, c.objective_stderr_json, c.margins_json, c.metrics_summary_json, c.rank, \
      c.crowding, c.status, c.failure_reason, c.policy_id, c.created_at, c.updated_at, \
      j.id AS job_id, j.state AS job_state, j.attempt, j.max_attempts, j.lease_owner, \
      j.lease_expires_at, j.last_error \
@@ -23,6 +23,7 @@ impl Store {
             genome_json: self.get(row, "genome_json")?,
             vehicle_json: self.get(row, "vehicle_json")?,
             objectives_json: self.get(row, "objectives_json")?,
+            objective_stderr_json: self.get(row, "objective_stderr_json")?,
             margins_json: self.get(row, "margins_json")?,
             metrics_summary_json: self.get(row, "metrics_summary_json")?,
             rank: self.get_opt_u32(row, "rank")?,

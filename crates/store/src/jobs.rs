@@ -234,8 +234,8 @@ impl Store {
         sqlx::query(
             "UPDATE candidates SET status = 'evaluated', objectives_json = ?2, \
              vehicle_json = COALESCE(?3, vehicle_json), margins_json = COALESCE(?4, margins_json), \
-             metrics_summary_json = ?5, policy_id = ?6, failure_reason = NULL, updated_at = ?7 \
-             WHERE id = ?1",
+             metrics_summary_json = ?5, policy_id = ?6, failure_reason = NULL, updated_at = ?7, \
+             objective_stderr_json = ?8 WHERE id = ?1",
         )
         .bind(candidate)
         .bind(&r.objectives_json)
@@ -244,6 +244,7 @@ impl Store {
         .bind(&r.metrics_summary_json)
         .bind(policy_id)
         .bind(now)
+        .bind(&r.objective_stderr_json)
         .execute(&mut *tx)
         .await
         .map_err(self.e())?;

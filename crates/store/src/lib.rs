@@ -43,7 +43,8 @@
 //!   `started_at`, `completed_at` (set exactly when completed).
 //! - `candidates`: `id`, `study_id`, `generation` (FK to generations),
 //!   `evo_id` (the optimizer's id, u64 bits, UNIQUE per study), `genome_json`,
-//!   `vehicle_json`, `objectives_json` (required once evaluated),
+//!   `vehicle_json`, `objectives_json` (required once evaluated), `objective_stderr_json`
+//!   (each objective's standard error, same keys; NULL before schema 3),
 //!   `margins_json`, `metrics_summary_json`, `rank`, `crowding`, `status`
 //!   (queued | running | evaluated | infeasible | failed | cancelled),
 //!   `failure_reason`, `policy_id` (FK policies), `created_at`, `updated_at`.

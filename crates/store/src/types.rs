@@ -217,6 +217,8 @@ pub struct ExpiredReport {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct JobOutcome {
     pub objectives_json: String,
+    /// Each objective's standard error over the evaluation episodes (same keys).
+    pub objective_stderr_json: Option<String>,
     pub vehicle_json: Option<String>,
     pub margins_json: Option<String>,
     pub metrics_summary_json: Option<String>,
@@ -248,6 +250,8 @@ pub struct CandidateRow {
     pub genome_json: String,
     pub vehicle_json: Option<String>,
     pub objectives_json: Option<String>,
+    /// `{name: stderr}` of the objectives (NULL before schema 3).
+    pub objective_stderr_json: Option<String>,
     pub margins_json: Option<String>,
     pub metrics_summary_json: Option<String>,
     pub rank: Option<u32>,

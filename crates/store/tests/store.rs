@@ -51,6 +51,7 @@ fn infeasible(evo_id: u64) -> NewCandidate {
 fn outcome(tag: u32, policy: Option<Vec<u8>>) -> JobOutcome {
     JobOutcome {
         objectives_json: format!("[{tag}.5, -1.25]"),
+        objective_stderr_json: Some(format!("[0.{tag}, 0.5]")),
         vehicle_json: None,
         margins_json: Some("{\"tw\":2.1}".to_string()),
         metrics_summary_json: Some("{\"return\":12.0}".to_string()),
@@ -130,7 +131,7 @@ async fn open_creates_reopen_keeps_data_and_migrates_once() {
         migration_rows(&path).await,
         (1..=known_schema_version()).collect::<Vec<_>>()
     );
-    assert_eq!(known_schema_version(), 2);
+    assert_eq!(known_schema_version(), 3);
 }
 
 #[tokio::test]
@@ -290,17 +291,17 @@ async fn newer_migration_is_refused_before_anything_is_written() {
             known,
         } => {
             assert_eq!(p, &path);
-            assert_eq!((*found, *known), (7, 2));
+            assert_eq!((*found, *known), (7, 3));
         }
         other => panic!("expected NewerSchema, got {other:?}"),
     }
     let msg = err.to_string();
     assert!(
-        msg.contains("was written by a newer flyby: schema 7, this build knows up to 2"),
+        msg.contains("was written by a newer flyby: schema 7, this build knows up to 3"),
         "{msg}"
     );
     assert_eq!(snapshot(dir.path()), before, "the newer database was modified");
-    assert_eq!(migration_rows(&path).await, vec![1, 2, 7]);
+    assert_eq!(migration_rows(&path).await, vec![1, 2, 3, 7]);
 }
 
 #[tokio::test]
@@ -308,7 +309,7 @@ async fn newer_app_meta_version_is_refused() {
     let (dir, path) = tmp();
     Store::open(&path).await.unwrap().close().await;
     let mut conn = raw(&path).await;
-    sqlx::query("UPDATE app_meta SET schema_version = 3")
+    sqlx::query("UPDATE app_meta SET schema_version = 4")
         .execute(&mut conn)
         .await
         .unwrap();
@@ -319,8 +320,8 @@ async fn newer_app_meta_version_is_refused() {
         matches!(
             err,
             StoreError::NewerSchema {
-                found: 3,
-                known: 2,
+                found: 4,
+                known: 3,
                 ..
             }
         ),

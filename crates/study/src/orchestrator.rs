@@ -136,6 +136,13 @@ pub fn stored_objectives(row: &CandidateRow) -> Option<BTreeMap<String, f64>> {
         .and_then(|s| serde_json::from_str(s).ok())
 }
 
+/// A stored candidate's objective standard errors (`None` when not stored).
+pub(crate) fn stored_objective_stderr(row: &CandidateRow) -> Option<BTreeMap<String, f64>> {
+    row.objective_stderr_json
+        .as_deref()
+        .and_then(|s| serde_json::from_str(s).ok())
+}
+
 /// A stored candidate's margins.
 pub fn stored_margins(row: &CandidateRow) -> Option<Margins> {
     row.margins_json

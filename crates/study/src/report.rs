@@ -10,7 +10,9 @@ use flyby_api::{
 use flyby_store::{CandidateRow, Store};
 
 use crate::error::StudyError;
-use crate::orchestrator::{feasible_points, load_study, stored_margins, stored_objectives, stored_vehicle};
+use crate::orchestrator::{
+    feasible_points, load_study, stored_margins, stored_objective_stderr, stored_objectives, stored_vehicle,
+};
 
 /// A stored study status as the wire says it.
 pub fn status(s: flyby_store::StudyStatus) -> StudyStatus {
@@ -115,6 +117,7 @@ pub async fn candidates(
                     .objectives_json
                     .as_deref()
                     .and_then(|t| serde_json::from_str(t).ok()),
+                objective_stderr: stored_objective_stderr(&c),
                 margins: json_or_null(&c.margins_json),
                 rank: c.rank,
                 crowding: c.crowding,
@@ -164,6 +167,7 @@ pub async fn pareto(store: &Store, id: i64) -> Result<ParetoExport, StudyError> 
                     .map(|v| serde_json::to_value(v).unwrap_or_default())
                     .unwrap_or_default(),
                 objectives: stored_objectives(c).unwrap_or_default(),
+                objective_stderr: stored_objective_stderr(c).unwrap_or_default(),
                 margins: stored_margins(c)
                     .map(|m| serde_json::to_value(m).unwrap_or_default())
                     .unwrap_or_default(),

@@ -15,6 +15,9 @@ use crate::error::StudyError;
 pub struct TrainedResult {
     /// The training-based objectives the job asked for, by name.
     pub objectives: BTreeMap<String, f64>,
+    /// Their standard errors over the evaluation episodes, same keys (empty from a worker
+    /// that does not report them: nothing is stored then).
+    pub objective_stderr: BTreeMap<String, f64>,
     /// One outcome object per training seed.
     pub seeds: Vec<serde_json::Value>,
     pub policy_seed: u64,
@@ -30,6 +33,7 @@ impl TrainedResult {
     pub fn from_candidate(r: CandidateResult) -> Result<TrainedResult, StudyError> {
         Ok(TrainedResult {
             objectives: r.objectives,
+            objective_stderr: r.objective_stderr,
             seeds: r
                 .seeds
                 .iter()
@@ -102,6 +106,28 @@ pub async fn accept_result(
             "missing: the job asked for it",
         ));
     }
+    for (k, v) in &r.objective_stderr {
+        if !r.objectives.contains_key(k) {
+            return Err(invalid(
+                format!("objective_stderr.{k}"),
+                "has no objective of that name in this result",
+            ));
+        }
+        if !(v.is_finite() && *v >= 0.0) {
+            return Err(invalid(
+                format!("objective_stderr.{k}"),
+                format!("must be finite and >= 0 (got {v})"),
+            ));
+        }
+    }
+    if !r.objective_stderr.is_empty()
+        && let Some(missing) = asked.iter().find(|k| !r.objective_stderr.contains_key(**k))
+    {
+        return Err(invalid(
+            format!("objective_stderr.{missing}"),
+            "missing: every objective needs its standard error once any is given",
+        ));
+    }
     if !spec.seeds.contains(&r.policy_seed) {
         return Err(invalid(
             "policy_seed",
@@ -152,8 +178,18 @@ pub async fn accept_result(
         "policy_seed": r.policy_seed,
         "wall_s": r.wall_s,
     });
+    // the vehicle's own objectives are computed, not sampled: standard error 0
+    let stderr: Option<BTreeMap<&String, f64>> = (!r.objective_stderr.is_empty()).then(|| {
+        objectives
+            .keys()
+            .map(|k| (k, r.objective_stderr.get(k).copied().unwrap_or(0.0)))
+            .collect()
+    });
     let outcome = JobOutcome {
         objectives_json: serde_json::to_string(&objectives).map_err(|e| StudyError::Json(e.to_string()))?,
+        objective_stderr_json: stderr
+            .map(|m| serde_json::to_string(&m).map_err(|e| StudyError::Json(e.to_string())))
+            .transpose()?,
         vehicle_json: None,
         margins_json: None,
         metrics_summary_json: Some(summary.to_string()),

@@ -90,6 +90,51 @@ pub(crate) struct Consts {
     pub g: f32,
     pub table: Arc<SimTable>,
     pub inv: Arc<[f32]>,
+    /// The electrical drive (motor and pack), when the vehicle has one.
+    pub elec: Option<Electric>,
+}
+
+/// Motor and pack constants for the per-step electrical power (the same model as
+/// `vehicle::power::hover_electrical`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Electric {
+    /// Speed constant, rad/s per V, and its inverse.
+    pub kv: f32,
+    pub inv_kv: f32,
+    /// Winding resistance, ohm; no-load current, A.
+    pub r_motor: f32,
+    pub i0: f32,
+    /// 1 / ESC efficiency.
+    pub inv_esc: f32,
+    /// Pack open-circuit voltage, V, internal resistance, ohm, usable energy, J.
+    pub v_oc: f64,
+    pub r_pack: f64,
+    pub usable_energy_j: f64,
+}
+
+impl Electric {
+    /// Power the ESCs draw (W) for rotors at speeds `w` (rad/s) against shaft torques `q`
+    /// (N m): per motor `i = Q kv + i0`, `V = w / kv + i R`, `V i` (never negative: the ESCs do
+    /// not regenerate), summed and divided by the ESC efficiency.
+    #[inline(always)]
+    pub(crate) fn esc_input_w<R: Real>(&self, w: &[R; 4], q: &[R; 4]) -> R {
+        let sp = R::splat;
+        let mut p = sp(0.0);
+        for k in 0..4 {
+            let i = q[k] * sp(self.kv) + sp(self.i0);
+            let v = w[k] * sp(self.inv_kv) + i * sp(self.r_motor);
+            p = p + (v * i).max(sp(0.0));
+        }
+        p * sp(self.inv_esc)
+    }
+
+    /// Power drawn from the cells (W) for an ESC input of `p_esc` W, with the pack's sag; at the
+    /// pack's maximum power when more is asked (the pack cannot deliver more).
+    pub(crate) fn pack_power_w(&self, p_esc: f64) -> f64 {
+        let i = crate::vehicle::pack_current_a(self.v_oc, self.r_pack, p_esc)
+            .unwrap_or(self.v_oc / (2.0 * self.r_pack));
+        self.v_oc * i
+    }
 }
 
 impl Consts {
@@ -108,6 +153,16 @@ impl Consts {
             g: GRAVITY as f32,
             table: v.sim_table.clone(),
             inv: v.inverse_omega.clone(),
+            elec: v.motor().zip(v.battery()).map(|(m, b)| Electric {
+                kv: m.kv_rad() as f32,
+                inv_kv: (1.0 / m.kv_rad()) as f32,
+                r_motor: m.resistance_ohm as f32,
+                i0: m.no_load_current_a as f32,
+                inv_esc: (1.0 / crate::vehicle::ESC_EFFICIENCY) as f32,
+                v_oc: b.nominal_voltage_v(),
+                r_pack: b.internal_resistance_ohm,
+                usable_energy_j: b.usable_energy_j(),
+            }),
         }
     }
 }
@@ -352,7 +407,7 @@ pub(crate) fn motor_step<R: Real>(a: [R; 4], motors: &mut [R; 4], c: &Consts, al
 
 /// Per-rotor model, aerodynamic half: each rotor's axial inflow (body velocity plus
 /// omega x r, along body z) -> table thrust and drag torque -> specific force along body z
-/// (N/kg) and body moments (N m).
+/// (N/kg), body moments (N m) and each rotor's shaft torque (N m, what its motor delivers).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn rotor_forces<R: Real>(
@@ -364,12 +419,13 @@ pub(crate) fn rotor_forces<R: Real>(
     c: &Consts,
     thrust_scale: R,
     mass_inv: R,
-) -> (R, [R; 3]) {
+) -> (R, [R; 3], [R; 4]) {
     let sp = R::splat;
     let (r13, r23, r33) = body_z(t);
     let vbz = r13 * vel[0] + r23 * vel[1] + r33 * vel[2];
     let mut fz = sp(0.0);
     let mut tau = [sp(0.0); 3];
+    let mut shaft = [sp(0.0); 4];
     for (i, &w) in motors.iter().enumerate() {
         let [x, y] = c.xy[i];
         let v_ax = vbz + p * sp(y) - q * sp(x);
@@ -379,8 +435,9 @@ pub(crate) fn rotor_forces<R: Real>(
         tau[0] = tau[0] + sp(y) * ti;
         tau[1] = tau[1] - sp(x) * ti;
         tau[2] = tau[2] + sp(c.spin[i]) * qi;
+        shaft[i] = qi;
     }
-    (fz * mass_inv, tau)
+    (fz * mass_inv, tau, shaft)
 }
 
 /// The paper's direct model: T = a0 T_max with T_max = 2 m g, tau = a tau_max.
@@ -468,7 +525,7 @@ pub(crate) fn step_kernel<const BEM: bool>(
     let a = clip::<f32>(action);
     let (acc, tau) = if BEM {
         motor_step(a, &mut s.motors, c, prm.motor_alpha);
-        rotor_forces(
+        let (acc, tau, _) = rotor_forces(
             s.vel,
             s.rates[0],
             s.rates[1],
@@ -477,7 +534,8 @@ pub(crate) fn step_kernel<const BEM: bool>(
             c,
             prm.thrust_scale,
             prm.mass_inv,
-        )
+        );
+        (acc, tau)
     } else {
         ideal_forces(a, c, prm.ideal_acc_max, prm.thrust_scale)
     };

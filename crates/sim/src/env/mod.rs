@@ -12,9 +12,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::dynamics::{Consts, Model, Nominal, Params, RigidState};
+use crate::dynamics::{Consts, Electric, Model, Nominal, Params, RigidState};
 use crate::error::SimError;
-use crate::task::Task;
+use crate::task::{Task, TaskKind};
 use crate::vehicle::Vehicle;
 use crate::{ACT_DIM, OBS_DIM};
 
@@ -29,7 +29,7 @@ mod task_rt;
 use config::check_setup;
 pub use config::{DomainRandomization, EnvConfig};
 pub use image::{GpuGate, GpuImage, GpuLevel, GpuParams, GpuTable, GpuTask, GpuVehicle, rng_key};
-use state::{Chunk, F32_FIELDS, U32_FIELDS};
+use state::{Chunk, F32_FIELDS, F64_FIELDS, U32_FIELDS};
 use task_rt::TaskRt;
 
 /// Environments per chunk (the unit of parallel work).
@@ -81,6 +81,34 @@ pub struct EpisodeSummary {
     pub crashed: bool,
     /// The last observation of the episode (before the reset), for bootstrapping truncations.
     pub final_obs: [f32; OBS_DIM],
+    /// What the flight cost and how well it followed the mission.
+    pub flight: FlightStats,
+}
+
+/// Flight metrics of one finished episode, accumulated step by step in the simulator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FlightStats {
+    /// The task flown (hover has no laps).
+    pub task: TaskKind,
+    /// Steps flown times dt, s.
+    pub duration_s: f64,
+    /// Electrical energy drawn from the pack, J: each step, every motor's current and
+    /// voltage from its speed and shaft torque (`i = Q kv + i0`, `V = w / kv + i R`), the
+    /// ESCs' input, and the pack current with its internal-resistance sag, times dt.
+    /// `None` without an electrical drive (a fixed-speed vehicle, or the ideal model).
+    pub energy_j: Option<f64>,
+    /// Root-mean-square distance to the reference path over the episode's steps, m: the
+    /// hold point (hover), or the current leg of spawn -> target 1 -> target 2 ... (reach,
+    /// waypoints, gates).
+    pub position_rmse_m: f64,
+    /// Largest tilt of the body z axis from vertical, deg.
+    pub max_tilt_deg: f64,
+    /// Targets passed (hover: 1 when the hold succeeded) out of the level's total.
+    pub targets_passed: u32,
+    pub targets_total: u32,
+    /// Time to complete the track, s, or the time limit when the episode failed (`None` on
+    /// hover, which has no lap).
+    pub lap_time_s: Option<f64>,
 }
 
 /// Shared read-only context of one step.
@@ -94,6 +122,9 @@ struct Ctx<'a> {
     base_rng: &'a ChaCha8Rng,
     level: usize,
     dt: f32,
+    dt64: f64,
+    /// The electrical drive, when energy is metered (the BEM model of an electrical vehicle).
+    energy: Option<Electric>,
 }
 
 /// One chunk with its slices of the actions and of every output buffer.
@@ -165,7 +196,7 @@ impl BatchEnv {
     /// environments (state, observations, actions, rewards and flags), without overflow.
     pub fn memory_estimate(num_envs: usize) -> u128 {
         // the f32 and u32 fields of state, the observation, action, reward and flags of a step
-        let per_env = (F32_FIELDS + U32_FIELDS) * 4 + (OBS_DIM + ACT_DIM + 1) * 4 + 2;
+        let per_env = (F32_FIELDS + U32_FIELDS) * 4 + F64_FIELDS * 8 + (OBS_DIM + ACT_DIM + 1) * 4 + 2;
         num_envs as u128 * per_env as u128
     }
 
@@ -180,11 +211,22 @@ impl BatchEnv {
             base_rng: &self.base_rng,
             level: self.level,
             dt: self.cfg.dt as f32,
+            dt64: self.cfg.dt,
+            energy: self.consts.elec.filter(|_| self.cfg.model == Model::Bem),
         }
     }
 
     pub fn num_envs(&self) -> usize {
         self.num_envs
+    }
+
+    /// Usable energy of the vehicle's pack, J, when energy is metered (an electrical vehicle
+    /// on the BEM model); `None` otherwise.
+    pub fn usable_energy_j(&self) -> Option<f64> {
+        self.consts
+            .elec
+            .filter(|_| self.cfg.model == Model::Bem)
+            .map(|e| e.usable_energy_j)
     }
 
     pub fn config(&self) -> &EnvConfig {
@@ -239,6 +281,8 @@ impl BatchEnv {
             base_rng: &self.base_rng,
             level: self.level,
             dt: self.cfg.dt as f32,
+            dt64: self.cfg.dt,
+            energy: self.consts.elec.filter(|_| self.cfg.model == Model::Bem),
         };
         let run = |(((((ch, a), o), r), te), tr): ChunkWork<'_>| {
             if bem {
@@ -303,6 +347,8 @@ impl BatchEnv {
             base_rng: &self.base_rng,
             level: self.level,
             dt: self.cfg.dt as f32,
+            dt64: self.cfg.dt,
+            energy: self.consts.elec.filter(|_| self.cfg.model == Model::Bem),
         };
         self.chunks.par_iter_mut().for_each(|ch| {
             for i in 0..ch.len {

@@ -88,6 +88,11 @@ impl Chunk {
             _ => lv.targets[0],
         };
         [self.tgx[i], self.tgy[i], self.tgz[i]] = target;
+        // the reference path: the hold point itself, or spawn -> first target -> ...
+        [self.lgx[i], self.lgy[i], self.lgz[i]] = if task.kind == TaskKind::Hover { target } else { c };
+        self.cmin[i] = 1.0;
+        self.energy_j[i] = 0.0;
+        self.d2_sum[i] = 0.0;
         self.t[i] = 0;
         self.wpi[i] = 0;
         self.hold[i] = 0;

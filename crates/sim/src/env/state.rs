@@ -14,6 +14,7 @@ macro_rules! soa_state {
         rigid: [$($r:ident),* $(,)?],
         params: [$($p:ident),* $(,)?],
         episode: [$($e:ident),* $(,)?],
+        accum: [$($a:ident),* $(,)?],
         counters: [$($(#[$cm:meta])* $c:ident),* $(,)?] $(,)?
     ) => {
         /// Structure-of-arrays state of up to CHUNK environments.
@@ -24,12 +25,15 @@ macro_rules! soa_state {
             $(pub(super) $r: Vec<f32>,)*
             $(pub(super) $p: Vec<f32>,)*
             $(pub(super) $e: Vec<f32>,)*
+            $(pub(super) $a: Vec<f64>,)*
             $($(#[$cm])* pub(super) $c: Vec<u32>,)*
             pub(super) finished: Vec<EpisodeSummary>,
         }
 
         /// f32 fields of one environment's state.
         pub(super) const F32_FIELDS: usize = [$(stringify!($r),)* $(stringify!($p),)* $(stringify!($e),)*].len();
+        /// f64 fields (the flight-metric accumulators) of one environment's state.
+        pub(super) const F64_FIELDS: usize = [$(stringify!($a),)*].len();
         /// u32 fields of one environment's state.
         pub(super) const U32_FIELDS: usize = [$(stringify!($c),)*].len();
 
@@ -43,6 +47,9 @@ macro_rules! soa_state {
             pub(super) ox: &'a mut [f32],
             pub(super) oy: &'a mut [f32],
             pub(super) oz: &'a mut [f32],
+            /// Electrical power into the motors (ESC input, W) over the step; 0 without an
+            /// electrical drive.
+            pub(super) pwr: &'a mut [f32],
         }
 
         impl Chunk {
@@ -53,6 +60,7 @@ macro_rules! soa_state {
                     $($r: vec![0.0; len],)*
                     $($p: vec![0.0; len],)*
                     $($e: vec![0.0; len],)*
+                    $($a: vec![0.0; len],)*
                     $($c: vec![0; len],)*
                     finished: Vec::new(),
                 }
@@ -66,6 +74,7 @@ macro_rules! soa_state {
                 ox: &'a mut [f32],
                 oy: &'a mut [f32],
                 oz: &'a mut [f32],
+                pwr: &'a mut [f32],
             ) -> PhysSlices<'a> {
                 PhysSlices {
                     $($r: &mut self.$r,)*
@@ -74,6 +83,7 @@ macro_rules! soa_state {
                     ox,
                     oy,
                     oz,
+                    pwr,
                 }
             }
         }
@@ -82,13 +92,15 @@ macro_rules! soa_state {
 
 // Fields, in groups: rigid body (eq. 1) and rotor speeds; per-episode physical parameters
 // (domain randomisation); per-episode level parameters (Table II) and the special-term switch
-// (0 or 1), current target and episode return; the counters. The scratch of one step lives
-// on the stack (`Scratch`).
+// (0 or 1), current target, episode return, the lowest cos(tilt) so far and the start of the
+// current leg of the reference path; the flight-metric sums (f64: an episode may run 10^6
+// steps); the counters. The scratch of one step lives on the stack (`Scratch`).
 #[rustfmt::skip]
 soa_state!(
     rigid: [px, py, pz, vx, vy, vz, phi, theta, psi, wp, wq, wr, m0, m1, m2, m3],
     params: [mass_inv, acc_max, ix, iy, iz, jx, jy, jz, alpha, tscale],
-    episode: [l_alpha, l_thr, l_wbase, l_special, tgx, tgy, tgz, ret],
+    episode: [l_alpha, l_thr, l_wbase, l_special, tgx, tgy, tgz, ret, cmin, lgx, lgy, lgz],
+    accum: [energy_j, d2_sum],
     counters: [
         t, wpi, level, hold,
         /// Episodes started so far (selects the random stream position of the next one).

@@ -3,7 +3,8 @@
 
 use super::state::{Chunk, PhysSlices};
 use super::task_rt::gate_passed;
-use super::{CHUNK, Ctx, EpisodeSummary};
+use super::task_rt::segment_distance_sq;
+use super::{CHUNK, Ctx, EpisodeSummary, FlightStats};
 use crate::dynamics::{Consts, Params, Trig, clip, ideal_forces, integrate, motor_step, rotor_forces};
 use crate::lanes::{F8, Real, W};
 use crate::reward;
@@ -24,6 +25,8 @@ struct Scratch {
     spd: [f32; CHUNK],
     /// cos(phi) cos(theta) after the step.
     tilt: [f32; CHUNK],
+    /// Electrical power into the ESCs over the step, W (0 without an electrical drive).
+    pwr: [f32; CHUNK],
     flags: [u8; CHUNK],
 }
 
@@ -37,6 +40,7 @@ impl Scratch {
             dcur: [0.0; CHUNK],
             spd: [0.0; CHUNK],
             tilt: [0.0; CHUNK],
+            pwr: [0.0; CHUNK],
             flags: [0; CHUNK],
         }
     }
@@ -54,7 +58,7 @@ impl Chunk {
     #[inline(always)]
     fn physics<const BEM: bool>(&mut self, ctx: &Ctx<'_>, actions: &[f32], scr: &mut Scratch) {
         let n = self.len;
-        let mut sl = self.phys_slices(&mut scr.tilt, &mut scr.ox, &mut scr.oy, &mut scr.oz);
+        let mut sl = self.phys_slices(&mut scr.tilt, &mut scr.ox, &mut scr.oy, &mut scr.oz, &mut scr.pwr);
         let act = &actions[..n * ACT_DIM];
         let np = (!ctx.dr_on).then_some(&ctx.nominal_params);
         let mut i = 0;
@@ -102,6 +106,7 @@ impl Chunk {
             spd,
             tilt,
             flags,
+            ..
         } = scr;
         let (ox, oy, oz): (&[f32], &[f32], &[f32]) = (ox, oy, oz);
         #[inline(always)]
@@ -198,6 +203,7 @@ impl Chunk {
                     [self.px[i], self.py[i], self.pz[i]],
                 ),
             };
+            self.accumulate_flight(i, ctx, scr);
             let mut success = false;
             // the observation pass wrote this lane before its target changed or it was reset
             let mut dirty = false;
@@ -216,6 +222,8 @@ impl Chunk {
                     success = true;
                 } else {
                     self.wpi[i] = (wpi + 1) as u32;
+                    // the next leg of the reference path starts at the target just reached
+                    [self.lgx[i], self.lgy[i], self.lgz[i]] = [self.tgx[i], self.tgy[i], self.tgz[i]];
                     [self.tgx[i], self.tgy[i], self.tgz[i]] = lvl.targets[wpi + 1];
                     dirty = true;
                 }
@@ -245,6 +253,7 @@ impl Chunk {
                     level: self.level[i] as usize,
                     crashed,
                     final_obs,
+                    flight: self.flight_stats(i, ctx, success),
                 });
                 self.reset_lane(i, ctx);
                 dirty = true;
@@ -252,6 +261,54 @@ impl Chunk {
             if dirty {
                 self.write_obs(i, &mut obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
             }
+        }
+    }
+
+    /// Adds this step to lane `i`'s flight metrics: the pack energy over the step, the squared
+    /// distance to the reference path after it and the lowest cos(tilt) so far.
+    #[inline(always)]
+    fn accumulate_flight(&mut self, i: usize, ctx: &Ctx<'_>, scr: &Scratch) {
+        if let Some(el) = ctx.energy {
+            self.energy_j[i] += el.pack_power_w(f64::from(scr.pwr[i])) * ctx.dt64;
+        }
+        let p = [self.px[i], self.py[i], self.pz[i]];
+        let a = [self.lgx[i], self.lgy[i], self.lgz[i]];
+        let b = [self.tgx[i], self.tgy[i], self.tgz[i]];
+        self.d2_sum[i] += f64::from(segment_distance_sq(p, a, b));
+        self.cmin[i] = self.cmin[i].min(scr.tilt[i]);
+    }
+
+    /// Lane `i`'s flight metrics at the end of its episode (`success` as judged this step).
+    fn flight_stats(&self, i: usize, ctx: &Ctx<'_>, success: bool) -> FlightStats {
+        let task = ctx.task;
+        let steps = self.t[i].max(1);
+        let total = if task.kind == TaskKind::Reach {
+            1
+        } else {
+            task.levels[self.level[i] as usize].targets.len() as u32
+        };
+        let passed = match task.kind {
+            TaskKind::Hover => u32::from(success),
+            _ if success => total,
+            _ => self.wpi[i],
+        };
+        FlightStats {
+            task: task.kind,
+            duration_s: f64::from(steps) * ctx.dt64,
+            energy_j: ctx.energy.map(|_| self.energy_j[i]),
+            position_rmse_m: (self.d2_sum[i] / f64::from(steps)).sqrt(),
+            // NaN (a diverged state) counts as the worst tilt
+            max_tilt_deg: if self.cmin[i].is_nan() {
+                180.0
+            } else {
+                f64::from(self.cmin[i].clamp(-1.0, 1.0)).acos().to_degrees()
+            },
+            targets_passed: passed,
+            targets_total: total,
+            lap_time_s: (task.kind != TaskKind::Hover).then(|| {
+                let steps = if success { self.t[i] } else { task.t_max };
+                f64::from(steps) * ctx.dt64
+            }),
         }
     }
 
@@ -343,7 +400,7 @@ impl PhysSlices<'_> {
             m[1].store(self.m1, i);
             m[2].store(self.m2, i);
             m[3].store(self.m3, i);
-            rotor_forces(
+            let (acc, tau, shaft) = rotor_forces(
                 vel,
                 w[0],
                 w[1],
@@ -352,7 +409,11 @@ impl PhysSlices<'_> {
                 c,
                 tscale,
                 prm(self.mass_inv, |p| p.mass_inv),
-            )
+            );
+            if let Some(el) = &c.elec {
+                el.esc_input_w(&m, &shaft).store(self.pwr, i);
+            }
+            (acc, tau)
         } else {
             ideal_forces(a, c, prm(self.acc_max, |p| p.ideal_acc_max), tscale)
         };

@@ -139,6 +139,19 @@ impl TaskRt {
 
 /// Did the segment p0 -> p1 cross the gate plane along its normal inside the opening?
 #[inline(always)]
+/// Squared distance from `p` to the segment `a`-`b` (to the point `a` when they coincide).
+pub(super) fn segment_distance_sq(p: [f32; 3], a: [f32; 3], b: [f32; 3]) -> f32 {
+    let (ab, ap) = (sub(b, a), sub(p, a));
+    let len2 = dot(ab, ab);
+    let s = if len2 > 0.0 {
+        (dot(ap, ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let d = [ap[0] - s * ab[0], ap[1] - s * ab[1], ap[2] - s * ab[2]];
+    dot(d, d)
+}
+
 pub(super) fn gate_passed(g: &GateRt, p0: [f32; 3], p1: [f32; 3]) -> bool {
     let s0 = dot(g.n, sub(p0, g.c));
     let s1 = dot(g.n, sub(p1, g.c));

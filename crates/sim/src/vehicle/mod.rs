@@ -29,6 +29,7 @@ pub use power::{
     BATTERIES_TOML, BatteryModel, Catalogue, FullThrottle, HoverElectrical, MOTORS_TOML, MotorModel,
     USABLE_FRACTION, battery_catalogue, full_throttle, motor_catalogue,
 };
+pub(crate) use power::{ESC_EFFICIENCY, pack_current_a};
 
 /// Standard gravity used everywhere in the simulator, m/s^2.
 pub(crate) const GRAVITY: f64 = 9.81;

@@ -252,6 +252,23 @@ pub fn full_throttle<E: From<String>>(
     })
 }
 
+/// Current a pack of open-circuit voltage `v_oc` and internal resistance `r_ohm` delivers to a
+/// load drawing `p_out` W at its terminals: the smaller root of `(v_oc - I r) I = p_out` (the
+/// larger is the far side of the maximum-power point); `None` beyond the maximum power
+/// `v_oc^2 / 4r`. The electrical power drawn from the cells is then `v_oc I`, the terminal
+/// power plus the `I^2 r` lost inside the pack (its sag).
+pub(crate) fn pack_current_a(v_oc: f64, r_ohm: f64, p_out: f64) -> Option<f64> {
+    if r_ohm > 0.0 {
+        let disc = v_oc * v_oc - 4.0 * r_ohm * p_out;
+        if disc < 0.0 {
+            return None;
+        }
+        Some(2.0 * p_out / (v_oc + disc.sqrt()))
+    } else {
+        Some(p_out / v_oc)
+    }
+}
+
 /// Electrical hover figures for `n_motors` motors each turning at `omega_rad_s` against the
 /// rotor torque `torque_nm`; `None` when the pack cannot deliver that power (the motor would
 /// need more than the sagging pack voltage): such a vehicle cannot hover.
@@ -268,17 +285,7 @@ pub(super) fn hover_electrical(
     let p_out = n * v_m * i / ESC_EFFICIENCY;
     let v_oc = battery.nominal_voltage_v();
     let r = battery.internal_resistance_ohm;
-    // (v_oc - I r) I = p_out, the smaller root (the larger is the far side of the
-    // maximum-power point)
-    let big_i = if r > 0.0 {
-        let disc = v_oc * v_oc - 4.0 * r * p_out;
-        if disc < 0.0 {
-            return None;
-        }
-        2.0 * p_out / (v_oc + disc.sqrt())
-    } else {
-        p_out / v_oc
-    };
+    let big_i = pack_current_a(v_oc, r, p_out)?;
     let v_bat = v_oc - big_i * r;
     if v_m > v_bat || p_out.is_nan() || p_out <= 0.0 {
         return None;

@@ -28,16 +28,36 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
         args.seed,
         level,
     )?;
+    // every objective the evaluation episodes give, by its study name, with its standard
+    // error; null where this task or vehicle cannot produce it
+    let dt = env_cfg.dt;
+    let limit_s = f64::from(env_cfg.episode_steps.unwrap_or(task.spec.episode_steps)) * dt;
+    let metrics: Vec<(&str, Option<(f64, f64)>)> = codesign::ObjectiveKind::ALL
+        .into_iter()
+        .filter(|k| k.needs_training())
+        .filter(|k| !(task.spec.kind == flyby_sim::TaskKind::Hover && k.needs_lap()))
+        .map(|k| (k.name(), k.from_eval(&r, dt, limit_s)))
+        .collect();
     if args.json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "success_rate": r.success_rate,
-                "mean_return": r.mean_return,
-                "mean_length": r.mean_length,
-                "episodes": r.episodes,
-            })
-        );
+        let mut j = serde_json::json!({
+            "success_rate": r.success_rate,
+            "mean_return": r.mean_return,
+            "mean_length": r.mean_length,
+            "episodes": r.episodes,
+        });
+        let o = j.as_object_mut().expect("an object");
+        for kind in codesign::ObjectiveKind::ALL
+            .into_iter()
+            .filter(|k| k.needs_training())
+        {
+            let v = metrics
+                .iter()
+                .find(|(n, _)| *n == kind.name())
+                .and_then(|(_, v)| *v);
+            o.insert(kind.name().into(), v.map(|v| v.0).into());
+            o.insert(format!("{}_stderr", kind.name()), v.map(|v| v.1).into());
+        }
+        println!("{j}");
     } else {
         println!(
             "{} on {} (level {level}): success rate {:.3}, mean return {:.2}, mean length {:.1} steps over {} episodes",
@@ -48,6 +68,11 @@ pub fn eval(args: EvalArgs) -> anyhow::Result<()> {
             r.mean_length,
             r.episodes
         );
+        for (name, v) in &metrics {
+            if let Some((mean, se)) = v {
+                println!("  {name:<22} {mean:>12.4} +- {se:.4}");
+            }
+        }
     }
     Ok(())
 }

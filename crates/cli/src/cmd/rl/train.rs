@@ -78,8 +78,13 @@ impl TrainHooks for CliHooks {
             m.next_level
         ));
         if let Some(r) = eval {
+            let confirm = line["eval_confirm_success_rate"]
+                .as_f64()
+                .map_or(String::new(), |c| {
+                    format!(", confirmed on fresh episodes: {c:.2}")
+                });
             let msg = format!(
-                "update {} ({} steps, {:.1} s): eval success {:.2}, return {:.1}",
+                "update {} ({} steps, {:.1} s): eval success {:.2}, return {:.1}{confirm}",
                 m.update,
                 m.steps,
                 self.started.elapsed().as_secs_f64(),

@@ -3,6 +3,7 @@
 //! (`--server`). Logic is in `flyby-study`, `flyby-codesign` and `flyby-client`; this module
 //! parses, calls and prints.
 
+mod compare;
 mod drive;
 mod noise;
 mod print;
@@ -56,6 +57,25 @@ pub enum StudyCommand {
     /// Measure objective noise: train the study's centre genome once per seed and report each
     /// objective's spread (to choose seeds per candidate and evaluation episodes)
     Noise(NoiseArgs),
+    /// Train a baseline vehicle (default: the stock quad450) exactly as the study trains a
+    /// candidate, and say which front members dominate it, with the numbers
+    Compare(CompareArgs),
+}
+
+#[derive(clap::Args)]
+pub struct CompareArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub id: i64,
+    /// A vehicle preset name or vehicle file
+    #[arg(long, default_value = "quad450")]
+    pub baseline: String,
+    #[command(flatten)]
+    pub db: DbArg,
+    /// Also draw the front with the baseline marked (.svg or .png)
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(clap::Args)]
@@ -330,6 +350,7 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
             }
             // Synchronous training on this thread; no store involved.
             StudyCommand::Noise(a) => noise(a),
+            StudyCommand::Compare(a) => compare::compare(a).await,
             StudyCommand::Show(a) => {
                 let s = Reader::new(&a.source).await?.show(a.id).await?;
                 if a.json {

@@ -42,6 +42,44 @@ pub(super) fn fmt_objectives(o: &std::collections::BTreeMap<String, f64>) -> Str
         .join(", ")
 }
 
+/// Units objective names may end in (`_kg`, `_wh`, ...), as written on an axis.
+const UNITS: [(&str, &str); 21] = [
+    ("kg", "kg"),
+    ("g", "g"),
+    ("min", "min"),
+    ("s", "s"),
+    ("ms", "ms"),
+    ("h", "h"),
+    ("m", "m"),
+    ("mm", "mm"),
+    ("cm", "cm"),
+    ("km", "km"),
+    ("mps", "m/s"),
+    ("wh", "Wh"),
+    ("mah", "mAh"),
+    ("w", "W"),
+    ("v", "V"),
+    ("n", "N"),
+    ("j", "J"),
+    ("hz", "Hz"),
+    ("deg", "deg"),
+    ("rad", "rad"),
+    ("pct", "%"),
+];
+
+/// An objective's name as an axis label: words spaced, the unit suffix (if any) in
+/// parentheses: `energy_per_lap_wh` is `energy per lap (Wh)`, `success_rate` is `success rate`.
+pub(super) fn axis_label(name: &str) -> String {
+    let unit = name.rsplit_once('_').and_then(|(quantity, suffix)| {
+        let unit = UNITS.iter().find(|(s, _)| s.eq_ignore_ascii_case(suffix))?.1;
+        (!quantity.is_empty()).then_some((quantity, unit))
+    });
+    match unit {
+        Some((quantity, unit)) => format!("{} ({unit})", quantity.replace('_', " ")),
+        None => name.replace('_', " "),
+    }
+}
+
 pub(super) fn plot_front(data: &PlotData, out: &Path) -> anyhow::Result<()> {
     let p = &data.pareto;
     let all = &data.evaluated;
@@ -55,20 +93,47 @@ pub(super) fn plot_front(data: &PlotData, out: &Path) -> anyhow::Result<()> {
             .collect()
     };
     for (i, j) in pairs {
-        let pts =
-            |set: &mut dyn Iterator<Item = &std::collections::BTreeMap<String, f64>>| -> Vec<(f64, f64)> {
-                set.filter_map(|o| Some((*o.get(names[i])?, *o.get(names[j])?)))
-                    .collect()
-            };
-        let mut panel = Panel::new(format!("{} vs {}", names[j], names[i]), names[i], names[j]);
-        panel.push(Series::markers("evaluated", pts(&mut all.iter()), 7));
-        let mut front = pts(&mut p.front.iter().map(|m| &m.objectives));
-        front.sort_by(|a, b| a.0.total_cmp(&b.0));
-        panel.push(Series::markers("Pareto front", front, 0));
+        let (xl, yl) = (axis_label(names[i]), axis_label(names[j]));
+        let mut panel = Panel::new(format!("{yl} vs {xl}"), xl, yl);
+        let evaluated: Vec<(f64, f64)> = all
+            .iter()
+            .filter_map(|o| Some((*o.get(names[i])?, *o.get(names[j])?)))
+            .collect();
+        panel.push(Series::markers("evaluated", evaluated, 7));
+        // Each member with its standard errors (0, so no bar, where none is stored).
+        let stderr = |m: &flyby_api::FrontMember, name: &str| {
+            m.objective_stderr
+                .get(name)
+                .copied()
+                .filter(|e| e.is_finite() && *e > 0.0)
+                .unwrap_or(0.0)
+        };
+        let mut front: Vec<((f64, f64), (f64, f64))> = p
+            .front
+            .iter()
+            .filter_map(|m| {
+                let pt = (*m.objectives.get(names[i])?, *m.objectives.get(names[j])?);
+                Some((pt, (stderr(m, names[i]), stderr(m, names[j]))))
+            })
+            .collect();
+        front.sort_by(|a, b| a.0.0.total_cmp(&b.0.0));
+        type Xy = Vec<(f64, f64)>;
+        let (points, errors): (Xy, Xy) = front.into_iter().unzip();
+        let series = if errors.iter().any(|&(ex, ey)| ex > 0.0 || ey > 0.0) {
+            Series::markers("Pareto front (±1 s.e.)", points, 0).with_errors(errors)
+        } else {
+            Series::markers("Pareto front", points, 0)
+        };
+        panel.push(series);
+        if let Some((name, o)) = &data.baseline
+            && let (Some(x), Some(y)) = (o.get(names[i]), o.get(names[j]))
+        {
+            panel.push(Series::baseline(format!("baseline {name}"), (*x, *y)));
+        }
         panels.push(panel);
     }
     let hv = &data.hypervolume;
-    let mut hv_panel = Panel::new("hypervolume by generation", "generation", "hypervolume");
+    let mut hv_panel = Panel::new("hypervolume by generation", "generation", "hypervolume").with_integer_x();
     hv_panel.push(Series::line(
         "hypervolume",
         hv.iter().map(|(g, h)| (f64::from(*g + 1), *h)).collect(),
@@ -79,4 +144,32 @@ pub(super) fn plot_front(data: &PlotData, out: &Path) -> anyhow::Result<()> {
     plot::draw(out, &panels, cols)?;
     eprintln!("wrote {} ({} front members)", out.display(), p.front.len());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::axis_label;
+
+    #[test]
+    fn axis_labels_carry_units() {
+        for (name, label) in [
+            ("position_rmse_m", "position rmse (m)"),
+            ("energy_per_lap_wh", "energy per lap (Wh)"),
+            ("hover_endurance_min", "hover endurance (min)"),
+            ("flight_endurance_min", "flight endurance (min)"),
+            ("mission_energy_wh", "mission energy (Wh)"),
+            ("max_tilt_deg", "max tilt (deg)"),
+            ("lap_time_s", "lap time (s)"),
+            ("hover_electrical_power_w", "hover electrical power (W)"),
+            ("mass_kg", "mass (kg)"),
+            ("span_m", "span (m)"),
+            ("success_rate", "success rate"),
+            ("mean_return", "mean return"),
+            ("m", "m"),
+            ("_m", " m"),
+            ("", ""),
+        ] {
+            assert_eq!(axis_label(name), label, "{name}");
+        }
+    }
 }

@@ -80,6 +80,7 @@ impl Reader {
                     pareto,
                     evaluated,
                     hypervolume,
+                    baseline: None,
                 }
             }
             Reader::Remote(r) => {
@@ -104,6 +105,7 @@ impl Reader {
                     pareto,
                     evaluated,
                     hypervolume,
+                    baseline: None,
                 }
             }
         })
@@ -129,4 +131,6 @@ pub(super) struct PlotData {
     pub(super) evaluated: Vec<BTreeMap<String, f64>>,
     /// (generation, hypervolume) of the generations that have one.
     pub(super) hypervolume: Vec<(u32, f64)>,
+    /// A compared baseline's name and objectives, marked on the front panels.
+    pub(super) baseline: Option<(String, BTreeMap<String, f64>)>,
 }

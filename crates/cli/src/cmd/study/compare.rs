@@ -1,0 +1,94 @@
+//! `study compare`: a study's front against a baseline vehicle trained with the same recipe.
+
+use anyhow::Context;
+use flyby_sim::{TableCache, VehicleSpec};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::print::plot_front;
+use super::reader::Reader;
+use super::{CompareArgs, open_existing};
+
+pub(super) async fn compare(a: CompareArgs) -> anyhow::Result<()> {
+    if let Some(p) = &a.plot {
+        crate::plot::check_path(p)?;
+    }
+    let db = a.db.db.clone();
+    let store = open_existing(&db).await?;
+    let (_, study) = flyby_study::load_study(&store, a.id).await?;
+    let spec = if flyby_sim::PRESETS.iter().any(|(n, _)| *n == a.baseline) {
+        VehicleSpec::preset(&a.baseline)?
+    } else {
+        let text = std::fs::read_to_string(&a.baseline).with_context(|| {
+            format!(
+                "--baseline `{}`: neither a vehicle preset nor a readable vehicle file",
+                a.baseline
+            )
+        })?;
+        VehicleSpec::from_toml_str(&text, &a.baseline)?
+    };
+    let reader = Reader::Local(store);
+    let mut data = reader.plot_data(a.id).await?;
+    if data.pareto.front.is_empty() {
+        anyhow::bail!("study {} has no evaluated front member yet", a.id);
+    }
+    let front: Vec<(i64, std::collections::BTreeMap<String, f64>)> = data
+        .pareto
+        .front
+        .iter()
+        .map(|m| (m.candidate, m.objectives.clone()))
+        .collect();
+    struct Bar(ProgressBar);
+    impl flyby_codesign::CandidateHooks for Bar {
+        fn update(&mut self, _seed: usize, m: &flyby_rl::UpdateMetrics) {
+            self.0.set_position(m.steps);
+        }
+    }
+    let bar = ProgressBar::new(study.train_config.total_steps);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {human_pos}/{human_len} steps (baseline)")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let r = tokio::task::block_in_place(|| {
+        flyby_codesign::compare_baseline(
+            &study,
+            &a.baseline,
+            spec,
+            &front,
+            &TableCache::default(),
+            &mut Bar(bar.clone()),
+        )
+    })?;
+    bar.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        let fmt = |o: &std::collections::BTreeMap<String, f64>| super::print::fmt_objectives(o);
+        println!(
+            "baseline {} (trained like a candidate, {:.0} s): {}",
+            r.baseline,
+            r.wall_s,
+            fmt(&r.objectives)
+        );
+        println!(
+            "{} of {} front members dominate it",
+            r.dominating,
+            r.members.len()
+        );
+        for m in &r.members {
+            println!(
+                "  candidate {:>5}: {}{}; better in [{}], worse in [{}]",
+                m.candidate,
+                fmt(&m.objectives),
+                if m.dominates { " (dominates)" } else { "" },
+                m.better.join(", "),
+                m.worse.join(", ")
+            );
+        }
+    }
+    if let Some(p) = &a.plot {
+        data.baseline = Some((r.baseline.clone(), r.objectives.clone()));
+        plot_front(&data, p)?;
+    }
+    Ok(())
+}
