@@ -237,3 +237,125 @@ fn a_heavier_pack_of_the_same_chemistry_costs_more_energy_for_the_same_flight() 
     // hover power grows like m^1.5: the heavier pack costs more over the same 10 s
     assert!(e_heavy > 1.05 * e_light, "heavy {e_heavy} J, light {e_light} J");
 }
+
+/// A cascaded controller written from the rigid-body model alone (no learning): fly towards
+/// the current target at `speed` (velocity loop), tilt for the acceleration that needs
+/// (small-angle inversion of the body-z thrust direction), PD attitude loops at 12 rad/s.
+/// It reads only the observation: position, velocity, attitude, rates, and the unit
+/// direction to the target.
+fn pursuit(v: &Vehicle, speed: f32) -> impl Fn(&[f32]) -> [f32; 4] {
+    let (m, g) = (v.mass.total_kg as f32, 9.81f32);
+    let t_max = 4.0 * v.derived.max_thrust_per_rotor_n as f32;
+    let i = v.mass.inertia_kg_m2.map(|x| x as f32);
+    let (txy, tz) = (
+        v.derived.torque_max_xy_nm as f32,
+        v.derived.torque_max_z_nm as f32,
+    );
+    move |o: &[f32]| {
+        let (vel, (phi, theta, psi), rate) = ([o[3], o[4], o[5]], (o[6], o[7], o[8]), [o[9], o[10], o[11]]);
+        let dir = [o[12], o[13], o[14]];
+        let mut acc = [0.0f32; 3];
+        for k in 0..3 {
+            acc[k] = 2.5 * (speed * dir[k] - vel[k]);
+        }
+        let h = (acc[0] * acc[0] + acc[1] * acc[1]).sqrt();
+        if h > 4.0 {
+            acc[0] *= 4.0 / h;
+            acc[1] *= 4.0 / h;
+        }
+        // body_z = (cos psi sin theta + sin psi sin phi, sin psi sin theta - cos psi sin phi, ..)
+        let (bx, by) = (
+            acc[0] * psi.cos() + acc[1] * psi.sin(),
+            -acc[0] * psi.sin() + acc[1] * psi.cos(),
+        );
+        let (theta_d, phi_d) = ((bx / g).clamp(-0.5, 0.5), (-by / g).clamp(-0.5, 0.5));
+        let collective = m * (g + acc[2]) / (phi.cos() * theta.cos()) / t_max;
+        let (w, zeta) = (12.0f32, 0.8f32);
+        let pd =
+            |e: f32, rate: f32, inertia: f32, tau: f32| inertia * (w * w * e - 2.0 * zeta * w * rate) / tau;
+        [
+            collective,
+            pd(phi_d - phi, rate[0], i[0], txy),
+            pd(theta_d - theta, rate[1], i[1], txy),
+            pd(-psi, rate[2], i[2], tz),
+        ]
+    }
+}
+
+/// The first episode of each of `n` environments at the task's top curriculum level, flown
+/// by `control` from each step's observation.
+fn fly_closed(
+    v: &Vehicle,
+    task: &Task,
+    n: usize,
+    control: impl Fn(&[f32]) -> [f32; 4],
+) -> Vec<EpisodeSummary> {
+    let mut env = BatchEnv::new(v, task, &EnvConfig::default(), n, 11).unwrap();
+    env.set_level(env.num_levels() - 1);
+    env.reset_all();
+    let mut obs = vec![0.0f32; n * OBS_DIM];
+    env.observe(&mut obs);
+    let mut out = StepOutput::default();
+    let mut first: Vec<Option<EpisodeSummary>> = vec![None; n];
+    let mut acts = vec![0.0f32; n * ACT_DIM];
+    for _ in 0..10_000 {
+        for e in 0..n {
+            acts[e * ACT_DIM..(e + 1) * ACT_DIM]
+                .copy_from_slice(&control(&obs[e * OBS_DIM..(e + 1) * OBS_DIM]));
+        }
+        env.step(&acts, &mut out);
+        obs.copy_from_slice(&out.obs);
+        for s in &out.finished {
+            first[s.env].get_or_insert_with(|| s.clone());
+        }
+        if first.iter().all(Option::is_some) {
+            return first.into_iter().map(Option::unwrap).collect();
+        }
+    }
+    panic!("episodes never ended");
+}
+
+#[test]
+fn a_figure8_lap_costs_more_power_than_hover_and_a_heavier_pack_more_energy_per_lap() {
+    let task = Task::from_name("figure8").unwrap();
+    let with_pack = |name: &str| {
+        let text = flyby_sim::DEFAULT_450_TOML
+            .replace("catalogue = \"3s-3000\"", &format!("catalogue = \"{name}\""));
+        let spec = flyby_sim::VehicleSpec::from_toml_str(&text, "quad450.toml").unwrap();
+        Vehicle::from_spec(spec, "quad450.toml").unwrap()
+    };
+    // mean power over a lap and energy per lap of the laps flown, for each pack
+    let laps = |v: &Vehicle| {
+        let sums = fly_closed(v, &task, 4, pursuit(v, 2.5));
+        let mut out = Vec::new();
+        for s in &sums {
+            let f = s.flight;
+            assert!(
+                s.success && !s.crashed,
+                "the pursuit controller flies the lap: {s:?}"
+            );
+            assert_eq!(f.targets_passed, f.targets_total);
+            assert_eq!(f.targets_total, 12, "the top level's waypoints");
+            let lap = f.lap_time_s.expect("a completed lap has a lap time");
+            assert!((lap - f.duration_s).abs() < 1e-9, "the episode ends with the lap");
+            out.push((mean_power_w(&f), f.energy_j.unwrap()));
+        }
+        out
+    };
+    let heavy = with_pack("3s-3000");
+    let hover = heavy.derived.hover_electrical_power_w.unwrap();
+    let flown = laps(&heavy);
+    for &(p, _) in &flown {
+        // banking to turn needs more thrust than the weight, and the rotors climb along their
+        // axes when the tilted vehicle flies forward: the lap draws more than the hover figure
+        assert!(p > 1.03 * hover, "lap at {p} W, hover {hover} W");
+    }
+    let light = with_pack("3s-1300");
+    assert!(heavy.mass.total_kg > light.mass.total_kg + 0.1);
+    let e = |l: &[(f64, f64)]| l.iter().map(|x| x.1).sum::<f64>() / l.len() as f64;
+    let (e_heavy, e_light) = (e(&flown), e(&laps(&light)));
+    assert!(
+        e_heavy > 1.05 * e_light,
+        "per lap: heavy {e_heavy} J, light {e_light} J"
+    );
+}

@@ -2,7 +2,6 @@
 
 use anyhow::Context;
 use flyby_sim::{TableCache, VehicleSpec};
-use indicatif::{ProgressBar, ProgressStyle};
 
 use super::print::plot_front;
 use super::reader::Reader;
@@ -37,18 +36,7 @@ pub(super) async fn compare(a: CompareArgs) -> anyhow::Result<()> {
         .iter()
         .map(|m| (m.candidate, m.objectives.clone()))
         .collect();
-    struct Bar(ProgressBar);
-    impl flyby_codesign::CandidateHooks for Bar {
-        fn update(&mut self, _seed: usize, m: &flyby_rl::UpdateMetrics) {
-            self.0.set_position(m.steps);
-        }
-    }
-    let bar = ProgressBar::new(study.train_config.total_steps);
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {human_pos}/{human_len} steps (baseline)")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
+    let mut bar = super::StepsBar::new(study.train_config.total_steps, "baseline");
     let r = tokio::task::block_in_place(|| {
         flyby_codesign::compare_baseline(
             &study,
@@ -56,10 +44,10 @@ pub(super) async fn compare(a: CompareArgs) -> anyhow::Result<()> {
             spec,
             &front,
             &TableCache::default(),
-            &mut Bar(bar.clone()),
+            &mut bar,
         )
     })?;
-    bar.finish_and_clear();
+    bar.finish();
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
     } else {

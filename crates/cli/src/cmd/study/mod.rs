@@ -28,6 +28,35 @@ use reader::Reader;
 use submit::{cancel, submit};
 use watch::watch;
 
+/// The steps bar a one-vehicle training (`study compare`, `study noise`) shows, as the
+/// library's per-update hook.
+struct StepsBar(indicatif::ProgressBar);
+
+impl StepsBar {
+    /// A bar over `total` steps, `what` naming the run on the bar's right.
+    fn new(total: u64, what: &str) -> Self {
+        let bar = indicatif::ProgressBar::new(total);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(&format!(
+                "{{elapsed_precise}} [{{bar:30}}] {{human_pos}}/{{human_len}} steps ({what})"
+            ))
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        StepsBar(bar)
+    }
+
+    fn finish(&self) {
+        self.0.finish_and_clear();
+    }
+}
+
+impl flyby_codesign::CandidateHooks for StepsBar {
+    fn update(&mut self, _seed: usize, m: &flyby_rl::UpdateMetrics) {
+        self.0.set_position(m.steps);
+    }
+}
+
 fn workers(s: &str) -> Result<usize, String> {
     int_in(s, 1, flyby_study::MAX_LOCAL_WORKERS as u64).map(|v| v as usize)
 }

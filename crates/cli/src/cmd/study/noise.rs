@@ -2,7 +2,6 @@
 
 use anyhow::bail;
 use flyby_sim::TableCache;
-use indicatif::{ProgressBar, ProgressStyle};
 
 use super::NoiseArgs;
 
@@ -17,21 +16,9 @@ pub(super) fn noise(a: NoiseArgs) -> anyhow::Result<()> {
     let study = flyby_codesign::Study::from_path(&a.file)?;
     let x = study.center_genome();
     let seeds: Vec<u64> = (1..=a.seeds).collect();
-    struct Bar(ProgressBar);
-    impl flyby_codesign::CandidateHooks for Bar {
-        fn update(&mut self, _seed: usize, m: &flyby_rl::UpdateMetrics) {
-            self.0.set_position(m.steps);
-        }
-    }
-    let bar = ProgressBar::new(study.train_config.total_steps);
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {human_pos}/{human_len} steps (one seed)")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    let r =
-        flyby_codesign::objective_noise(&study, &x, &seeds, &TableCache::default(), &mut Bar(bar.clone()))?;
-    bar.finish_and_clear();
+    let mut bar = super::StepsBar::new(study.train_config.total_steps, "one seed");
+    let r = flyby_codesign::objective_noise(&study, &x, &seeds, &TableCache::default(), &mut bar)?;
+    bar.finish();
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
     } else {
