@@ -133,6 +133,14 @@ pub struct CandidateInfo {
     pub lease_expires_at: Option<i64>,
     /// The last error a worker reported (kept when the job was retried).
     pub last_error: Option<String>,
+    /// The trained controller's success rate on the held-out episodes (mean over its training
+    /// seeds); null when not trained.
+    #[serde(default)]
+    pub success_rate: Option<f64>,
+    /// Evaluated, within every vehicle margin, and flying the mission (`success_rate` at least
+    /// the study's `[evaluation] success_min`): what fronts and hypervolumes are made of.
+    #[serde(default)]
+    pub feasible: bool,
 }
 
 /// `GET /v1/studies/{id}/candidates`: `{"candidates": [...]}`.

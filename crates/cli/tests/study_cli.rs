@@ -222,6 +222,10 @@ fn compare_trains_the_baseline_like_a_candidate_and_says_who_dominates_it() {
         dominating += usize::from(dominates);
     }
     assert_eq!(r["dominating"], dominating);
+    // the baseline's own mission verdict (this tiny study's success_min is 0: every rate flies)
+    let success = r["success_rate"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&success), "{r}");
+    assert_eq!(r["flies_mission"], true, "{r}");
     let svg = std::fs::read_to_string(d.join("cmp.svg")).unwrap();
     assert!(svg.contains("baseline quad450"), "the plot marks the baseline");
     // a baseline that is neither a preset nor a file: named in the error

@@ -18,6 +18,11 @@ pub struct BaselineComparison {
     /// The baseline's objectives (every study objective) and their standard errors.
     pub objectives: BTreeMap<String, f64>,
     pub objective_stderr: BTreeMap<String, f64>,
+    /// The baseline controller's held-out success rate (mean over the training seeds), and
+    /// whether that meets the study's mission constraint (`[evaluation] success_min`): a
+    /// baseline that does not fly the mission is beaten by any member that does.
+    pub success_rate: f64,
+    pub flies_mission: bool,
     pub members: Vec<MemberVsBaseline>,
     /// Front members that dominate the baseline.
     pub dominating: usize,
@@ -111,10 +116,13 @@ pub fn compare_baseline(
             }
         })
         .collect();
+    let success_rate = r.seeds.iter().map(|s| s.eval.success_rate).sum::<f64>() / r.seeds.len() as f64;
     Ok(BaselineComparison {
         baseline: name.to_string(),
         objectives,
         objective_stderr,
+        success_rate,
+        flies_mission: study.flies_mission(success_rate),
         dominating: members.iter().filter(|m| m.dominates).count(),
         members,
         wall_s: started.elapsed().as_secs_f64(),

@@ -22,7 +22,8 @@
 //! errors naming the key: `name`, `[search]` (population, generations, seed), `[vehicle]`
 //! (a `base` preset or an inline `spec`: the fixed parts), `[training]` (a built-in task, an
 //! optional bundled `config`, `steps` per seed, `envs`, `seeds` per candidate, `eval_every`,
-//! `stop_at`), `[evaluation]` (held-out episodes and seed), `[[genome]]` (name, lower,
+//! `stop_at`; `steps` caps the samples and keeps the configuration's learning-rate
+//! schedule), `[evaluation]` (held-out episodes and seed, `success_min`), `[[genome]]` (name, lower,
 //! upper), `[[objective]]` (name, direction, optional hypervolume `reference`),
 //! `[constraints]` (`thrust_to_weight_min` 1.5, `rotor_clearance_min` 0.05 diameters,
 //! `tip_mach_max` 0.7 by default). The limits (population, generations, seeds, evaluation
@@ -47,7 +48,11 @@
 //!   second, independent episode set agrees (the first is looked at every few updates, so
 //!   its maximum is optimistic).
 //! - **Constraints** are the simulator's margins (`flyby_sim::feasibility`), told to NSGA-II
-//!   as `g` values. **An infeasible genome is not trained** (geometry or otherwise): Deb's
+//!   as `g` values, then the **mission constraint** ([`Study::mission_margin`]): a trained
+//!   candidate whose controller succeeds on fewer than `[evaluation] success_min` (default
+//!   [`DEFAULT_SUCCESS_MIN`]) of the held-out episodes did not fly the mission and is
+//!   infeasible, so a controller that never finishes the track cannot hold the front with the
+//!   lowest tracking error or mass. **An infeasible genome is not trained** (geometry or otherwise): Deb's
 //!   rules rank an infeasible candidate by its violation alone and never compare its
 //!   objectives, so training it would buy nothing; its margins are stored and pull the search
 //!   toward feasibility.
@@ -68,7 +73,8 @@
 //! whole training run for a modest cut in noise that NSGA-II's elitism (which re-tests good
 //! regions) mostly buys anyway. Studies whose decisions hang on small return differences
 //! set `seeds` higher. The success rate saturates for good genomes, so the bundled studies
-//! optimise the mean return instead (DESIGN-NOTES 6).
+//! optimise flight metrics (tracking error, energy) and keep success as the mission
+//! constraint.
 //!
 //! # Training
 //! - [`train`] is the loop `flyby train`, the local runner and the worker share: periodic
@@ -108,12 +114,12 @@ pub use experiment::{
 };
 pub use genome::{ARM_LENGTH_M, Gene};
 pub use objective::{Direction, ObjectiveKind};
-pub use prepare::{Margins, Prepared, VehicleSummary, describe_violations};
+pub use prepare::{Margins, Prepared, VehicleSummary, describe_violations, mission_success_rate};
 pub use recipe::{BUNDLED_CONFIGS, Recipe, bundled_config};
 pub use study::{
-    EvaluationSection, GeneSection, MAX_EVAL_EPISODES, MAX_GENERATIONS, MAX_SEARCH_POPULATION,
-    MAX_TRAINING_SEEDS, MIN_SEARCH_POPULATION, ObjectiveSection, SearchSection, Study, StudyFile,
-    TrainingSection, VehicleSection,
+    DEFAULT_SUCCESS_MIN, EvaluationSection, GeneSection, MAX_EVAL_EPISODES, MAX_GENERATIONS,
+    MAX_SEARCH_POPULATION, MAX_TRAINING_SEEDS, MIN_SEARCH_POPULATION, ObjectiveSection, SearchSection, Study,
+    StudyFile, TrainingSection, VehicleSection,
 };
 pub use training::{
     NoHooks, PeriodicEval, RunOutcome, RunSpec, StopReason, TrainHooks, evaluate_policy, train, train_cohort,

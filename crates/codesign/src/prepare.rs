@@ -185,14 +185,31 @@ impl Study {
         Ok(out)
     }
 
+    /// The mission constraint's `g` (`<= 0` feasible) for a trained candidate whose controller
+    /// succeeded on `success_rate` of the held-out episodes: `[evaluation] success_min` less
+    /// it. The one home of the rule "a design on the front flies the mission": a controller
+    /// that never finishes the track may still hold the lowest tracking error or mass, and
+    /// without this it would sit on the front.
+    pub fn mission_margin(&self, success_rate: f64) -> f64 {
+        self.file.evaluation.success_min - success_rate
+    }
+
+    /// Whether a trained candidate with this held-out success rate flies the mission.
+    pub fn flies_mission(&self, success_rate: f64) -> bool {
+        self.mission_margin(success_rate) <= 0.0
+    }
+
     /// What NSGA-II is told about a candidate. `objectives` (by name, every study objective)
-    /// for a trained one; `None` for one that was not trained (its objective slots are then
-    /// placeholders that never matter: Deb's rules rank an infeasible candidate by its
-    /// violation alone); `failure` for one whose training failed for good.
+    /// and `success_rate` (held-out, [`mission_success_rate`]) for a trained one; `None` for
+    /// one that was not trained (its objective slots are then placeholders that never matter:
+    /// Deb's rules rank an infeasible candidate by its violation alone, and it counts as never
+    /// flying the mission); `failure` for one whose training failed for good. The constraint
+    /// vector is the vehicle's margins, then [`Study::mission_margin`].
     pub fn eval_result(
         &self,
         id: u64,
         objectives: Option<&BTreeMap<String, f64>>,
+        success_rate: Option<f64>,
         margins: Option<&Margins>,
         failure: Option<&str>,
     ) -> EvalResult {
@@ -222,6 +239,31 @@ impl Study {
                 vec![0.0; self.objectives.len()]
             }
         };
-        EvalResult::constrained(id, values, m.to_array().to_vec())
+        let mut g = m.to_array().to_vec();
+        g.push(self.mission_margin(match (objectives, success_rate) {
+            (Some(_), Some(s)) => s,
+            (Some(_), None) => return EvalResult::failed(id, "success rate missing from the stored result"),
+            (None, _) => 0.0,
+        }));
+        EvalResult::constrained(id, values, g)
     }
+}
+
+/// The held-out success rate the mission constraint judges, from a result summary as the
+/// store keeps it (`{"seeds": [{"eval": {"success_rate": ..}, ..}, ..]}`, one outcome per
+/// training seed): the mean over the seeds; `None` when an outcome has no rate in [0, 1].
+pub fn mission_success_rate(summary: &serde_json::Value) -> Option<f64> {
+    let seeds = summary.get("seeds")?.as_array()?;
+    if seeds.is_empty() {
+        return None;
+    }
+    let mut sum = 0.0;
+    for o in seeds {
+        let r = o.get("eval")?.get("success_rate")?.as_f64()?;
+        if !(0.0..=1.0).contains(&r) {
+            return None;
+        }
+        sum += r;
+    }
+    Some(sum / seeds.len() as f64)
 }

@@ -76,6 +76,18 @@ fn one() -> usize {
 pub struct EvaluationSection {
     pub episodes: usize,
     pub seed: u64,
+    /// The mission constraint: a candidate whose trained controller succeeds on fewer than
+    /// this share of the held-out episodes (averaged over its training seeds) did not fly the
+    /// mission, and is infeasible whatever its objectives ([`Study::mission_margin`]).
+    #[serde(default = "default_success_min")]
+    pub success_min: f64,
+}
+
+/// `[evaluation] success_min` when absent: a design must fly the mission more often than not.
+pub const DEFAULT_SUCCESS_MIN: f64 = 0.5;
+
+fn default_success_min() -> f64 {
+    DEFAULT_SUCCESS_MIN
 }
 
 /// `[[genome]]`: one evolving variable.
@@ -283,6 +295,8 @@ impl Study {
             None => recipe.config.clone(),
         };
         if let Some(steps) = t.steps {
+            // a budget, not a schedule: the learning rate keeps the configuration's horizon
+            train_config.anneal_steps.get_or_insert(train_config.total_steps);
             train_config.total_steps = steps;
         }
         if let Some(envs) = t.envs {
@@ -320,6 +334,12 @@ impl Study {
             return Err(bad(
                 "evaluation.episodes",
                 format!("must lie in 1..={MAX_EVAL_EPISODES} (got {})", e.episodes),
+            ));
+        }
+        if !(0.0..=1.0).contains(&e.success_min) {
+            return Err(bad(
+                "evaluation.success_min",
+                format!("must lie in [0, 1] (got {})", e.success_min),
             ));
         }
         // constraints: the simulator's rule, naming the study key
@@ -379,7 +399,8 @@ impl Study {
                 })
                 .collect(),
             objectives: self.objectives.iter().map(|(_, d)| d.sense()).collect(),
-            n_constraints: crate::Margins::NAMES.len(),
+            // the vehicle's margins, then the mission constraint
+            n_constraints: crate::Margins::NAMES.len() + 1,
         }
     }
 

@@ -201,7 +201,8 @@ fn genome_maps_onto_the_vehicle() {
     let spec = s.evo_spec();
     assert_eq!(spec.variables.len(), 3);
     assert!(spec.variables[2].is_integer());
-    assert_eq!(spec.n_constraints, Margins::NAMES.len());
+    // the vehicle's margins and the mission constraint
+    assert_eq!(spec.n_constraints, Margins::NAMES.len() + 1);
     let p = s.prepare(&[0.25, 0.115, 3.0]);
     assert_eq!(p.genome["arm_length_m"], 0.25);
     assert_eq!(p.genome["blades"], 3);
@@ -238,11 +239,88 @@ fn overlapping_rotors_are_not_trained_and_keep_their_margins() {
         q.rotor_clearance < m.rotor_clearance && q.rotor_clearance > 0.0,
         "{q:?} vs {m:?}"
     );
-    let r = s.eval_result(7, None, Some(&m), None);
+    let r = s.eval_result(7, None, None, Some(&m), None);
     match r.outcome {
-        flyby_evo::Outcome::Evaluated { constraints, .. } => assert_eq!(constraints, m.to_array().to_vec()),
+        flyby_evo::Outcome::Evaluated { constraints, .. } => {
+            // never trained, so never flown: the mission constraint is violated by success_min
+            let mut want = m.to_array().to_vec();
+            want.push(flyby_codesign::DEFAULT_SUCCESS_MIN);
+            assert_eq!(constraints, want);
+        }
         other => panic!("{other:?}"),
     }
+}
+
+#[test]
+fn a_controller_that_does_not_fly_the_mission_is_infeasible_and_loses_to_one_that_does() {
+    let text = BASE.replace("seed = 9\n", "seed = 9\nsuccess_min = 0.8\n");
+    assert!(text.contains("success_min = 0.8"));
+    let s = Study::from_toml_str(&text, "t").unwrap();
+    let m = s.prepare(&[0.25, 0.115, 3.0]).margins.unwrap();
+    assert!(m.feasible());
+    let objectives = |o: &[f64]| -> std::collections::BTreeMap<String, f64> {
+        s.objectives
+            .iter()
+            .zip(o)
+            .map(|((k, _), v)| (k.name().to_string(), *v))
+            .collect()
+    };
+    let g_of = |r: &flyby_evo::EvalResult| match &r.outcome {
+        flyby_evo::Outcome::Evaluated { constraints, .. } => constraints.clone(),
+        other => panic!("{other:?}"),
+    };
+    let n = s.objectives.len();
+    // the same objectives; success 0.3 and 0.9 of the held-out episodes
+    let o = objectives(&vec![1.0; n]);
+    let fails = s.eval_result(1, Some(&o), Some(0.3), Some(&m), None);
+    let flies = s.eval_result(2, Some(&o), Some(0.9), Some(&m), None);
+    assert!((g_of(&fails)[4] - 0.5).abs() < 1e-12, "{:?}", g_of(&fails));
+    assert!((g_of(&flies)[4] + 0.1).abs() < 1e-12, "{:?}", g_of(&flies));
+    assert!(!s.flies_mission(0.3) && s.flies_mission(0.8) && s.flies_mission(0.9));
+    // a trained result without its success rate cannot be judged
+    assert!(matches!(
+        s.eval_result(3, Some(&o), None, Some(&m), None).outcome,
+        flyby_evo::Outcome::Failed { .. }
+    ));
+    // NSGA-II (Deb's rules): the mission-failing candidate loses to a feasible one even when
+    // its objectives are better in every sense
+    let spec = s.evo_spec();
+    let mut opt = s.new_optimizer().unwrap();
+    let asked = opt.ask(spec_population(&s));
+    let better: Vec<f64> = s
+        .objectives
+        .iter()
+        .map(|(_, d)| {
+            if d.sense() == flyby_evo::Sense::Minimize {
+                -1e3
+            } else {
+                1e3
+            }
+        })
+        .collect();
+    let results: Vec<flyby_evo::EvalResult> = asked
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            if i == 0 {
+                s.eval_result(c.id, Some(&objectives(&better)), Some(0.0), Some(&m), None)
+            } else {
+                s.eval_result(c.id, Some(&o), Some(1.0), Some(&m), None)
+            }
+        })
+        .collect();
+    let first = asked[0].id;
+    opt.tell(results).unwrap();
+    let front = opt.front();
+    assert!(!front.is_empty() && spec.n_constraints == 5);
+    assert!(
+        front.iter().all(|c| c.id != first),
+        "the candidate that never flew must not be on the front"
+    );
+}
+
+fn spec_population(s: &Study) -> usize {
+    s.nsga2_config().population
 }
 
 #[test]
@@ -312,4 +390,33 @@ fn the_study_files_constraint_rule_is_the_vehicles() {
             }
         }
     }
+}
+
+#[test]
+fn a_study_budget_caps_the_samples_and_keeps_the_recipes_learning_rate_schedule() {
+    let s = Study::from_toml_str(BASE, "t").unwrap();
+    let recipe = flyby_codesign::Recipe::for_task(&flyby_sim::Task::from_name("hover").unwrap());
+    let c = &s.train_config;
+    assert_eq!(c.total_steps, 4096);
+    assert_eq!(c.anneal_steps, Some(recipe.config.total_steps));
+    assert!(recipe.config.total_steps > 4096);
+    // at the budget's last update the rate is still most of the recipe's, not ~0
+    let last = c.num_updates() - 1;
+    let lr = c.learning_rate_at(last);
+    let want = c.learning_rate
+        * (1.0 - last as f64 / recipe.config.total_steps.div_ceil(c.batch_size() as u64) as f64);
+    assert!(
+        (lr - want).abs() < 1e-15 && lr > 0.9 * c.learning_rate,
+        "{lr} vs {want}"
+    );
+    // without a study budget the schedule is the run's own: linear to zero over total_steps
+    let own = flyby_rl::TrainConfig {
+        total_steps: 4096,
+        anneal_steps: None,
+        ..c.clone()
+    };
+    let n = own.num_updates();
+    assert_eq!(own.learning_rate_at(0), own.learning_rate);
+    let end = own.learning_rate_at(n - 1);
+    assert!((end - own.learning_rate / n as f64).abs() < 1e-15, "{end}");
 }

@@ -512,16 +512,10 @@ impl GpuTrainer {
     pub fn iterate(&mut self) -> Result<Vec<Option<AgentUpdate>>> {
         let k = self.agents.len();
         let active: Vec<bool> = (0..k).map(|a| self.is_active(a)).collect();
-        let total = self.num_updates();
         let lrs: Vec<f32> = (0..k)
             .map(|a| {
-                let frac = if self.cfg.anneal_lr {
-                    1.0 - self.agents[a].updates as f64 / total as f64
-                } else {
-                    1.0
-                };
                 if active[a] {
-                    (self.cfg.learning_rate * frac) as f32
+                    self.cfg.learning_rate_at(self.agents[a].updates) as f32
                 } else {
                     0.0
                 }

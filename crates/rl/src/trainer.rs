@@ -394,12 +394,7 @@ impl<E: VecEnv> Trainer<E> {
     /// the last good update.
     pub fn iterate(&mut self) -> Result<UpdateMetrics> {
         let level = self.curriculum.level();
-        let frac = if self.cfg.anneal_lr {
-            1.0 - self.update as f64 / self.num_updates() as f64
-        } else {
-            1.0
-        };
-        let lr = self.cfg.learning_rate * frac;
+        let lr = self.cfg.learning_rate_at(self.update);
         let t0 = Instant::now();
         self.rollout()?;
         let rollout_s = t0.elapsed().as_secs_f64();

@@ -157,6 +157,12 @@ pub fn stored_vehicle(row: &CandidateRow) -> Option<VehicleSummary> {
         .and_then(|s| serde_json::from_str(s).ok())
 }
 
+/// A stored trained candidate's held-out success rate (the mission constraint's input).
+pub fn stored_success_rate(row: &CandidateRow) -> Option<f64> {
+    let summary: serde_json::Value = serde_json::from_str(row.metrics_summary_json.as_deref()?).ok()?;
+    flyby_codesign::mission_success_rate(&summary)
+}
+
 /// What NSGA-II is told about a stored candidate.
 fn stored_result(study: &Study, row: &CandidateRow) -> EvalResult {
     let margins = stored_margins(row);
@@ -164,12 +170,19 @@ fn stored_result(study: &Study, row: &CandidateRow) -> EvalResult {
         CandidateStatus::Evaluated => {
             let objectives = stored_objectives(row);
             match objectives {
-                Some(o) => study.eval_result(row.evo_id, Some(&o), margins.as_ref(), None),
+                Some(o) => study.eval_result(
+                    row.evo_id,
+                    Some(&o),
+                    stored_success_rate(row),
+                    margins.as_ref(),
+                    None,
+                ),
                 None => EvalResult::failed(row.evo_id, "stored objectives unreadable"),
             }
         }
         CandidateStatus::Infeasible => study.eval_result(
             row.evo_id,
+            None,
             None,
             margins.as_ref(),
             margins
@@ -199,11 +212,18 @@ pub fn minimization_vector(study: &Study, objectives: &BTreeMap<String, f64>) ->
         .collect()
 }
 
-/// Feasible evaluated candidates with their minimisation vectors.
+/// Whether a stored candidate counts for fronts, hypervolumes and best values: evaluated, the
+/// vehicle within its margins, the controller flying the mission ([`Study::mission_margin`]).
+pub fn is_feasible(study: &Study, row: &CandidateRow) -> bool {
+    row.status == CandidateStatus::Evaluated
+        && stored_margins(row).is_some_and(|m| m.feasible())
+        && stored_success_rate(row).is_some_and(|s| study.flies_mission(s))
+}
+
+/// Feasible evaluated candidates ([`is_feasible`]) with their minimisation vectors.
 pub fn feasible_points(study: &Study, rows: &[CandidateRow]) -> Vec<(i64, u32, Vec<f64>)> {
     rows.iter()
-        .filter(|r| r.status == CandidateStatus::Evaluated)
-        .filter(|r| stored_margins(r).is_some_and(|m| m.feasible()))
+        .filter(|r| is_feasible(study, r))
         .filter_map(|r| {
             let o = stored_objectives(r)?;
             Some((r.id, r.generation, minimization_vector(study, &o)?))

@@ -11,7 +11,8 @@ use flyby_store::{CandidateRow, Store};
 
 use crate::error::StudyError;
 use crate::orchestrator::{
-    feasible_points, load_study, stored_margins, stored_objective_stderr, stored_objectives, stored_vehicle,
+    feasible_points, is_feasible, load_study, stored_margins, stored_objective_stderr, stored_objectives,
+    stored_success_rate, stored_vehicle,
 };
 
 /// A stored study status as the wire says it.
@@ -101,12 +102,14 @@ pub async fn candidates(
     id: i64,
     generation: Option<u32>,
 ) -> Result<CandidateList, StudyError> {
-    store.study(id).await?;
+    let (_, study) = load_study(store, id).await?;
     let rows = store.candidates(id, generation).await?;
     Ok(CandidateList {
         candidates: rows
             .into_iter()
             .map(|c| CandidateInfo {
+                success_rate: stored_success_rate(&c),
+                feasible: is_feasible(&study, &c),
                 id: c.id,
                 generation: c.generation,
                 evo_id: c.evo_id,

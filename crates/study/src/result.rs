@@ -156,6 +156,19 @@ pub async fn accept_result(
     policy
         .check_dims(flyby_sim::OBS_DIM, flyby_sim::ACT_DIM, Path::new(&label))
         .map_err(|e| invalid("policy", e.to_string()))?;
+    // the mission constraint reads each outcome's held-out success rate
+    for (i, o) in r.seeds.iter().enumerate() {
+        let rate = o
+            .get("eval")
+            .and_then(|e| e.get("success_rate"))
+            .and_then(|v| v.as_f64());
+        if !rate.is_some_and(|v| (0.0..=1.0).contains(&v)) {
+            return Err(invalid(
+                format!("seeds[{i}].eval.success_rate"),
+                "must be a number in [0, 1]",
+            ));
+        }
+    }
     for (i, line) in r.metrics.iter().enumerate() {
         match serde_json::from_str::<serde_json::Value>(line) {
             Ok(v) if v.is_object() => {}

@@ -412,8 +412,9 @@ impl TinyStudy {
         if let Some(n) = self.eval_every {
             s.push_str(&format!("eval_every = {n}\n"));
         }
+        // tiny budgets do not learn to fly: the mission constraint is off
         s.push_str(&format!(
-            "[evaluation]\nepisodes = {}\nseed = 5\n[[genome]]\nname = \"arm_length_m\"\nlower = {}\nupper = {}\n",
+            "[evaluation]\nepisodes = {}\nseed = 5\nsuccess_min = 0.0\n[[genome]]\nname = \"arm_length_m\"\nlower = {}\nupper = {}\n",
             self.episodes, self.arm_length_m.0, self.arm_length_m.1
         ));
         if let Some((lo, hi)) = self.battery {

@@ -53,10 +53,16 @@ pub(super) async fn compare(a: CompareArgs) -> anyhow::Result<()> {
     } else {
         let fmt = |o: &std::collections::BTreeMap<String, f64>| super::print::fmt_objectives(o);
         println!(
-            "baseline {} (trained like a candidate, {:.0} s): {}",
+            "baseline {} (trained like a candidate, {:.0} s): {}; held-out success {:.2} ({})",
             r.baseline,
             r.wall_s,
-            fmt(&r.objectives)
+            fmt(&r.objectives),
+            r.success_rate,
+            if r.flies_mission {
+                "flies the mission"
+            } else {
+                "below the study's success_min: does not fly the mission"
+            }
         );
         println!(
             "{} of {} front members dominate it",

@@ -99,7 +99,7 @@ pub(super) fn plot_front(data: &PlotData, out: &Path) -> anyhow::Result<()> {
             .iter()
             .filter_map(|o| Some((*o.get(names[i])?, *o.get(names[j])?)))
             .collect();
-        panel.push(Series::markers("evaluated", evaluated, 7));
+        panel.push(Series::markers("evaluated, feasible", evaluated, 7));
         // Each member with its standard errors (0, so no bar, where none is stored).
         let stderr = |m: &flyby_api::FrontMember, name: &str| {
             m.objective_stderr

@@ -62,18 +62,18 @@ impl Reader {
         }
     }
 
-    /// What the plot shows: the front, every evaluated candidate's objectives, and the
-    /// hypervolume by generation.
+    /// What the plot shows: the front, every feasible evaluated candidate's objectives (within
+    /// the margins, flying the mission), and the hypervolume by generation.
     pub(super) async fn plot_data(&self, id: i64) -> anyhow::Result<PlotData> {
         Ok(match self {
             Reader::Local(store) => {
                 let pareto = report::pareto(store, id).await?;
-                let evaluated = store
-                    .candidates(id, None)
+                let evaluated = report::candidates(store, id, None)
                     .await?
-                    .iter()
-                    .filter(|c| c.status == flyby_store::CandidateStatus::Evaluated)
-                    .filter_map(flyby_study::stored_objectives)
+                    .candidates
+                    .into_iter()
+                    .filter(|c| c.feasible)
+                    .filter_map(|c| c.objectives)
                     .collect();
                 let hypervolume = report::hypervolume_by_generation(store, id).await?;
                 PlotData {
@@ -91,7 +91,7 @@ impl Reader {
                     .await?
                     .candidates
                     .into_iter()
-                    .filter(|c| c.status == flyby_store::CandidateStatus::Evaluated.as_str())
+                    .filter(|c| c.feasible)
                     .filter_map(|c| c.objectives)
                     .collect();
                 let hypervolume = r
@@ -127,7 +127,7 @@ pub(super) async fn export_text(store: &Store, id: i64, format: &str) -> anyhow:
 /// What `pareto plot` draws.
 pub(super) struct PlotData {
     pub(super) pareto: flyby_api::ParetoExport,
-    /// Objectives of every evaluated candidate.
+    /// Objectives of every feasible evaluated candidate (the grey points).
     pub(super) evaluated: Vec<BTreeMap<String, f64>>,
     /// (generation, hypervolume) of the generations that have one.
     pub(super) hypervolume: Vec<(u32, f64)>,
