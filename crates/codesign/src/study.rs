@@ -295,8 +295,9 @@ impl Study {
             None => recipe.config.clone(),
         };
         if let Some(steps) = t.steps {
-            // a budget, not a schedule: the learning rate keeps the configuration's horizon
-            train_config.anneal_steps.get_or_insert(train_config.total_steps);
+            // the budget is also the learning-rate schedule's horizon (measured: keeping the
+            // recipe's longer schedule under a smaller budget trains hover 7x longer to worse
+            // policies; BENCHMARKS.md, "The figure-8 showcase")
             train_config.total_steps = steps;
         }
         if let Some(envs) = t.envs {

@@ -393,30 +393,12 @@ fn the_study_files_constraint_rule_is_the_vehicles() {
 }
 
 #[test]
-fn a_study_budget_caps_the_samples_and_keeps_the_recipes_learning_rate_schedule() {
+fn the_learning_rate_anneals_to_zero_over_the_study_budget() {
     let s = Study::from_toml_str(BASE, "t").unwrap();
-    let recipe = flyby_codesign::Recipe::for_task(&flyby_sim::Task::from_name("hover").unwrap());
     let c = &s.train_config;
     assert_eq!(c.total_steps, 4096);
-    assert_eq!(c.anneal_steps, Some(recipe.config.total_steps));
-    assert!(recipe.config.total_steps > 4096);
-    // at the budget's last update the rate is still most of the recipe's, not ~0
-    let last = c.num_updates() - 1;
-    let lr = c.learning_rate_at(last);
-    let want = c.learning_rate
-        * (1.0 - last as f64 / recipe.config.total_steps.div_ceil(c.batch_size() as u64) as f64);
-    assert!(
-        (lr - want).abs() < 1e-15 && lr > 0.9 * c.learning_rate,
-        "{lr} vs {want}"
-    );
-    // without a study budget the schedule is the run's own: linear to zero over total_steps
-    let own = flyby_rl::TrainConfig {
-        total_steps: 4096,
-        anneal_steps: None,
-        ..c.clone()
-    };
-    let n = own.num_updates();
-    assert_eq!(own.learning_rate_at(0), own.learning_rate);
-    let end = own.learning_rate_at(n - 1);
-    assert!((end - own.learning_rate / n as f64).abs() < 1e-15, "{end}");
+    let n = c.num_updates();
+    assert_eq!(c.learning_rate_at(0), c.learning_rate);
+    let end = c.learning_rate_at(n - 1);
+    assert!((end - c.learning_rate / n as f64).abs() < 1e-15, "{end}");
 }

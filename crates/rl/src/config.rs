@@ -80,11 +80,6 @@ pub struct TrainConfig {
     pub adam_eps: f64,
     /// Total environment steps (samples) of the run.
     pub total_steps: u64,
-    /// Samples the learning rate anneals to zero over (with `anneal_lr`); default: `total_steps`.
-    /// A study's sample budget (`[training] steps`) caps `total_steps` and keeps the recipe's
-    /// schedule here, so a run stopped by a smaller budget learns at the recipe's rate.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub anneal_steps: Option<u64>,
     /// Normalise observations with running mean and variance.
     pub normalize_obs: bool,
     /// Scale rewards by the running standard deviation of the discounted return
@@ -121,7 +116,6 @@ impl Default for TrainConfig {
             max_grad_norm: 0.5,
             adam_eps: 1e-5,
             total_steps: 2_000_000,
-            anneal_steps: None,
             normalize_obs: false,
             normalize_reward: false,
             hidden: 160,
@@ -179,18 +173,12 @@ impl TrainConfig {
     }
 
     /// The learning rate of update `update` (0-based): `learning_rate`, annealed linearly to
-    /// zero over `anneal_steps` (default `total_steps`) samples when `anneal_lr` is on. The one
-    /// schedule of both backends.
+    /// zero over the run's updates when `anneal_lr` is on. The one schedule of both backends.
     pub fn learning_rate_at(&self, update: usize) -> f64 {
         if !self.anneal_lr {
             return self.learning_rate;
         }
-        let horizon = self
-            .anneal_steps
-            .unwrap_or(self.total_steps)
-            .div_ceil(self.batch_size() as u64)
-            .max(1);
-        self.learning_rate * (1.0 - update as f64 / horizon as f64).max(0.0)
+        self.learning_rate * (1.0 - update as f64 / self.num_updates() as f64).max(0.0)
     }
 
     /// Check every field's range; the error names the field, its value and the rule.
@@ -268,11 +256,6 @@ impl TrainConfig {
                 self.total_steps,
                 "must be in 1..=10000000000 (10^10)",
             ));
-        }
-        if let Some(a) = self.anneal_steps
-            && (a == 0 || a > MAX_TOTAL_STEPS)
-        {
-            return Err(err(src, "anneal_steps", a, "must be in 1..=10000000000 (10^10)"));
         }
         if self.hidden == 0 || self.hidden > MAX_HIDDEN {
             return Err(err(src, "hidden", self.hidden, "must be in 1..=4096"));
@@ -374,7 +357,6 @@ mod tests {
             ("gamma = 1.5", "gamma"),
             ("num_envs = 0", "num_envs"),
             ("max_grad_norm = nan", "max_grad_norm"),
-            ("anneal_steps = 0", "anneal_steps"),
         ] {
             let e = TrainConfig::from_toml_str(text, "x.toml").unwrap_err();
             let msg = e.to_string();
