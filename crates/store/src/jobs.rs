@@ -1,4 +1,5 @@
-//! The job queue: claims, fenced heartbeats, completion and failure, lease expiry.
+//! The job queue: claims, fenced heartbeats, completion and failure, lease expiry and the
+//! boot grace.
 
 use crate::error::{Result, StoreError, invalid};
 use crate::types::*;
@@ -10,8 +11,10 @@ impl Store {
     /// for `owner`: the lowest queued job id, else the lowest leased one whose
     /// lease expired before `now` with attempts left (each an index walk,
     /// whatever the number of finished jobs). Sets the lease to `now + lease_ms`, bumps the
-    /// attempt and marks the candidate running, in one transaction around one
-    /// `UPDATE ... RETURNING`. `None` when nothing is claimable.
+    /// attempt, records `owner` as its `last_owner` and marks the candidate running, in one
+    /// transaction around one `UPDATE ... RETURNING`. An expired lease taken over this way is
+    /// charged as its expiry would be (not when it had the boot grace). `None` when nothing
+    /// is claimable.
     pub async fn claim_job(
         &self,
         owner: &str,
@@ -27,15 +30,19 @@ impl Store {
         }
         let mut tx = self.begin().await?;
         let row = sqlx::query(
-            "UPDATE jobs SET state = 'leased', lease_owner = ?1, lease_expires_at = ?2 + ?3, \
-             attempt = attempt + 1, updated_at = ?2 \
+            // SET's right-hand sides see the row before the update: `state = 'leased'` is the
+            // expired lease being taken over.
+            "UPDATE jobs SET state = 'leased', lease_owner = ?1, last_owner = ?1, \
+             lease_expires_at = ?2 + ?3, attempt = attempt + 1, \
+             charged = charged + CASE WHEN state = 'leased' AND boot_grace = 0 THEN 1 ELSE 0 END, \
+             boot_grace = 0, updated_at = ?2 \
              WHERE id = COALESCE( \
                (SELECT j.id FROM jobs j INDEXED BY jobs_queued WHERE j.state = 'queued' \
                   AND (?4 IS NULL OR j.study_id = ?4) \
                   AND (SELECT s.status FROM studies s WHERE s.id = j.study_id) = 'running' \
                 ORDER BY j.id LIMIT 1), \
                (SELECT j.id FROM jobs j INDEXED BY jobs_leased WHERE j.state = 'leased' \
-                  AND j.lease_expires_at < ?2 AND j.attempt < j.max_attempts \
+                  AND j.lease_expires_at < ?2 AND j.charged + 1 - j.boot_grace < j.max_attempts \
                   AND (?4 IS NULL OR j.study_id = ?4) \
                   AND (SELECT s.status FROM studies s WHERE s.id = j.study_id) = 'running' \
                 ORDER BY j.id LIMIT 1)) \
@@ -79,8 +86,8 @@ impl Store {
     /// One job, with its candidate's vehicle summary; `NotFound` if there is none.
     pub async fn job(&self, id: i64) -> Result<JobRow> {
         let row = sqlx::query(
-            "SELECT j.id, j.candidate_id, j.study_id, j.state, j.attempt, j.max_attempts, j.lease_owner, \
-             j.lease_expires_at, j.payload_json, c.vehicle_json FROM jobs j \
+            "SELECT j.id, j.candidate_id, j.study_id, j.state, j.attempt, j.max_attempts, j.charged, \
+             j.lease_owner, j.lease_expires_at, j.last_owner, j.payload_json, c.vehicle_json FROM jobs j \
              JOIN candidates c ON c.id = j.candidate_id WHERE j.id = ?1",
         )
         .bind(id)
@@ -95,8 +102,10 @@ impl Store {
             state: self.parse("jobs.state", &self.get::<String>(&row, "state")?)?,
             attempt: self.get_u32(&row, "attempt")?,
             max_attempts: self.get_u32(&row, "max_attempts")?,
+            charged: self.get_u32(&row, "charged")?,
             lease_owner: self.get(&row, "lease_owner")?,
             lease_expires_at: self.get(&row, "lease_expires_at")?,
+            last_owner: self.get(&row, "last_owner")?,
             payload_json: self.get(&row, "payload_json")?,
             vehicle_json: self.get(&row, "vehicle_json")?,
         })
@@ -105,6 +114,7 @@ impl Store {
     /// Extends the lease of `job` to `now + lease_ms` if `attempt` (of `owner`,
     /// when given) still holds it (even past its expiry, as long as no one
     /// re-claimed it); `LeaseLost` otherwise, `NotFound` for an unknown job.
+    /// Ends the lease's boot grace (its holder is alive: a later expiry is charged).
     /// Returns the new expiry.
     pub async fn heartbeat(
         &self,
@@ -121,7 +131,7 @@ impl Store {
             ));
         }
         let done = sqlx::query(
-            "UPDATE jobs SET lease_expires_at = ?3 + ?4, updated_at = ?3 \
+            "UPDATE jobs SET lease_expires_at = ?3 + ?4, boot_grace = 0, updated_at = ?3 \
              WHERE id = ?1 AND attempt = ?2 AND state = 'leased' AND (?5 IS NULL OR lease_owner = ?5)",
         )
         .bind(job)
@@ -146,17 +156,41 @@ impl Store {
         }
     }
 
+    /// At boot, before anything is served: every live lease (expired or not) is extended to at
+    /// least `now + lease_ms` and marked with the boot grace, so a worker that kept working
+    /// while the server was down has one lease period to heartbeat or deliver, and a lease
+    /// whose holder never comes back expires without being charged. Returns how many leases
+    /// were granted.
+    pub async fn grant_boot_grace(&self, now: i64, lease_ms: i64) -> Result<u64> {
+        if lease_ms <= 0 {
+            return Err(invalid(
+                "boot grace",
+                format!("lease_ms must be positive, got {lease_ms}"),
+            ));
+        }
+        let done = sqlx::query(
+            "UPDATE jobs SET lease_expires_at = MAX(lease_expires_at, ?1 + ?2), boot_grace = 1, \
+             updated_at = ?1 WHERE state = 'leased'",
+        )
+        .bind(now)
+        .bind(lease_ms)
+        .execute(&self.writer)
+        .await
+        .map_err(self.e())?;
+        Ok(done.rows_affected())
+    }
+
     /// Inside a transaction: `job` must be leased by `attempt` (and by `owner`,
-    /// when given). Returns (candidate id, max_attempts).
+    /// when given). Returns (candidate id, max_attempts, charged attempts).
     async fn fence(
         &self,
         conn: &mut SqliteConnection,
         job: i64,
         attempt: u32,
         owner: Option<&str>,
-    ) -> Result<(i64, u32)> {
+    ) -> Result<(i64, u32, u32)> {
         let row = sqlx::query(
-            "SELECT candidate_id, state, attempt, max_attempts, lease_owner FROM jobs WHERE id = ?1",
+            "SELECT candidate_id, state, attempt, max_attempts, charged, lease_owner FROM jobs WHERE id = ?1",
         )
         .bind(job)
         .fetch_optional(&mut *conn)
@@ -173,6 +207,7 @@ impl Store {
         Ok((
             self.get(&row, "candidate_id")?,
             self.get_u32(&row, "max_attempts")?,
+            self.get_u32(&row, "charged")?,
         ))
     }
 
@@ -180,6 +215,12 @@ impl Store {
     /// evaluated with the objectives, metrics summary and policy (vehicle and
     /// margins replaced only when given); policy bytes stored with their
     /// sha256; the training metric lines replace any stored for the candidate.
+    ///
+    /// The attempt must be the job's latest (of `owner`, when given) and the job leased by it,
+    /// or requeued after it and not claimed again (a result that arrives after its lease
+    /// expired is still the newest there is). Idempotent per (job, attempt): once that
+    /// attempt's result is stored, completing again changes nothing and answers
+    /// [`Completion::AlreadyStored`]. Otherwise `LeaseLost` (or `NotFound`) and nothing changes.
     pub async fn complete_job(
         &self,
         job: i64,
@@ -187,13 +228,15 @@ impl Store {
         owner: Option<&str>,
         r: &JobOutcome,
         now: i64,
-    ) -> Result<()> {
+    ) -> Result<Completion> {
         let mut tx = self.begin().await?;
         // The fence and the state change in one statement; only a refusal looks further.
         let candidate: Option<i64> = sqlx::query_scalar(
             "UPDATE jobs SET state = 'done', lease_owner = NULL, lease_expires_at = NULL, \
-             updated_at = ?2 WHERE id = ?1 AND state = 'leased' AND attempt = ?3 \
-             AND (?4 IS NULL OR lease_owner = ?4) RETURNING candidate_id",
+             boot_grace = 0, updated_at = ?2 WHERE id = ?1 AND attempt = ?3 \
+             AND ((state = 'leased' AND (?4 IS NULL OR lease_owner = ?4)) \
+               OR (state = 'queued' AND (?4 IS NULL OR last_owner = ?4))) \
+             RETURNING candidate_id",
         )
         .bind(job)
         .bind(now)
@@ -205,6 +248,21 @@ impl Store {
         let candidate = match candidate {
             Some(c) => c,
             None => {
+                // This attempt's result stored before: answered again, nothing written (the
+                // transaction rolls back when dropped).
+                let stored: Option<i64> = sqlx::query_scalar(
+                    "SELECT id FROM jobs WHERE id = ?1 AND state = 'done' AND attempt = ?2 \
+                     AND (?3 IS NULL OR last_owner = ?3)",
+                )
+                .bind(job)
+                .bind(i64::from(attempt))
+                .bind(owner)
+                .fetch_optional(&mut *tx)
+                .await
+                .map_err(self.e())?;
+                if stored.is_some() {
+                    return Ok(Completion::AlreadyStored);
+                }
                 // Names the refusal (NotFound or LeaseLost); a fence that passes here would
                 // contradict the statement above.
                 self.fence(&mut tx, job, attempt, owner).await?;
@@ -265,51 +323,61 @@ impl Store {
             }
             q.execute(&mut *tx).await.map_err(self.e())?;
         }
-        tx.commit().await.map_err(self.e())
+        tx.commit().await.map_err(self.e())?;
+        Ok(Completion::Stored)
     }
 
-    /// Fenced by `attempt`. With `retry` and attempts left, the job goes back
-    /// to the queue (candidate queued, reason kept as the job's `last_error`);
-    /// otherwise job failed and candidate failed with `reason`.
-    /// Returns whether the job went back to the queue.
+    /// Fenced by `attempt`. `how` says whose fault the failure is: [`Requeue::No`] fails the
+    /// job and its candidate with `reason`; [`Requeue::Charged`] counts the attempt and puts
+    /// the job back in the queue while attempts remain (candidate queued, reason kept as the
+    /// job's `last_error`), else fails it; [`Requeue::Free`] puts it back without counting the
+    /// attempt. Returns whether the job went back to the queue.
     pub async fn fail_job(
         &self,
         job: i64,
         attempt: u32,
         owner: Option<&str>,
         reason: &str,
-        retry: bool,
+        how: Requeue,
         now: i64,
     ) -> Result<bool> {
         let mut tx = self.begin().await?;
-        let (candidate, max_attempts) = self.fence(&mut tx, job, attempt, owner).await?;
-        let requeued = retry && attempt < max_attempts;
-        self.end_job(&mut tx, job, candidate, requeued, reason, now)
+        let (candidate, max_attempts, charged) = self.fence(&mut tx, job, attempt, owner).await?;
+        let (requeued, charge) = match how {
+            Requeue::No => (false, true),
+            Requeue::Charged => (charged + 1 < max_attempts, true),
+            Requeue::Free => (true, false),
+        };
+        self.end_job(&mut tx, job, candidate, requeued, charge, reason, now)
             .await?;
         tx.commit().await.map_err(self.e())?;
         Ok(requeued)
     }
 
     /// Ends a job's lease: back to the queue (`retry`: candidate queued again, `reason` kept
-    /// as the job's `last_error`) or failed for good (candidate failed with `reason`).
+    /// as the job's `last_error`) or failed for good (candidate failed with `reason`);
+    /// `charge`: the ended attempt counts against `max_attempts`.
+    #[allow(clippy::too_many_arguments)]
     async fn end_job(
         &self,
         conn: &mut SqliteConnection,
         job: i64,
         candidate: i64,
         retry: bool,
+        charge: bool,
         reason: &str,
         now: i64,
     ) -> Result<()> {
         let state = if retry { JobState::Queued } else { JobState::Failed };
         sqlx::query(
             "UPDATE jobs SET state = ?4, lease_owner = NULL, lease_expires_at = NULL, \
-             last_error = ?2, updated_at = ?3 WHERE id = ?1",
+             boot_grace = 0, charged = charged + ?5, last_error = ?2, updated_at = ?3 WHERE id = ?1",
         )
         .bind(job)
         .bind(reason)
         .bind(now)
         .bind(state.as_str())
+        .bind(i64::from(charge))
         .execute(&mut *conn)
         .await
         .map_err(self.e())?;
@@ -332,35 +400,38 @@ impl Store {
         Ok(())
     }
 
-    /// One transaction: every leased job whose lease expired before `now` goes
-    /// back to the queue if it has attempts left, else to failed with its
-    /// candidate failed, reason "lease expired after N attempts".
+    /// One transaction: every leased job whose lease expired before `now` ends. A lease the
+    /// server granted at boot and nobody heartbeated since ([`Store::grant_boot_grace`]) goes
+    /// back to the queue without being counted; any other expiry counts the attempt: back to
+    /// the queue while attempts remain, else the job and its candidate fail, reason "lease
+    /// expired after N attempts".
     pub async fn expire_leases(&self, now: i64) -> Result<ExpiredReport> {
         self.end_leases(
-            "SELECT id, candidate_id, attempt, max_attempts, lease_owner FROM jobs \
+            "SELECT id, candidate_id, attempt, max_attempts, charged, boot_grace, lease_owner FROM jobs \
              WHERE state = 'leased' AND lease_expires_at < ?1 ORDER BY id",
             now,
-            "expired",
+            LeaseEnd::Expired,
             now,
         )
         .await
     }
 
-    /// Ends every lease on `study`'s jobs now, expired or not, exactly as if each had expired
-    /// (back to the queue, or failed when its attempts are used up). For a local runner that
-    /// resumes a study after its own process died: nobody else holds those leases.
+    /// Ends every lease on `study`'s jobs now, expired or not, and puts each job back in the
+    /// queue without counting the attempt (as the server's boot grace does for a remote
+    /// worker). For a local runner that resumes a study after its own process died: nobody
+    /// else holds those leases.
     pub async fn release_leases(&self, study: i64, now: i64) -> Result<ExpiredReport> {
         self.end_leases(
-            "SELECT id, candidate_id, attempt, max_attempts, lease_owner FROM jobs \
+            "SELECT id, candidate_id, attempt, max_attempts, charged, boot_grace, lease_owner FROM jobs \
              WHERE state = 'leased' AND study_id = ?1 ORDER BY id",
             study,
-            "released",
+            LeaseEnd::Released,
             now,
         )
         .await
     }
 
-    async fn end_leases(&self, select: &str, bind: i64, verb: &str, now: i64) -> Result<ExpiredReport> {
+    async fn end_leases(&self, select: &str, bind: i64, how: LeaseEnd, now: i64) -> Result<ExpiredReport> {
         let mut tx = self.begin().await?;
         let rows = sqlx::query(select)
             .bind(bind)
@@ -373,21 +444,41 @@ impl Store {
             let candidate: i64 = self.get(row, "candidate_id")?;
             let attempt = self.get_u32(row, "attempt")?;
             let max_attempts = self.get_u32(row, "max_attempts")?;
+            let charged = self.get_u32(row, "charged")?;
+            let boot_grace: i64 = self.get(row, "boot_grace")?;
             let owner: Option<String> = self.get(row, "lease_owner")?;
-            if attempt < max_attempts {
-                let reason = format!(
-                    "lease of attempt {attempt} {verb} (owner {})",
-                    owner.as_deref().unwrap_or("?")
-                );
-                self.end_job(&mut tx, job, candidate, true, &reason, now).await?;
+            let owner = owner.as_deref().unwrap_or("?");
+            let free = match how {
+                LeaseEnd::Expired => (boot_grace != 0).then_some("expired after a server restart"),
+                LeaseEnd::Released => Some("released"),
+            };
+            if let Some(what) = free {
+                let reason = format!("lease of attempt {attempt} {what} (owner {owner}); not counted");
+                self.end_job(&mut tx, job, candidate, true, false, &reason, now)
+                    .await?;
+                report.requeued.push(job);
+            } else if charged + 1 < max_attempts {
+                let reason = format!("lease of attempt {attempt} expired (owner {owner})");
+                self.end_job(&mut tx, job, candidate, true, true, &reason, now)
+                    .await?;
                 report.requeued.push(job);
             } else {
-                let reason = format!("lease {verb} after {attempt} attempts");
-                self.end_job(&mut tx, job, candidate, false, &reason, now).await?;
+                let reason = format!("lease expired after {} attempts", charged + 1);
+                self.end_job(&mut tx, job, candidate, false, true, &reason, now)
+                    .await?;
                 report.failed.push(job);
             }
         }
         tx.commit().await.map_err(self.e())?;
         Ok(report)
     }
+}
+
+/// How [`Store::end_leases`] ends the leases it selected.
+#[derive(Clone, Copy)]
+enum LeaseEnd {
+    /// Their time ran out: counted, unless the lease still has the boot grace.
+    Expired,
+    /// A local runner resumed: never counted.
+    Released,
 }

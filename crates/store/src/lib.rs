@@ -62,6 +62,10 @@
 //!   (migrations/0002_service.sql) adds `cores`, `gpu`, `backend`, `version`, and the
 //!   claim's two partial indexes, `jobs_queued` (queued jobs by id) and `jobs_leased`
 //!   (leased jobs by expiry).
+//! - Schema 4 (migrations/0004_leases.sql) rebuilds `jobs` with `charged` (ended attempts
+//!   that count against `max_attempts`; `attempt` may now exceed `max_attempts`),
+//!   `last_owner` (the owner of attempt `attempt`, kept after its lease) and `boot_grace`
+//!   (1 only on a live lease the server extended at boot); 0001's `jobs_open` index is gone.
 //!
 //! Every `*_json` column is CHECKed with `json_valid` and holds the text the
 //! caller gave, byte for byte (SQL never re-encodes it), so floats survive
@@ -79,19 +83,36 @@
 //!   process's writers queue on it in FIFO order instead of sleeping in SQLite's
 //!   busy handler; readers have their own pool and run in parallel (WAL).
 //! - **Job lifecycle.** queued -> leased (claim: `attempt += 1`, lease set,
-//!   candidate running) -> done (candidate evaluated) | failed (candidate
-//!   failed, reason kept) | queued again (retry or expired lease, attempts
-//!   left) | cancelled (study cancelled or failed; candidate cancelled).
+//!   `last_owner` set, candidate running) -> done (candidate evaluated) | failed (candidate
+//!   failed, reason kept) | queued again (retry, hand-back or expired lease) | cancelled
+//!   (study cancelled or failed; candidate cancelled).
 //!   A claim is one `UPDATE ... WHERE id = COALESCE(lowest queued, lowest expired)
 //!   RETURNING` that bumps the attempt: the lowest queued job id of a running study, else
 //!   the lowest leased job whose lease has expired (`lease_expires_at < now`) and that has
 //!   attempts left. Each probe is a walk of a partial index, so a claim costs the same
-//!   whatever the number of finished jobs. An expired or released lease requeues the job
-//!   while attempts remain; then the candidate fails with the reason kept.
+//!   whatever the number of finished jobs.
+//! - **Two counters.** `attempt` numbers the claims and is the fencing token; `charged`
+//!   counts the ended attempts that count against `max_attempts`, and an open job always has
+//!   `charged < max_attempts`. A failure is charged or not by whose fault it is
+//!   ([`Requeue`]): the candidate's (charged, final), the worker's (charged, requeued while
+//!   attempts remain), or nobody's (a hand-back at a stop, a device fault: free, always
+//!   requeued). An expired lease is charged (requeued while attempts remain, then the
+//!   candidate fails with the reason kept), and so is one taken over by a claim; a released
+//!   lease (a local resume) is free. Free requeues have no limit: each needs an outside event
+//!   (a stop, a boot, a device fault), so none loops by itself; a candidate that always
+//!   crashes the GPU costs a worker restart each time.
+//! - **Boot grace.** A server grants every live lease one lease period at boot, before it
+//!   serves ([`Store::grant_boot_grace`]): a worker that kept working while the server was
+//!   down can still heartbeat or deliver, and a lease nobody heartbeats again expires free.
+//!   The first heartbeat ends the grace.
 //! - **Fencing.** `heartbeat`, `complete_job` and `fail_job` carry the attempt
 //!   number from the claim (and, when given, the lease owner's name) and act
 //!   only while the job is leased by that attempt (of that owner); otherwise
-//!   [`StoreError::LeaseLost`] and nothing changes.
+//!   [`StoreError::LeaseLost`] and nothing changes. A completion is also accepted from the
+//!   latest attempt of a job requeued after it and not claimed again (a finished result is
+//!   never dropped for a late delivery), and is idempotent per (job, attempt): the same
+//!   attempt completing again answers [`Completion::AlreadyStored`] and changes nothing. A
+//!   heartbeat is not revived that way: once the lease ended it is `LeaseLost`.
 //! - **Generations.** At most one generation per study is running;
 //!   generation indices only grow; a generation completes only when none of
 //!   its candidates is queued or running; the study completes in the same

@@ -204,13 +204,48 @@ pub struct ClaimedJob {
     pub payload_json: String,
 }
 
-/// What [`crate::Store::expire_leases`] did.
+/// What [`crate::Store::expire_leases`] / [`crate::Store::release_leases`] did.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
 pub struct ExpiredReport {
     /// Jobs put back in the queue.
     pub requeued: Vec<i64>,
     /// Jobs whose attempts were exhausted: job and candidate now failed.
     pub failed: Vec<i64>,
+}
+
+/// How [`crate::Store::fail_job`] ends a failed attempt: whose fault the failure is decides
+/// whether the job goes back to the queue and whether the attempt counts against its
+/// `max_attempts`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Requeue {
+    /// The candidate's fault (it would fail anywhere): counted, and the job fails for good.
+    No,
+    /// The worker's fault (a panic): counted; back to the queue while attempts remain.
+    Charged,
+    /// Not the job's doing (handed back at a stop, the device failed): not counted, always back
+    /// to the queue.
+    Free,
+}
+
+/// What [`crate::Store::complete_job`] did with a result.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Completion {
+    /// Stored now: the job is done, its candidate evaluated.
+    Stored,
+    /// The same attempt's result was stored before (a retried completion); nothing changed.
+    AlreadyStored,
+}
+
+/// Whether a completion by an attempt may be stored, as [`JobRow::completion`] sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CompletionCheck {
+    /// The attempt is the job's latest and it is not done: leased by it, or requeued after it
+    /// and not claimed again.
+    Open,
+    /// The attempt's result is already stored.
+    Stored,
+    /// Another attempt (or owner) has the job, or it ended otherwise (failed, cancelled).
+    Lost,
 }
 
 /// The result of a training job.
@@ -263,8 +298,12 @@ pub struct CandidateRow {
     pub updated_at: i64,
     pub job_id: Option<i64>,
     pub job_state: Option<JobState>,
+    /// Claims so far (the fencing token of the latest).
     pub attempt: Option<u32>,
     pub max_attempts: Option<u32>,
+    /// Ended attempts that count against `max_attempts` (hand-backs, device faults and leases
+    /// that expired after a server restart do not).
+    pub charged_attempts: Option<u32>,
     pub lease_owner: Option<String>,
     pub lease_expires_at: Option<i64>,
     /// The last error a worker reported (kept when the job was retried).
@@ -312,21 +351,37 @@ pub struct JobRow {
     pub candidate_id: i64,
     pub study_id: i64,
     pub state: JobState,
+    /// Claims so far: the fencing token of the latest attempt.
     pub attempt: u32,
     pub max_attempts: u32,
+    /// Ended attempts that count against `max_attempts`.
+    pub charged: u32,
     pub lease_owner: Option<String>,
     pub lease_expires_at: Option<i64>,
+    /// The owner of attempt `attempt`, kept after its lease ended.
+    pub last_owner: Option<String>,
     pub payload_json: String,
     /// The candidate's vehicle summary (`candidates.vehicle_json`).
     pub vehicle_json: Option<String>,
 }
 
 impl JobRow {
-    /// Whether `attempt` (of `owner`, when given) holds the lease now. The store's writes
-    /// check this again inside their transaction; this is for refusing early.
-    pub fn leased_by(&self, attempt: u32, owner: Option<&str>) -> bool {
-        self.state == JobState::Leased
-            && self.attempt == attempt
-            && owner.is_none_or(|o| self.lease_owner.as_deref() == Some(o))
+    /// Whether `attempt` (of `owner`, when given; `None`, the local runner, matches any owner)
+    /// may complete the job now: [`CompletionCheck::Open`] while it is the latest attempt and
+    /// the job is leased by it or requeued after it (not claimed again),
+    /// [`CompletionCheck::Stored`] once its result is stored, else [`CompletionCheck::Lost`].
+    /// [`crate::Store::complete_job`] checks this again inside its transaction; this is for
+    /// refusing early.
+    pub fn completion(&self, attempt: u32, owner: Option<&str>) -> CompletionCheck {
+        let by = |holder: &Option<String>| owner.is_none_or(|o| holder.as_deref() == Some(o));
+        if self.attempt != attempt {
+            return CompletionCheck::Lost;
+        }
+        match self.state {
+            JobState::Leased if by(&self.lease_owner) => CompletionCheck::Open,
+            JobState::Queued if by(&self.last_owner) => CompletionCheck::Open,
+            JobState::Done if by(&self.last_owner) => CompletionCheck::Stored,
+            _ => CompletionCheck::Lost,
+        }
     }
 }

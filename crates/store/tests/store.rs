@@ -131,7 +131,7 @@ async fn open_creates_reopen_keeps_data_and_migrates_once() {
         migration_rows(&path).await,
         (1..=known_schema_version()).collect::<Vec<_>>()
     );
-    assert_eq!(known_schema_version(), 3);
+    assert_eq!(known_schema_version(), 4);
 }
 
 #[tokio::test]
@@ -291,17 +291,17 @@ async fn newer_migration_is_refused_before_anything_is_written() {
             known,
         } => {
             assert_eq!(p, &path);
-            assert_eq!((*found, *known), (7, 3));
+            assert_eq!((*found, *known), (7, 4));
         }
         other => panic!("expected NewerSchema, got {other:?}"),
     }
     let msg = err.to_string();
     assert!(
-        msg.contains("was written by a newer flyby: schema 7, this build knows up to 3"),
+        msg.contains("was written by a newer flyby: schema 7, this build knows up to 4"),
         "{msg}"
     );
     assert_eq!(snapshot(dir.path()), before, "the newer database was modified");
-    assert_eq!(migration_rows(&path).await, vec![1, 2, 3, 7]);
+    assert_eq!(migration_rows(&path).await, vec![1, 2, 3, 4, 7]);
 }
 
 #[tokio::test]
@@ -309,7 +309,7 @@ async fn newer_app_meta_version_is_refused() {
     let (dir, path) = tmp();
     Store::open(&path).await.unwrap().close().await;
     let mut conn = raw(&path).await;
-    sqlx::query("UPDATE app_meta SET schema_version = 4")
+    sqlx::query("UPDATE app_meta SET schema_version = 5")
         .execute(&mut conn)
         .await
         .unwrap();
@@ -320,8 +320,8 @@ async fn newer_app_meta_version_is_refused() {
         matches!(
             err,
             StoreError::NewerSchema {
-                found: 4,
-                known: 3,
+                found: 5,
+                known: 4,
                 ..
             }
         ),
@@ -483,10 +483,25 @@ async fn generation_claim_complete_finish_round_trip() {
             .await
             .unwrap();
     }
-    // Completing twice is a lost lease (the job is done).
+    // Completing twice (a retry whose first answer was lost) is answered as stored, and
+    // changes nothing: not the objectives, the policy or the training curve.
+    let stored = store.candidate(j0.candidate_id).await.unwrap();
+    assert_eq!(
+        store
+            .complete_job(j0.job_id, 1, None, &outcome(7, Some(b"other".to_vec())), 5_100)
+            .await
+            .unwrap(),
+        Completion::AlreadyStored
+    );
+    assert_eq!(store.candidate(j0.candidate_id).await.unwrap(), stored);
+    assert_eq!(
+        store.training_metrics(j0.candidate_id).await.unwrap(),
+        outcome(0, None).metrics
+    );
+    // Another attempt's completion of a done job is still refused.
     assert!(matches!(
-        store.complete_job(j0.job_id, 1, None, &outcome(0, None), 5_100).await,
-        Err(StoreError::LeaseLost { job, attempt: 1 }) if job == j0.job_id
+        store.complete_job(j0.job_id, 2, None, &outcome(0, None), 5_100).await,
+        Err(StoreError::LeaseLost { job, attempt: 2 }) if job == j0.job_id
     ));
     let c0 = store.candidate(j0.candidate_id).await.unwrap();
     assert_eq!(c0.status, CandidateStatus::Evaluated);
@@ -657,20 +672,17 @@ async fn fencing_rejects_a_stale_attempt_and_exhausted_jobs_fail() {
     lost(
         store
             .complete_job(job, 1, None, &outcome(1, Some(vec![1, 2, 3])), 1_100)
-            .await,
-    );
-    lost(
-        store
-            .fail_job(job, 1, None, "stale worker", false, 1_100)
             .await
             .map(drop),
     );
-    lost(
-        store
-            .fail_job(job, 1, None, "stale worker", true, 1_100)
-            .await
-            .map(drop),
-    );
+    for how in [Requeue::No, Requeue::Charged, Requeue::Free] {
+        lost(
+            store
+                .fail_job(job, 1, None, "stale worker", how, 1_100)
+                .await
+                .map(drop),
+        );
+    }
     assert_eq!(
         store.candidate(cand).await.unwrap(),
         before,
@@ -705,8 +717,12 @@ async fn fencing_rejects_a_stale_attempt_and_exhausted_jobs_fail() {
     );
     assert_eq!(c.job_state, Some(JobState::Failed));
     assert_eq!(c.lease_owner, None);
+    assert_eq!(c.charged_attempts, Some(2));
     lost_2(
-        store.complete_job(job, 2, None, &outcome(1, None), 3_100).await,
+        store
+            .complete_job(job, 2, None, &outcome(1, None), 3_100)
+            .await
+            .map(drop),
         job,
     );
     assert_eq!(
@@ -747,7 +763,7 @@ async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain(
     let a2 = store.claim_job("A", None, 200, 100).await.unwrap().unwrap();
     assert_eq!((a2.job_id, a2.attempt), (a.job_id, 2));
     store
-        .fail_job(a2.job_id, 2, None, "NaN in the loss", true, 210)
+        .fail_job(a2.job_id, 2, None, "NaN in the loss", Requeue::Charged, 210)
         .await
         .unwrap();
     let c = store.candidate(a.candidate_id).await.unwrap();
@@ -757,7 +773,7 @@ async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain(
     assert_eq!(a3.attempt, 3);
     // Last attempt: a retry request still fails it for good.
     store
-        .fail_job(a3.job_id, 3, None, "NaN again", true, 310)
+        .fail_job(a3.job_id, 3, None, "NaN again", Requeue::Charged, 310)
         .await
         .unwrap();
     let c = store.candidate(a.candidate_id).await.unwrap();
@@ -769,7 +785,7 @@ async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain(
     let b = store.claim_job("B", None, 400, 100).await.unwrap().unwrap();
     assert_eq!(b.candidate_id, refs[1].candidate_id);
     store
-        .fail_job(b.job_id, 1, None, "unstable airframe", false, 410)
+        .fail_job(b.job_id, 1, None, "unstable airframe", Requeue::No, 410)
         .await
         .unwrap();
     let c = store.candidate(b.candidate_id).await.unwrap();
@@ -784,6 +800,212 @@ async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain(
         .await
         .unwrap();
     assert_eq!(store.generations(study).await.unwrap()[0].hypervolume, None);
+}
+
+#[tokio::test]
+async fn boot_grace_keeps_leases_and_their_expiry_is_not_charged() {
+    let store = Store::open_memory().await.unwrap();
+    let study = store.create_study(&new_study("boot", 1)).await.unwrap();
+    store
+        .start_generation(study, 0, "{}", &[queued(1), queued(2)], 2, 0)
+        .await
+        .unwrap();
+    // Two leases of 100 ms from t = 0; the server was down until t = 1000, so both expired
+    // long ago by their stored time.
+    let a = store.claim_job("A", None, 0, 100).await.unwrap().unwrap();
+    let b = store.claim_job("B", None, 0, 100).await.unwrap().unwrap();
+    assert_eq!(store.grant_boot_grace(1_000, 100).await.unwrap(), 2);
+    let c = store.candidate(a.candidate_id).await.unwrap();
+    assert_eq!(
+        (c.job_state, c.lease_expires_at),
+        (Some(JobState::Leased), Some(1_100))
+    );
+    // Within the granted period: nobody can take them over, nothing expires.
+    assert!(store.claim_job("C", None, 1_050, 100).await.unwrap().is_none());
+    assert_eq!(
+        store.expire_leases(1_050).await.unwrap(),
+        ExpiredReport::default()
+    );
+    // B's holder is alive: its heartbeat ends the grace.
+    store.heartbeat(b.job_id, 1, Some("B"), 1_050, 200).await.unwrap();
+    // A's holder never came back: its lease expires, requeued and not counted.
+    let report = store.expire_leases(1_200).await.unwrap();
+    assert_eq!(report.requeued, vec![a.job_id]);
+    let c = store.candidate(a.candidate_id).await.unwrap();
+    assert_eq!(
+        (c.job_state, c.attempt, c.charged_attempts),
+        (Some(JobState::Queued), Some(1), Some(0))
+    );
+    let reason = c.last_error.unwrap();
+    assert!(
+        reason.contains("lease of attempt 1 expired after a server restart (owner A); not counted"),
+        "{reason}"
+    );
+    // B's later expiry is counted again (one attempt of two: requeued, charged 1).
+    let report = store.expire_leases(1_300).await.unwrap();
+    assert_eq!(report.requeued, vec![b.job_id]);
+    let c = store.candidate(b.candidate_id).await.unwrap();
+    assert_eq!((c.attempt, c.charged_attempts), (Some(1), Some(1)));
+    assert!(c.last_error.unwrap().contains("expired (owner B)"));
+    // A grace over an expired lease also lets a claim take it over without a charge.
+    let b2 = store
+        .claim_job("B", Some(study), 1_400, 100)
+        .await
+        .unwrap()
+        .unwrap();
+    let a2 = store
+        .claim_job("A", Some(study), 1_400, 100)
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!((b2.job_id, a2.job_id), (a.job_id, b.job_id));
+    assert_eq!(store.grant_boot_grace(2_000, 100).await.unwrap(), 2);
+    let taken = store.claim_job("C", None, 2_101, 100).await.unwrap().unwrap();
+    assert_eq!((taken.job_id, taken.attempt), (a.job_id, 3));
+    let c = store.candidate(a.candidate_id).await.unwrap();
+    assert_eq!(
+        (c.lease_owner.as_deref(), c.charged_attempts),
+        (Some("C"), Some(0))
+    );
+    // b's job has charged 1 of 2: its expiry after a heartbeat would fail it, but with the
+    // boot grace a claim may still take it over, uncharged.
+    let taken = store.claim_job("C", None, 2_101, 100).await.unwrap().unwrap();
+    assert_eq!((taken.job_id, taken.attempt), (b.job_id, 3));
+    assert_eq!(
+        store.candidate(b.candidate_id).await.unwrap().charged_attempts,
+        Some(1)
+    );
+    assert!(matches!(
+        store.grant_boot_grace(1, 0).await,
+        Err(StoreError::InvalidState { .. })
+    ));
+}
+
+#[tokio::test]
+async fn a_completion_while_requeued_is_accepted_once() {
+    let store = Store::open_memory().await.unwrap();
+    let study = store.create_study(&new_study("late", 1)).await.unwrap();
+    store
+        .start_generation(study, 0, "{}", &[queued(1), queued(2)], 3, 0)
+        .await
+        .unwrap();
+    let a = store.claim_job("A", None, 0, 100).await.unwrap().unwrap();
+    // A's lease expires while its result is on the way: the job is requeued, nobody claims it.
+    assert_eq!(store.expire_leases(101).await.unwrap().requeued, vec![a.job_id]);
+    let row = store.job(a.job_id).await.unwrap();
+    assert_eq!(row.state, JobState::Queued);
+    assert_eq!(row.completion(1, Some("A")), CompletionCheck::Open);
+    assert_eq!(row.completion(1, Some("B")), CompletionCheck::Lost);
+    assert_eq!(row.completion(2, Some("A")), CompletionCheck::Lost);
+    // Another owner or another attempt is refused, and nothing changes.
+    let before = store.candidate(a.candidate_id).await.unwrap();
+    for (attempt, owner) in [(1, "B"), (2, "A")] {
+        assert!(
+            matches!(
+                store
+                    .complete_job(a.job_id, attempt, Some(owner), &outcome(1, None), 110)
+                    .await,
+                Err(StoreError::LeaseLost { .. })
+            ),
+            "{attempt} {owner}"
+        );
+    }
+    assert_eq!(store.candidate(a.candidate_id).await.unwrap(), before);
+    // The late result is the newest there is: stored.
+    assert_eq!(
+        store
+            .complete_job(a.job_id, 1, Some("A"), &outcome(1, Some(vec![9, 9])), 120)
+            .await
+            .unwrap(),
+        Completion::Stored
+    );
+    let c = store.candidate(a.candidate_id).await.unwrap();
+    assert_eq!(
+        (c.status, c.job_state, c.attempt),
+        (CandidateStatus::Evaluated, Some(JobState::Done), Some(1))
+    );
+    assert_eq!(c.objectives_json.as_deref(), Some("[1.5, -1.25]"));
+    // The same again: answered, nothing written twice.
+    assert_eq!(
+        store
+            .complete_job(a.job_id, 1, Some("A"), &outcome(1, Some(vec![9, 9])), 130)
+            .await
+            .unwrap(),
+        Completion::AlreadyStored
+    );
+    assert_eq!(store.candidate(a.candidate_id).await.unwrap(), c);
+    assert_eq!(
+        store.job(a.job_id).await.unwrap().completion(1, Some("A")),
+        CompletionCheck::Stored
+    );
+    // Nothing left to claim of it: the next claim is the other candidate.
+    let b = store.claim_job("B", None, 140, 100).await.unwrap().unwrap();
+    assert_ne!(b.job_id, a.job_id);
+    // Once a requeued job is claimed again, the old attempt's result is refused.
+    assert_eq!(store.expire_leases(241).await.unwrap().requeued, vec![b.job_id]);
+    let b2 = store.claim_job("C", None, 250, 100).await.unwrap().unwrap();
+    assert_eq!((b2.job_id, b2.attempt), (b.job_id, 2));
+    assert!(matches!(
+        store
+            .complete_job(b.job_id, 1, Some("B"), &outcome(2, None), 260)
+            .await,
+        Err(StoreError::LeaseLost { attempt: 1, .. })
+    ));
+    assert_eq!(
+        store.candidate(b.candidate_id).await.unwrap().status,
+        CandidateStatus::Running
+    );
+}
+
+#[tokio::test]
+async fn free_requeues_are_not_charged() {
+    let store = Store::open_memory().await.unwrap();
+    let study = store.create_study(&new_study("free", 1)).await.unwrap();
+    store
+        .start_generation(study, 0, "{}", &[queued(1)], 2, 0)
+        .await
+        .unwrap();
+    // Handed back five times with a limit of two attempts: still queued, nothing charged.
+    for k in 1..=5u32 {
+        let j = store
+            .claim_job("w", None, i64::from(k), 100)
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(j.attempt, k);
+        assert!(
+            store
+                .fail_job(j.job_id, k, Some("w"), "interrupted", Requeue::Free, i64::from(k))
+                .await
+                .unwrap()
+        );
+    }
+    let c = store.candidates(study, None).await.unwrap().remove(0);
+    assert_eq!(
+        (c.status, c.job_state, c.attempt, c.charged_attempts),
+        (CandidateStatus::Queued, Some(JobState::Queued), Some(5), Some(0))
+    );
+    // Two worker faults use the two attempts: the second fails the candidate.
+    let j = store.claim_job("w", None, 10, 100).await.unwrap().unwrap();
+    assert!(
+        store
+            .fail_job(j.job_id, j.attempt, None, "panicked", Requeue::Charged, 11)
+            .await
+            .unwrap()
+    );
+    let j = store.claim_job("w", None, 12, 100).await.unwrap().unwrap();
+    assert!(
+        !store
+            .fail_job(j.job_id, j.attempt, None, "panicked again", Requeue::Charged, 13)
+            .await
+            .unwrap()
+    );
+    let c = store.candidates(study, None).await.unwrap().remove(0);
+    assert_eq!(
+        (c.status, c.job_state, c.attempt, c.charged_attempts),
+        (CandidateStatus::Failed, Some(JobState::Failed), Some(7), Some(2))
+    );
+    assert_eq!(c.failure_reason.as_deref(), Some("panicked again"));
 }
 
 fn lost_1(r: Result<()>, job: i64) {
@@ -1200,11 +1422,12 @@ async fn a_lease_is_fenced_by_its_owner_as_well_as_its_attempt() {
     lost(
         store
             .complete_job(job.job_id, job.attempt, Some("bob"), &outcome(1, None), 30)
-            .await,
+            .await
+            .map(drop),
     );
     lost(
         store
-            .fail_job(job.job_id, job.attempt, Some("bob"), "x", false, 30)
+            .fail_job(job.job_id, job.attempt, Some("bob"), "x", Requeue::No, 30)
             .await
             .map(drop)
             .map(drop),
@@ -1224,7 +1447,14 @@ async fn a_lease_is_fenced_by_its_owner_as_well_as_its_attempt() {
     );
     assert!(
         !store
-            .fail_job(job.job_id, job.attempt, Some("alice"), "diverged", false, 50)
+            .fail_job(
+                job.job_id,
+                job.attempt,
+                Some("alice"),
+                "diverged",
+                Requeue::No,
+                50
+            )
             .await
             .unwrap()
     );
@@ -1322,12 +1552,24 @@ async fn release_leases_hands_back_one_studys_live_leases_only() {
     store.heartbeat(b.job_id, 1, None, 11, 1_000_000).await.unwrap();
     let a2 = store.claim_job("A", Some(s1), 20, 100).await.unwrap().unwrap();
     assert_eq!((a2.job_id, a2.attempt), (a.job_id, 2));
-    // Released at its last attempt, the job fails for good with the reason kept.
+    // A release is not counted (the local runner's resume is its boot): released again past
+    // its attempt limit of 2, the job is still requeued, nothing charged.
     let report = store.release_leases(s1, 30).await.unwrap();
-    assert_eq!(report.failed, vec![a.job_id]);
+    assert_eq!(report.requeued, vec![a.job_id]);
+    let a3 = store.claim_job("A", Some(s1), 40, 100).await.unwrap().unwrap();
+    assert_eq!((a3.job_id, a3.attempt), (a.job_id, 3));
+    let report = store.release_leases(s1, 50).await.unwrap();
+    assert_eq!((report.requeued, report.failed), (vec![a.job_id], vec![]));
     let c = store.candidate(a.candidate_id).await.unwrap();
-    assert_eq!(c.status, CandidateStatus::Failed);
-    assert!(c.failure_reason.unwrap().contains("released after 2 attempts"));
+    assert_eq!(
+        (c.status, c.job_state, c.attempt, c.charged_attempts),
+        (CandidateStatus::Queued, Some(JobState::Queued), Some(3), Some(0))
+    );
+    let last = c.last_error.unwrap();
+    assert!(
+        last.contains("lease of attempt 3 released (owner A); not counted"),
+        "{last}"
+    );
 }
 
 #[tokio::test]
@@ -1348,6 +1590,22 @@ async fn a_schema_1_database_is_migrated_with_its_rows_kept() {
         .execute(&mut conn)
         .await
         .unwrap();
+    // A study with a leased job (its second attempt), a requeued one and a done one.
+    for sql in [
+        "INSERT INTO studies (name, config_toml, config_json, seed, population, generations, \
+         optimizer_state_json, created_at, updated_at) VALUES ('old', '', '{}', 1, 3, 1, '{}', 0, 0)",
+        "INSERT INTO generations (study_id, idx, candidates, started_at) VALUES (1, 0, 3, 0)",
+        "INSERT INTO candidates (study_id, generation, evo_id, genome_json, objectives_json, status, \
+         created_at, updated_at) VALUES (1, 0, 1, '{}', NULL, 'running', 0, 0), \
+         (1, 0, 2, '{}', NULL, 'queued', 0, 0), (1, 0, 3, '{}', '{\"m\":1.0}', 'evaluated', 0, 0)",
+        "INSERT INTO jobs (candidate_id, study_id, state, attempt, max_attempts, lease_owner, \
+         lease_expires_at, last_error, payload_json, created_at, updated_at) VALUES \
+         (1, 1, 'leased', 2, 3, 'w', 100, 'lease of attempt 1 expired (owner v)', '{}', 0, 0), \
+         (2, 1, 'queued', 1, 3, NULL, NULL, 'NaN', '{}', 0, 0), \
+         (3, 1, 'done', 1, 3, NULL, NULL, NULL, '{}', 0, 0)",
+    ] {
+        sqlx::query(sql).execute(&mut conn).await.unwrap();
+    }
     conn.close().await.unwrap();
     assert_eq!(migration_rows(&path).await, vec![1]);
 
@@ -1358,6 +1616,52 @@ async fn a_schema_1_database_is_migrated_with_its_rows_kept() {
         (w.info.name.as_str(), w.info.cores, w.last_seen),
         ("old-node", None, 2)
     );
+    // Every job kept, with its attempt and its charge as the old rule counted it (every claim,
+    // less the one a leased or done job holds).
+    let jobs: Vec<_> = store
+        .candidates(1, None)
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|c| {
+            (
+                c.job_id,
+                c.job_state,
+                c.attempt,
+                c.charged_attempts,
+                c.lease_owner,
+                c.last_error,
+            )
+        })
+        .collect();
+    assert_eq!(
+        jobs,
+        [
+            (
+                Some(1),
+                Some(JobState::Leased),
+                Some(2),
+                Some(1),
+                Some("w".to_string()),
+                Some("lease of attempt 1 expired (owner v)".to_string())
+            ),
+            (
+                Some(2),
+                Some(JobState::Queued),
+                Some(1),
+                Some(1),
+                None,
+                Some("NaN".to_string())
+            ),
+            (Some(3), Some(JobState::Done), Some(1), Some(0), None, None),
+        ]
+    );
+    // The lease's holder is its last owner: it can still complete, and the store goes on.
+    let row = store.job(1).await.unwrap();
+    assert_eq!(row.last_owner.as_deref(), Some("w"));
+    assert_eq!(row.completion(2, Some("w")), CompletionCheck::Open);
+    let next = store.claim_job("x", None, 50, 100).await.unwrap().unwrap();
+    assert_eq!((next.job_id, next.attempt), (2, 2));
 }
 
 #[tokio::test]
@@ -1372,15 +1676,32 @@ async fn a_long_training_curve_is_stored_whole_and_in_order() {
     let mut o = outcome(1, None);
     // More lines than one INSERT carries, and not a multiple of it.
     o.metrics = (0..1203).map(|i| format!("{{\"update\":{i}}}")).collect();
-    store
-        .complete_job(job.job_id, job.attempt, Some("w"), &o, 30)
-        .await
-        .unwrap();
+    assert_eq!(
+        store
+            .complete_job(job.job_id, job.attempt, Some("w"), &o, 30)
+            .await
+            .unwrap(),
+        Completion::Stored
+    );
     assert_eq!(store.training_metrics(job.candidate_id).await.unwrap(), o.metrics);
-    // Done is final: the same attempt completing again is refused.
+    let policy = store.candidate(job.candidate_id).await.unwrap().policy_id;
+    // Done is final: the same attempt completing again is answered as stored, and neither the
+    // curve nor the policy is written twice; another owner is refused.
+    let mut again = o.clone();
+    again.metrics.truncate(3);
+    again.policy = Some(b"a second policy".to_vec());
+    assert_eq!(
+        store
+            .complete_job(job.job_id, job.attempt, Some("w"), &again, 40)
+            .await
+            .unwrap(),
+        Completion::AlreadyStored
+    );
+    assert_eq!(store.training_metrics(job.candidate_id).await.unwrap(), o.metrics);
+    assert_eq!(store.candidate(job.candidate_id).await.unwrap().policy_id, policy);
     assert!(matches!(
         store
-            .complete_job(job.job_id, job.attempt, Some("w"), &o, 40)
+            .complete_job(job.job_id, job.attempt, Some("x"), &o, 40)
             .await,
         Err(StoreError::LeaseLost { .. })
     ));
