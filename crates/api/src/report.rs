@@ -127,8 +127,14 @@ pub struct CandidateInfo {
     pub job_id: Option<i64>,
     /// queued, leased, done, failed, cancelled; null for an infeasible candidate.
     pub job_state: Option<String>,
+    /// Claims of the candidate's job so far (the fencing token of the latest).
     pub attempt: Option<u32>,
     pub max_attempts: Option<u32>,
+    /// Ended attempts that count against `max_attempts` (a hand-back at a stop, a device
+    /// fault or a lease that expired after a server restart does not); null for an
+    /// infeasible candidate, or from a server older than schema 4.
+    #[serde(default)]
+    pub charged_attempts: Option<u32>,
     pub lease_owner: Option<String>,
     pub lease_expires_at: Option<i64>,
     /// The last error a worker reported (kept when the job was retried).

@@ -360,17 +360,28 @@ pub struct FailRequest {
     pub attempt: u32,
     /// Why (1..=4096 characters); kept with the candidate.
     pub reason: String,
-    /// `true`: the failure is the worker's (shutting down, out of memory, device lost), so the
-    /// job goes back to the queue while it has attempts left. `false`: it would fail anywhere
-    /// (training diverged), so the candidate fails now.
+    /// `true`: the failure is the worker's (a panic, out of memory), so the job goes back to
+    /// the queue while it has attempts left. `false`: it would fail anywhere (training
+    /// diverged), so the candidate fails now.
     pub retry: bool,
+    /// With `retry`: not counted against the attempt limit, the job always goes back to the
+    /// queue: handed back at a stop, or the device failed. Default `false`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub hand_back: bool,
 }
 
 impl Validate for FailRequest {
     fn validate(&self) -> Result<(), ApiError> {
         id("worker_id", self.worker_id)?;
         attempt(self.attempt)?;
-        text("reason", &self.reason, 1, MAX_REASON_CHARS)
+        text("reason", &self.reason, 1, MAX_REASON_CHARS)?;
+        if self.hand_back && !self.retry {
+            return Err(ApiError::invalid(
+                "hand_back",
+                "needs `retry`: a job handed back goes back to the queue",
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -455,6 +466,29 @@ mod tests {
         assert_eq!(e.code, ErrorCode::MalformedBody);
         let ok: ClaimRequest = decode(b"{\"worker_id\": 3}\n").unwrap();
         assert_eq!(ok.wait_ms, 0);
+    }
+
+    #[test]
+    fn a_hand_back_needs_retry_and_is_left_out_when_false() {
+        let e = decode::<FailRequest>(
+            br#"{"worker_id": 1, "attempt": 1, "reason": "x", "retry": false, "hand_back": true}"#,
+        )
+        .unwrap_err();
+        assert_eq!(
+            (e.code, e.field.as_deref()),
+            (ErrorCode::InvalidValue, Some("hand_back"))
+        );
+        let old: FailRequest =
+            decode(br#"{"worker_id": 1, "attempt": 1, "reason": "x", "retry": true}"#).unwrap();
+        assert!(!old.hand_back);
+        assert!(!serde_json::to_string(&old).unwrap().contains("hand_back"));
+        let back = FailRequest {
+            hand_back: true,
+            ..old
+        };
+        let text = serde_json::to_string(&back).unwrap();
+        assert!(text.contains("\"hand_back\":true"), "{text}");
+        assert_eq!(decode::<FailRequest>(text.as_bytes()).unwrap(), back);
     }
 
     #[test]

@@ -47,15 +47,22 @@
 //! first refuses a stale lease before a policy is decoded), so a refused call is 409
 //! `lease_lost` and changes nothing. A result is checked by `accept_result` (objectives
 //! exactly the job's, finite; the policy loads and has the simulator's sizes; the policy
-//! seed is one of the job's) before it is stored.
+//! seed is one of the job's) before it is stored. A finished result is not dropped for being
+//! late: a completion from the job's latest attempt is accepted while the job is requeued and
+//! not claimed again, and a retried completion whose first try was stored answers 200 with
+//! the stored objectives (counted once). A failure report says whose fault it is: `retry:
+//! false` fails the candidate, `retry: true` requeues while attempts remain, and `retry` with
+//! `hand_back` (a stop, a device fault) requeues without counting the attempt.
 //!
 //! # Orchestrator
 //! One task. After results (coalesced over a short window) and on every tick (`tick_ms`) it
 //! finishes each running study's generation once it is complete (tell, next ask, or the
 //! study completed at its budget); on every tick it expires leases (requeue while attempts
 //! remain, then the candidate fails with the reason). All state is in the store, so a
-//! restarted server carries on, and leases of a killed server's era expire by their stored
-//! time.
+//! restarted server carries on. At boot, before it serves or ticks, the server grants every
+//! live lease of the previous run one lease period (`Store::grant_boot_grace`): workers that
+//! kept training while it was down heartbeat or deliver within it, and a lease nobody renews
+//! expires without being counted against the job's attempts.
 //!
 //! # Limits and shutdown
 //! Request body (`limits.max_body_bytes`, 413 `payload_too_large`), a per-request timeout
@@ -230,7 +237,13 @@ fn router(st: Arc<AppState>) -> Router {
 pub fn app(store: Store, config: Config) -> (Router, tokio::sync::watch::Sender<bool>) {
     let (tx, rx) = tokio::sync::watch::channel(false);
     let st = Arc::new(AppState::new(store, config, rx));
-    tokio::spawn(orchestrator::run(st.clone()));
+    let orchestrated = st.clone();
+    tokio::spawn(async move {
+        if let Err(e) = orchestrator::boot(&orchestrated).await {
+            tracing::error!("boot: granting live leases: {e}");
+        }
+        orchestrator::run(orchestrated).await
+    });
     (router(st), tx)
 }
 
@@ -244,6 +257,9 @@ pub async fn serve(
     let store = Store::open(&config.db).await?;
     let (tx, rx) = tokio::sync::watch::channel(false);
     let st = Arc::new(AppState::new(store.clone(), config, rx));
+    // Before the orchestrator's first expiry and the first claim (which may take over an
+    // expired lease): the previous run's leases get their period first.
+    orchestrator::boot(&st).await?;
     let orchestrator = tokio::spawn(orchestrator::run(st.clone()));
     let addr = listener.local_addr()?;
     tracing::info!(%addr, db = %st.config.db.display(), lease_ms = st.config.lease_ms, "serving");

@@ -2,13 +2,14 @@
 //! most every few ms) and on every tick it finishes each running study's generation once all
 //! its candidates have results (NSGA-II's `tell`, then the next generation's `ask` as queued
 //! jobs, or the study completed at its budget); on every tick it also expires leases. All its
-//! state is in the store, so a restarted server carries on where it stopped.
+//! state is in the store, so a restarted server carries on where it stopped: [`boot`] first
+//! grants every live lease of the previous run one lease period.
 
 use std::collections::HashSet;
 use std::sync::Arc;
 use std::time::Duration;
 
-use flyby_store::StudyStatus;
+use flyby_store::{StoreError, StudyStatus};
 use flyby_study::{StudyError, finish_generation, now_ms, running_generation, start_first_generation};
 
 use crate::routes::count_expiries;
@@ -16,6 +17,20 @@ use crate::state::{AppState, off_runtime};
 
 /// Results arriving faster than this are handled together.
 const COALESCE: Duration = Duration::from_millis(20);
+
+/// At boot, before the first request and the first tick: every live lease gets at least one
+/// lease period from now, with the boot grace (its expiry is not counted against the job's
+/// attempts until its holder heartbeats). The workers of the previous run kept training and
+/// retrying while the server was down; they now have a lease period to heartbeat or deliver,
+/// instead of losing their leases (and their finished results) to expiries of the down time.
+pub(crate) async fn boot(st: &AppState) -> Result<(), StoreError> {
+    let n = st
+        .store
+        .grant_boot_grace(now_ms(), st.config.lease_ms as i64)
+        .await?;
+    tracing::info!(leases = n, "boot: live leases granted one lease period");
+    Ok(())
+}
 
 pub(crate) async fn run(st: Arc<AppState>) {
     let mut shutdown = st.shutdown.clone();

@@ -17,7 +17,7 @@ use flyby_api::{
 };
 use flyby_api::{CandidateList, GenerationList, ParetoExport, StudyList, StudyShow};
 use flyby_codesign::StudyFile;
-use flyby_store::{StoreError, WorkerInfo};
+use flyby_store::{CompletionCheck, Requeue, StoreError, WorkerInfo};
 use flyby_study::{TrainedResult, now_ms};
 use sha2::{Digest, Sha256};
 
@@ -412,7 +412,8 @@ pub(crate) async fn heartbeat(
 #[utoipa::path(post, path = "/v1/jobs/{id}/complete", tag = "workers", params(("id" = i64, Path)),
     request_body = CompleteRequest,
     responses((status = 200, body = CompleteResponse), (status = 404, body = ErrorBody),
-        (status = 409, body = ErrorBody, description = "`lease_lost`: the result is refused, nothing changes"),
+        (status = 409, body = ErrorBody, description = "`lease_lost`: the result is refused, nothing changes \
+            (a retried completion whose result is stored already answers 200 again)"),
         (status = 413, body = ErrorBody), (status = 422, body = ErrorBody)),
     security(("worker" = [])))]
 pub(crate) async fn complete_job(
@@ -424,7 +425,9 @@ pub(crate) async fn complete_job(
     let now = now_ms();
     let owner = st.worker_name(r.worker_id, now).await?;
     let row = st.store.job(job).await?;
-    if !row.leased_by(r.attempt, Some(&owner)) {
+    // Refused before the policy is decoded; accepted while this attempt holds the lease, or the
+    // job was requeued after it and nobody claimed it again, or its result is stored already.
+    if row.completion(r.attempt, Some(&owner)) == CompletionCheck::Lost {
         return Err(StoreError::LeaseLost {
             job,
             attempt: r.attempt,
@@ -444,11 +447,17 @@ pub(crate) async fn complete_job(
         metrics: r.metrics.into_iter().map(|m| m.get().to_string()).collect(),
         policy,
     };
-    let objectives =
+    let accepted =
         flyby_study::accept_result(&st.store, &study, &row, r.attempt, Some(&owner), &result, now).await?;
-    st.metrics.completions.inc();
-    st.touch_study(row.study_id);
-    tracing::info!(job, candidate = row.candidate_id, worker = %owner, ?objectives, "result accepted");
+    let objectives = accepted.objectives;
+    if accepted.fresh {
+        st.metrics.completions.inc();
+        st.touch_study(row.study_id);
+        tracing::info!(job, candidate = row.candidate_id, worker = %owner, ?objectives, "result accepted");
+    } else {
+        // The worker did not hear the first answer (a timeout, a reset) and sent it again.
+        tracing::info!(job, candidate = row.candidate_id, worker = %owner, "result already stored: answered again");
+    }
     Ok(Json(CompleteResponse {
         candidate_id: row.candidate_id,
         objectives,
@@ -469,16 +478,21 @@ pub(crate) async fn fail_job(
     let now = now_ms();
     let owner = st.worker_name(r.worker_id, now).await?;
     let study = st.store.job(job).await?.study_id;
+    let how = match (r.retry, r.hand_back) {
+        (false, _) => Requeue::No,
+        (true, false) => Requeue::Charged,
+        (true, true) => Requeue::Free,
+    };
     let requeued = st
         .store
-        .fail_job(job, r.attempt, Some(&owner), &r.reason, r.retry, now)
+        .fail_job(job, r.attempt, Some(&owner), &r.reason, how, now)
         .await?;
     st.metrics.failures.inc();
     if requeued {
         st.jobs_ready.notify_waiters();
     }
     st.touch_study(study);
-    tracing::warn!(job, worker = %owner, requeued, reason = %r.reason, "job failed");
+    tracing::warn!(job, worker = %owner, requeued, hand_back = r.hand_back, reason = %r.reason, "job failed");
     Ok(Json(FailResponse { requeued }))
 }
 

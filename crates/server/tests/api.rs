@@ -189,6 +189,17 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
             None,
         ),
         (
+            "a hand-back that does not go back to the queue",
+            u(&format!("/v1/jobs/{job_id}/fail")),
+            Some(WORKER),
+            json_body(
+                json!({"worker_id": me, "attempt": 1, "reason": "x", "retry": false, "hand_back": true}),
+            ),
+            422,
+            "invalid_value",
+            Some("hand_back"),
+        ),
+        (
             "the right worker with a stale attempt",
             u(&format!("/v1/jobs/{job_id}/fail")),
             Some(WORKER),
@@ -429,6 +440,133 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
         (status, v["error"]["code"].as_str()),
         (409, Some("lease_lost")),
         "{v}"
+    );
+}
+
+/// A completion sent again after the first was stored (its answer lost on the way) is answered
+/// 200 with the same objectives and counted once; a hand-back requeues its job without
+/// counting the attempt.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_retried_completion_is_answered_again_and_a_hand_back_is_free() {
+    use base64::Engine as _;
+    let server = App::new(64 << 20).await;
+    let id = server.submit(TINY).await;
+    let (status, reg) = server
+        .post_json(
+            "/v1/workers/register",
+            WORKER,
+            &json!({"name": "w-retry", "cores": 2, "backend": "cpu", "version": "0.1.0"}),
+        )
+        .await;
+    assert_eq!(status, 200, "{reg}");
+    let me = reg["worker_id"].as_i64().unwrap();
+    let claim = || async {
+        let (status, job) = server
+            .post_json(
+                "/v1/jobs/claim",
+                WORKER,
+                &json!({"worker_id": me, "wait_ms": 5000}),
+            )
+            .await;
+        assert_eq!(status, 200, "{job}");
+        job
+    };
+    let job = claim().await;
+    let job_id = job["job_id"].as_i64().unwrap();
+    // Train the job's spec for real: the server checks the policy it gets.
+    let spec: flyby_codesign::CandidateSpec = serde_json::from_value(job["spec"].clone()).unwrap();
+    let r = tokio::task::spawn_blocking(move || {
+        struct Quiet;
+        impl flyby_codesign::CandidateHooks for Quiet {}
+        flyby_codesign::train_candidate(&spec, &flyby_sim::TableCache::default(), &mut Quiet).unwrap()
+    })
+    .await
+    .unwrap();
+    let metrics: Vec<Value> = r
+        .metrics
+        .iter()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let body = json!({
+        "worker_id": me, "attempt": job["attempt"], "objectives": r.objectives,
+        "objective_stderr": r.objective_stderr, "seeds": r.seeds, "policy_seed": r.policy_seed,
+        "wall_s": r.wall_s, "metrics": metrics,
+        "policy": base64::engine::general_purpose::STANDARD.encode(r.policy.to_bytes().unwrap()),
+    });
+    let completions = || async {
+        let text = server.text("/metrics").await;
+        text.lines()
+            .find_map(|l| l.strip_prefix("flyby_completions_total "))
+            .map(|n| n.trim().parse::<u64>().unwrap())
+            .unwrap_or_else(|| panic!("no completions counter:\n{text}"))
+    };
+    assert_eq!(completions().await, 0);
+    let path = format!("/v1/jobs/{job_id}/complete");
+    let (status, first) = server.post_json(&path, WORKER, &body).await;
+    assert_eq!(status, 200, "{first}");
+    let stored = server.get(&format!("/v1/studies/{id}/candidates")).await;
+    assert_eq!(completions().await, 1);
+    let (status, again) = server.post_json(&path, WORKER, &body).await;
+    assert_eq!(status, 200, "{again}");
+    assert_eq!(again, first);
+    assert_eq!(completions().await, 1, "a retried completion is counted once");
+    assert_eq!(server.get(&format!("/v1/studies/{id}/candidates")).await, stored);
+    let cand = stored["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["job_id"] == job_id)
+        .unwrap();
+    assert_eq!(
+        (&cand["status"], &cand["attempt"], &cand["charged_attempts"]),
+        (&json!("evaluated"), &json!(1), &json!(0)),
+        "{cand}"
+    );
+    // Another worker's copy of that result is still refused.
+    let (_, other) = server
+        .post_json(
+            "/v1/workers/register",
+            WORKER,
+            &json!({"name": "w-other", "cores": 2, "backend": "cpu", "version": "0.1.0"}),
+        )
+        .await;
+    let mut theirs = body.clone();
+    theirs["worker_id"] = other["worker_id"].clone();
+    let (status, v) = server.post_json(&path, WORKER, &theirs).await;
+    assert_eq!(
+        (status, v["error"]["code"].as_str()),
+        (409, Some("lease_lost")),
+        "{v}"
+    );
+
+    // A hand-back: back to the queue, not counted.
+    let next = claim().await;
+    let next_id = next["job_id"].as_i64().unwrap();
+    let (status, v) = server
+        .post_json(
+            &format!("/v1/jobs/{next_id}/fail"),
+            WORKER,
+            &json!({"worker_id": me, "attempt": next["attempt"], "reason": "interrupted: the worker is stopping",
+                "retry": true, "hand_back": true}),
+        )
+        .await;
+    assert_eq!((status, &v["requeued"]), (200, &json!(true)), "{v}");
+    let list = server.get(&format!("/v1/studies/{id}/candidates")).await;
+    let c = list["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["job_id"] == next_id)
+        .unwrap();
+    assert_eq!(
+        (
+            &c["job_state"],
+            &c["attempt"],
+            &c["charged_attempts"],
+            &c["lease_owner"]
+        ),
+        (&json!("queued"), &json!(1), &json!(0), &Value::Null),
+        "{c}"
     );
 }
 

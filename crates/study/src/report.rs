@@ -130,6 +130,7 @@ pub async fn candidates(
                 job_state: c.job_state.map(|s| s.to_string()),
                 attempt: c.attempt,
                 max_attempts: c.max_attempts,
+                charged_attempts: c.charged_attempts,
                 lease_owner: c.lease_owner,
                 lease_expires_at: c.lease_expires_at,
                 last_error: c.last_error,

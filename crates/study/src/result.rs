@@ -1,12 +1,13 @@
 //! Accepting a trained candidate's result: the one place that checks what a worker (local or
-//! remote) reports and stores it, fenced by the job's lease.
+//! remote) reports and stores it, fenced by the job's lease (a retried completion of a result
+//! already stored is answered with the stored objectives).
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use flyby_codesign::{CandidateResult, CandidateSpec, Study};
 use flyby_rl::Policy;
-use flyby_store::{JobOutcome, JobRow, Store, StoreError};
+use flyby_store::{Completion, CompletionCheck, JobOutcome, JobRow, Store, StoreError};
 
 use crate::error::StudyError;
 
@@ -48,6 +49,16 @@ impl TrainedResult {
     }
 }
 
+/// What [`accept_result`] answered.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Accepted {
+    /// The study's objectives of the candidate, as stored.
+    pub objectives: BTreeMap<String, f64>,
+    /// Stored by this call; `false`: this attempt's result was stored before (a retried
+    /// completion), nothing changed.
+    pub fresh: bool,
+}
+
 fn invalid(field: impl Into<String>, rule: impl Into<String>) -> StudyError {
     StudyError::InvalidResult {
         field: field.into(),
@@ -55,11 +66,15 @@ fn invalid(field: impl Into<String>, rule: impl Into<String>) -> StudyError {
     }
 }
 
-/// Checks `r` against the spec of job `row` (as just read from the store) and stores it, if `attempt` (of `owner`, when given)
-/// still holds the job's lease: the objectives must be exactly the training objectives the
-/// job asked for, finite; the policy must load as a flyby policy for the simulator's
-/// observation and action sizes; the policy seed must be one of the job's seeds. The study's
-/// objectives (training ones plus the vehicle's own) are computed here and returned.
+/// Checks `r` against the spec of job `row` (as just read from the store) and stores it, if
+/// `attempt` (of `owner`, when given) may still complete the job (it holds the lease, or the
+/// job was requeued after it and nobody claimed it again: [`JobRow::completion`]): the
+/// objectives must be exactly the training objectives the job asked for, finite; the policy
+/// must load as a flyby policy for the simulator's observation and action sizes; the policy
+/// seed must be one of the job's seeds. The study's objectives (training ones plus the
+/// vehicle's own) are computed here and returned. When this attempt's result is already
+/// stored (a retried completion) nothing is checked or written: the stored objectives are
+/// returned, `fresh: false`.
 ///
 /// Errors: [`StudyError::InvalidResult`] naming the field (nothing stored),
 /// `StoreError::LeaseLost` (the lease moved on; nothing stored), `StoreError::NotFound`.
@@ -71,10 +86,12 @@ pub async fn accept_result(
     owner: Option<&str>,
     r: &TrainedResult,
     now: i64,
-) -> Result<BTreeMap<String, f64>, StudyError> {
+) -> Result<Accepted, StudyError> {
     let job = row.id;
-    if !row.leased_by(attempt, owner) {
-        return Err(StoreError::LeaseLost { job, attempt }.into());
+    match row.completion(attempt, owner) {
+        CompletionCheck::Lost => return Err(StoreError::LeaseLost { job, attempt }.into()),
+        CompletionCheck::Stored => return stored(store, row).await,
+        CompletionCheck::Open => {}
     }
     let spec: CandidateSpec = serde_json::from_str(&row.payload_json).map_err(|e| StudyError::Corrupt {
         study: row.study_id,
@@ -209,6 +226,29 @@ pub async fn accept_result(
         policy: Some(r.policy.clone()),
         metrics: r.metrics.clone(),
     };
-    store.complete_job(job, attempt, owner, &outcome, now).await?;
-    Ok(objectives)
+    match store.complete_job(job, attempt, owner, &outcome, now).await? {
+        Completion::Stored => Ok(Accepted {
+            objectives,
+            fresh: true,
+        }),
+        // The same attempt's retry stored it between the read of `row` and now.
+        Completion::AlreadyStored => stored(store, row).await,
+    }
+}
+
+/// The answer to a completion whose result is already stored: the candidate's stored
+/// objectives.
+async fn stored(store: &Store, row: &JobRow) -> Result<Accepted, StudyError> {
+    let cand = store.candidate(row.candidate_id).await?;
+    let objectives = crate::orchestrator::stored_objectives(&cand).ok_or_else(|| StudyError::Corrupt {
+        study: row.study_id,
+        detail: format!(
+            "candidate {} has a done job but no readable objectives",
+            row.candidate_id
+        ),
+    })?;
+    Ok(Accepted {
+        objectives,
+        fresh: false,
+    })
 }

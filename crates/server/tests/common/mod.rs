@@ -103,6 +103,19 @@ impl App {
         (status, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
     }
 
+    /// The text of `GET path` (no token); must answer 200.
+    pub(crate) async fn text(&self, path: &str) -> String {
+        let req = Request::builder()
+            .method("GET")
+            .uri(path)
+            .body(Body::empty())
+            .unwrap();
+        let resp = self.router.clone().oneshot(req).await.unwrap();
+        assert_eq!(resp.status().as_u16(), 200, "GET {path}");
+        let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+        String::from_utf8(bytes.to_vec()).unwrap()
+    }
+
     pub(crate) async fn get(&self, path: &str) -> Value {
         let (status, v) = self.call("GET", path, Some(USER), None).await;
         assert_eq!(status, 200, "GET {path}: {v}");
