@@ -55,7 +55,9 @@ pub enum ClientError {
 impl ClientError {
     /// Whether the same request may succeed later: no answer at all (connection refused or
     /// reset, timeout), or an answer saying so (`unavailable` 503, `timeout` 408, a proxy's
-    /// 502 / 504, 429). Every other 4xx and 5xx is final.
+    /// 502 / 504, 429). Every other 4xx and 5xx is final. This is the CLI's rule (a user's
+    /// command gives up on a 500); the worker daemon classifies its calls' answers with its
+    /// own rule, which retries every 5xx rather than drop a finished result.
     pub fn is_transient(&self) -> bool {
         match self {
             ClientError::Transport(t) => t.kind != TransportKind::Request,

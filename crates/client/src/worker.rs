@@ -8,9 +8,13 @@
 //!   `concurrency` slots takes one job at a time.
 //! - Rotor tables: from this process's [`TableCache`], else from the server, else built (before
 //!   training) and uploaded so that no other worker builds it again.
-//! - Answers map onto the lifecycle's rules: `lease_lost`, `not_found` and `unknown_worker` on
-//!   a job's call mean the lease moved on; transport errors and retryable statuses are
-//!   transient; 401 / 403 end the worker; any other refusal of a result fails the candidate.
+//! - Answers map onto the lifecycle's rules in one place, `classify`: no answer, an answer
+//!   that cannot be read, any 5xx, 408 and 429 are transient (sent again: a completion is
+//!   idempotent, so a result whose first try was stored is answered again, not stored twice);
+//!   401 / 403 end the worker; `lease_lost`, `not_found`, `unknown_worker` or any 409 on a
+//!   job's call mean the lease moved on; only a result refused as invalid (422
+//!   `invalid_value`, 413) fails the candidate; anything else (a 400, an unknown field, a bad
+//!   URL) is a worker / server mismatch and ends the worker without failing candidates.
 //! - Stop (SIGTERM): no more claims; a running job has `grace` to finish and deliver; past it
 //!   training is cancelled and the job handed back.
 
@@ -26,13 +30,13 @@ use flyby_api::{
 use flyby_codesign::CandidateResult;
 use flyby_sim::{TableCache, TableKey};
 use flyby_worker::{
-    Backoff, ClaimedJob, Completed, JobQueue, Lease, NoEvents, QueueError, RunError, seed_from_name,
+    Backoff, ClaimedJob, Completed, FailKind, JobQueue, Lease, NoEvents, QueueError, RunError, seed_from_name,
 };
 use serde::Serialize;
 use serde_json::value::RawValue;
 
 use crate::client::Client;
-use crate::error::ClientError;
+use crate::error::{ClientError, TransportKind};
 use crate::retry::Retry;
 
 /// Most job slots of one worker.
@@ -224,7 +228,11 @@ impl HttpQueue {
         }
         let what = "registering".to_string();
         let mut retry = Retry::new(Backoff::new(self.seed)).stop_on(self.stop.clone());
-        match retry.run(&what, || self.client.register(&self.request)).await {
+        let transient = |e: &ClientError| matches!(classify(e, Call::Register), QueueError::Transient(_));
+        match retry
+            .run_if(&what, transient, || self.client.register(&self.request))
+            .await
+        {
             Ok(r) => {
                 tracing::info!(
                     worker_id = r.worker_id,
@@ -257,33 +265,71 @@ impl HttpQueue {
     }
 }
 
-/// An answer to a call about one job (`what` it sent), in the lifecycle's terms.
-fn job_error(e: ClientError, what: &str) -> QueueError {
-    match e.code() {
-        Some(ErrorCode::LeaseLost | ErrorCode::NotFound | ErrorCode::UnknownWorker) => {
-            return QueueError::LeaseLost(e.to_string());
+/// The worker's calls to the server, as [`classify`] tells their answers apart.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Call {
+    Register,
+    Claim,
+    Heartbeat,
+    Complete,
+    Fail,
+    /// Getting or putting a rotor table.
+    Table,
+}
+
+impl Call {
+    /// What the call sent, for messages.
+    fn what(self) -> &'static str {
+        match self {
+            Call::Register => "the registration",
+            Call::Claim => "the claim",
+            Call::Heartbeat => "the heartbeat",
+            Call::Complete => "the result",
+            Call::Fail => "the failure report",
+            Call::Table => "the rotor table",
         }
-        _ if e.status() == Some(409) => return QueueError::LeaseLost(e.to_string()),
-        _ => {}
-    }
-    if e.is_transient() {
-        QueueError::Transient(e.to_string())
-    } else if matches!(e.status(), Some(401 | 403)) {
-        QueueError::Fatal(e.to_string())
-    } else {
-        QueueError::Refused(match &e {
-            ClientError::Api { error, .. } => format!("the server refused {what}: {error}"),
-            other => format!("the server refused {what}: {other}"),
-        })
     }
 }
 
-/// An answer to a call about a rotor table (never about a lease).
-fn table_error(e: ClientError) -> QueueError {
-    if e.is_transient() {
-        QueueError::Transient(e.to_string())
-    } else {
-        QueueError::Refused(e.to_string())
+/// The one rule for what an error of `call` means to the worker (transient or final is decided
+/// here and nowhere else; `ClientError::is_transient` is the CLI's rule, which calls a 500
+/// final). In order:
+/// - no answer (unless the request could not even be built) or an answer that cannot be
+///   read: transient (sending again is safe: heartbeats and failures are fenced, a completion is
+///   idempotent);
+/// - any 5xx, 408, 429: transient (the server may recover; it logs its own errors). A
+///   server that fails every completion with a 500 is retried while the worker runs (at most
+///   every `flyby_worker::BACKOFF_CAP`), not given up on: a result is never dropped for it;
+/// - 401 / 403: fatal (wrong token or role);
+/// - a job's call (heartbeat, result, failure) answered `lease_lost`, `not_found`,
+///   `unknown_worker` or any 409: the lease moved on;
+/// - a result answered 422 `invalid_value` or 413: refused, the candidate fails (the only
+///   answer that says the candidate is bad);
+/// - a rotor table: refused (the table is built here instead; it never fails a candidate);
+/// - anything else (400, 405, 415, `unknown_field`, a bad URL or token): fatal, a worker and
+///   server that do not fit together stop the worker rather than fail candidates.
+pub(crate) fn classify(e: &ClientError, call: Call) -> QueueError {
+    let msg = e.to_string();
+    let job_call = matches!(call, Call::Heartbeat | Call::Complete | Call::Fail);
+    match e {
+        ClientError::Transport(t) if t.kind != TransportKind::Request => QueueError::Transient(msg),
+        ClientError::Decode { .. } => QueueError::Transient(msg),
+        ClientError::Api { status, error, .. } => match (*status, error.code) {
+            (500..=599 | 408 | 429, _) => QueueError::Transient(msg),
+            (401 | 403, _) => QueueError::Fatal(msg),
+            (409, _) | (_, ErrorCode::LeaseLost | ErrorCode::NotFound | ErrorCode::UnknownWorker)
+                if job_call =>
+            {
+                QueueError::LeaseLost(msg)
+            }
+            (413, _) | (422, ErrorCode::InvalidValue) if call == Call::Complete => {
+                QueueError::Refused(format!("the server refused {}: {error}", call.what()))
+            }
+            _ if call == Call::Table => QueueError::Refused(msg),
+            _ => QueueError::Fatal(format!("the server refused {}: {msg}", call.what())),
+        },
+        _ if call == Call::Table => QueueError::Refused(msg),
+        _ => QueueError::Fatal(msg),
     }
 }
 
@@ -313,8 +359,7 @@ impl JobQueue for HttpQueue {
                         Err(e) => Err(QueueError::Fatal(e.to_string())),
                     };
                 }
-                Err(e) if e.is_transient() => return Err(QueueError::Transient(e.to_string())),
-                Err(e) => return Err(QueueError::Fatal(e.to_string())),
+                Err(e) => return Err(classify(&e, Call::Claim)),
             };
             jobs.push(ClaimedJob {
                 lease: Lease {
@@ -348,7 +393,7 @@ impl JobQueue for HttpQueue {
             .heartbeat(lease.job_id, &req)
             .await
             .map(|_| ())
-            .map_err(|e| job_error(e, "the heartbeat"))
+            .map_err(|e| classify(&e, Call::Heartbeat))
     }
 
     fn prepare(&self, lease: &Lease, result: CandidateResult) -> Result<CompleteRequest, String> {
@@ -362,25 +407,29 @@ impl JobQueue for HttpQueue {
             .map(|r| Completed {
                 objectives: r.objectives,
             })
-            .map_err(|e| job_error(e, "the result"))
+            .map_err(|e| classify(&e, Call::Complete))
     }
 
-    async fn fail(&self, lease: &Lease, reason: &str, retry: bool) -> Result<bool, QueueError> {
+    async fn fail(&self, lease: &Lease, reason: &str, kind: FailKind) -> Result<bool, QueueError> {
         let req = FailRequest {
             worker_id: lease.holder,
             attempt: lease.attempt,
             reason: reason.chars().take(flyby_api::MAX_REASON_CHARS).collect(),
-            retry,
+            retry: kind.retry(),
+            hand_back: kind.retry() && !kind.charged(),
         };
         self.client
             .fail(lease.job_id, &req)
             .await
             .map(|r| r.requeued)
-            .map_err(|e| job_error(e, "the failure report"))
+            .map_err(|e| classify(&e, Call::Fail))
     }
 
     async fn rotor_table(&self, key: &TableKey) -> Result<Option<Vec<u8>>, QueueError> {
-        self.client.rotor_table(key.as_str()).await.map_err(table_error)
+        self.client
+            .rotor_table(key.as_str())
+            .await
+            .map_err(|e| classify(&e, Call::Table))
     }
 
     async fn put_rotor_table(&self, key: &TableKey, bytes: Vec<u8>) -> Result<(), QueueError> {
@@ -388,7 +437,7 @@ impl JobQueue for HttpQueue {
             .client
             .put_rotor_table(key.as_str(), &bytes)
             .await
-            .map_err(table_error)?;
+            .map_err(|e| classify(&e, Call::Table))?;
         tracing::info!(
             stored = stored.stored,
             "rotor table uploaded ({} bytes)",
@@ -684,6 +733,127 @@ mod tests {
         assert!(e.to_string().contains("ftp://h"), "{e}");
         assert_eq!("auto".parse::<BackendChoice>(), Ok(BackendChoice::Auto));
         assert!("tpu".parse::<BackendChoice>().is_err());
+    }
+
+    fn api(status: u16, code: ErrorCode) -> ClientError {
+        ClientError::Api {
+            status,
+            error: flyby_api::ApiError::new(code, "x"),
+            url: "http://h/v1/jobs/1/complete".into(),
+        }
+    }
+
+    fn transport(kind: TransportKind) -> ClientError {
+        ClientError::Transport(crate::error::TransportError {
+            method: "POST".into(),
+            url: "http://h/v1/jobs/1/complete".into(),
+            kind,
+            message: "x".into(),
+        })
+    }
+
+    /// What each answer means to each call: the worker's one rule.
+    #[test]
+    fn classify_decides_transient_and_final_in_one_place() {
+        use QueueError as Q;
+        let kind = |q: &QueueError| match q {
+            Q::LeaseLost(_) => "lease_lost",
+            Q::Transient(_) => "transient",
+            Q::Refused(_) => "refused",
+            Q::Fatal(_) => "fatal",
+        };
+        let all = [
+            Call::Register,
+            Call::Claim,
+            Call::Heartbeat,
+            Call::Complete,
+            Call::Fail,
+            Call::Table,
+        ];
+        // A retry may fix these, whatever the call (a 500 on a result is sent again, never
+        // turned into a failed candidate).
+        let transient = [
+            api(500, ErrorCode::Internal),
+            api(502, ErrorCode::Unavailable),
+            api(503, ErrorCode::Unavailable),
+            api(504, ErrorCode::Unavailable),
+            api(408, ErrorCode::Timeout),
+            api(429, ErrorCode::Internal),
+            transport(TransportKind::Connect),
+            transport(TransportKind::Timeout),
+            transport(TransportKind::Broken),
+            ClientError::Decode {
+                url: "u".into(),
+                message: "not JSON".into(),
+            },
+        ];
+        for e in &transient {
+            for call in all {
+                assert_eq!(kind(&classify(e, call)), "transient", "{call:?} {e}");
+            }
+        }
+        for call in [Call::Heartbeat, Call::Complete, Call::Fail] {
+            for e in [
+                api(409, ErrorCode::LeaseLost),
+                api(409, ErrorCode::Conflict),
+                api(404, ErrorCode::NotFound),
+                api(404, ErrorCode::UnknownWorker),
+            ] {
+                assert_eq!(kind(&classify(&e, call)), "lease_lost", "{call:?} {e}");
+            }
+        }
+        // Only a result refused as invalid fails the candidate.
+        let invalid = api(422, ErrorCode::InvalidValue);
+        assert_eq!(kind(&classify(&invalid, Call::Complete)), "refused");
+        assert!(
+            classify(&invalid, Call::Complete)
+                .to_string()
+                .contains("the result")
+        );
+        assert_eq!(
+            kind(&classify(&api(413, ErrorCode::PayloadTooLarge), Call::Complete)),
+            "refused"
+        );
+        assert_eq!(kind(&classify(&invalid, Call::Fail)), "fatal");
+        assert_eq!(kind(&classify(&invalid, Call::Heartbeat)), "fatal");
+        assert_eq!(kind(&classify(&invalid, Call::Table)), "refused");
+        // A mismatch between worker and server stops the worker; it fails no candidate.
+        for e in [
+            api(400, ErrorCode::MalformedBody),
+            api(422, ErrorCode::UnknownField),
+            api(405, ErrorCode::MethodNotAllowed),
+            api(415, ErrorCode::UnsupportedMediaType),
+            transport(TransportKind::Request),
+            ClientError::BadUrl {
+                url: "ftp://h".into(),
+                rule: "http only".into(),
+            },
+        ] {
+            for call in [
+                Call::Register,
+                Call::Claim,
+                Call::Heartbeat,
+                Call::Complete,
+                Call::Fail,
+            ] {
+                assert_eq!(kind(&classify(&e, call)), "fatal", "{call:?} {e}");
+            }
+            assert_eq!(kind(&classify(&e, Call::Table)), "refused", "{e}");
+        }
+        for e in [api(401, ErrorCode::Unauthorized), api(403, ErrorCode::Forbidden)] {
+            for call in all {
+                assert_eq!(kind(&classify(&e, call)), "fatal", "{call:?} {e}");
+            }
+        }
+        // A claim's or a registration's 404 / 409 is not about a lease.
+        assert_eq!(
+            kind(&classify(&api(409, ErrorCode::Conflict), Call::Claim)),
+            "fatal"
+        );
+        assert_eq!(
+            kind(&classify(&api(404, ErrorCode::NotFound), Call::Register)),
+            "fatal"
+        );
     }
 
     #[tokio::test]

@@ -10,8 +10,8 @@ use std::time::Duration;
 use flyby_codesign::{CandidateResult, Study};
 use flyby_gpu::Backend;
 use flyby_sim::{TableCache, TableKey};
-use flyby_store::{Store, StoreError, StudyRow};
-use flyby_worker::{ClaimedJob, Completed, Events, JobQueue, Lease, QueueError, RunError};
+use flyby_store::{Requeue, Store, StoreError, StudyRow};
+use flyby_worker::{ClaimedJob, Completed, Events, FailKind, JobQueue, Lease, QueueError, RunError};
 
 use crate::error::StudyError;
 use crate::orchestrator::{
@@ -64,8 +64,10 @@ impl Progress for NoProgress {}
 
 /// The store as a [`JobQueue`]: claims take the study's queued jobs (no waiting: an empty
 /// answer means the generation is drained), results are checked and stored by
-/// [`accept_result`] in the completion's transaction. SQLite's busy and I/O errors are
-/// transient; any other store error ends the run, and the first is kept for its caller.
+/// [`accept_result`] in the completion's transaction; a failure's [`FailKind`] becomes the
+/// store's [`Requeue`] (a hand-back or a device fault is not counted against the job's
+/// attempts). SQLite's busy and I/O errors are transient; any other store error ends the run,
+/// and the first is kept for its caller.
 pub struct StoreQueue {
     store: Store,
     study_id: i64,
@@ -171,13 +173,20 @@ impl JobQueue for StoreQueue {
         let row = self.store.job(lease.job_id).await.map_err(|e| self.error(e))?;
         accept_result(&self.store, &self.study, &row, lease.attempt, None, r, now_ms())
             .await
-            .map(|objectives| Completed { objectives })
+            .map(|a| Completed {
+                objectives: a.objectives,
+            })
             .map_err(|e| self.study_error(e))
     }
 
-    async fn fail(&self, lease: &Lease, reason: &str, retry: bool) -> Result<bool, QueueError> {
+    async fn fail(&self, lease: &Lease, reason: &str, kind: FailKind) -> Result<bool, QueueError> {
+        let how = match kind {
+            FailKind::Candidate => Requeue::No,
+            FailKind::Worker => Requeue::Charged,
+            FailKind::Device | FailKind::HandBack => Requeue::Free,
+        };
         self.store
-            .fail_job(lease.job_id, lease.attempt, None, reason, retry, now_ms())
+            .fail_job(lease.job_id, lease.attempt, None, reason, how, now_ms())
             .await
             .map_err(|e| self.error(e))
     }
@@ -219,8 +228,9 @@ pub async fn run_study(
         return Ok(row);
     }
     start_first_generation(store, id, &study, now_ms()).await?;
-    // Leases held by a local run of this study that died are handed back at once (a local
-    // resume assumes nothing else works on this study).
+    // Leases held by a local run of this study that died are handed back at once and not
+    // counted against the jobs' attempts (a local resume assumes nothing else works on this
+    // study: it is to the local runner what a boot is to the server).
     store.release_leases(id, now_ms()).await?;
     let queue = Arc::new(StoreQueue::new(
         store.clone(),

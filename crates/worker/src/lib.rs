@@ -9,14 +9,22 @@
 //! - **Batching.** A claim takes up to [`Options::batch`] jobs. On a GPU everything one claim
 //!   returned trains as one cohort of agents (`flyby_codesign::train_candidates`), each job
 //!   keeping its own lease, heartbeat and result; on the CPU a slot trains its jobs in turn.
-//! - **Leases.** A heartbeat answered [`QueueError::LeaseLost`] cancels that job's training
-//!   and abandons it (another attempt owns it); transient heartbeat errors are retried.
-//! - **Failures.** Training errors are final (training is deterministic: it would fail
-//!   anywhere); panics and device faults go back to the queue for another attempt; a GPU device
-//!   fault also stops the worker ([`RunError::DeviceFault`]) after its jobs are handed back.
+//! - **Leases.** Each job's heartbeat runs from its claim until its end is delivered (through
+//!   training and through the delivery of its result or failure, for every job of a cohort),
+//!   so a lease does not lapse while a result waits for the queue. A heartbeat answered
+//!   [`QueueError::LeaseLost`] cancels that job's training and abandons it (another attempt
+//!   owns it); transient heartbeat errors are retried. A finished result is always delivered,
+//!   even after a lost heartbeat: the queue accepts it while the attempt is still the job's
+//!   latest and nobody claimed it again, else refuses it as lease lost.
+//! - **Failures.** One place says whose fault a failure is ([`FailKind`]): training errors and
+//!   refused results are the candidate's (final: training is deterministic, it would fail
+//!   anywhere); a panic is the worker's (back to the queue, counted); a device fault and a
+//!   hand-back at a stop are nobody's (back to the queue, not counted). A GPU device fault
+//!   also stops the worker ([`RunError::DeviceFault`]) after its jobs are handed back.
 //! - **Stopping.** Once the stop flag is set no slot claims again; running training has
 //!   [`Options::grace`] to finish and deliver, then it is cancelled and handed back. Deliveries
-//!   under way are still tried for [`DELIVERY_BUDGET`].
+//!   under way are still tried for [`DELIVERY_BUDGET`]; a result still undelivered then is
+//!   dropped and its lease expires (counted).
 //! - **Draining.** With [`Options::drain`] a slot returns when a claim finds nothing (a local
 //!   run's generation is then finished by the orchestrator).
 //!
@@ -34,4 +42,4 @@ pub use lifecycle::{
     DELIVERY_BUDGET, Events, JobEnd, MAX_BATCH, MAX_SLOTS, NoEvents, Options, RunError, RunReport,
     TABLE_BUDGET, run,
 };
-pub use queue::{ClaimedJob, Completed, JobQueue, Lease, QueueError};
+pub use queue::{ClaimedJob, Completed, FailKind, JobQueue, Lease, QueueError};

@@ -12,7 +12,7 @@ use flyby_gpu::Backend;
 use flyby_sim::TableCache;
 
 use crate::backoff::Backoff;
-use crate::queue::{ClaimedJob, JobQueue, Lease, QueueError};
+use crate::queue::{ClaimedJob, FailKind, JobQueue, Lease, QueueError};
 
 /// Most jobs one claim may take (the largest cohort a GPU trains at once).
 pub const MAX_BATCH: usize = 256;
@@ -331,7 +331,22 @@ enum Trained {
     Cancelled,
 }
 
-/// A claimed job with a readable spec and a running heartbeat.
+impl Trained {
+    /// The result, or the failure to report: its reason and whose fault it is. The one place
+    /// that decides the kind of a failure.
+    fn outcome(self) -> Result<Box<CandidateResult>, (String, FailKind)> {
+        match self {
+            Trained::Done(r) => Ok(r),
+            Trained::Failed(reason) => Err((reason, FailKind::Candidate)),
+            Trained::Panicked(reason) => Err((reason, FailKind::Worker)),
+            Trained::DeviceFault(reason) => Err((reason, FailKind::Device)),
+            Trained::Cancelled => Err(("interrupted: the worker is stopping".into(), FailKind::HandBack)),
+        }
+    }
+}
+
+/// A claimed job with a readable spec and a running heartbeat (aborted once the job's end is
+/// delivered).
 struct Begun {
     job: ClaimedJob,
     spec: CandidateSpec,
@@ -377,9 +392,9 @@ async fn run_jobs<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, jobs: Vec<ClaimedJ
                 heartbeat,
             }),
             Err(e) => {
-                heartbeat.abort();
                 let t = Trained::Failed(format!("job spec unreadable: {e}"));
                 end_job(sh, k, &job, t, false).await;
+                heartbeat.abort();
             }
         }
     }
@@ -388,9 +403,9 @@ async fn run_jobs<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, jobs: Vec<ClaimedJ
         match ensure_table(sh, &b.spec).await {
             Ok(()) => ready.push(b),
             Err(t) => {
-                b.heartbeat.abort();
                 let lost = b.lost.load(Ordering::Relaxed);
                 end_job(sh, k, &b.job, t, lost).await;
+                b.heartbeat.abort();
             }
         }
     }
@@ -398,10 +413,12 @@ async fn run_jobs<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, jobs: Vec<ClaimedJ
         return;
     }
     let trained = train(sh, k, &ready).await;
+    // Each job's heartbeat runs until its own end is delivered: the leases of a cohort's later
+    // jobs stay renewed while the earlier ones deliver.
     for (b, t) in ready.into_iter().zip(trained) {
-        b.heartbeat.abort();
         let lost = b.lost.load(Ordering::Relaxed);
         end_job(sh, k, &b.job, t, lost).await;
+        b.heartbeat.abort();
     }
 }
 
@@ -560,8 +577,9 @@ where
     }
 }
 
-/// Renews the job's lease every `heartbeat_every` while it runs; on a lost lease sets `lost`
-/// (the training hooks poll it and the job is abandoned).
+/// Renews the job's lease every `heartbeat_every` while it trains and while its end is
+/// delivered; on a lost lease sets `lost` (the training hooks poll it and the job is abandoned)
+/// and stops.
 async fn heartbeat_loop<Q: JobQueue>(
     sh: Arc<Shared<Q>>,
     job: ClaimedJob,
@@ -608,11 +626,14 @@ async fn heartbeat_loop<Q: JobQueue>(
     }
 }
 
-/// Delivers how the job ended (its result, its failure or a hand-back) and reports it.
+/// Delivers how the job ended (its result, its failure or a hand-back) and reports it. A
+/// finished result is delivered even when the heartbeat lost the lease (`lost`): the queue
+/// still takes it if no other attempt claimed the job, and refuses it otherwise. Only
+/// training cancelled by the lost lease is abandoned without a word.
 async fn end_job<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, job: &ClaimedJob, trained: Trained, lost: bool) {
     let lease = job.lease;
-    let end = match trained {
-        Trained::Done(_) | Trained::Cancelled if lost => {
+    let end = match trained.outcome() {
+        Err((_, FailKind::HandBack)) if lost => {
             tracing::warn!(
                 job = lease.job_id,
                 candidate = lease.candidate_id,
@@ -620,20 +641,14 @@ async fn end_job<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, job: &ClaimedJob, t
             );
             JobEnd::LeaseLost
         }
-        Trained::Done(result) => {
+        Ok(result) => {
             let wall_s = result.wall_s;
             match sh.queue.prepare(&lease, *result) {
                 Ok(p) => deliver_result(sh, lease, &p, wall_s).await,
-                Err(reason) => report_failure(sh, lease, &reason, false, false).await,
+                Err(reason) => report_failure(sh, lease, &reason, FailKind::Candidate).await,
             }
         }
-        Trained::Cancelled => {
-            report_failure(sh, lease, "interrupted: the worker is stopping", true, true).await
-        }
-        Trained::Failed(reason) => report_failure(sh, lease, &reason, false, false).await,
-        Trained::Panicked(reason) | Trained::DeviceFault(reason) => {
-            report_failure(sh, lease, &reason, true, false).await
-        }
+        Err((reason, kind)) => report_failure(sh, lease, &reason, kind).await,
     };
     let c = &sh.counts;
     match &end {
@@ -741,7 +756,7 @@ async fn deliver_result<Q: JobQueue>(sh: &Shared<Q>, lease: Lease, p: &Q::Prepar
         }
         Err(QueueError::Refused(reason)) => {
             tracing::error!(job = lease.job_id, candidate = lease.candidate_id, "{reason}");
-            report_failure(sh, lease, &reason, false, false).await
+            report_failure(sh, lease, &reason, FailKind::Candidate).await
         }
         Err(QueueError::Fatal(e)) => {
             tracing::error!(
@@ -755,16 +770,11 @@ async fn deliver_result<Q: JobQueue>(sh: &Shared<Q>, lease: Lease, p: &Q::Prepar
     }
 }
 
-/// Reports a failure (`retry`: not the candidate's fault, the job may go to another attempt;
-/// `hand_back`: given back unfinished at a stop).
-async fn report_failure<Q: JobQueue>(
-    sh: &Shared<Q>,
-    lease: Lease,
-    reason: &str,
-    retry: bool,
-    hand_back: bool,
-) -> JobEnd {
+/// Reports a failure of the kind `kind` ([`FailKind::HandBack`]: given back unfinished at a
+/// stop).
+async fn report_failure<Q: JobQueue>(sh: &Shared<Q>, lease: Lease, reason: &str, kind: FailKind) -> JobEnd {
     let reason = reason.to_string();
+    let hand_back = kind == FailKind::HandBack;
     if hand_back {
         tracing::info!(
             job = lease.job_id,
@@ -775,13 +785,13 @@ async fn report_failure<Q: JobQueue>(
         tracing::warn!(
             job = lease.job_id,
             candidate = lease.candidate_id,
-            retry,
+            ?kind,
             "job failed: {reason}"
         );
     }
     let what = format!("reporting the failure of candidate {}", lease.candidate_id);
     match deliver(sh, &what, sh.opts.seed ^ lease.job_id as u64 ^ 1, || {
-        sh.queue.fail(&lease, &reason, retry)
+        sh.queue.fail(&lease, &reason, kind)
     })
     .await
     {

@@ -57,6 +57,36 @@ pub enum QueueError {
     Fatal(String),
 }
 
+/// Why a job is reported as failed. Whose fault it is decides whether the job goes back to the
+/// queue ([`FailKind::retry`]) and whether the attempt counts against the job's attempt limit
+/// ([`FailKind::charged`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FailKind {
+    /// The candidate's: it would fail anywhere (training is deterministic), or its result was
+    /// refused. Counted; the candidate fails for good.
+    Candidate,
+    /// The worker's (a panic): another attempt may succeed. Counted; back to the queue while
+    /// attempts remain.
+    Worker,
+    /// The device failed (a lost GPU): not counted, back to the queue.
+    Device,
+    /// Handed back unfinished at a stop: not counted, back to the queue.
+    HandBack,
+}
+
+impl FailKind {
+    /// Whether the job should go back to the queue (every kind but the candidate's).
+    pub fn retry(self) -> bool {
+        self != FailKind::Candidate
+    }
+
+    /// Whether the attempt counts against the job's attempt limit (the candidate's fault and
+    /// the worker's; a hand-back or a device fault is nobody's).
+    pub fn charged(self) -> bool {
+        matches!(self, FailKind::Candidate | FailKind::Worker)
+    }
+}
+
 /// The queue's answer to an accepted result: the study's objectives of the candidate.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Completed {
@@ -85,20 +115,21 @@ pub trait JobQueue: Send + Sync + 'static {
     /// cannot be sent (the job is then failed for good).
     fn prepare(&self, lease: &Lease, result: CandidateResult) -> Result<Self::Prepared, String>;
 
-    /// Delivers a prepared result for `lease`.
+    /// Delivers a prepared result for `lease`. Sent again after a transient error, so a queue
+    /// answers a result it already stored for the same attempt as accepted.
     fn complete(
         &self,
         lease: &Lease,
         result: &Self::Prepared,
     ) -> impl Future<Output = Result<Completed, QueueError>> + Send;
 
-    /// Reports that `lease`'s job failed; `retry`: not the candidate's fault (another attempt
-    /// may succeed). Returns whether the job went back to the queue.
+    /// Reports that `lease`'s job failed, and whose fault it is (`kind`). Returns whether the
+    /// job went back to the queue.
     fn fail(
         &self,
         lease: &Lease,
         reason: &str,
-        retry: bool,
+        kind: FailKind,
     ) -> impl Future<Output = Result<bool, QueueError>> + Send;
 
     /// The queue's copy of a rotor table (the bytes `flyby_sim::TableCache` writes), if any.

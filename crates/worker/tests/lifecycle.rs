@@ -1,9 +1,11 @@
 //! The job lifecycle against an in-memory queue that scripts its answers: a result survives
-//! transient delivery errors and equals the candidate trained directly; a lost lease abandons
-//! the job; a stop hands it back; bad specs and refused results fail it for good; a claim takes
-//! up to the batch; a draining run ends when the queue is empty; a fatal claim ends the worker.
+//! transient delivery errors and equals the candidate trained directly; the lease is renewed
+//! while a result is delivered; a finished result is delivered even after a lost heartbeat; a
+//! lost lease abandons running training; a stop hands the job back (not counted); bad specs
+//! and refused results fail it for good; a claim takes up to the batch; a draining run ends
+//! when the queue is empty; a fatal claim ends the worker.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -12,7 +14,7 @@ use flyby_codesign::{CandidateHooks, CandidateResult, CandidateSpec, Study, trai
 use flyby_gpu::Backend;
 use flyby_sim::{TableCache, TableKey};
 use flyby_worker::{
-    ClaimedJob, Completed, Events, JobEnd, JobQueue, Lease, Options, QueueError, RunError, run,
+    ClaimedJob, Completed, Events, FailKind, JobEnd, JobQueue, Lease, Options, QueueError, RunError, run,
 };
 
 const TINY: &str = r#"
@@ -78,7 +80,11 @@ enum Call {
     Claim(usize),
     Heartbeat(i64),
     Complete(i64),
-    Fail { job: i64, retry: bool, reason: String },
+    Fail {
+        job: i64,
+        kind: FailKind,
+        reason: String,
+    },
     GetTable,
     PutTable,
 }
@@ -90,6 +96,10 @@ struct FakeQueue {
     /// Answers to completions, in order, before they succeed.
     complete_errors: Mutex<VecDeque<QueueError>>,
     heartbeat_lost: AtomicBool,
+    /// Jobs whose heartbeats are answered "lease lost" (as `heartbeat_lost`, for these only).
+    lost_jobs: Mutex<BTreeSet<i64>>,
+    /// Jobs whose heartbeat was answered "lease lost", in order.
+    lost_answers: Mutex<Vec<i64>>,
     tables: Mutex<BTreeMap<TableKey, Vec<u8>>>,
     calls: Mutex<Vec<Call>>,
     delivered: Mutex<Vec<CandidateResult>>,
@@ -128,7 +138,10 @@ impl JobQueue for FakeQueue {
 
     async fn heartbeat(&self, lease: &Lease, _steps: Option<u64>) -> Result<(), QueueError> {
         self.log(Call::Heartbeat(lease.job_id));
-        if self.heartbeat_lost.load(Ordering::SeqCst) {
+        if self.heartbeat_lost.load(Ordering::SeqCst)
+            || self.lost_jobs.lock().unwrap().contains(&lease.job_id)
+        {
+            self.lost_answers.lock().unwrap().push(lease.job_id);
             Err(QueueError::LeaseLost(format!("job {} moved on", lease.job_id)))
         } else {
             Ok(())
@@ -150,13 +163,13 @@ impl JobQueue for FakeQueue {
         })
     }
 
-    async fn fail(&self, lease: &Lease, reason: &str, retry: bool) -> Result<bool, QueueError> {
+    async fn fail(&self, lease: &Lease, reason: &str, kind: FailKind) -> Result<bool, QueueError> {
         self.log(Call::Fail {
             job: lease.job_id,
-            retry,
+            kind,
             reason: reason.to_string(),
         });
-        Ok(retry)
+        Ok(kind.retry())
     }
 
     async fn rotor_table(&self, key: &TableKey) -> Result<Option<Vec<u8>>, QueueError> {
@@ -171,17 +184,27 @@ impl JobQueue for FakeQueue {
     }
 }
 
-/// Records each job's end; sets `stop` when a job starts, if asked to.
+/// What a test does when a job reports training progress.
+type OnSteps = Box<dyn Fn(&Lease) + Send + Sync>;
+
+/// Records each job's end; sets `stop` when a job starts, if asked to; calls `on_steps` on
+/// training progress, if given.
 #[derive(Default)]
 struct Record {
     ends: Mutex<Vec<(i64, JobEnd)>>,
     stop_on_start: Option<Arc<AtomicBool>>,
+    on_steps: Option<OnSteps>,
 }
 
 impl Events for Record {
     fn job_started(&self, _slot: usize, _job: &ClaimedJob) {
         if let Some(s) = &self.stop_on_start {
             s.store(true, Ordering::SeqCst);
+        }
+    }
+    fn job_steps(&self, _slot: usize, lease: &Lease, _seed_index: usize, _steps: u64, _budget: u64) {
+        if let Some(f) = &self.on_steps {
+            f(lease);
         }
     }
     fn job_ended(&self, _slot: usize, job: &ClaimedJob, end: &JobEnd) {
@@ -266,6 +289,96 @@ async fn a_result_survives_transient_errors_and_equals_the_candidate_trained_dir
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn heartbeats_continue_while_a_result_is_delivered() {
+    let queue = Arc::new(FakeQueue::with_jobs(vec![job(
+        8,
+        serde_json::to_string(&spec(2048)).unwrap(),
+        100,
+    )]));
+    queue
+        .complete_errors
+        .lock()
+        .unwrap()
+        .extend((0..4).map(|i| QueueError::Transient(format!("503 unavailable ({i})"))));
+    let events = Arc::new(Record::default());
+    let report = run_with(&queue, options(), &events, Arc::new(AtomicBool::new(false)))
+        .await
+        .unwrap();
+    assert_eq!((report.completed, report.dropped), (1, 0), "{report:?}");
+    let calls = queue.calls();
+    let completes: Vec<usize> = (0..calls.len())
+        .filter(|&i| calls[i] == Call::Complete(8))
+        .collect();
+    assert_eq!(completes.len(), 5, "{calls:?}");
+    // The lease was renewed between the first try and the one that got through (seconds of
+    // backoff: the lease would have lapsed without it).
+    let (first, last) = (completes[0], completes[4]);
+    assert!(
+        calls[first..last].contains(&Call::Heartbeat(8)),
+        "no heartbeat while the result was delivered: {calls:?}"
+    );
+    // And it stops once the job's end is delivered (a heartbeat already under way when it was
+    // stopped may still land: settle first, then watch for more than two periods).
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let after = queue.calls().len();
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    assert_eq!(queue.calls().len(), after, "{:?}", &queue.calls()[after..]);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_finished_result_is_delivered_after_the_heartbeat_lost_the_lease() {
+    // Two jobs trained in turn on the CPU. Once the second trains, the first one (trained,
+    // waiting to be delivered) gets "lease lost" heartbeats; once one was answered, the second
+    // loses its lease too (its training is cancelled, bounding the test).
+    let big = serde_json::to_string(&spec(2_000_000)).unwrap();
+    let queue = Arc::new(FakeQueue::with_jobs(vec![
+        job(21, serde_json::to_string(&spec(2048)).unwrap(), 100),
+        job(22, big, 100),
+    ]));
+    let q = queue.clone();
+    let events = Arc::new(Record {
+        on_steps: Some(Box::new(move |lease: &Lease| {
+            if lease.job_id == 22 {
+                let mut lost = q.lost_jobs.lock().unwrap();
+                lost.insert(21);
+                if q.lost_answers.lock().unwrap().contains(&21) {
+                    lost.insert(22);
+                }
+            }
+        })),
+        ..Record::default()
+    });
+    let opts = Options {
+        batch: 2,
+        ..options()
+    };
+    let report = run_with(&queue, opts, &events, Arc::new(AtomicBool::new(false)))
+        .await
+        .unwrap();
+    let calls = queue.calls();
+    // 21's heartbeat lost the lease while 22 trained, so before 21's end was delivered (22's
+    // lease is lost only after that answer, and 21's heartbeat stops at it).
+    assert!(
+        queue.lost_answers.lock().unwrap().contains(&21),
+        "job 21's heartbeat never lost the lease: {calls:?}"
+    );
+    // The result was still sent (the queue decides whether it is still the newest), not
+    // dropped.
+    assert_eq!(queue.count(|c| *c == Call::Complete(21)), 1, "{calls:?}");
+    let ends = events.ends.lock().unwrap().clone();
+    assert!(
+        matches!(&ends[..], [(21, JobEnd::Completed(_)), (22, JobEnd::LeaseLost)]),
+        "{ends:?}"
+    );
+    assert_eq!((report.completed, report.lease_lost), (1, 1), "{report:?}");
+    // The cancelled training of 22 is abandoned without a word.
+    assert_eq!(
+        queue.count(|c| matches!(c, Call::Complete(22) | Call::Fail { .. })),
+        0
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_lost_lease_abandons_the_job_without_delivering_anything() {
     let queue = Arc::new(FakeQueue::with_jobs(vec![job(
         2,
@@ -317,8 +430,9 @@ async fn a_stop_hands_the_running_job_back_for_another_attempt() {
         .into_iter()
         .filter(|c| matches!(c, Call::Fail { .. }))
         .collect();
+    // Handed back: back to the queue, not counted against the job's attempts.
     assert!(
-        matches!(&fails[..], [Call::Fail { job: 3, retry: true, reason }] if reason.contains("interrupted")),
+        matches!(&fails[..], [Call::Fail { job: 3, kind: FailKind::HandBack, reason }] if reason.contains("interrupted")),
         "{fails:?}"
     );
     // No claim after the stop: the second job is still queued.
@@ -353,12 +467,12 @@ async fn unreadable_specs_and_refused_results_fail_the_job_for_good() {
         [
             Call::Fail {
                 job: 5,
-                retry: false,
+                kind: FailKind::Candidate,
                 reason: a,
             },
             Call::Fail {
                 job: 6,
-                retry: false,
+                kind: FailKind::Candidate,
                 reason: b,
             },
         ] => {
