@@ -7,6 +7,9 @@
 //! - a worker SIGKILLed mid-job loses its lease to another worker, and the result it would send
 //!   afterwards with its old attempt number is refused with 409 and changes nothing;
 //! - a server SIGKILLed mid-study and started again completes the study, with the same front;
+//! - a result finished while the server was down is accepted when it comes back, at attempt 1
+//!   (the boot grants live leases a lease period; the heartbeat runs during delivery);
+//! - a busy worker SIGTERMed hands its job back, not counted against the job's attempts;
 //! - workers and the server stop cleanly on SIGTERM.
 //!
 //! The API's edge cases (bad input, auth, the OpenAPI table) are tested in process in
@@ -18,7 +21,7 @@ mod common;
 
 use std::path::Path;
 use std::sync::OnceLock;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use common::{
     Proc, Server, TinyStudy, USER, WORKER, flyby_as_user, front_key, heavy, http, ok_json, start_worker,
@@ -401,6 +404,179 @@ fn a_killed_server_started_again_completes_the_study() {
     assert_eq!(candidate_keys(&list), local_candidate_keys());
     let front = second.get(&format!("/v1/studies/{id}/pareto"));
     assert_eq!(front_key(&front), front_key(&reference.0));
+}
+
+/// The candidates of study `id` as the server lists them.
+fn candidates(s: &Server, id: i64) -> Vec<Value> {
+    s.get(&format!("/v1/studies/{id}/candidates"))["candidates"]
+        .as_array()
+        .unwrap()
+        .clone()
+}
+
+#[test]
+fn a_result_finished_while_the_server_was_down_is_accepted_at_attempt_1() {
+    let _g = heavy();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let port = common::free_port();
+    const LEASE_MS: u64 = 2000;
+    let config = format!("[leases]\nlease_ms = {LEASE_MS}\n");
+    let mut first = Server::start_on(d, port, Some(config.as_str()), "server-1.log");
+    // Long enough to train that the server is down before the result is ready.
+    let study = TinyStudy {
+        population: 4,
+        generations: 1,
+        steps: 16_384,
+        ..tiny()
+    };
+    let id = first.submit(&study.toml());
+    let w = start_worker(d, &first.url, "w", &[], &[]);
+    // The job started and its rotor table is built and uploaded: it trains now, from the
+    // worker's own table cache (a server killed before the upload would only delay training
+    // until it is back).
+    wait_for(
+        "the worker to train a job",
+        Duration::from_secs(120),
+        &[&w, &first.proc],
+        || {
+            let log = w.log();
+            log.contains("job started") && log.contains("rotor table uploaded")
+        },
+    );
+    let leased = candidates(&first, id)
+        .into_iter()
+        .find(|c| c["lease_owner"] == "w")
+        .expect("the started job's lease");
+    first.proc.kill();
+    let killed = Instant::now();
+    let cand = leased["id"].as_i64().unwrap();
+    assert_eq!(leased["attempt"], 1, "{leased}");
+    // Training ends with the server down: the worker keeps the result and retries.
+    let sending = format!("sending the result of candidate {cand}");
+    wait_for(
+        "the result to wait for the server",
+        Duration::from_secs(120),
+        &[&w],
+        || w.log().contains(&sending),
+    );
+    // Down for three lease periods: by its stored time the lease expired long ago.
+    let down = Duration::from_millis(3 * LEASE_MS + 500);
+    std::thread::sleep(down.saturating_sub(killed.elapsed()));
+    let second = Server::start_on(d, port, Some(config.as_str()), "server-2.log");
+    wait_for(
+        "the study to complete",
+        Duration::from_secs(300),
+        &[&w, &second.proc],
+        || second.get(&format!("/v1/studies/{id}"))["status"] == "completed",
+    );
+    let list = assert_complete_once(&second, id, 1);
+    let c = list["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["id"] == cand)
+        .unwrap();
+    assert_eq!(
+        (&c["status"], &c["attempt"], &c["charged_attempts"]),
+        (&json!("evaluated"), &json!(1), &json!(0)),
+        "{c}"
+    );
+    // Nothing was trained twice.
+    let log = w.log();
+    for c in list["candidates"].as_array().unwrap() {
+        let started = format!("job started: candidate {} ", c["id"]);
+        assert_eq!(log.matches(&started).count(), 1, "{started}:\n{log}");
+    }
+    assert!(
+        !log.contains("lease lost") && !log.contains("result dropped"),
+        "{log}"
+    );
+    // No lease expired on the second server.
+    let server_log = second.proc.log();
+    assert!(!server_log.contains("leases expired"), "{server_log}");
+    assert!(
+        server_log.contains("boot: live leases granted one lease period") && server_log.contains("leases=1"),
+        "{server_log}"
+    );
+    let metrics = http()
+        .get(format!("{}/metrics", second.url))
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
+    assert!(
+        !metrics
+            .lines()
+            .any(|l| l.starts_with("flyby_lease_expiries_total{")),
+        "{metrics}"
+    );
+}
+
+#[test]
+fn a_busy_worker_sigtermed_hands_its_lease_back_uncharged() {
+    let _g = heavy();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // The default lease (60 s): no expiry can explain what happens here.
+    let server = Server::start(d);
+    let study = TinyStudy {
+        population: 4,
+        generations: 1,
+        steps: 2_000_000,
+        ..tiny()
+    };
+    let id = server.submit(&study.toml());
+    let mut w = start_worker(d, &server.url, "busy", &["--grace-s", "1"], &[]);
+    let mut held: Option<Value> = None;
+    // Leased and training (the rotor table, built before training and not cancellable, is
+    // uploaded).
+    wait_for(
+        "a lease held by the worker",
+        Duration::from_secs(120),
+        &[&w, &server.proc],
+        || {
+            held = candidates(&server, id)
+                .into_iter()
+                .find(|c| c["lease_owner"] == "busy" && c["job_state"] == "leased");
+            held.is_some() && w.log().contains("rotor table uploaded")
+        },
+    );
+    let cand = held.unwrap()["id"].as_i64().unwrap();
+    let t = Instant::now();
+    assert!(
+        w.terminate(Duration::from_secs(20)),
+        "worker did not exit 0:\n{}",
+        w.log()
+    );
+    assert!(
+        t.elapsed() < Duration::from_secs(1 + 5),
+        "{:?} to stop with a 1 s grace:\n{}",
+        t.elapsed(),
+        w.log()
+    );
+    let c = candidates(&server, id)
+        .into_iter()
+        .find(|c| c["id"] == cand)
+        .unwrap();
+    assert_eq!(
+        (
+            &c["job_state"],
+            &c["lease_owner"],
+            &c["attempt"],
+            &c["charged_attempts"]
+        ),
+        (&json!("queued"), &Value::Null, &json!(1), &json!(0)),
+        "{c}"
+    );
+    assert!(
+        c["last_error"]
+            .as_str()
+            .unwrap_or("")
+            .contains("interrupted: the worker is stopping"),
+        "{c}"
+    );
+    assert!(w.log().contains("handing the job back"), "{}", w.log());
 }
 
 #[test]

@@ -343,20 +343,14 @@ impl Server {
     }
 }
 
-/// `flyby worker` named `name` for the server at `url` (one job at a time, 5 s grace), log
-/// `dir/NAME.log`, with `extra` flags and `env`.
+/// `flyby worker` named `name` for the server at `url` (one job at a time, 5 s grace unless
+/// `extra` sets `--grace-s`), log `dir/NAME.log`, with `extra` flags and `env`.
 pub fn start_worker(dir: &Path, url: &str, name: &str, extra: &[&str], env: &[(&str, &str)]) -> Proc {
-    let mut args = vec![
-        "worker",
-        "--server",
-        url,
-        "--name",
-        name,
-        "--concurrency",
-        "1",
-        "--grace-s",
-        "5",
-    ];
+    let mut args = vec!["worker", "--server", url, "--name", name, "--concurrency", "1"];
+    // clap refuses a repeated `--grace-s`.
+    if !extra.contains(&"--grace-s") {
+        args.extend(["--grace-s", "5"]);
+    }
     args.extend_from_slice(extra);
     spawn(dir, &args, env, &format!("{name}.log"))
 }
