@@ -37,6 +37,19 @@ pub enum StoreError {
         path.display()
     )]
     NewerSchema { path: PathBuf, found: i64, known: i64 },
+    /// The file is empty: no FlyBy database yet (a reading command does not create one).
+    #[error("{} holds no FlyBy database yet (it is empty); nothing was written", path.display())]
+    Empty { path: PathBuf },
+    /// A reading command found an older schema, which only a writing command migrates.
+    #[error(
+        "{} has schema {found}, older than this build's {known}; a writing command (`flyby study \
+         resume`, `flyby serve`) migrates it, keeping a copy of the file first",
+        path.display()
+    )]
+    OlderSchema { path: PathBuf, found: i64, known: i64 },
+    /// Another process holds the database's writer lock. Nothing was opened.
+    #[error("{} is in use by {holder}; stop it first, or reach it through its server (--server)", path.display())]
+    Locked { path: PathBuf, holder: String },
     /// No row with that id.
     #[error("{what} {id} not found")]
     NotFound { what: &'static str, id: i64 },

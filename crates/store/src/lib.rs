@@ -23,7 +23,14 @@
 //!   is [`StoreError::NewerSchema`] ("schema N, this build knows up to M");
 //! - a migration row marked unsuccessful is [`StoreError::Corrupt`].
 //!
-//! Only then is the pool opened (WAL journal, `synchronous = NORMAL`,
+//! A FlyBy file at an older schema is then copied whole to `<file>.schema-<N>.bak` before it
+//! is migrated (the rollback). [`Store::open_exclusive`] first takes the file's writer lock
+//! (`<file>.lock`), so a second server or a local resume on a served file is refused with
+//! [`StoreError::Locked`] naming the holder; [`Store::open_read_only`] migrates nothing and
+//! writes nothing (reading commands, backups, checks).
+//!
+//! Only then is the pool opened (WAL journal, `synchronous = FULL` so an acknowledged commit
+//! survives a power loss,
 //! `foreign_keys = ON`, `busy_timeout` 10 s, all on `SqliteConnectOptions` so
 //! every pooled connection gets them) and the migrations embedded from
 //! `migrations/` applied. sqlx runs each migration and its `_sqlx_migrations`
@@ -128,13 +135,17 @@ mod error;
 mod generations;
 mod info;
 mod jobs;
+mod lock;
 mod open;
+mod ops;
 mod studies;
 mod types;
 mod workers;
 
 pub use error::{Result, StoreError};
+pub use lock::lock_path;
 pub use open::{BUSY_TIMEOUT, MIGRATOR, known_schema_version};
+pub use ops::{CheckReport, Checkpoint};
 pub use types::*;
 
 use sha2::{Digest, Sha256};
@@ -155,6 +166,8 @@ pub struct Store {
     path: Option<Arc<PathBuf>>,
     /// The file name used in errors (`:memory:` for [`Store::open_memory`]).
     label: Arc<PathBuf>,
+    /// The writer lock of [`Store::open_exclusive`], released with the last clone.
+    lock: Option<Arc<lock::WriterLock>>,
 }
 
 fn u64_to_db(v: u64) -> i64 {

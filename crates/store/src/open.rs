@@ -35,14 +35,34 @@ impl Store {
     /// Opens (creating if missing) the database at `path`: refuses a file
     /// that is not ours or has a newer schema before writing anything, then
     /// applies the embedded migrations.
+    ///
+    /// A file at an older schema is first copied, consistently and whole, to
+    /// `<file>.schema-<N>.bak` (the next free name), so a migration can be rolled back by
+    /// putting the copy back.
+    ///
+    /// Nothing keeps a second process from opening the same file; a process that must be the
+    /// file's only writer opens it with [`Store::open_exclusive`].
     pub async fn open(path: &Path) -> Result<Store> {
-        inspect(path).await?;
+        if let Found::Schema(version) = inspect(path).await?
+            && version < known_schema_version()
+        {
+            let copy = copy_before_migrating(path, version).await?;
+            tracing::warn!(
+                path = %path.display(),
+                copy = %copy.display(),
+                from = version,
+                to = known_schema_version(),
+                "migrating the database; the file as it was is kept as a copy"
+            );
+        }
         let label = Arc::new(path.to_path_buf());
         let options = SqliteConnectOptions::new()
             .filename(path)
             .create_if_missing(true)
             .journal_mode(SqliteJournalMode::Wal)
-            .synchronous(SqliteSynchronous::Normal)
+            // FULL: a commit is on disk when it returns, so an acknowledged completion
+            // survives a power loss (NORMAL could lose the last commits of the WAL).
+            .synchronous(SqliteSynchronous::Full)
             .foreign_keys(true)
             .busy_timeout(BUSY_TIMEOUT);
         let connect = |n: u32| {
@@ -62,9 +82,74 @@ impl Store {
             writer,
             path: Some(label.clone()),
             label,
+            lock: None,
         };
         store.migrate().await?;
         Ok(store)
+    }
+
+    /// [`Store::open`] for the file's one writer: first takes an exclusive lock on
+    /// `<file>.lock` (an advisory `flock`, released when the last clone of the handle is
+    /// dropped or the process ends), and refuses with [`StoreError::Locked`], naming the
+    /// holder, when another process holds it. `holder` says who this is (e.g.
+    /// `flyby serve`); it is written into the lock file for the next one's message.
+    pub async fn open_exclusive(path: &Path, holder: &str) -> Result<Store> {
+        let lock = crate::lock::WriterLock::take(path, holder)?;
+        let mut store = Store::open(path).await?;
+        store.lock = Some(Arc::new(lock));
+        Ok(store)
+    }
+
+    /// Opens an existing FlyBy database for reading only: no statement of this handle can
+    /// write (`query_only`), nothing is created and nothing migrated, and it works on a file
+    /// the process may not write. A missing file is [`StoreError::Io`], an empty one
+    /// [`StoreError::Empty`], one at an older schema [`StoreError::OlderSchema`]; the other
+    /// refusals are [`Store::open`]'s. It takes no lock: it reads beside a running writer.
+    pub async fn open_read_only(path: &Path) -> Result<Store> {
+        if let Err(source) = std::fs::metadata(path) {
+            return Err(StoreError::Io {
+                path: path.to_path_buf(),
+                source,
+            });
+        }
+        match inspect(path).await? {
+            Found::New => {
+                return Err(StoreError::Empty {
+                    path: path.to_path_buf(),
+                });
+            }
+            Found::Schema(v) if v < known_schema_version() => {
+                return Err(StoreError::OlderSchema {
+                    path: path.to_path_buf(),
+                    found: v,
+                    known: known_schema_version(),
+                });
+            }
+            Found::Schema(_) => {}
+        }
+        let label = Arc::new(path.to_path_buf());
+        let options = SqliteConnectOptions::new()
+            .filename(path)
+            .create_if_missing(false)
+            .pragma("query_only", "ON")
+            .foreign_keys(true)
+            .busy_timeout(BUSY_TIMEOUT);
+        let pool = SqlitePoolOptions::new()
+            .max_connections(MAX_CONNECTIONS)
+            .acquire_timeout(BUSY_TIMEOUT * 3)
+            .connect_with(options)
+            .await
+            .map_err(|source| StoreError::Sqlx {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        Ok(Store {
+            writer: pool.clone(),
+            pool,
+            path: Some(label.clone()),
+            label,
+            lock: None,
+        })
     }
 
     /// A fresh in-memory database (one connection kept open for the pool's
@@ -94,6 +179,7 @@ impl Store {
             pool,
             path: None,
             label,
+            lock: None,
         };
         store.migrate().await?;
         Ok(store)
@@ -149,8 +235,44 @@ impl Store {
     }
 }
 
+/// What [`inspect`] found.
+enum Found {
+    /// No file, an empty file, or one with no table yet: a new database.
+    New,
+    /// A FlyBy database at this schema version (at most the newest known).
+    Schema(i64),
+}
+
+/// Copies the file (consistently: `VACUUM INTO` reads one snapshot) to the first free name
+/// of `<file>.schema-<version>.bak`, `<file>.schema-<version>.1.bak`, ...
+async fn copy_before_migrating(path: &Path, version: i64) -> Result<PathBuf> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let copy = (0..)
+        .map(|i| {
+            let suffix = if i == 0 { String::new() } else { format!(".{i}") };
+            path.with_file_name(format!("{name}.schema-{version}{suffix}.bak"))
+        })
+        .find(|p| !p.exists())
+        .expect("an unbounded sequence of names has a free one");
+    let options = SqliteConnectOptions::new()
+        .filename(path)
+        .busy_timeout(BUSY_TIMEOUT);
+    let sqlx_err = |source| StoreError::Sqlx {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut conn = SqliteConnection::connect_with(&options).await.map_err(sqlx_err)?;
+    let done = crate::ops::vacuum_into(&mut conn, &copy).await.map_err(sqlx_err);
+    conn.close().await.map_err(sqlx_err)?;
+    done?;
+    Ok(copy)
+}
+
 /// Checks an existing file before anything is written to it (see the crate doc).
-async fn inspect(path: &Path) -> Result<()> {
+async fn inspect(path: &Path) -> Result<Found> {
     let io = |source| StoreError::Io {
         path: path.to_path_buf(),
         source,
@@ -161,14 +283,14 @@ async fn inspect(path: &Path) -> Result<()> {
     };
     let meta = match std::fs::metadata(path) {
         Ok(m) => m,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Found::New),
         Err(e) => return Err(io(e)),
     };
     if !meta.is_file() {
         return Err(not_ours("it is not a regular file"));
     }
     if meta.len() == 0 {
-        return Ok(());
+        return Ok(Found::New);
     }
     let mut header = [0u8; 16];
     let mut file = std::fs::File::open(path).map_err(io)?;
@@ -204,7 +326,7 @@ async fn inspect(path: &Path) -> Result<()> {
     result
 }
 
-async fn inspect_tables(path: &Path, conn: &mut SqliteConnection) -> Result<()> {
+async fn inspect_tables(path: &Path, conn: &mut SqliteConnection) -> Result<Found> {
     let sqlx_err = |source| StoreError::Sqlx {
         path: path.to_path_buf(),
         source,
@@ -220,7 +342,7 @@ async fn inspect_tables(path: &Path, conn: &mut SqliteConnection) -> Result<()> 
     .await
     .map_err(sqlx_err)?;
     if tables.is_empty() {
-        return Ok(());
+        return Ok(Found::New);
     }
     let has = |t: &str| tables.iter().any(|n| n == t);
     let applied: Vec<(i64, bool)> = if has("_sqlx_migrations") {
@@ -235,7 +357,7 @@ async fn inspect_tables(path: &Path, conn: &mut SqliteConnection) -> Result<()> 
         if tables.len() == 1 && has("_sqlx_migrations") && applied.is_empty() {
             // A first migration that never committed: nothing of ours or
             // anyone else's is in the file.
-            return Ok(());
+            return Ok(Found::New);
         }
         return Err(not_ours(format!(
             "it has tables ({}) but no FlyBy marker (app_meta)",
@@ -271,5 +393,5 @@ async fn inspect_tables(path: &Path, conn: &mut SqliteConnection) -> Result<()> 
             detail: format!("migration {v} is marked as failed"),
         });
     }
-    Ok(())
+    Ok(Found::Schema(schema_version))
 }

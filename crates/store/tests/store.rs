@@ -89,7 +89,7 @@ fn snapshot(dir: &Path) -> Vec<(String, u64, String)> {
         .unwrap()
         .map(|e| {
             let e = e.unwrap();
-            let bytes = std::fs::read(e.path()).unwrap();
+            let bytes = std::fs::read(e.path()).unwrap_or_else(|err| panic!("{}: {err}", e.path().display()));
             let name = e.file_name().to_string_lossy().into_owned();
             let sha: String = if name.ends_with("-shm") {
                 "(wal index)".into()
@@ -135,7 +135,7 @@ async fn open_creates_reopen_keeps_data_and_migrates_once() {
 }
 
 #[tokio::test]
-async fn connections_have_wal_foreign_keys_normal_sync_and_busy_timeout() {
+async fn connections_have_wal_foreign_keys_full_sync_and_busy_timeout() {
     let (_dir, path) = tmp();
     let store = Store::open(&path).await.unwrap();
     // Several at once, so that more than one pooled connection answers.
@@ -143,7 +143,7 @@ async fn connections_have_wal_foreign_keys_normal_sync_and_busy_timeout() {
     for info in infos {
         assert_eq!(info.journal_mode, "wal");
         assert!(info.foreign_keys);
-        assert_eq!(info.synchronous, 1, "NORMAL");
+        assert_eq!(info.synchronous, 2, "FULL");
         assert_eq!(info.busy_timeout_ms, 10_000);
         assert_eq!(info.schema_version, known_schema_version());
     }
@@ -1738,4 +1738,253 @@ async fn a_database_locked_by_another_writer_is_a_transient_error() {
     assert!(!StoreError::NotFound { what: "job", id: 1 }.is_transient());
     sqlx::query("ROLLBACK").execute(&mut other).await.unwrap();
     drop(store);
+}
+
+// ----- data operations -----
+
+/// A study with one generation of three candidates, two of them completed (one with a policy).
+async fn populated(store: &Store) -> i64 {
+    let study = store.create_study(&new_study("ops", 7)).await.unwrap();
+    store
+        .start_generation(study, 0, "{}", &[queued(1), queued(2), queued(3)], 3, 2_000)
+        .await
+        .unwrap();
+    for i in 0..2u32 {
+        let job = store
+            .claim_job("w1", Some(study), 3_000, 60_000)
+            .await
+            .unwrap()
+            .unwrap();
+        let policy = (i == 0).then(|| b"policy bytes \x00\x01".to_vec());
+        store
+            .complete_job(job.job_id, job.attempt, None, &outcome(i, policy), 4_000)
+            .await
+            .unwrap();
+    }
+    study
+}
+
+#[tokio::test]
+async fn a_read_only_handle_never_writes_creates_or_migrates() {
+    let (dir, path) = tmp();
+    // An empty file: refused by name, and still empty (a writing open would put a schema in).
+    std::fs::write(&path, b"").unwrap();
+    let err = Store::open_read_only(&path).await.unwrap_err();
+    assert!(matches!(err, StoreError::Empty { .. }), "{err:?}");
+    assert_eq!(std::fs::metadata(&path).unwrap().len(), 0);
+    // A missing file is not created.
+    let missing = dir.path().join("missing.db");
+    assert!(matches!(
+        Store::open_read_only(&missing).await,
+        Err(StoreError::Io { .. })
+    ));
+    assert!(!missing.exists());
+
+    std::fs::remove_file(&path).unwrap();
+    let store = Store::open(&path).await.unwrap();
+    let study = populated(&store).await;
+    store.close().await;
+    drop(store);
+    // The database file's bytes (its side files come and go with the pool's connections).
+    let before = std::fs::read(&path).unwrap();
+    let ro = Store::open_read_only(&path).await.unwrap();
+    assert_eq!(ro.study(study).await.unwrap().name, "ops");
+    assert_eq!(ro.candidates(study, None).await.unwrap().len(), 3);
+    // A write through it is refused by SQLite, and changes nothing.
+    let refused = ro.cancel_study(study, 9_000).await.unwrap_err();
+    assert!(refused.to_string().contains("readonly"), "{refused}");
+    ro.close().await;
+    drop(ro);
+    assert!(
+        std::fs::read(&path).unwrap() == before,
+        "reading changed the file"
+    );
+}
+
+#[tokio::test]
+async fn a_reading_open_of_an_older_schema_is_refused_and_a_writing_one_keeps_a_copy() {
+    let (dir, path) = tmp();
+    // Schema 3: the migrations before 0004, with a study in it.
+    let mig = dir.path().join("v3");
+    std::fs::create_dir(&mig).unwrap();
+    let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../migrations");
+    for e in std::fs::read_dir(&real).unwrap() {
+        let e = e.unwrap();
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.as_str() < "0004" {
+            std::fs::copy(e.path(), mig.join(&name)).unwrap();
+        }
+    }
+    let migrator = sqlx::migrate::Migrator::new(mig.as_path()).await.unwrap();
+    let opts = SqliteConnectOptions::new()
+        .filename(&path)
+        .create_if_missing(true);
+    let mut conn = SqliteConnection::connect_with(&opts).await.unwrap();
+    migrator.run(&mut conn).await.unwrap();
+    sqlx::query(
+        "INSERT INTO studies (name, config_toml, config_json, seed, population, generations, \
+         optimizer_state_json, created_at, updated_at) VALUES ('three', '', '{}', 1, 3, 1, '{}', 0, 0)",
+    )
+    .execute(&mut conn)
+    .await
+    .unwrap();
+    conn.close().await.unwrap();
+    let original = std::fs::read(&path).unwrap();
+
+    let err = Store::open_read_only(&path).await.unwrap_err();
+    assert!(matches!(err, StoreError::OlderSchema { found: 3, .. }), "{err:?}");
+    assert_eq!(std::fs::read(&path).unwrap(), original, "the refusal wrote");
+
+    let store = Store::open(&path).await.unwrap();
+    assert_eq!(store.info().await.unwrap().schema_version, known_schema_version());
+    store.close().await;
+    // The copy is the file as schema 3 left it: its migrations, its study, and it opens as a
+    // database in its own right.
+    let copy = dir.path().join("flyby.db.schema-3.bak");
+    assert!(copy.exists(), "no copy in {:?}", snapshot(dir.path()));
+    assert_eq!(migration_rows(&copy).await, vec![1, 2, 3]);
+    let mut c = raw(&copy).await;
+    let name: String = sqlx::query_scalar("SELECT name FROM studies")
+        .fetch_one(&mut c)
+        .await
+        .unwrap();
+    assert_eq!(name, "three");
+    c.close().await.unwrap();
+    // Putting the copy back is the rollback: a second migration keeps a second copy.
+    std::fs::copy(&copy, &path).unwrap();
+    let _ = std::fs::remove_file(dir.path().join("flyby.db-wal"));
+    let _ = std::fs::remove_file(dir.path().join("flyby.db-shm"));
+    Store::open(&path).await.unwrap().close().await;
+    assert!(dir.path().join("flyby.db.schema-3.1.bak").exists());
+}
+
+#[tokio::test]
+async fn a_backup_taken_while_another_handle_writes_is_a_complete_consistent_database() {
+    let (dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = populated(&store).await;
+    // A second study being written while the copy is taken.
+    let writer = {
+        let store = store.clone();
+        tokio::spawn(async move {
+            for i in 0..50 {
+                store
+                    .create_study(&new_study(&format!("busy-{i}"), i))
+                    .await
+                    .unwrap();
+            }
+        })
+    };
+    let ro = Store::open_read_only(&path).await.unwrap();
+    let out = dir.path().join("copy.db");
+    ro.backup_to(&out).await.unwrap();
+    writer.await.unwrap();
+    // An existing target is refused and kept.
+    let err = ro.backup_to(&out).await.unwrap_err();
+    assert!(err.to_string().contains("exists"), "{err}");
+
+    let copy = Store::open_read_only(&out).await.unwrap();
+    let report = copy.check().await.unwrap();
+    assert!(report.ok, "{report:?}");
+    assert_eq!(report.policies_checked, 1);
+    assert_eq!(report.schema_version, known_schema_version());
+    // The copy holds what was committed before it: the first study, whole.
+    let original = store.candidates(study, None).await.unwrap();
+    let copied = copy.candidates(study, None).await.unwrap();
+    assert_eq!(copied, original);
+    let with_policy = original.iter().find(|c| c.policy_id.is_some()).unwrap();
+    let (_, sha, bytes) = copy.policy_bytes(with_policy.id).await.unwrap();
+    assert_eq!(bytes, b"policy bytes \x00\x01");
+    assert_eq!(sha.len(), 64);
+    // No WAL beside it: the copy is one file.
+    copy.close().await;
+    drop(copy);
+    assert!(!dir.path().join("copy.db-wal").exists());
+}
+
+#[tokio::test]
+async fn check_reports_a_policy_whose_bytes_changed_and_a_dangling_reference() {
+    let (_dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = populated(&store).await;
+    assert!(store.check().await.unwrap().ok);
+    let pid: i64 = {
+        let c = store.candidates(study, None).await.unwrap();
+        c.iter().find_map(|c| c.policy_id).unwrap()
+    };
+    store.close().await;
+    let opts = SqliteConnectOptions::new().filename(&path).foreign_keys(false);
+    let mut conn = SqliteConnection::connect_with(&opts).await.unwrap();
+    sqlx::query("UPDATE policies SET bytes = X'00' WHERE id = ?")
+        .bind(pid)
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    // With foreign keys off on this connection: a candidate pointing at no policy.
+    sqlx::query("UPDATE candidates SET policy_id = 999 WHERE policy_id IS NULL AND id = (SELECT min(id) FROM candidates WHERE policy_id IS NULL)")
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    conn.close().await.unwrap();
+    let report = Store::open_read_only(&path).await.unwrap().check().await.unwrap();
+    assert!(!report.ok);
+    assert!(
+        report
+            .problems
+            .iter()
+            .any(|p| p.contains(&format!("policy {pid}")) && p.contains("sha256")),
+        "{:?}",
+        report.problems
+    );
+    assert!(
+        report
+            .problems
+            .iter()
+            .any(|p| p.contains("candidates") && p.contains("policies")),
+        "{:?}",
+        report.problems
+    );
+}
+
+#[tokio::test]
+async fn the_writer_lock_refuses_a_second_writer_naming_the_holder_until_released() {
+    let (_dir, path) = tmp();
+    let first = Store::open_exclusive(&path, "flyby serve").await.unwrap();
+    let err = Store::open_exclusive(&path, "flyby study resume")
+        .await
+        .unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(err, StoreError::Locked { .. }), "{err:?}");
+    assert!(
+        msg.contains("flyby serve") && msg.contains(&format!("pid {}", std::process::id())),
+        "{msg}"
+    );
+    // Readers are not locked out.
+    Store::open_read_only(&path).await.unwrap().close().await;
+    // A clone keeps the lock; the last drop releases it.
+    let clone = first.clone();
+    first.close().await;
+    drop(first);
+    assert!(Store::open_exclusive(&path, "x").await.is_err());
+    drop(clone);
+    let again = Store::open_exclusive(&path, "flyby study resume").await.unwrap();
+    again.close().await;
+}
+
+#[tokio::test]
+async fn a_checkpoint_writes_the_log_back_and_truncates_it() {
+    let (dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    populated(&store).await;
+    for i in 0..20 {
+        store.create_study(&new_study(&format!("s{i}"), i)).await.unwrap();
+    }
+    let wal = dir.path().join("flyby.db-wal");
+    assert!(std::fs::metadata(&wal).unwrap().len() > 0);
+    let c = store.checkpoint().await.unwrap();
+    assert!(!c.busy, "{c:?}");
+    assert_eq!(c.log_frames, c.checkpointed_frames);
+    assert_eq!(std::fs::metadata(&wal).unwrap().len(), 0);
+    // Nothing lost: the data are in the database file now.
+    assert_eq!(store.list_studies().await.unwrap().len(), 21);
 }
