@@ -51,6 +51,9 @@ enum Command {
     /// Trained policies stored in a study
     #[command(subcommand)]
     Policy(cmd::study::PolicyCommand),
+    /// Database operations: a consistent backup of a live file, an integrity check
+    #[command(subcommand)]
+    Db(cmd::db::DbCommand),
     /// Throughput benchmarks
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -84,8 +87,11 @@ fn main() -> std::process::ExitCode {
     }
     let cli = Cli::parse();
     // `serve` and `worker` set up their own logging (default `info`, a chosen format).
-    if !matches!(cli.command, Command::Serve(_) | Command::Worker(_)) {
-        logging::init("warn", logging::LogFormat::Text);
+    if !matches!(cli.command, Command::Serve(_) | Command::Worker(_))
+        && let Err(e) = logging::init("warn", logging::LogFormat::Text)
+    {
+        eprintln!("error: {}", chain(&e));
+        return std::process::ExitCode::FAILURE;
     }
     let result = match cli.command {
         Command::Rotor(c) => cmd::rotor::run(c),
@@ -98,6 +104,7 @@ fn main() -> std::process::ExitCode {
         Command::Study(c) => cmd::study::run(c),
         Command::Pareto(c) => cmd::study::pareto(c),
         Command::Policy(c) => cmd::study::policy(c),
+        Command::Db(c) => cmd::db::run(c),
         Command::Bench(BenchCommand::Sim(a)) => cmd::sim::bench(a),
         Command::Bench(BenchCommand::Train(a)) => cmd::rl::bench(a),
         Command::Bench(BenchCommand::Service(a)) => cmd::service::bench(a),

@@ -31,6 +31,84 @@ pub fn check_writable(path: &Path, what: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// An input of a command that no output may overwrite.
+pub enum Input<'a> {
+    /// A database: the file and its SQLite and FlyBy side files (`-wal`, `-shm`, `.lock`).
+    Database(&'a Path),
+    /// Any other file the command reads (a study file, a vehicle file).
+    File(&'a Path),
+}
+
+/// Refuses an output path `what` (a flag such as `--out`) that names one of the command's
+/// inputs, however it is spelt: paths are compared resolved (`./D`, `dir/../D`, a symbolic
+/// link) and existing files by identity (device and inode, so a hard link is caught too).
+pub fn not_an_input(out: &Path, what: &str, inputs: &[Input<'_>]) -> anyhow::Result<()> {
+    let out_id = identity(out);
+    let out_resolved = resolved(out);
+    for input in inputs {
+        let (path, names): (&Path, Vec<PathBuf>) = match input {
+            Input::Database(db) => (
+                db,
+                ["", "-wal", "-shm", ".lock"]
+                    .iter()
+                    .map(|s| {
+                        let mut n = db.as_os_str().to_os_string();
+                        n.push(s);
+                        PathBuf::from(n)
+                    })
+                    .collect(),
+            ),
+            Input::File(f) => (f, vec![f.to_path_buf()]),
+        };
+        for name in &names {
+            let same_file = out_id.is_some() && out_id == identity(name);
+            let same_name = out_resolved.is_some() && out_resolved == resolved(name);
+            if same_file || same_name {
+                let kind = match input {
+                    Input::Database(_) => "the database",
+                    Input::File(_) => "an input",
+                };
+                let side = if name.as_path() == path {
+                    String::new()
+                } else {
+                    format!(" (its file {})", name.display())
+                };
+                bail!(
+                    "{what} {}: is {kind} {}{side} of this command; writing it would destroy it, \
+                     give another path",
+                    out.display(),
+                    path.display()
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Device and inode of an existing file.
+fn identity(path: &Path) -> Option<(u64, u64)> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        std::fs::metadata(path).ok().map(|m| (m.dev(), m.ino()))
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = path;
+        None
+    }
+}
+
+/// The path with its folder resolved (the file itself may not exist yet).
+fn resolved(path: &Path) -> Option<PathBuf> {
+    if let Ok(p) = std::fs::canonicalize(path) {
+        return Some(p);
+    }
+    let name = path.file_name()?;
+    let dir = std::fs::canonicalize(folder(path)).ok()?;
+    Some(dir.join(name))
+}
+
 fn folder(path: &Path) -> PathBuf {
     match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),

@@ -10,6 +10,9 @@
 //! - a result finished while the server was down is accepted when it comes back, at attempt 1
 //!   (the boot grants live leases a lease period; the heartbeat runs during delivery);
 //! - a busy worker SIGTERMed hands its job back, not counted against the job's attempts;
+//! - a backup taken while a study is served checks clean, and a fresh server on the copy
+//!   completes the study with the local runner's front; a second server or a local resume on
+//!   a served file is refused, naming the holder;
 //! - workers and the server stop cleanly on SIGTERM.
 //!
 //! The API's edge cases (bad input, auth, the OpenAPI table) are tested in process in
@@ -398,6 +401,86 @@ fn a_killed_server_started_again_completes_the_study() {
         "the study to complete",
         Duration::from_secs(300),
         &[&w0, &w1, &second.proc],
+        || second.get(&format!("/v1/studies/{id}"))["status"] == "completed",
+    );
+    let list = assert_complete_once(&second, id, 2);
+    assert_eq!(candidate_keys(&list), local_candidate_keys());
+    let front = second.get(&format!("/v1/studies/{id}/pareto"));
+    assert_eq!(front_key(&front), front_key(&reference.0));
+}
+
+#[test]
+fn a_backup_of_a_served_study_checks_clean_and_a_fresh_server_completes_the_study_from_it() {
+    let reference = local_reference();
+    let _g = heavy();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let lease = Some("[leases]\nlease_ms = 5000\n");
+    let first = Server::start_on(d, common::free_port(), lease, "server-1.log");
+    let id = first.submit(&tiny().toml());
+    let mut w0 = start_worker(d, &first.url, "w0", &[], &[]);
+    wait_for(
+        "a first result",
+        Duration::from_secs(180),
+        &[&w0, &first.proc],
+        || {
+            first.get(&format!("/v1/studies/{id}"))["candidates"]["evaluated"]
+                .as_u64()
+                .unwrap_or(0)
+                >= 1
+        },
+    );
+
+    // The served file has one writer: a second server and a local resume are refused, naming
+    // the holder, and change nothing.
+    let other = format!("127.0.0.1:{}", common::free_port());
+    let out = common::command(d, &["serve", "--listen", &other, "--db", "server.db"])
+        .env("FLYBY_USER_TOKEN", USER)
+        .env("FLYBY_WORKER_TOKEN", WORKER)
+        .output()
+        .unwrap();
+    let err = common::text(&out.stderr);
+    assert!(!out.status.success(), "a second server ran: {err}");
+    assert!(err.contains("server.db is in use by flyby serve (pid"), "{err}");
+    common::fails_with(
+        d,
+        &["study", "resume", &id.to_string(), "--db", "server.db"],
+        &["in use by flyby serve"],
+    );
+
+    // A backup while the worker trains and delivers.
+    let fresh = tempfile::tempdir().unwrap();
+    let copy = fresh.path().join("server.db");
+    let copy_arg = copy.to_str().unwrap();
+    let b = ok_json(&flyby(
+        d,
+        &["db", "backup", "--db", "server.db", "--out", copy_arg, "--json"],
+    ));
+    assert_eq!(b["schema_version"], flyby_store::known_schema_version());
+    assert!(b["bytes"].as_u64().unwrap() > 0, "{b}");
+    let at = first.get(&format!("/v1/studies/{id}"));
+    // An existing file is never overwritten.
+    common::fails_with(
+        d,
+        &["db", "backup", "--db", "server.db", "--out", copy_arg],
+        &["exists", "never overwrites"],
+    );
+    let check = ok_json(&flyby(d, &["db", "check", "--db", copy_arg, "--json"]));
+    assert_eq!(check["ok"], true, "{check}");
+    assert!(check["policies_checked"].as_i64().unwrap() >= 1, "{check}");
+
+    // The original service goes away; a fresh server on the copy finishes the study with the
+    // same front as the local runner (the copy's leases expire free after their boot grace).
+    w0.kill();
+    drop(first);
+    let second = Server::start_on(fresh.path(), common::free_port(), lease, "server-2.log");
+    let s = second.get(&format!("/v1/studies/{id}"));
+    assert!(s["status"] == "running" || at["status"] == "completed", "{s}");
+    let w1 = start_worker(fresh.path(), &second.url, "w1", &[], &[]);
+    wait_for(
+        "the study to complete",
+        Duration::from_secs(300),
+        &[&w1, &second.proc],
         || second.get(&format!("/v1/studies/{id}"))["status"] == "completed",
     );
     let list = assert_complete_once(&second, id, 2);

@@ -237,3 +237,137 @@ fn compare_trains_the_baseline_like_a_candidate_and_says_who_dominates_it() {
         common::text(&bad.stderr)
     );
 }
+
+/// Every file of `dir` (not its folders) with its bytes, sorted by name.
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap())
+        .filter(|e| e.file_type().unwrap().is_file())
+        .map(|e| {
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn no_output_overwrites_an_input_and_reading_commands_never_write() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let study = TinyStudy {
+        generations: 1,
+        ..TinyStudy::new("tiny-safe")
+    };
+    study.write(d, "tiny.toml");
+    let done = ok(&flyby(
+        &["study", "run", "tiny.toml", "--db", "s.db", "--json"],
+        d,
+    ));
+    assert_eq!(done["status"], "completed");
+    let front = ok(&flyby(
+        &["pareto", "export", "1", "--db", "s.db", "--format", "json"],
+        d,
+    ));
+    let cand = front["front"][0]["candidate"].as_i64().unwrap().to_string();
+    std::fs::hard_link(d.join("s.db"), d.join("alias.db")).unwrap();
+    std::fs::create_dir(d.join("sub")).unwrap();
+    let before = files(d);
+
+    // The database, however spelt (another path to it, a hard link, its WAL), and the study
+    // file are refused as outputs, naming what they are.
+    for out in ["s.db", "./s.db", "sub/../s.db", "alias.db", "s.db-wal"] {
+        common::fails_with(
+            d,
+            &["policy", "export", &cand, "--db", "s.db", "--out", out],
+            &[&format!("--out {out}: is the database s.db"), "give another path"],
+        );
+        common::fails_with(
+            d,
+            &["pareto", "export", "1", "--db", "s.db", "--out", out],
+            &["is the database s.db"],
+        );
+    }
+    common::fails_with(
+        d,
+        &["pareto", "plot", "1", "--db", "s.db", "--out", "s.db"],
+        &["is the database s.db"],
+    );
+    common::fails_with(
+        d,
+        &[
+            "study",
+            "run",
+            "tiny.toml",
+            "--db",
+            "t.db",
+            "--export",
+            "tiny.toml",
+        ],
+        &["--export tiny.toml: is an input tiny.toml"],
+    );
+    common::fails_with(
+        d,
+        &["study", "resume", "1", "--db", "s.db", "--plot", "./s.db"],
+        &["is the database s.db"],
+    );
+    assert!(!d.join("t.db").exists(), "a refused run created its database");
+
+    // Reading commands leave every file as it was.
+    ok(&flyby(&["study", "list", "--db", "s.db", "--json"], d));
+    ok(&flyby(&["study", "show", "1", "--db", "s.db", "--json"], d));
+    ok(&flyby(
+        &["pareto", "export", "1", "--db", "alias.db", "--format", "csv"],
+        d,
+    ));
+    ok(&flyby(&["db", "check", "--db", "s.db", "--json"], d));
+    assert_eq!(files(d), before, "a refused or reading command changed a file");
+    ok(&flyby(
+        &[
+            "policy",
+            "export",
+            &cand,
+            "--db",
+            "s.db",
+            "--out",
+            "sub/p.safetensors",
+        ],
+        d,
+    ));
+    assert!(d.join("sub/p.safetensors").exists());
+    assert_eq!(files(d), before);
+
+    // An empty file is not given a schema by a reading command.
+    std::fs::write(d.join("empty.db"), b"").unwrap();
+    for args in [
+        &["study", "list", "--db", "empty.db"][..],
+        &["study", "show", "1", "--db", "empty.db"],
+        &["pareto", "export", "1", "--db", "empty.db"],
+        &["db", "check", "--db", "empty.db"],
+    ] {
+        common::fails_with(d, args, &["empty.db holds no FlyBy database yet"]);
+    }
+    assert_eq!(std::fs::metadata(d.join("empty.db")).unwrap().len(), 0);
+    assert!(!d.join("empty.db-wal").exists());
+
+    // A log filter that does not parse is an error naming the variable, for every command.
+    for args in [
+        &["study", "list", "--db", "s.db"][..],
+        &["vehicle", "show", "default"],
+    ] {
+        let out = common::command(d, args)
+            .env("FLYBY_LOG", "flyby=loud")
+            .output()
+            .unwrap();
+        let err = common::text(&out.stderr);
+        assert!(!out.status.success(), "{args:?}: {err}");
+        assert!(
+            err.contains("FLYBY_LOG=\"flyby=loud\" is not a log filter"),
+            "{err}"
+        );
+    }
+}

@@ -254,7 +254,9 @@ pub async fn serve(
     config: Config,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
-    let store = Store::open(&config.db).await?;
+    // The file's one writer: a second server, or a local `study resume` on this file, is
+    // refused while this one runs (it would expire or release this server's leases).
+    let store = Store::open_exclusive(&config.db, "flyby serve").await?;
     let (tx, rx) = tokio::sync::watch::channel(false);
     let st = Arc::new(AppState::new(store.clone(), config, rx));
     // Before the orchestrator's first expiry and the first claim (which may take over an

@@ -18,6 +18,10 @@ use crate::state::{AppState, off_runtime};
 /// Results arriving faster than this are handled together.
 const COALESCE: Duration = Duration::from_millis(20);
 
+/// How often the WAL is written back into the database file and truncated, so it does not
+/// grow for as long as the server runs (SQLite's automatic checkpoints never shrink it).
+const CHECKPOINT_EVERY: Duration = Duration::from_secs(300);
+
 /// At boot, before the first request and the first tick: every live lease gets at least one
 /// lease period from now, with the boot grace (its expiry is not counted against the job's
 /// attempts until its holder heartbeats). The workers of the previous run kept training and
@@ -37,6 +41,7 @@ pub(crate) async fn run(st: Arc<AppState>) {
     let tick = Duration::from_millis(st.config.tick_ms);
     let mut started: HashSet<i64> = HashSet::new();
     let mut next_tick = tokio::time::Instant::now();
+    let mut next_checkpoint = next_tick + CHECKPOINT_EVERY;
     loop {
         let now_i = tokio::time::Instant::now();
         // On a tick: expire leases and look at every running study; between ticks only at
@@ -53,6 +58,13 @@ pub(crate) async fn run(st: Arc<AppState>) {
                     }
                 }
                 Err(e) => tracing::error!("expiring leases: {e}"),
+            }
+            if now_i >= next_checkpoint {
+                next_checkpoint = now_i + CHECKPOINT_EVERY;
+                match st.store.checkpoint().await {
+                    Ok(c) => tracing::debug!(busy = c.busy, frames = c.log_frames, "WAL checkpoint"),
+                    Err(e) => tracing::warn!("WAL checkpoint: {e}"),
+                }
             }
         }
         let touched = st.take_touched();

@@ -63,6 +63,16 @@ pub enum Source {
 }
 
 impl SourceArgs {
+    /// What an output of the command must not overwrite: the local database, if that is the
+    /// source.
+    pub fn inputs(&self) -> Vec<crate::output::Input<'_>> {
+        match (&self.remote.server, &self.db) {
+            (None, Some(db)) => vec![crate::output::Input::Database(db)],
+            (None, None) => vec![crate::output::Input::Database(std::path::Path::new(DEFAULT_DB))],
+            (Some(_), _) => Vec::new(),
+        }
+    }
+
     pub fn source(&self) -> anyhow::Result<Source> {
         match &self.remote.server {
             Some(url) => Ok(Source::Remote(Remote::new(url, self.remote.token.as_deref())?)),

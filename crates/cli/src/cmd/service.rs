@@ -105,7 +105,7 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<()> {
     if let Some(f) = a.log_format {
         config.log_format = f.into();
     }
-    logging::init("info", config.log_format.into());
+    logging::init("info", config.log_format.into())?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -115,7 +115,7 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<()> {
 }
 
 pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
-    logging::init("info", a.log_format);
+    logging::init("info", a.log_format)?;
     let stop = crate::signals::stop_flag()?;
     let opts = WorkerOptions {
         server: a.server,

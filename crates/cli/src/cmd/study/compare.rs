@@ -1,18 +1,25 @@
 //! `study compare`: a study's front against a baseline vehicle trained with the same recipe.
 
+use crate::output::Input;
 use anyhow::Context;
 use flyby_sim::{TableCache, VehicleSpec};
 
 use super::print::plot_front;
 use super::reader::Reader;
-use super::{CompareArgs, open_existing};
+use super::{CompareArgs, open_reading};
 
 pub(super) async fn compare(a: CompareArgs) -> anyhow::Result<()> {
     if let Some(p) = &a.plot {
+        let mut inputs = vec![Input::Database(&a.db.db)];
+        let baseline = std::path::Path::new(&a.baseline);
+        if baseline.exists() {
+            inputs.push(Input::File(baseline));
+        }
+        crate::output::not_an_input(p, "--plot", &inputs)?;
         crate::plot::check_path(p)?;
     }
     let db = a.db.db.clone();
-    let store = open_existing(&db).await?;
+    let store = open_reading(&db).await?;
     let (_, study) = flyby_study::load_study(&store, a.id).await?;
     let spec = if flyby_sim::PRESETS.iter().any(|(n, _)| *n == a.baseline) {
         VehicleSpec::preset(&a.baseline)?

@@ -19,6 +19,7 @@ use flyby_study::report;
 
 use crate::args::{BackendArgs, int_in};
 use crate::cmd::remote::{DbArg, Source, SourceArgs, server_url};
+use crate::output::Input;
 use crate::plot::{self};
 
 use drive::drive;
@@ -156,14 +157,19 @@ pub struct FinalOutputs {
 }
 
 impl FinalOutputs {
-    /// Checked before the study starts.
-    fn check(&self) -> anyhow::Result<()> {
+    /// Checked before the study starts: each can be written and none names an input.
+    fn check(&self, inputs: &[Input<'_>]) -> anyhow::Result<()> {
         if let Some(p) = &self.export {
+            crate::output::not_an_input(p, "--export", inputs)?;
             export_format(p)?;
             crate::output::check_writable(p, "--export")?;
         }
         if let Some(p) = &self.plot {
+            crate::output::not_an_input(p, "--plot", inputs)?;
             plot::check_path(p).context("--plot")?;
+        }
+        if let (Some(e), Some(p)) = (&self.export, &self.plot) {
+            crate::output::not_an_input(p, "--plot", &[Input::File(e)])?;
         }
         Ok(())
     }
@@ -316,21 +322,33 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
         .context("starting the async runtime")
 }
 
-async fn open(db: &Path, announce: bool) -> anyhow::Result<Store> {
-    let store = Store::open(db).await?;
-    if announce {
-        let shown = std::path::absolute(db).unwrap_or_else(|_| db.to_path_buf());
-        eprintln!("database: {}", shown.display());
-    }
+/// The database a study runs on, opened as its one writer: while this command runs, a
+/// server or another run on the same file is refused, and this one is refused while they run.
+async fn open_writer(db: &Path, command: &str) -> anyhow::Result<Store> {
+    let store = Store::open_exclusive(db, command).await?;
+    let shown = std::path::absolute(db).unwrap_or_else(|_| db.to_path_buf());
+    eprintln!("database: {}", shown.display());
     Ok(store)
 }
 
-/// An existing database (reading commands never create one).
-async fn open_existing(db: &Path) -> anyhow::Result<Store> {
+fn must_exist(db: &Path) -> anyhow::Result<()> {
     if !db.exists() {
         bail!("database {} does not exist (give --db)", db.display());
     }
-    open(db, false).await
+    Ok(())
+}
+
+/// An existing database, read only: reading commands never create, write or migrate one, and
+/// work on a file they may not write.
+async fn open_reading(db: &Path) -> anyhow::Result<Store> {
+    must_exist(db)?;
+    Ok(Store::open_read_only(db).await?)
+}
+
+/// An existing database, for a single change beside whatever else runs on it (`study cancel`).
+async fn open_existing(db: &Path) -> anyhow::Result<Store> {
+    must_exist(db)?;
+    Ok(Store::open(db).await?)
 }
 
 pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
@@ -342,8 +360,10 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                     .with_context(|| format!("reading {}", a.file.display()))?;
                 // The whole file and the outputs are checked before the database is touched.
                 flyby_codesign::Study::from_toml_str(&text, &a.file.display().to_string())?;
-                a.drive.outputs.check()?;
-                let store = open(&a.drive.db.db, true).await?;
+                a.drive
+                    .outputs
+                    .check(&[Input::File(&a.file), Input::Database(&a.drive.db.db)])?;
+                let store = open_writer(&a.drive.db.db, "flyby study run").await?;
                 let (id, _) = flyby_study::create_study(
                     &store,
                     &text,
@@ -358,14 +378,15 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                 drive(&store, id, &a.drive).await
             }
             StudyCommand::Resume(a) => {
-                a.drive.outputs.check()?;
-                let store = open_existing(&a.drive.db.db).await?;
+                a.drive.outputs.check(&[Input::Database(&a.drive.db.db)])?;
+                must_exist(&a.drive.db.db)?;
+                let store = open_writer(&a.drive.db.db, "flyby study resume").await?;
                 drive(&store, a.id, &a.drive).await
             }
             StudyCommand::Submit(a) => submit(a).await,
             StudyCommand::List(a) => {
                 let l = match a.source.source()? {
-                    Source::Local(db) => report::list(&open_existing(&db).await?).await?,
+                    Source::Local(db) => report::list(&open_reading(&db).await?).await?,
                     Source::Remote(r) => r.call("listing the studies", || r.client.list_studies()).await?,
                 };
                 if a.json {
@@ -401,6 +422,7 @@ pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
         match cmd {
             ParetoCommand::Export(a) => {
                 if let Some(o) = &a.out {
+                    crate::output::not_an_input(o, "--out", &a.source.inputs())?;
                     crate::output::check_writable(o, "--out")?;
                 }
                 let text = Reader::new(&a.source).await?.export_text(a.id, &a.format).await?;
@@ -411,6 +433,7 @@ pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
                 Ok(())
             }
             ParetoCommand::Plot(a) => {
+                crate::output::not_an_input(&a.out, "--out", &a.source.inputs())?;
                 plot::check_path(&a.out)?;
                 let data = Reader::new(&a.source).await?.plot_data(a.id).await?;
                 plot_front(&data, &a.out)
@@ -424,9 +447,10 @@ pub fn policy(cmd: PolicyCommand) -> anyhow::Result<()> {
     rt.block_on(async move {
         match cmd {
             PolicyCommand::Export(a) => {
+                crate::output::not_an_input(&a.out, "--out", &a.source.inputs())?;
                 crate::output::check_writable(&a.out, "--out")?;
                 let bytes = match a.source.source()? {
-                    Source::Local(db) => report::policy(&open_existing(&db).await?, a.candidate).await?,
+                    Source::Local(db) => report::policy(&open_reading(&db).await?, a.candidate).await?,
                     // Checked against the server's SHA-256 header and loaded as a policy first.
                     Source::Remote(r) => {
                         let c = a.candidate;

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use flyby_store::Store;
 use flyby_study::report;
 
-use super::open_existing;
+use super::open_reading;
 use crate::cmd::remote::{Source, SourceArgs, WATCH_RETRY_BUDGET};
 
 /// A study's reports, from a local database or a server.
@@ -17,7 +17,7 @@ pub(super) enum Reader {
 impl Reader {
     pub(super) async fn new(source: &SourceArgs) -> anyhow::Result<Reader> {
         Ok(match source.source()? {
-            Source::Local(db) => Reader::Local(open_existing(&db).await?),
+            Source::Local(db) => Reader::Local(open_reading(&db).await?),
             Source::Remote(r) => Reader::Remote(r),
         })
     }
