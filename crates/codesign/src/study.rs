@@ -200,7 +200,15 @@ impl Study {
             (Some(name), None) => {
                 VehicleSpec::preset(name).map_err(|e| bad("vehicle.base", e.to_string()))?
             }
-            (None, Some(spec)) => spec.clone(),
+            // The inline vehicle obeys the vehicle rules now, not once per candidate later
+            // (where every candidate would only be marked infeasible).
+            (None, Some(spec)) => match spec.check(origin) {
+                Ok(()) => spec.clone(),
+                Err(flyby_sim::SimError::Invalid { field, rule, .. }) => {
+                    return Err(bad(&format!("vehicle.spec.{field}"), rule));
+                }
+                Err(other) => return Err(bad("vehicle.spec", other.to_string())),
+            },
             _ => {
                 return Err(bad(
                     "vehicle",

@@ -402,3 +402,47 @@ fn the_learning_rate_anneals_to_zero_over_the_study_budget() {
     let end = c.learning_rate_at(n - 1);
     assert!((end - c.learning_rate / n as f64).abs() < 1e-15, "{end}");
 }
+
+/// BASE with the quad450 preset written inline as `[vehicle.spec]`, `edit` applied to it.
+fn inline_vehicle(edit: impl FnOnce(&mut toml::Table)) -> String {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/vehicles/quad450.toml"
+    ))
+    .unwrap();
+    let mut spec: toml::Table = toml::from_str(&text).unwrap();
+    edit(&mut spec);
+    let mut study: toml::Table = toml::from_str(BASE).unwrap();
+    let mut vehicle = toml::Table::new();
+    vehicle.insert("spec".into(), toml::Value::Table(spec));
+    study.insert("vehicle".into(), toml::Value::Table(vehicle));
+    toml::to_string(&study).unwrap()
+}
+
+#[test]
+fn an_inline_vehicle_that_breaks_a_vehicle_rule_is_refused_when_the_file_is_read() {
+    // The preset written inline is the preset.
+    let same = Study::from_toml_str(&inline_vehicle(|_| {}), "inline.toml").unwrap();
+    let preset = Study::from_toml_str(BASE, "base.toml").unwrap();
+    assert_eq!(
+        serde_json::to_value(&same.base_vehicle).unwrap(),
+        serde_json::to_value(&preset.base_vehicle).unwrap()
+    );
+    // A negative arm, a negative hub mass: refused naming the key under vehicle.spec.
+    let arm = inline_vehicle(|t| {
+        t.insert("arm_length_m".into(), toml::Value::Float(-0.2));
+    });
+    let e = Study::from_toml_str(&arm, "inline.toml").unwrap_err().to_string();
+    assert!(
+        e.contains("vehicle.spec.arm_length_m") && e.contains("must be > 0"),
+        "{e}"
+    );
+    let hub = inline_vehicle(|t| {
+        t["mass"]
+            .as_table_mut()
+            .unwrap()
+            .insert("hub_kg".into(), toml::Value::Float(-1.0));
+    });
+    let e = Study::from_toml_str(&hub, "inline.toml").unwrap_err().to_string();
+    assert!(e.contains("vehicle.spec.mass.hub_kg"), "{e}");
+}

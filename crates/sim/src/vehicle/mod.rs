@@ -198,6 +198,12 @@ impl VehicleSpec {
         VehicleSpec::from_toml_str(text, &format!("embedded:{name}"))
     }
 
+    /// Checks every rule of the spec that needs no rotor solve (names, ranges, the motor, the
+    /// battery, the mass model); errors name `origin` and the field.
+    pub fn check(&self, origin: &str) -> Result<(), SimError> {
+        feasibility::resolve(self, origin).map(|_| ())
+    }
+
     /// The key its rotor's table is kept under in a [`TableCache`] (and a store), without
     /// building the table.
     pub fn rotor_table_key(&self) -> Result<TableKey, SimError> {
