@@ -109,7 +109,8 @@ fn resolved(path: &Path) -> Option<PathBuf> {
     Some(dir.join(name))
 }
 
-fn folder(path: &Path) -> PathBuf {
+/// The folder `path` is written into (`.` for a bare file name).
+pub fn folder(path: &Path) -> PathBuf {
     match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),

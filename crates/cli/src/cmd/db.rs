@@ -7,6 +7,7 @@ use flyby_store::Store;
 use serde::Serialize;
 
 use crate::cmd::remote::DEFAULT_DB;
+use crate::cmd::study::open_reading;
 use crate::output::{Failure, Input};
 
 #[derive(clap::Subcommand)]
@@ -63,13 +64,6 @@ pub fn run(cmd: DbCommand) -> anyhow::Result<()> {
     })
 }
 
-async fn open(db: &Path) -> anyhow::Result<Store> {
-    if !db.exists() {
-        bail!("--db {}: does not exist", db.display());
-    }
-    Ok(Store::open_read_only(db).await?)
-}
-
 async fn backup(a: BackupArgs) -> anyhow::Result<()> {
     crate::output::not_an_input(&a.out, "--out", &[Input::Database(&a.db)])?;
     if a.out.exists() {
@@ -79,14 +73,11 @@ async fn backup(a: BackupArgs) -> anyhow::Result<()> {
         );
     }
     crate::output::check_writable(&a.out, "--out")?;
-    let store = open(&a.db).await?;
+    let store = open_reading(&a.db).await?;
     // The copy is written and checked in a private folder beside the target, then linked into
     // place (a link, unlike a rename, refuses a target that appeared meanwhile): an
     // interrupted backup leaves no partial file under the target's name.
-    let folder = match a.out.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
+    let folder = crate::output::folder(&a.out);
     let staging = tempfile::Builder::new()
         .prefix(".flyby-backup-")
         .tempdir_in(&folder)
@@ -136,7 +127,7 @@ async fn backup(a: BackupArgs) -> anyhow::Result<()> {
 }
 
 async fn check(a: CheckArgs) -> anyhow::Result<()> {
-    let store = open(&a.db).await?;
+    let store = open_reading(&a.db).await?;
     let report = store.check().await?;
     store.close().await;
     if a.json {
