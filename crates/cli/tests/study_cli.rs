@@ -238,17 +238,26 @@ fn compare_trains_the_baseline_like_a_candidate_and_says_who_dominates_it() {
     );
 }
 
-/// Every file of `dir` (not its folders) with its bytes, sorted by name.
-fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+/// Every file of `dir` (not its folders) with its size and a hash of its bytes, sorted by name.
+/// Left out: SQLite's `-shm` (the WAL index, which every reader may rewrite) and an empty
+/// `-wal` (no data: SQLite creates one for each connection and removes it only when the last
+/// connection closing finds no other, which connections closing at once can each miss).
+fn files(dir: &Path) -> Vec<(String, usize, u64)> {
     let mut v: Vec<_> = std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap())
         .filter(|e| e.file_type().unwrap().is_file())
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let empty = e.metadata().map(|m| m.len() == 0).unwrap_or(false);
+            !(name.ends_with("-shm") || (name.ends_with("-wal") && empty))
+        })
         .map(|e| {
-            (
-                e.file_name().to_string_lossy().into_owned(),
-                std::fs::read(e.path()).unwrap(),
-            )
+            let bytes = std::fs::read(e.path()).unwrap();
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            std::hash::Hash::hash(&bytes, &mut h);
+            let name = e.file_name().to_string_lossy().into_owned();
+            (name, bytes.len(), std::hash::Hasher::finish(&h))
         })
         .collect();
     v.sort();

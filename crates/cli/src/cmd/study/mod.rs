@@ -340,7 +340,7 @@ fn must_exist(db: &Path) -> anyhow::Result<()> {
 
 /// An existing database, read only: reading commands never create, write or migrate one, and
 /// work on a file they may not write.
-async fn open_reading(db: &Path) -> anyhow::Result<Store> {
+pub(crate) async fn open_reading(db: &Path) -> anyhow::Result<Store> {
     must_exist(db)?;
     Ok(Store::open_read_only(db).await?)
 }
@@ -375,18 +375,29 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                     "study {id} created; resume with `flyby study resume {id} --db {}`",
                     a.drive.db.db.display()
                 );
-                drive(&store, id, &a.drive).await
+                // Closed before exit: the WAL is written back and removed (a runtime shut
+                // down under open connections leaves it for the next opener to replay).
+                let done = drive(&store, id, &a.drive).await;
+                store.close().await;
+                done
             }
             StudyCommand::Resume(a) => {
                 a.drive.outputs.check(&[Input::Database(&a.drive.db.db)])?;
                 must_exist(&a.drive.db.db)?;
                 let store = open_writer(&a.drive.db.db, "flyby study resume").await?;
-                drive(&store, a.id, &a.drive).await
+                let done = drive(&store, a.id, &a.drive).await;
+                store.close().await;
+                done
             }
             StudyCommand::Submit(a) => submit(a).await,
             StudyCommand::List(a) => {
                 let l = match a.source.source()? {
-                    Source::Local(db) => report::list(&open_reading(&db).await?).await?,
+                    Source::Local(db) => {
+                        let store = open_reading(&db).await?;
+                        let l = report::list(&store).await;
+                        store.close().await;
+                        l?
+                    }
                     Source::Remote(r) => r.call("listing the studies", || r.client.list_studies()).await?,
                 };
                 if a.json {
@@ -402,7 +413,10 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
             StudyCommand::Noise(a) => noise(a),
             StudyCommand::Compare(a) => compare::compare(a).await,
             StudyCommand::Show(a) => {
-                let s = Reader::new(&a.source).await?.show(a.id).await?;
+                let r = Reader::new(&a.source).await?;
+                let s = r.show(a.id).await;
+                r.close().await;
+                let s = s?;
                 if a.json {
                     println!("{}", serde_json::to_string(&s)?);
                 } else {
@@ -425,7 +439,10 @@ pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
                     crate::output::not_an_input(o, "--out", &a.source.inputs())?;
                     crate::output::check_writable(o, "--out")?;
                 }
-                let text = Reader::new(&a.source).await?.export_text(a.id, &a.format).await?;
+                let r = Reader::new(&a.source).await?;
+                let text = r.export_text(a.id, &a.format).await;
+                r.close().await;
+                let text = text?;
                 match &a.out {
                     Some(path) => crate::output::write_atomic(path, text.as_bytes())?,
                     None => print!("{text}"),
@@ -435,7 +452,10 @@ pub fn pareto(cmd: ParetoCommand) -> anyhow::Result<()> {
             ParetoCommand::Plot(a) => {
                 crate::output::not_an_input(&a.out, "--out", &a.source.inputs())?;
                 plot::check_path(&a.out)?;
-                let data = Reader::new(&a.source).await?.plot_data(a.id).await?;
+                let r = Reader::new(&a.source).await?;
+                let data = r.plot_data(a.id).await;
+                r.close().await;
+                let data = data?;
                 plot_front(&data, &a.out)
             }
         }
@@ -450,7 +470,12 @@ pub fn policy(cmd: PolicyCommand) -> anyhow::Result<()> {
                 crate::output::not_an_input(&a.out, "--out", &a.source.inputs())?;
                 crate::output::check_writable(&a.out, "--out")?;
                 let bytes = match a.source.source()? {
-                    Source::Local(db) => report::policy(&open_reading(&db).await?, a.candidate).await?,
+                    Source::Local(db) => {
+                        let store = open_reading(&db).await?;
+                        let p = report::policy(&store, a.candidate).await;
+                        store.close().await;
+                        p?
+                    }
                     // Checked against the server's SHA-256 header and loaded as a policy first.
                     Source::Remote(r) => {
                         let c = a.candidate;

@@ -22,6 +22,15 @@ impl Reader {
         })
     }
 
+    /// Closes a local database before the command exits: the pool's connections end
+    /// cleanly, so SQLite removes the `-wal` and `-shm` files they opened (a runtime shut
+    /// down under open connections leaves them behind).
+    pub(super) async fn close(&self) {
+        if let Reader::Local(store) = self {
+            store.close().await;
+        }
+    }
+
     pub(super) async fn show(&self, id: i64) -> anyhow::Result<flyby_api::StudyShow> {
         Ok(match self {
             Reader::Local(store) => report::show(store, id).await?,
