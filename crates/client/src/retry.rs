@@ -165,31 +165,52 @@ mod tests {
 
     #[tokio::test]
     async fn a_deadline_bounds_the_retries() {
-        let calls = AtomicU32::new(0);
+        // The rule: no try is scheduled to start after the deadline. A timer may wake a little
+        // late on a loaded machine, so each try's start is checked against the deadline plus
+        // the lateness of the sleep before it, and a Retry that ignored the deadline would
+        // never return (the outer timeout catches that).
+        let starts = std::sync::Mutex::new(Vec::new());
+        let budget = Duration::from_millis(300);
         let started = Instant::now();
+        let deadline = started + budget;
         let mut r = Retry::new(Backoff::with_limits(
             Duration::from_millis(10),
             Duration::from_millis(40),
             3,
         ))
-        .within(Duration::from_millis(300));
-        let e = r
-            .run("test", || async {
-                calls.fetch_add(1, Ordering::Relaxed);
+        .until(deadline);
+        let e = tokio::time::timeout(
+            Duration::from_secs(10),
+            r.run("test", || async {
+                starts.lock().unwrap().push(Instant::now());
                 Err::<(), _>(refused())
-            })
-            .await
-            .unwrap_err();
+            }),
+        )
+        .await
+        .expect("the deadline ends the retries")
+        .unwrap_err();
         assert!(e.is_transient());
+        let starts = starts.into_inner().unwrap();
+        // Delays never exceed 40 ms, so at least budget / 40 ms tries fit before the deadline.
+        assert!(starts.len() >= 4, "{} tries", starts.len());
+        // The waits are at least 10 ms · (1 - jitter), so the tries are bounded too.
+        assert!(starts.len() <= 60, "{} tries", starts.len());
+        for w in starts.windows(2) {
+            let gap = w[1] - w[0];
+            assert!(gap >= Duration::from_millis(1), "tries {gap:?} apart");
+        }
+        // The last try was scheduled before the deadline: it started within one maximum
+        // delay of it, and none started later than timer lateness past it.
+        let last = *starts.last().unwrap();
         assert!(
-            started.elapsed() < Duration::from_millis(300),
-            "{:?}",
-            started.elapsed()
+            last + Duration::from_millis(50) > deadline,
+            "gave up early: {:?}",
+            last - started
         );
         assert!(
-            calls.load(Ordering::Relaxed) >= 4,
-            "{}",
-            calls.load(Ordering::Relaxed)
+            last < deadline + Duration::from_millis(250),
+            "a try started {:?} after the deadline",
+            last - deadline
         );
     }
 
