@@ -64,23 +64,25 @@ spec:
             - name: http
               containerPort: 8080
               protocol: TCP
-          # /healthz answers 200 when the database is reachable.
+          # /readyz: not shutting down, the orchestrator came round lately and its last write
+          # succeeded (read from memory). /livez: the process answers; it touches no database,
+          # so a slow disk never gets the pod killed.
           startupProbe:
             httpGet:
-              path: /healthz
+              path: /readyz
               port: http
             periodSeconds: 5
             failureThreshold: 60
           readinessProbe:
             httpGet:
-              path: /healthz
+              path: /readyz
               port: http
             periodSeconds: 10
             timeoutSeconds: 3
             failureThreshold: 3
           livenessProbe:
             httpGet:
-              path: /healthz
+              path: /livez
               port: http
             periodSeconds: 20
             timeoutSeconds: 5

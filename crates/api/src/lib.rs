@@ -17,9 +17,9 @@ pub use report::{
 };
 pub use wire::{
     Backend, CancelResponse, ClaimRequest, CompleteRequest, CompleteResponse, FailRequest, FailResponse,
-    Health, HeartbeatRequest, HeartbeatResponse, Job, MAX_CLAIM_WAIT_MS, MAX_METRIC_LINES, MAX_NAME_CHARS,
-    MAX_REASON_CHARS, MAX_SEEDS, RegisterRequest, RegisterResponse, SubmitResponse, TableStored, Validate,
-    decode, field_path,
+    Health, HeartbeatRequest, HeartbeatResponse, Job, Liveness, MAX_CLAIM_WAIT_MS, MAX_METRIC_LINES,
+    MAX_NAME_CHARS, MAX_REASON_CHARS, MAX_SEEDS, Readiness, RegisterRequest, RegisterResponse,
+    SubmitResponse, TableStored, Validate, decode, field_path,
 };
 
 /// Every route's prefix.

@@ -423,6 +423,26 @@ pub struct Health {
     pub schema_version: i64,
 }
 
+/// `GET /livez`: the process runs and answers (it touches neither the database nor the
+/// orchestrator).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Liveness {
+    /// `ok`.
+    pub status: String,
+    pub version: String,
+}
+
+/// `GET /readyz` when ready (else 503 `unavailable`, its message saying why): the server is not
+/// shutting down, its orchestrator came round recently, and its last write to the database
+/// succeeded. Read from memory: the check touches no connection pool.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Readiness {
+    /// `ready`.
+    pub status: String,
+    /// Since the orchestrator last came round, ms.
+    pub orchestrator_seen_ms_ago: i64,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,7 +5,8 @@
 //! listed value where the help gives the possible values, and every `FLYBY_*` name in a file is
 //! one the help of the subcommand that file runs documents (`[env: NAME=]` of a flag, or the
 //! long about text for the variables read directly: FLYBY_USER_TOKEN, FLYBY_LOG). The
-//! Kubernetes manifests keep the service's invariants: probes on /healthz, one server replica
+//! Kubernetes manifests keep the service's invariants: liveness on /livez (no database),
+//! readiness and startup on /readyz, one server replica
 //! replaced with Recreate and its database directory on the PersistentVolumeClaim, a GPU for
 //! each worker, stop timeouts longer than the worker's grace period.
 //!
@@ -514,22 +515,26 @@ fn deploy_files_name_only_the_binarys_flags_and_environment() {
 }
 
 #[test]
-fn kubernetes_probes_get_healthz() {
+fn kubernetes_probes_get_livez_and_readyz() {
     let files = deploy_files();
     let docs = k8s_docs(&files);
     let mut probes = 0;
     for (rel, first, doc) in &docs {
         for (i, line) in doc.iter().enumerate() {
             let t = line.trim();
-            if !["livenessProbe:", "readinessProbe:", "startupProbe:"].contains(&t) {
-                continue;
-            }
+            // Liveness must not touch the database (a slow disk would get the pod killed);
+            // readiness says whether the server takes work.
+            let want = match t {
+                "livenessProbe:" => "/livez",
+                "readinessProbe:" | "startupProbe:" => "/readyz",
+                _ => continue,
+            };
             probes += 1;
             let paths = values(&block(doc, i), "path");
             assert_eq!(
                 paths,
-                ["/healthz"],
-                "{rel}:{}: {t} must be an httpGet of /healthz",
+                [want],
+                "{rel}:{}: {t} must be an httpGet of {want}",
                 first + i
             );
         }

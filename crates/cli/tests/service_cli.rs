@@ -13,7 +13,11 @@
 //! - a backup taken while a study is served checks clean, and a fresh server on the copy
 //!   completes the study with the local runner's front; a second server or a local resume on
 //!   a served file is refused, naming the holder;
-//! - workers and the server stop cleanly on SIGTERM.
+//! - workers and the server stop cleanly on SIGTERM;
+//! - 2,000 idle connections from one address leave the service to everyone else (the
+//!   per-address cap answers 503 past it; health answers within 1 s; a worker delivers), and a
+//!   connection without a complete request head is closed at the header-read timeout;
+//! - a metrics token guards `/metrics`; `/livez` and `/readyz` need no token.
 //!
 //! The API's edge cases (bad input, auth, the OpenAPI table) are tested in process in
 //! crates/server/tests/api.rs.
@@ -687,4 +691,226 @@ fn workers_stop_cleanly_on_sigterm() {
         s.proc.log()
     );
     assert!(s.proc.log().contains("stopped"), "{}", s.proc.log());
+}
+
+/// A TCP connection to the server at 127.0.0.1:`port` from `source` (another loopback address,
+/// so that the server sees a second client).
+fn connect_from(source: &str, port: u16) -> std::net::TcpStream {
+    use socket2::{Domain, Socket, Type};
+    let s = Socket::new(Domain::IPV4, Type::STREAM, None).unwrap();
+    let from: std::net::SocketAddr = format!("{source}:0").parse().unwrap();
+    s.bind(&from.into()).unwrap();
+    let to: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    s.connect_timeout(&to.into(), Duration::from_secs(10)).unwrap();
+    s.into()
+}
+
+/// What the server sent on `c` before it closed it (or before `within` passed), and whether it
+/// closed it.
+fn read_until_closed(c: &mut std::net::TcpStream, within: Duration) -> (String, bool) {
+    use std::io::Read;
+    let until = Instant::now() + within;
+    let mut got = Vec::new();
+    let mut buf = [0u8; 1024];
+    loop {
+        let left = until.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return (String::from_utf8_lossy(&got).into_owned(), false);
+        }
+        c.set_read_timeout(Some(left)).unwrap();
+        match c.read(&mut buf) {
+            Ok(0) => return (String::from_utf8_lossy(&got).into_owned(), true),
+            Ok(n) => got.extend_from_slice(&buf[..n]),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                return (String::from_utf8_lossy(&got).into_owned(), false);
+            }
+            // A reset after the answer: closed.
+            Err(_) => return (String::from_utf8_lossy(&got).into_owned(), true),
+        }
+    }
+}
+
+fn metric(server: &Server, line_start: &str) -> f64 {
+    let text = http()
+        .get(format!("{}/metrics", server.url))
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
+    text.lines()
+        .find_map(|l| l.strip_prefix(line_start))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or(0.0)
+}
+
+#[test]
+fn two_thousand_idle_connections_from_one_address_leave_the_service_to_everyone_else() {
+    let _g = heavy();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // The idle connections would be held for 10 minutes: only the per-address cap stops them.
+    let server = Server::start_on(
+        d,
+        common::free_port(),
+        Some("[limits]\nmax_connections_per_ip = 100\nheader_read_timeout_ms = 600000\n"),
+        "server.log",
+    );
+    let idle: Vec<std::net::TcpStream> = (0..2_000)
+        .map(|_| connect_from("127.0.0.2", server.port))
+        .collect();
+    wait_for("the refusals", Duration::from_secs(30), &[&server.proc], || {
+        metric(
+            &server,
+            "flyby_connections_refused_total{reason=\"max_connections_per_ip\"} ",
+        ) >= 1_900.0
+    });
+    // The 1,900 past the cap were answered 503 `unavailable` and closed, without being read;
+    // the 100 under it are open, and nothing was sent on them.
+    let mut refused = 0;
+    let mut held = Vec::new();
+    for mut c in idle {
+        let (text, closed) = read_until_closed(&mut c, Duration::from_millis(20));
+        if closed {
+            assert!(
+                text.starts_with("HTTP/1.1 503") && text.contains("\"code\":\"unavailable\""),
+                "{text:?}"
+            );
+            refused += 1;
+        } else {
+            assert_eq!(text, "", "an idle connection was sent something");
+            held.push(c);
+        }
+    }
+    assert_eq!((held.len(), refused), (100, 1_900));
+    // Everyone else is served at once.
+    for path in ["/healthz", "/livez", "/readyz"] {
+        let t = Instant::now();
+        let r = http().get(format!("{}{path}", server.url)).send().unwrap();
+        assert_eq!(r.status(), 200, "{path}");
+        assert!(
+            t.elapsed() < Duration::from_secs(1),
+            "{path} took {:?}",
+            t.elapsed()
+        );
+    }
+    // A worker trains and delivers while the 100 are held.
+    let study = TinyStudy {
+        population: 4,
+        generations: 1,
+        ..tiny()
+    };
+    let id = server.submit(&study.toml());
+    let w = start_worker(d, &server.url, "w0", &[], &[]);
+    wait_for("a result", Duration::from_secs(180), &[&w, &server.proc], || {
+        server.get(&format!("/v1/studies/{id}"))["candidates"]["evaluated"]
+            .as_u64()
+            .unwrap_or(0)
+            >= 1
+    });
+    assert!(
+        metric(&server, "flyby_connections_open ") >= 100.0,
+        "the held connections were closed"
+    );
+    assert_eq!(
+        metric(
+            &server,
+            "flyby_connections_refused_total{reason=\"max_connections_per_ip\"} "
+        ),
+        1_900.0
+    );
+    // Each held one is still open and idle: a request on it is served.
+    use std::io::Write;
+    let mut c = held.pop().unwrap();
+    c.write_all(b"GET /livez HTTP/1.1\r\nhost: 127.0.0.1\r\nconnection: close\r\n\r\n")
+        .unwrap();
+    let (text, closed) = read_until_closed(&mut c, Duration::from_secs(5));
+    assert!(closed && text.starts_with("HTTP/1.1 200"), "{text:?}");
+}
+
+#[test]
+fn a_connection_without_a_complete_request_head_is_closed_after_the_header_timeout() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let server = Server::start_on(
+        d,
+        common::free_port(),
+        Some("[limits]\nheader_read_timeout_ms = 1000\n"),
+        "server.log",
+    );
+    // Slow headers: half a request head, then nothing.
+    let mut slow = connect_from("127.0.0.1", server.port);
+    let t = Instant::now();
+    slow.write_all(b"GET /livez HTTP/1.1\r\nhost: 127.0.0.1\r\n")
+        .unwrap();
+    let (_, closed) = read_until_closed(&mut slow, Duration::from_secs(10));
+    let took = t.elapsed();
+    assert!(
+        closed && took >= Duration::from_millis(900) && took < Duration::from_secs(5),
+        "closed {closed} after {took:?}"
+    );
+    // Kept alive after a response, then idle: closed after the same timeout.
+    let mut kept = connect_from("127.0.0.1", server.port);
+    kept.write_all(b"GET /livez HTTP/1.1\r\nhost: 127.0.0.1\r\n\r\n")
+        .unwrap();
+    let (text, closed) = read_until_closed(&mut kept, Duration::from_millis(500));
+    assert!(!closed && text.starts_with("HTTP/1.1 200"), "{text:?}");
+    let t = Instant::now();
+    let (_, closed) = read_until_closed(&mut kept, Duration::from_secs(10));
+    assert!(
+        closed && t.elapsed() < Duration::from_secs(5),
+        "closed {closed} after {:?}",
+        t.elapsed()
+    );
+    // A connection that sends its request in time is served as ever.
+    assert_eq!(server.get("/livez")["status"], "ok");
+}
+
+#[test]
+fn a_metrics_token_guards_metrics_and_the_probes_need_none() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let metrics_token = "metrics-token-for-tests-01";
+    let mut server = Server::start_on(
+        d,
+        common::free_port(),
+        Some(&format!("[auth]\nmetrics_tokens = [\"{metrics_token}\"]\n")),
+        "server.log",
+    );
+    let url = format!("{}/metrics", server.url);
+    let (status, v) = common::call("GET", &url, None, None);
+    assert_eq!(
+        (status, &v["error"]["code"]),
+        (401, &json!("unauthorized")),
+        "{v}"
+    );
+    let (status, v) = common::call("GET", &url, Some(USER), None);
+    assert_eq!((status, &v["error"]["code"]), (403, &json!("forbidden")), "{v}");
+    let r = http().get(&url).bearer_auth(metrics_token).send().unwrap();
+    assert_eq!(r.status(), 200);
+    let text = r.text().unwrap();
+    assert!(text.contains("flyby_jobs{state=\"queued\"} 0"), "{text}");
+    assert!(text.contains("flyby_connections_open"), "{text}");
+    // Ready once the orchestrator has come round (it does every tick, 250 ms by default).
+    let ready = server.get("/readyz");
+    assert_eq!(ready["status"], "ready", "{ready}");
+    assert!(
+        ready["orchestrator_seen_ms_ago"].as_i64().unwrap() < 5_000,
+        "{ready}"
+    );
+    // Neither probe needs a token, and neither is guarded by the metrics token.
+    assert_eq!(
+        common::call("GET", &format!("{}/livez", server.url), None, None).0,
+        200
+    );
+    assert!(
+        server.proc.terminate(Duration::from_secs(20)),
+        "{}",
+        server.proc.log()
+    );
 }

@@ -21,6 +21,11 @@ use crate::error::{ClientError, TransportError, TransportKind, code_for_status};
 pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
 /// Time for a whole request and its answer (a claim: its wait plus [`CLAIM_SLACK`]).
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(60);
+/// How long an idle pooled connection is kept for the next request: under the server's
+/// default `limits.header_read_timeout_ms` (30 s), after which the server closes it, so a
+/// request is rarely sent on a connection the server is closing (one that is, fails as a
+/// transport error and is retried).
+pub(crate) const POOL_IDLE_TIMEOUT: Duration = Duration::from_secs(20);
 /// What a long-polling claim may take beyond its `wait_ms`.
 pub const CLAIM_SLACK: Duration = Duration::from_secs(30);
 
@@ -217,6 +222,7 @@ impl Client {
         let http = reqwest::Client::builder()
             .connect_timeout(CONNECT_TIMEOUT)
             .timeout(REQUEST_TIMEOUT)
+            .pool_idle_timeout(POOL_IDLE_TIMEOUT)
             .user_agent(concat!("flyby/", env!("CARGO_PKG_VERSION")))
             .build()
             .map_err(|e| {

@@ -10,6 +10,8 @@ pub enum Role {
     User,
     /// Register, claim, heartbeat, complete, fail; read and store rotor tables.
     Worker,
+    /// Read `/metrics` (when metrics tokens are configured; else `/metrics` needs none).
+    Metrics,
 }
 
 impl Role {
@@ -17,6 +19,7 @@ impl Role {
         match self {
             Role::User => "user",
             Role::Worker => "worker",
+            Role::Metrics => "metrics",
         }
     }
 }
@@ -26,15 +29,17 @@ impl Role {
 pub struct Tokens {
     user: Vec<[u8; 32]>,
     worker: Vec<[u8; 32]>,
+    metrics: Vec<[u8; 32]>,
 }
 
 impl std::fmt::Debug for Tokens {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "Tokens {{ user: {}, worker: {} }}",
+            "Tokens {{ user: {}, worker: {}, metrics: {} }}",
             self.user.len(),
-            self.worker.len()
+            self.worker.len(),
+            self.metrics.len()
         )
     }
 }
@@ -62,25 +67,42 @@ pub(crate) fn parse_hash(hex: &str) -> Result<[u8; 32], String> {
 
 impl Tokens {
     pub fn new(user: Vec<[u8; 32]>, worker: Vec<[u8; 32]>) -> Tokens {
-        Tokens { user, worker }
+        Tokens {
+            user,
+            worker,
+            metrics: Vec::new(),
+        }
+    }
+
+    /// These tokens, and `/metrics` readable only with one of `metrics` (none: by anyone).
+    pub fn with_metrics(mut self, metrics: Vec<[u8; 32]>) -> Tokens {
+        self.metrics = metrics;
+        self
+    }
+
+    /// Whether `/metrics` needs a metrics token.
+    pub fn metrics_need_token(&self) -> bool {
+        !self.metrics.is_empty()
     }
 
     /// The role of `token`, if it is known. Every stored digest is compared, in constant time,
     /// whatever matches, so the time taken says nothing about which digest (if any) matched.
     pub fn role_of(&self, token: &str) -> Option<Role> {
         let h = hash_token(token);
-        let mut user = subtle::Choice::from(0);
-        for d in &self.user {
-            user |= d.ct_eq(&h);
-        }
-        let mut worker = subtle::Choice::from(0);
-        for d in &self.worker {
-            worker |= d.ct_eq(&h);
-        }
-        if bool::from(user) {
+        let any = |list: &[[u8; 32]]| {
+            let mut hit = subtle::Choice::from(0);
+            for d in list {
+                hit |= d.ct_eq(&h);
+            }
+            bool::from(hit)
+        };
+        let (user, worker, metrics) = (any(&self.user), any(&self.worker), any(&self.metrics));
+        if user {
             Some(Role::User)
-        } else if bool::from(worker) {
+        } else if worker {
             Some(Role::Worker)
+        } else if metrics {
+            Some(Role::Metrics)
         } else {
             None
         }
@@ -103,6 +125,11 @@ mod tests {
         assert_eq!(t.role_of("user-token-0123456789"), Some(Role::User));
         assert_eq!(t.role_of("worker-token-0123456789"), Some(Role::Worker));
         assert_eq!(t.role_of("worker-token-012345678"), None);
+        assert!(!t.metrics_need_token());
+        let t = t.with_metrics(vec![hash_token("metrics-token-0123456789")]);
+        assert_eq!(t.role_of("metrics-token-0123456789"), Some(Role::Metrics));
+        assert_eq!(t.role_of("user-token-0123456789"), Some(Role::User));
+        assert!(t.metrics_need_token());
         assert_eq!(t.role_of(""), None);
         // sha256("abc"), the FIPS 180-2 example.
         assert_eq!(

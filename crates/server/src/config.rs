@@ -18,12 +18,16 @@ pub const DEFAULT_DB: &str = "flyby.db";
 pub const USER_TOKEN_ENV: &str = "FLYBY_USER_TOKEN";
 /// Environment variable with comma-separated worker tokens.
 pub const WORKER_TOKEN_ENV: &str = "FLYBY_WORKER_TOKEN";
+/// Environment variable with comma-separated tokens that may read `/metrics` (none: anyone may).
+pub const METRICS_TOKEN_ENV: &str = "FLYBY_METRICS_TOKEN";
 
 /// Bounds of each setting: (min, max). One home for them.
 const LEASE_MS: (u64, u64) = (1_000, 3_600_000);
 const BODY_BYTES: (u64, u64) = (64 * 1024, 1 << 30);
 const TIMEOUT_MS: (u64, u64) = (1_000, 600_000);
 const TICK_MS: (u64, u64) = (10, 60_000);
+const CONNECTIONS: (u64, u64) = (1, 1_000_000);
+const HEADER_READ_MS: (u64, u64) = (100, 600_000);
 
 /// How logs are written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
@@ -73,6 +77,10 @@ struct AuthSection {
     user_token_sha256: Vec<String>,
     #[serde(default)]
     worker_token_sha256: Vec<String>,
+    #[serde(default)]
+    metrics_tokens: Vec<String>,
+    #[serde(default)]
+    metrics_token_sha256: Vec<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -86,6 +94,9 @@ struct LeaseSection {
 struct LimitSection {
     max_body_bytes: Option<u64>,
     request_timeout_ms: Option<u64>,
+    max_connections: Option<u64>,
+    max_connections_per_ip: Option<u64>,
+    header_read_timeout_ms: Option<u64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -112,6 +123,14 @@ pub struct Config {
     pub max_body_bytes: u64,
     /// Longest a request may take, ms (a claim's long poll comes on top).
     pub request_timeout_ms: u64,
+    /// Connections open at once, in all (more are answered 503 and closed).
+    pub max_connections: u64,
+    /// Connections open at once from one IP address (behind a proxy, all clients share its
+    /// address: raise this to the fleet's size).
+    pub max_connections_per_ip: u64,
+    /// Longest wait for a complete request head, ms, on a new connection or an idle kept-alive
+    /// one; then the connection is closed.
+    pub header_read_timeout_ms: u64,
     /// How often the orchestrator expires leases and looks for finished generations, ms (it
     /// also runs at once after every completion or failure).
     pub tick_ms: u64,
@@ -175,6 +194,7 @@ impl Config {
             .unwrap_or_else(|| PathBuf::from(DEFAULT_DB));
         let mut user = Vec::new();
         let mut worker = Vec::new();
+        let mut metrics = Vec::new();
         for (list, plain, hashed, var, key) in [
             (
                 &mut user,
@@ -189,6 +209,13 @@ impl Config {
                 &file.auth.worker_token_sha256,
                 WORKER_TOKEN_ENV,
                 "worker",
+            ),
+            (
+                &mut metrics,
+                &file.auth.metrics_tokens,
+                &file.auth.metrics_token_sha256,
+                METRICS_TOKEN_ENV,
+                "metrics",
             ),
         ] {
             for t in plain.iter().cloned().chain(env_tokens(var)?) {
@@ -220,10 +247,22 @@ impl Config {
                 if user.is_empty() { "user" } else { "worker" },
             )));
         }
+        let max_connections = bounded(
+            "limits.max_connections",
+            file.limits.max_connections,
+            16_384,
+            CONNECTIONS,
+        )?;
+        let max_connections_per_ip = bounded(
+            "limits.max_connections_per_ip",
+            file.limits.max_connections_per_ip,
+            max_connections.min(2_048),
+            (CONNECTIONS.0, max_connections),
+        )?;
         Ok(Config {
             listen,
             db,
-            tokens: Tokens::new(user, worker),
+            tokens: Tokens::new(user, worker).with_metrics(metrics),
             lease_ms: bounded("leases.lease_ms", file.leases.lease_ms, 60_000, LEASE_MS)?,
             max_body_bytes: bounded(
                 "limits.max_body_bytes",
@@ -236,6 +275,14 @@ impl Config {
                 file.limits.request_timeout_ms,
                 30_000,
                 TIMEOUT_MS,
+            )?,
+            max_connections,
+            max_connections_per_ip,
+            header_read_timeout_ms: bounded(
+                "limits.header_read_timeout_ms",
+                file.limits.header_read_timeout_ms,
+                30_000,
+                HEADER_READ_MS,
             )?,
             tick_ms: bounded("orchestrator.tick_ms", file.orchestrator.tick_ms, 250, TICK_MS)?,
             log_format: file.log.format.unwrap_or_default(),
@@ -304,5 +351,14 @@ mod tests {
             .contains("`auth.worker_token_sha256`: must be 64 hex digits")
         );
         assert!(err(with(&format!("{TOKENS}[log]\nformat = \"xml\"\n"))).contains("xml"));
+        // The per-address cap can be at most the total one.
+        assert!(
+            err(with(&format!(
+                "{TOKENS}[limits]\nmax_connections = 100\nmax_connections_per_ip = 101\n"
+            )))
+            .contains("`limits.max_connections_per_ip` must lie in 1..=100 (got 101)")
+        );
+        let c = with(&format!("{TOKENS}[limits]\nmax_connections = 100\n")).unwrap();
+        assert_eq!((c.max_connections, c.max_connections_per_ip), (100, 100));
     }
 }

@@ -75,6 +75,20 @@ impl FromRequestParts<Arc<AppState>> for WorkerAuth {
     }
 }
 
+/// A request allowed to read `/metrics`: with a metrics token when any is configured, else any
+/// request.
+pub(crate) struct MetricsAuth;
+
+impl FromRequestParts<Arc<AppState>> for MetricsAuth {
+    type Rejection = AppError;
+    async fn from_request_parts(parts: &mut Parts, state: &Arc<AppState>) -> Result<Self, AppError> {
+        if !state.config.tokens.metrics_need_token() {
+            return Ok(MetricsAuth);
+        }
+        require(parts, state, Role::Metrics).map(|_| MetricsAuth)
+    }
+}
+
 /// The raw body, within the server's body limit (`payload_too_large` past it).
 pub(crate) struct RawBody(pub Bytes);
 

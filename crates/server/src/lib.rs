@@ -65,7 +65,11 @@
 //! expires without being counted against the job's attempts.
 //!
 //! # Limits and shutdown
-//! Request body (`limits.max_body_bytes`, 413 `payload_too_large`), a per-request timeout
+//! Connections are bounded before a request is read (the accept loop is the server's own):
+//! `limits.max_connections` in all and `limits.max_connections_per_ip` from one address (over
+//! either, 503 `unavailable` and close), and a connection that does not deliver a request head
+//! within `limits.header_read_timeout_ms` (new, or idle after a response) is closed. Request
+//! body (`limits.max_body_bytes`, 413 `payload_too_large`), a per-request timeout
 //! (408 `timeout`; a claim's wait comes on top), graceful shutdown on SIGTERM / SIGINT
 //! (waiting claims answer 204 at once, requests in flight finish, the store is closed), the
 //! open-files limit raised to the hard limit. The server is the single writer of its
@@ -76,6 +80,7 @@ mod auth;
 mod config;
 mod error;
 mod extract;
+mod listen;
 mod metrics;
 mod orchestrator;
 mod routes;
@@ -98,7 +103,9 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 pub use auth::{Role, Tokens, hash_token};
-pub use config::{Config, DEFAULT_DB, DEFAULT_LISTEN, LogFormat, USER_TOKEN_ENV, WORKER_TOKEN_ENV};
+pub use config::{
+    Config, DEFAULT_DB, DEFAULT_LISTEN, LogFormat, METRICS_TOKEN_ENV, USER_TOKEN_ENV, WORKER_TOKEN_ENV,
+};
 pub use error::ServerError;
 
 use crate::error::AppError;
@@ -155,6 +162,8 @@ fn route_table() -> OpenApiRouter<Arc<AppState>> {
         .routes(routes!(routes::fail_job))
         .routes(routes!(routes::get_table, routes::put_table))
         .routes(routes!(routes::healthz))
+        .routes(routes!(routes::livez))
+        .routes(routes!(routes::readyz))
         .routes(routes!(routes::metrics))
 }
 
@@ -258,6 +267,7 @@ pub async fn serve(
     // refused while this one runs (it would expire or release this server's leases).
     let store = Store::open_exclusive(&config.db, "flyby serve").await?;
     let (tx, rx) = tokio::sync::watch::channel(false);
+    let tx = Arc::new(tx);
     let st = Arc::new(AppState::new(store.clone(), config, rx));
     // Before the orchestrator's first expiry and the first claim (which may take over an
     // expired lease): the previous run's leases get their period first.
@@ -266,7 +276,6 @@ pub async fn serve(
     let addr = listener.local_addr()?;
     tracing::info!(%addr, db = %st.config.db.display(), lease_ms = st.config.lease_ms, "serving");
     let app = router(st.clone());
-    let tx = Arc::new(tx);
     let signal = {
         let tx = tx.clone();
         async move {
@@ -275,7 +284,14 @@ pub async fn serve(
             let _ = tx.send(true);
         }
     };
-    let served = axum::serve(listener, app).with_graceful_shutdown(signal).await;
+    let limits = listen::ConnLimits {
+        max_total: st.config.max_connections as usize,
+        max_per_ip: st.config.max_connections_per_ip as usize,
+        header_read_timeout: Duration::from_millis(st.config.header_read_timeout_ms),
+        // A request's own limit, with a claim's wait on top (waiting claims answer at once).
+        drain: Duration::from_millis(st.config.request_timeout_ms + flyby_api::MAX_CLAIM_WAIT_MS),
+    };
+    let served = listen::serve_connections(listener, app, limits, &st.metrics, signal).await;
     // However serving ended, the orchestrator and any waiting claim hear of it.
     let _ = tx.send(true);
     served?;
@@ -311,8 +327,10 @@ pub async fn shutdown_signal() {
 }
 
 /// Raises the soft limit on open files to the hard limit: each worker keeps a connection, and
-/// a default soft limit of 1,024 would refuse the 1,025th.
-fn raise_open_files_limit() {
+/// a default soft limit of 1,024 would refuse the 1,025th. Returns the limit now in force.
+// `rlim_t` is u64 here but not on every unix.
+#[allow(clippy::unnecessary_cast)]
+fn raise_open_files_limit() -> Option<u64> {
     #[cfg(unix)]
     // SAFETY: getrlimit/setrlimit with a valid pointer to a local struct.
     unsafe {
@@ -320,19 +338,40 @@ fn raise_open_files_limit() {
             rlim_cur: 0,
             rlim_max: 0,
         };
-        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut l) == 0 && l.rlim_cur < l.rlim_max {
+        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut l) != 0 {
+            return None;
+        }
+        if l.rlim_cur < l.rlim_max {
             let want = l.rlim_max;
+            let was = l.rlim_cur;
             l.rlim_cur = want;
             if libc::setrlimit(libc::RLIMIT_NOFILE, &l) != 0 {
                 tracing::warn!("cannot raise the open-files limit to {want}");
+                return Some(was as u64);
             }
         }
+        Some(l.rlim_cur as u64)
     }
+    #[cfg(not(unix))]
+    None
 }
+
+/// Files the server keeps open besides connections: the database, its WAL and shared memory,
+/// the lock, logs, and the blocking pool's headroom.
+const FILES_BESIDES_CONNECTIONS: u64 = 64;
 
 /// Binds `config.listen` and serves until SIGTERM or SIGINT.
 pub async fn run(config: Config) -> Result<(), ServerError> {
-    raise_open_files_limit();
+    if let Some(files) = raise_open_files_limit()
+        && files < config.max_connections + FILES_BESIDES_CONNECTIONS
+    {
+        tracing::warn!(
+            "the open-files limit ({files}) is below limits.max_connections ({}) + {FILES_BESIDES_CONNECTIONS}: \
+             connections past it wait in the listen queue; raise the limit (ulimit -n, LimitNOFILE=) or lower \
+             limits.max_connections",
+            config.max_connections
+        );
+    }
     let listener = TcpListener::bind(config.listen)
         .await
         .map_err(|source| ServerError::Bind {

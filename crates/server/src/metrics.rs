@@ -1,5 +1,6 @@
-//! Prometheus metrics (`GET /metrics`, text format): jobs by state and workers alive (read from
-//! the store at each scrape), claims, lease expiries, completions and failures, and request
+//! Prometheus metrics (`GET /metrics`, text format), all read from memory at a scrape: jobs by
+//! state (counted from the store by the orchestrator every 15 s), workers alive, connections
+//! open and refused, claims, lease expiries, completions and failures, and request
 //! latency by route, method and status.
 
 use std::sync::atomic::AtomicU64;
@@ -25,6 +26,12 @@ pub(crate) struct StateLabels {
 }
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub(crate) struct ReasonLabels {
+    /// The limit that turned the connection away (`max_connections`, `max_connections_per_ip`).
+    pub reason: String,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub(crate) struct OutcomeLabels {
     /// requeued | failed
     pub outcome: String,
@@ -42,6 +49,8 @@ pub(crate) struct Metrics {
     pub failures: Counter<u64, AtomicU64>,
     pub lease_expiries: Family<OutcomeLabels, Counter<u64, AtomicU64>>,
     pub generations_finished: Counter<u64, AtomicU64>,
+    pub connections_open: Gauge,
+    pub connections_refused: Family<ReasonLabels, Counter<u64, AtomicU64>>,
 }
 
 impl Default for Metrics {
@@ -94,6 +103,18 @@ impl Metrics {
             "Generations finished by the orchestrator",
             generations_finished.clone(),
         );
+        let connections_open = Gauge::default();
+        registry.register(
+            "flyby_connections_open",
+            "Client connections open now",
+            connections_open.clone(),
+        );
+        let connections_refused = Family::<ReasonLabels, Counter<u64, AtomicU64>>::default();
+        registry.register(
+            "flyby_connections_refused",
+            "Connections turned away at a limit, by the limit",
+            connections_refused.clone(),
+        );
         Metrics {
             registry,
             requests,
@@ -105,6 +126,19 @@ impl Metrics {
             failures,
             lease_expiries,
             generations_finished,
+            connections_open,
+            connections_refused,
+        }
+    }
+
+    /// Jobs by state, as counted from the store (the orchestrator does, now and then).
+    pub(crate) fn set_job_counts(&self, counts: impl IntoIterator<Item = (flyby_store::JobState, i64)>) {
+        for (state, n) in counts {
+            self.jobs
+                .get_or_create(&StateLabels {
+                    state: state.as_str().to_string(),
+                })
+                .set(n);
         }
     }
 

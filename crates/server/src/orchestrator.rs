@@ -22,6 +22,10 @@ const COALESCE: Duration = Duration::from_millis(20);
 /// grow for as long as the server runs (SQLite's automatic checkpoints never shrink it).
 const CHECKPOINT_EVERY: Duration = Duration::from_secs(300);
 
+/// How often the jobs-by-state gauges of `/metrics` are counted from the store (a scrape reads
+/// only memory, so scrapes cost the database nothing however often they come).
+const JOB_COUNTS_EVERY: Duration = Duration::from_secs(15);
+
 /// At boot, before the first request and the first tick: every live lease gets at least one
 /// lease period from now, with the boot grace (its expiry is not counted against the job's
 /// attempts until its holder heartbeats). The workers of the previous run kept training and
@@ -42,6 +46,7 @@ pub(crate) async fn run(st: Arc<AppState>) {
     let mut started: HashSet<i64> = HashSet::new();
     let mut next_tick = tokio::time::Instant::now();
     let mut next_checkpoint = next_tick + CHECKPOINT_EVERY;
+    let mut next_count = next_tick;
     loop {
         let now_i = tokio::time::Instant::now();
         // On a tick: expire leases and look at every running study; between ticks only at
@@ -49,15 +54,29 @@ pub(crate) async fn run(st: Arc<AppState>) {
         let all = now_i >= next_tick;
         if all {
             next_tick = now_i + tick;
-            match st.store.expire_leases(now_ms()).await {
+            // The tick's write (a transaction even when nothing expires) tells readiness
+            // whether the database takes writes.
+            let wrote = match st.store.expire_leases(now_ms()).await {
                 Ok(r) => {
                     if !r.requeued.is_empty() || !r.failed.is_empty() {
                         tracing::warn!(requeued = ?r.requeued, failed = ?r.failed, "leases expired");
                         count_expiries(&st, r.requeued.len(), r.failed.len());
                         st.jobs_ready.notify_waiters();
                     }
+                    Ok(())
                 }
-                Err(e) => tracing::error!("expiring leases: {e}"),
+                Err(e) => {
+                    tracing::error!("expiring leases: {e}");
+                    Err(e.to_string())
+                }
+            };
+            st.orchestrator_beat(wrote);
+            if now_i >= next_count {
+                next_count = now_i + JOB_COUNTS_EVERY;
+                match st.store.job_counts().await {
+                    Ok(counts) => st.metrics.set_job_counts(counts),
+                    Err(e) => tracing::warn!("counting jobs for /metrics: {e}"),
+                }
             }
             if now_i >= next_checkpoint {
                 next_checkpoint = now_i + CHECKPOINT_EVERY;

@@ -12,8 +12,8 @@ use axum::response::{IntoResponse, Response};
 use base64::Engine;
 use flyby_api::{
     ApiError, CancelResponse, ClaimRequest, CompleteRequest, CompleteResponse, ErrorBody, ErrorCode,
-    FailRequest, FailResponse, Health, HeartbeatRequest, HeartbeatResponse, Job, RegisterRequest,
-    RegisterResponse, SHA256_HEADER, SubmitResponse, TableStored,
+    FailRequest, FailResponse, Health, HeartbeatRequest, HeartbeatResponse, Job, Liveness, Readiness,
+    RegisterRequest, RegisterResponse, SHA256_HEADER, SubmitResponse, TableStored,
 };
 use flyby_api::{CandidateList, GenerationList, ParetoExport, StudyList, StudyShow};
 use flyby_codesign::StudyFile;
@@ -22,8 +22,8 @@ use flyby_study::{TrainedResult, now_ms};
 use sha2::{Digest, Sha256};
 
 use crate::error::AppError;
-use crate::extract::{Id, JsonBody, RawBody, UserAuth, WorkerAuth, media_type};
-use crate::metrics::{OutcomeLabels, StateLabels};
+use crate::extract::{Id, JsonBody, MetricsAuth, RawBody, UserAuth, WorkerAuth, media_type};
+use crate::metrics::OutcomeLabels;
 use crate::state::{AppState, off_runtime};
 
 type St = State<Arc<AppState>>;
@@ -574,18 +574,36 @@ pub(crate) async fn healthz(State(st): St) -> Res<Json<Health>> {
     }))
 }
 
-#[utoipa::path(get, path = "/metrics", tag = "operations",
-    responses((status = 200, content_type = "text/plain", body = String, description = "Prometheus text format")))]
-pub(crate) async fn metrics(State(st): St) -> Res<Response> {
-    let counts = st.store.job_counts().await?;
-    for (state, n) in counts {
-        st.metrics
-            .jobs
-            .get_or_create(&StateLabels {
-                state: state.as_str().to_string(),
-            })
-            .set(n);
+/// Liveness: answers while the process runs and its runtime serves requests; it touches no
+/// pool, no lock and no database, so a busy or broken database never gets the process killed.
+#[utoipa::path(get, path = "/livez", tag = "operations",
+    responses((status = 200, body = Liveness)))]
+pub(crate) async fn livez() -> Json<Liveness> {
+    Json(Liveness {
+        status: "ok".into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+    })
+}
+
+/// Readiness, from memory: not shutting down, the orchestrator came round lately, and its last
+/// write to the database succeeded.
+#[utoipa::path(get, path = "/readyz", tag = "operations",
+    responses((status = 200, body = Readiness), (status = 503, body = ErrorBody)))]
+pub(crate) async fn readyz(State(st): St) -> Res<Json<Readiness>> {
+    match st.not_ready() {
+        (Some(why), _) => Err(AppError::new(ErrorCode::Unavailable, format!("not ready: {why}"))),
+        (None, ago) => Ok(Json(Readiness {
+            status: "ready".into(),
+            orchestrator_seen_ms_ago: ago,
+        })),
     }
+}
+
+#[utoipa::path(get, path = "/metrics", tag = "operations",
+    responses((status = 200, content_type = "text/plain", body = String, description = "Prometheus text format"),
+        (status = 401, body = ErrorBody, description = "metrics tokens are configured and none was sent"),
+        (status = 403, body = ErrorBody, description = "a user or worker token, not a metrics token")))]
+pub(crate) async fn metrics(State(st): St, _auth: MetricsAuth) -> Res<Response> {
     let since = now_ms() - 3 * st.config.lease_ms as i64;
     st.metrics.workers_alive.set(st.workers_seen_since(since) as i64);
     Ok((

@@ -1,6 +1,7 @@
 //! The state every request shares.
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use flyby_codesign::Study;
@@ -10,6 +11,10 @@ use tokio::sync::{Notify, watch};
 use crate::config::Config;
 use crate::error::AppError;
 use crate::metrics::Metrics;
+
+/// The orchestrator may take this long over one pass (a generation's NSGA-II step and its
+/// rotor solves) before readiness fails, ms; four ticks come on top.
+const ORCHESTRATOR_STALL_MS: i64 = 60_000;
 
 pub(crate) struct AppState {
     pub store: Store,
@@ -27,6 +32,10 @@ pub(crate) struct AppState {
     touched: Mutex<std::collections::HashSet<i64>>,
     /// `true` once the server is shutting down.
     pub shutdown: watch::Receiver<bool>,
+    /// Unix ms when the orchestrator last came round its loop.
+    pub orchestrator_seen: AtomicI64,
+    /// The last write the orchestrator made failed, with this error (`None`: it succeeded).
+    pub write_failure: Mutex<Option<String>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -45,6 +54,8 @@ impl AppState {
             results_arrived: Notify::new(),
             touched: Mutex::new(std::collections::HashSet::new()),
             shutdown,
+            orchestrator_seen: AtomicI64::new(flyby_study::now_ms()),
+            write_failure: Mutex::new(None),
         }
     }
 
@@ -101,6 +112,37 @@ impl AppState {
     /// The studies touched since the last call.
     pub(crate) fn take_touched(&self) -> std::collections::HashSet<i64> {
         std::mem::take(&mut *lock(&self.touched))
+    }
+
+    /// The orchestrator came round its loop (its write was `wrote`).
+    pub(crate) fn orchestrator_beat(&self, wrote: Result<(), String>) {
+        self.orchestrator_seen
+            .store(flyby_study::now_ms(), Ordering::Relaxed);
+        *lock(&self.write_failure) = wrote.err();
+    }
+
+    /// Why the server is not ready to take work (`None`: it is), and since when the
+    /// orchestrator last came round, ms.
+    pub(crate) fn not_ready(&self) -> (Option<String>, i64) {
+        let ago = flyby_study::now_ms() - self.orchestrator_seen.load(Ordering::Relaxed);
+        if self.shutting_down() {
+            return (Some("shutting down".into()), ago);
+        }
+        if let Some(e) = lock(&self.write_failure).as_ref() {
+            return (Some(format!("the database refused the last write: {e}")), ago);
+        }
+        let stalled = ORCHESTRATOR_STALL_MS + 4 * self.config.tick_ms as i64;
+        if ago > stalled {
+            return (
+                Some(format!(
+                    "the orchestrator has not come round for {} s (more than {} s)",
+                    ago / 1000,
+                    stalled / 1000
+                )),
+                ago,
+            );
+        }
+        (None, ago)
     }
 
     pub(crate) fn shutting_down(&self) -> bool {

@@ -22,6 +22,7 @@ environment, then the flags, each overriding the one before.
 Environment:
   FLYBY_USER_TOKEN    comma-separated bearer tokens of the user role (submit, read, cancel)
   FLYBY_WORKER_TOKEN  comma-separated bearer tokens of the worker role (register, claim, report)
+  FLYBY_METRICS_TOKEN comma-separated bearer tokens that may read /metrics (unset: anyone may)
   FLYBY_LOG           log filter (tracing EnvFilter syntax, e.g. `info`, `flyby_server=debug`); \
 default info
   FLYBY_LOG_FORMAT    log format, text or json (as --log-format)";

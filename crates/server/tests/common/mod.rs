@@ -59,6 +59,9 @@ pub(crate) fn config(max_body_bytes: u64) -> Config {
         lease_ms: 60_000,
         max_body_bytes,
         request_timeout_ms: 30_000,
+        max_connections: 16_384,
+        max_connections_per_ip: 2_048,
+        header_read_timeout_ms: 30_000,
         tick_ms: 250,
         log_format: LogFormat::default(),
     }
