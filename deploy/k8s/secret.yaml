@@ -10,7 +10,8 @@
 # (add `--dry-run=client -o yaml` to get a manifest for a sealed-secret or
 # SOPS workflow instead). kustomization.yaml does not list this file, so
 # `kubectl apply -k` never overwrites real tokens with these placeholders.
-# The server reads both keys, workers only worker-tokens.
+# Mounted as files (FLYBY_*_TOKEN_FILE): the server reads both keys, workers
+# only worker-tokens, which must then hold the one token they present.
 apiVersion: v1
 kind: Secret
 metadata:

@@ -50,16 +50,13 @@ spec:
           env:
             - name: FLYBY_LOG
               value: info
-            - name: FLYBY_USER_TOKEN
-              valueFrom:
-                secretKeyRef:
-                  name: flyby-tokens
-                  key: user-tokens
-            - name: FLYBY_WORKER_TOKEN
-              valueFrom:
-                secretKeyRef:
-                  name: flyby-tokens
-                  key: worker-tokens
+            # Tokens from the mounted Secret's files, not the environment (which
+            # `kubectl describe` and crash dumps show); a rotated Secret is read at
+            # the next start.
+            - name: FLYBY_USER_TOKEN_FILE
+              value: /etc/flyby/tokens/user-tokens
+            - name: FLYBY_WORKER_TOKEN_FILE
+              value: /etc/flyby/tokens/worker-tokens
           ports:
             - name: http
               containerPort: 8080
@@ -107,9 +104,16 @@ spec:
               mountPath: /var/lib/flyby
             - name: tmp
               mountPath: /tmp
+            - name: tokens
+              mountPath: /etc/flyby/tokens
+              readOnly: true
       volumes:
         - name: data
           persistentVolumeClaim:
             claimName: flyby-data
         - name: tmp
           emptyDir: {}
+        - name: tokens
+          secret:
+            secretName: flyby-tokens
+            defaultMode: 0400

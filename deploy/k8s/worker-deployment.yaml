@@ -59,11 +59,9 @@ spec:
                   fieldPath: metadata.name
             - name: FLYBY_SERVER
               value: http://flyby-server:8080
-            - name: FLYBY_WORKER_TOKEN
-              valueFrom:
-                secretKeyRef:
-                  name: flyby-tokens
-                  key: worker-tokens
+            # The token from the mounted Secret's file, not the environment.
+            - name: FLYBY_WORKER_TOKEN_FILE
+              value: /etc/flyby/tokens/worker-tokens
             - name: FLYBY_LOG
               value: info
             - name: FLYBY_LOG_FORMAT
@@ -88,6 +86,17 @@ spec:
           volumeMounts:
             - name: tmp
               mountPath: /tmp
+            - name: tokens
+              mountPath: /etc/flyby/tokens
+              readOnly: true
       volumes:
         - name: tmp
           emptyDir: {}
+        # Only the worker key of the Secret.
+        - name: tokens
+          secret:
+            secretName: flyby-tokens
+            defaultMode: 0400
+            items:
+              - key: worker-tokens
+                path: worker-tokens

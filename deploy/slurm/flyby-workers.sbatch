@@ -3,13 +3,15 @@
 # claiming jobs from a FlyBy server over HTTP (the server runs elsewhere,
 # e.g. under systemd or Kubernetes; workers never touch its database).
 #
-#   export FLYBY_SERVER=http://HOST:8080
-#   export FLYBY_WORKER_TOKEN=...           # one of the server's worker tokens
+#   export FLYBY_SERVER=https://HOST:8080
+#   export FLYBY_WORKER_TOKEN_FILE=$HOME/.flyby/worker-token   # mode 0600, one line
 #   sbatch --nodes=4 deploy/slurm/flyby-workers.sbatch
 #
+# (or FLYBY_WORKER_TOKEN=... itself; FLYBY_CA_FILE=... for an internal CA.)
 # The environment is passed on to sbatch and from there to every worker
 # (Slurm's default --export=ALL), so the token never appears on a command
-# line. `flyby` must be on PATH on the compute nodes.
+# line; a token file on the shared home directory keeps it out of the job's
+# environment too. `flyby` must be on PATH on the compute nodes.
 #
 # Stopping: 180 s before the time limit Slurm sends SIGTERM to this script
 # (--signal=B:TERM@180), which passes it on to the workers; each stops
@@ -40,11 +42,11 @@ die() {
   || die "not inside a Slurm job; submit this script with sbatch"
 [ -n "${FLYBY_SERVER:-}" ] \
   || die "FLYBY_SERVER is not set; export the server's URL, e.g. FLYBY_SERVER=http://HOST:8080, before sbatch"
-[ -n "${FLYBY_WORKER_TOKEN:-}" ] \
-  || die "FLYBY_WORKER_TOKEN is not set; export one of the server's worker tokens before sbatch"
+[ -n "${FLYBY_WORKER_TOKEN:-}" ] || [ -r "${FLYBY_WORKER_TOKEN_FILE:-}" ] \
+  || die "neither FLYBY_WORKER_TOKEN_FILE (a readable file) nor FLYBY_WORKER_TOKEN is set; export one before sbatch"
 command -v flyby >/dev/null \
   || die "flyby is not on PATH (install it, or export PATH=/path/to/bin:\$PATH before sbatch)"
-export FLYBY_SERVER FLYBY_WORKER_TOKEN
+export FLYBY_SERVER
 export FLYBY_LOG="${FLYBY_LOG:-info}"
 
 nodes="${SLURM_JOB_NUM_NODES:-1}"

@@ -914,3 +914,218 @@ fn a_metrics_token_guards_metrics_and_the_probes_need_none() {
         server.proc.log()
     );
 }
+
+#[test]
+fn over_tls_a_worker_given_the_ca_file_completes_a_study() {
+    let _g = heavy();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // A self-signed certificate for the loopback address the server is reached at.
+    let rcgen::CertifiedKey { cert, key_pair } =
+        rcgen::generate_simple_self_signed(vec!["127.0.0.1".to_string()]).unwrap();
+    std::fs::write(d.join("cert.pem"), cert.pem()).unwrap();
+    std::fs::write(d.join("key.pem"), key_pair.serialize_pem()).unwrap();
+    // A second user token, given to the server in a file (as a systemd credential would be),
+    // and to the CLI in a file (not on its command line).
+    let file_token = "user-token-from-a-file-0001";
+    std::fs::write(d.join("server-users"), format!("{file_token}\n")).unwrap();
+    std::fs::write(d.join("my.token"), format!("{file_token}\n")).unwrap();
+    let port = common::free_port();
+    let listen = format!("127.0.0.1:{port}");
+    let server = common::spawn(
+        d,
+        &[
+            "serve",
+            "--listen",
+            &listen,
+            "--db",
+            "server.db",
+            "--tls-cert",
+            "cert.pem",
+            "--tls-key",
+            "key.pem",
+        ],
+        &[("FLYBY_USER_TOKEN_FILE", d.join("server-users").to_str().unwrap())],
+        "server.log",
+    );
+    let url = format!("https://{listen}");
+    let ca = reqwest::Certificate::from_pem(cert.pem().as_bytes()).unwrap();
+    let https = reqwest::blocking::Client::builder()
+        .add_root_certificate(ca)
+        .timeout(Duration::from_secs(10))
+        .build()
+        .unwrap();
+    wait_for(
+        "the server over HTTPS",
+        Duration::from_secs(60),
+        &[&server],
+        || {
+            https
+                .get(format!("{url}/livez"))
+                .send()
+                .is_ok_and(|r| r.status() == 200)
+        },
+    );
+    // Plain HTTP on the TLS port gets no answer.
+    assert!(
+        http().get(format!("http://{listen}/livez")).send().is_err(),
+        "plain HTTP was answered on the TLS port"
+    );
+    let study = TinyStudy {
+        population: 4,
+        generations: 1,
+        ..tiny()
+    };
+    let file = study.write(d, "tiny.toml");
+    let file = file.to_str().unwrap();
+    // Without the CA file the certificate is not trusted, and the error says so.
+    let out = common::command(
+        d,
+        &[
+            "study",
+            "submit",
+            file,
+            "--server",
+            &url,
+            "--token-file",
+            "my.token",
+        ],
+    )
+    .output()
+    .unwrap();
+    let err = common::text(&out.stderr);
+    assert!(!out.status.success() && err.contains("certificate"), "{err}");
+    let out = common::command(
+        d,
+        &[
+            "study",
+            "submit",
+            file,
+            "--server",
+            &url,
+            "--token-file",
+            "my.token",
+            "--ca-file",
+            "cert.pem",
+            "--json",
+        ],
+    )
+    .output()
+    .unwrap();
+    let id = ok_json(&out)["id"].as_i64().unwrap();
+    let w = start_worker(d, &url, "tls-w", &["--ca-file", "cert.pem"], &[]);
+    wait_for(
+        "the study to complete over TLS",
+        Duration::from_secs(240),
+        &[&w, &server],
+        || {
+            https
+                .get(format!("{url}/v1/studies/{id}"))
+                .bearer_auth(USER)
+                .send()
+                .ok()
+                .and_then(|r| r.json::<Value>().ok())
+                .is_some_and(|v| v["status"] == "completed")
+        },
+    );
+    let list: Value = https
+        .get(format!("{url}/v1/studies/{id}/candidates"))
+        .bearer_auth(file_token)
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let trained: Vec<&Value> = list["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["status"] == "evaluated")
+        .collect();
+    assert!(!trained.is_empty(), "{list}");
+    assert!(trained.iter().all(|c| c["lease_owner"].is_null()), "{list}");
+    // The worker warned about nothing: its URL is https.
+    assert!(!w.log().contains("plain HTTP"), "{}", w.log());
+}
+
+#[test]
+fn token_files_and_tls_flags_are_checked_with_errors_naming_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("two.token"), "a-token-0123456789\nanother-0123456789\n").unwrap();
+    std::fs::write(d.join("empty.token"), "\n").unwrap();
+    let url = format!("http://127.0.0.1:{}", common::closed_port());
+    for (args, needles) in [
+        (
+            vec!["study", "list", "--server", &url, "--token-file", "two.token"],
+            vec!["--token-file (FLYBY_USER_TOKEN_FILE)", "holds 2 lines"],
+        ),
+        (
+            vec!["study", "list", "--server", &url, "--token-file", "empty.token"],
+            vec!["--token-file (FLYBY_USER_TOKEN_FILE)", "empty"],
+        ),
+        (
+            vec!["study", "list", "--server", &url, "--token-file", "missing.token"],
+            vec!["missing.token", "cannot read it"],
+        ),
+        (
+            vec![
+                "study",
+                "list",
+                "--server",
+                &url,
+                "--token",
+                "t-0123456789abcdef",
+                "--token-file",
+                "two.token",
+            ],
+            vec!["not both"],
+        ),
+        (
+            vec!["study", "list", "--server", &url, "--ca-file", "missing.pem"],
+            vec!["--ca-file (FLYBY_CA_FILE)", "missing.pem", "cannot read it"],
+        ),
+        (
+            vec!["worker", "--server", &url, "--token-file", "two.token"],
+            vec!["FLYBY_WORKER_TOKEN_FILE", "holds 2 lines"],
+        ),
+        (
+            vec![
+                "serve",
+                "--listen",
+                "127.0.0.1:0",
+                "--db",
+                "s.db",
+                "--tls-cert",
+                "cert.pem",
+            ],
+            vec!["--tls-cert is given without --tls-key"],
+        ),
+        (
+            vec![
+                "serve",
+                "--listen",
+                "127.0.0.1:0",
+                "--db",
+                "s.db",
+                "--tls-cert",
+                "nope.pem",
+                "--tls-key",
+                "nope.pem",
+            ],
+            vec!["TLS: certificate nope.pem"],
+        ),
+    ] {
+        let mut c = common::command(d, &args);
+        if args[0] == "serve" {
+            c.env("FLYBY_USER_TOKEN", USER).env("FLYBY_WORKER_TOKEN", WORKER);
+        }
+        let out = c.output().unwrap();
+        let err = common::text(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        for n in &needles {
+            assert!(err.contains(n), "{args:?}: {n:?} not in:\n{err}");
+        }
+    }
+    // Nothing was created by the refused servers.
+    assert!(!d.join("s.db").exists());
+}

@@ -70,6 +70,31 @@ fn parse_base(text: &str) -> Result<Url, ClientError> {
     Ok(url)
 }
 
+/// Whether `url`'s host is this machine (a loopback address or `localhost`).
+fn is_loopback(url: &Url) -> bool {
+    let host = url
+        .host_str()
+        .unwrap_or("")
+        .trim_start_matches('[')
+        .trim_end_matches(']');
+    host.eq_ignore_ascii_case("localhost") || host.parse::<std::net::IpAddr>().is_ok_and(|a| a.is_loopback())
+}
+
+/// The certificates of the PEM file `path`.
+fn ca_certificates(path: &Path) -> Result<Vec<reqwest::Certificate>, ClientError> {
+    let bad = |rule: String| ClientError::BadCaFile {
+        path: path.display().to_string(),
+        rule,
+    };
+    let pem = std::fs::read(path).map_err(|e| bad(format!("cannot read it: {e}")))?;
+    let certs = reqwest::Certificate::from_pem_bundle(&pem)
+        .map_err(|e| bad(format!("not PEM certificates: {}", chain(&e))))?;
+    if certs.is_empty() {
+        return Err(bad("holds no PEM CERTIFICATE block".into()));
+    }
+    Ok(certs)
+}
+
 /// A FlyBy server and the bearer token to present. Cheap to clone (one connection pool).
 #[derive(Clone, Debug)]
 pub struct Client {
@@ -203,9 +228,32 @@ impl Answer {
 
 impl Client {
     /// A client for the server at `base_url` (see [`validate_server_url`]), presenting `token`
-    /// as `Authorization: Bearer TOKEN` when given.
+    /// as `Authorization: Bearer TOKEN` when given. HTTPS servers are trusted by the system's
+    /// roots and the bundled Mozilla roots.
     pub fn new(base_url: &str, token: Option<&str>) -> Result<Client, ClientError> {
+        Client::with_ca_file(base_url, token, None)
+    }
+
+    /// As [`Client::new`], also trusting the CA certificates of the PEM file `ca_file` (an
+    /// internal CA, a self-signed server). A plain `http://` URL to a host that is not loopback
+    /// is logged as a warning: the token would cross the network in clear.
+    pub fn with_ca_file(
+        base_url: &str,
+        token: Option<&str>,
+        ca_file: Option<&Path>,
+    ) -> Result<Client, ClientError> {
         let base = parse_base(base_url)?;
+        if base.scheme() == "http" && !is_loopback(&base) {
+            tracing::warn!(
+                "{}: plain HTTP to a host that is not loopback: the token and results cross the network \
+                 unencrypted; serve HTTPS (flyby serve --tls-cert/--tls-key, or a TLS proxy) and use https://",
+                base.as_str().trim_end_matches('/')
+            );
+        }
+        let roots = match ca_file {
+            None => Vec::new(),
+            Some(p) => ca_certificates(p)?,
+        };
         let auth = match token {
             None => None,
             Some(t) => {
@@ -219,20 +267,22 @@ impl Client {
                 Some(v)
             }
         };
-        let http = reqwest::Client::builder()
+        let mut builder = reqwest::Client::builder()
             .connect_timeout(CONNECT_TIMEOUT)
             .timeout(REQUEST_TIMEOUT)
             .pool_idle_timeout(POOL_IDLE_TIMEOUT)
-            .user_agent(concat!("flyby/", env!("CARGO_PKG_VERSION")))
-            .build()
-            .map_err(|e| {
-                ClientError::Transport(TransportError {
-                    method: "-".into(),
-                    url: base.to_string(),
-                    kind: TransportKind::Request,
-                    message: format!("the HTTP client could not start: {}", chain(&e)),
-                })
-            })?;
+            .user_agent(concat!("flyby/", env!("CARGO_PKG_VERSION")));
+        for c in roots {
+            builder = builder.add_root_certificate(c);
+        }
+        let http = builder.build().map_err(|e| {
+            ClientError::Transport(TransportError {
+                method: "-".into(),
+                url: base.to_string(),
+                kind: TransportKind::Request,
+                message: format!("the HTTP client could not start: {}", chain(&e)),
+            })
+        })?;
         Ok(Client { http, base, auth })
     }
 
@@ -639,6 +689,29 @@ mod tests {
             Err(ClientError::BadToken(_))
         ));
         assert!(Client::new("http://h", Some("s3cr3t-token_1")).is_ok());
+        for (url, local) in [
+            ("http://127.0.0.1:8080", true),
+            ("http://127.1.2.3", true),
+            ("http://[::1]:9", true),
+            ("http://LOCALHOST:1", true),
+            ("http://10.0.0.1:8080", false),
+            ("http://gpu-node-3:8080", false),
+            ("http://[fe80::1]:9", false),
+        ] {
+            assert_eq!(is_loopback(&parse_base(url).unwrap()), local, "{url}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let not_pem = dir.path().join("ca.pem");
+        std::fs::write(&not_pem, "hello\n").unwrap();
+        for (path, needle) in [
+            (dir.path().join("missing.pem"), "cannot read it"),
+            (not_pem, "holds no PEM CERTIFICATE block"),
+        ] {
+            let e = Client::with_ca_file("https://h", None, Some(&path))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(needle) && e.contains("CA file"), "{e}");
+        }
         // The token never shows in Debug output.
         let c = Client::new("http://h", Some("s3cr3t")).unwrap();
         assert!(!format!("{c:?}").contains("s3cr3t"));

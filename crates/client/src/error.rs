@@ -50,6 +50,9 @@ pub enum ClientError {
     /// The bearer token cannot go into an HTTP header.
     #[error("token: {0}")]
     BadToken(String),
+    /// The CA file given cannot be read or holds no certificate.
+    #[error("CA file {path}: {rule}")]
+    BadCaFile { path: String, rule: String },
 }
 
 impl ClientError {
@@ -64,7 +67,10 @@ impl ClientError {
             ClientError::Api { status, error, .. } => {
                 error.code.is_transient() || matches!(status, 408 | 429 | 502 | 503 | 504)
             }
-            ClientError::Decode { .. } | ClientError::BadUrl { .. } | ClientError::BadToken(_) => false,
+            ClientError::Decode { .. }
+            | ClientError::BadUrl { .. }
+            | ClientError::BadToken(_)
+            | ClientError::BadCaFile { .. } => false,
         }
     }
 

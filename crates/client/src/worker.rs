@@ -53,6 +53,8 @@ pub struct WorkerOptions {
     pub server: String,
     /// The worker role's bearer token.
     pub token: String,
+    /// CA certificates (PEM) to trust for an `https://` server, beside the system's roots.
+    pub ca_file: Option<std::path::PathBuf>,
     pub backend: BackendChoice,
     /// The GPU adapter by name (`lavapipe` for Mesa's software Vulkan), `hardware` or `any`;
     /// `None`: a hardware GPU.
@@ -483,10 +485,13 @@ pub async fn run_worker(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<Wo
         Backend::Gpu => flyby_worker::MAX_BATCH,
     });
     let gpu_name = engine.gpu().map(|g| g.info().name.clone());
-    let client = Client::new(&opts.server, Some(&opts.token)).map_err(|source| WorkerError::Server {
-        what: "the server".into(),
-        source,
-    })?;
+    let client =
+        Client::with_ca_file(&opts.server, Some(&opts.token), opts.ca_file.as_deref()).map_err(|source| {
+            WorkerError::Server {
+                what: "the server".into(),
+                source,
+            }
+        })?;
     let name = opts.name.clone().unwrap_or_else(default_worker_name);
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
     let request = RegisterRequest {
@@ -685,6 +690,7 @@ mod tests {
         WorkerOptions {
             server: server.into(),
             token: "t".into(),
+            ca_file: None,
             backend: BackendChoice::Cpu,
             gpu_adapter: None,
             concurrency: 1,

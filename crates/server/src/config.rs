@@ -64,6 +64,22 @@ struct File {
     log: LogSection,
     #[serde(default)]
     orchestrator: OrchestratorSection,
+    #[serde(default)]
+    tls: TlsSection,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TlsSection {
+    cert: Option<PathBuf>,
+    key: Option<PathBuf>,
+}
+
+/// The server's certificate chain and private key (PEM files): it serves HTTPS.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TlsFiles {
+    pub cert: PathBuf,
+    pub key: PathBuf,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -135,6 +151,8 @@ pub struct Config {
     /// also runs at once after every completion or failure).
     pub tick_ms: u64,
     pub log_format: LogFormat,
+    /// HTTPS with these files; `None`: plain HTTP (behind a TLS proxy, or on loopback).
+    pub tls: Option<TlsFiles>,
 }
 
 fn bounded(key: &str, v: Option<u64>, default: u64, (lo, hi): (u64, u64)) -> Result<u64, ServerError> {
@@ -147,19 +165,41 @@ fn bounded(key: &str, v: Option<u64>, default: u64, (lo, hi): (u64, u64)) -> Res
     Ok(v)
 }
 
+fn split_tokens(text: &str) -> impl Iterator<Item = String> + '_ {
+    text.split([',', '\n', '\r'])
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(String::from)
+}
+
+/// The tokens of `var` (comma-separated) and of the file named by `var_FILE` (separated by
+/// commas or lines: a systemd credential or a mounted Kubernetes Secret).
 fn env_tokens(var: &str) -> Result<Vec<String>, ServerError> {
-    match std::env::var(var) {
-        Ok(v) => Ok(v
-            .split(',')
-            .map(str::trim)
-            .filter(|t| !t.is_empty())
-            .map(String::from)
-            .collect()),
-        Err(std::env::VarError::NotPresent) => Ok(Vec::new()),
+    let mut out: Vec<String> = match std::env::var(var) {
+        Ok(v) => split_tokens(&v).collect(),
+        Err(std::env::VarError::NotPresent) => Vec::new(),
         Err(std::env::VarError::NotUnicode(_)) => {
-            Err(ServerError::Config(format!("{var} is not valid UTF-8")))
+            return Err(ServerError::Config(format!("{var} is not valid UTF-8")));
+        }
+    };
+    let file_var = format!("{var}_FILE");
+    if let Some(path) = std::env::var_os(&file_var) {
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            ServerError::Config(format!(
+                "{file_var}: cannot read {}: {e}",
+                Path::new(&path).display()
+            ))
+        })?;
+        let before = out.len();
+        out.extend(split_tokens(&text));
+        if out.len() == before {
+            return Err(ServerError::Config(format!(
+                "{file_var}: {} holds no token",
+                Path::new(&path).display()
+            )));
         }
     }
+    Ok(out)
 }
 
 impl Config {
@@ -286,12 +326,41 @@ impl Config {
             )?,
             tick_ms: bounded("orchestrator.tick_ms", file.orchestrator.tick_ms, 250, TICK_MS)?,
             log_format: file.log.format.unwrap_or_default(),
+            tls: tls_files(file.tls.cert, file.tls.key, "`tls.cert`", "`tls.key`")?,
         })
+    }
+
+    /// Serves HTTPS with `cert` and `key` where the flags give them (over the file's `[tls]`).
+    pub fn set_tls(&mut self, cert: Option<PathBuf>, key: Option<PathBuf>) -> Result<(), ServerError> {
+        let (file_cert, file_key) = match self.tls.take() {
+            Some(t) => (Some(t.cert), Some(t.key)),
+            None => (None, None),
+        };
+        self.tls = tls_files(cert.or(file_cert), key.or(file_key), "--tls-cert", "--tls-key")?;
+        Ok(())
     }
 
     /// Heartbeat interval asked of workers.
     pub fn heartbeat_ms(&self) -> u64 {
         (self.lease_ms / 3).max(1)
+    }
+}
+
+fn tls_files(
+    cert: Option<PathBuf>,
+    key: Option<PathBuf>,
+    cert_key: &str,
+    key_key: &str,
+) -> Result<Option<TlsFiles>, ServerError> {
+    match (cert, key) {
+        (Some(cert), Some(key)) => Ok(Some(TlsFiles { cert, key })),
+        (None, None) => Ok(None),
+        (Some(_), None) => Err(ServerError::Config(format!(
+            "{cert_key} is given without {key_key}: HTTPS needs both the certificate chain and its private key"
+        ))),
+        (None, Some(_)) => Err(ServerError::Config(format!(
+            "{key_key} is given without {cert_key}: HTTPS needs both the certificate chain and its private key"
+        ))),
     }
 }
 
@@ -357,6 +426,20 @@ mod tests {
                 "{TOKENS}[limits]\nmax_connections = 100\nmax_connections_per_ip = 101\n"
             )))
             .contains("`limits.max_connections_per_ip` must lie in 1..=100 (got 101)")
+        );
+        assert!(
+            err(with(&format!("{TOKENS}[tls]\ncert = \"c.pem\"\n")))
+                .contains("`tls.cert` is given without `tls.key`")
+        );
+        let mut c = with(&format!("{TOKENS}[tls]\ncert = \"c.pem\"\nkey = \"k.pem\"\n")).unwrap();
+        // A flag replaces the file's value; the pair stays whole.
+        c.set_tls(Some("flag.pem".into()), None).unwrap();
+        assert_eq!(
+            c.tls,
+            Some(TlsFiles {
+                cert: "flag.pem".into(),
+                key: "k.pem".into()
+            })
         );
         let c = with(&format!("{TOKENS}[limits]\nmax_connections = 100\n")).unwrap();
         assert_eq!((c.max_connections, c.max_connections_per_ip), (100, 100));

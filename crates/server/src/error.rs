@@ -24,6 +24,8 @@ pub enum ServerError {
     Study(#[from] StudyError),
     #[error("serving: {0}")]
     Io(#[from] std::io::Error),
+    #[error("TLS: {0}")]
+    Tls(String),
 }
 
 /// A request's error.

@@ -25,21 +25,25 @@
 //! the Pareto front (JSON, or CSV with `Accept: text/csv`, byte for byte the local export),
 //! download a policy (SHA-256 in `x-flyby-sha256`) and cancel. Workers register, claim (a
 //! long poll, woken when jobs are queued), heartbeat, complete, fail, and get / put rotor
-//! tables (a put is checked to be the table its key names). `/healthz` answers while the
-//! database does, `/metrics` gives Prometheus text (jobs by state, workers alive, claims,
-//! lease expiries, completions, failures, request latency by route), `/openapi.json` the
-//! document.
+//! tables (a put is checked to be the table its key names). `/livez` answers while the
+//! process does, `/readyz` while the orchestrator comes round and its writes succeed (both
+//! from memory), `/healthz` while the database answers, `/metrics` gives Prometheus text from
+//! memory (jobs by state, workers alive, connections, claims, lease expiries, completions,
+//! failures, request latency by route), `/openapi.json` the document.
 //!
 //! **OpenAPI**: `utoipa-axum`'s `OpenApiRouter` builds the router and the document from one
 //! route table, so the document lists exactly what is served (a test checks every operation
 //! both ways).
 //!
-//! # Auth
-//! Bearer tokens from the config file or `FLYBY_USER_TOKEN` / `FLYBY_WORKER_TOKEN` (each a
-//! comma-separated list), kept only as SHA-256 digests and compared in constant time
-//! (`subtle`). The user role submits, reads and cancels; the worker role makes the job
-//! calls; 401 without a known token, 403 for the other role. The server refuses to start
-//! without both kinds of token.
+//! # Auth and TLS
+//! Bearer tokens from the config file, `FLYBY_USER_TOKEN` / `FLYBY_WORKER_TOKEN` (each a
+//! comma-separated list) and the files `FLYBY_*_TOKEN_FILE` name, kept only as SHA-256
+//! digests and compared in constant time (`subtle`). The user role submits, reads and
+//! cancels; the worker role makes the job calls; 401 without a known token, 403 for the other
+//! role. The server refuses to start without both kinds of token. Metrics tokens
+//! (`FLYBY_METRICS_TOKEN`, `auth.metrics_token_sha256`), when any is set, are the only ones
+//! that read `/metrics`. With `tls.cert` / `tls.key` (or `--tls-cert` / `--tls-key`) it serves
+//! HTTPS (rustls with ring; HTTP/1.1), the files checked before the database is opened.
 //!
 //! # Leases and results
 //! The owner of a claim is the worker's registered name; heartbeats, completions and
@@ -104,7 +108,8 @@ use utoipa_axum::routes;
 
 pub use auth::{Role, Tokens, hash_token};
 pub use config::{
-    Config, DEFAULT_DB, DEFAULT_LISTEN, LogFormat, METRICS_TOKEN_ENV, USER_TOKEN_ENV, WORKER_TOKEN_ENV,
+    Config, DEFAULT_DB, DEFAULT_LISTEN, LogFormat, METRICS_TOKEN_ENV, TlsFiles, USER_TOKEN_ENV,
+    WORKER_TOKEN_ENV,
 };
 pub use error::ServerError;
 
@@ -265,6 +270,8 @@ pub async fn serve(
 ) -> Result<(), ServerError> {
     // The file's one writer: a second server, or a local `study resume` on this file, is
     // refused while this one runs (it would expire or release this server's leases).
+    // A bad certificate or key is refused before the database is touched.
+    let tls = config.tls.as_ref().map(listen::tls_acceptor).transpose()?;
     let store = Store::open_exclusive(&config.db, "flyby serve").await?;
     let (tx, rx) = tokio::sync::watch::channel(false);
     let tx = Arc::new(tx);
@@ -274,7 +281,8 @@ pub async fn serve(
     orchestrator::boot(&st).await?;
     let orchestrator = tokio::spawn(orchestrator::run(st.clone()));
     let addr = listener.local_addr()?;
-    tracing::info!(%addr, db = %st.config.db.display(), lease_ms = st.config.lease_ms, "serving");
+    let scheme = if tls.is_some() { "https" } else { "http" };
+    tracing::info!(%addr, scheme, db = %st.config.db.display(), lease_ms = st.config.lease_ms, "serving");
     let app = router(st.clone());
     let signal = {
         let tx = tx.clone();
@@ -291,7 +299,7 @@ pub async fn serve(
         // A request's own limit, with a claim's wait on top (waiting claims answer at once).
         drain: Duration::from_millis(st.config.request_timeout_ms + flyby_api::MAX_CLAIM_WAIT_MS),
     };
-    let served = listen::serve_connections(listener, app, limits, &st.metrics, signal).await;
+    let served = listen::serve_connections(listener, app, limits, tls, &st.metrics, signal).await;
     // However serving ended, the orchestrator and any waiting claim hear of it.
     let _ = tx.send(true);
     served?;

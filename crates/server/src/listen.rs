@@ -8,6 +8,8 @@
 //! - A connection must deliver a complete request head within `limits.header_read_timeout_ms`
 //!   of being ready for one (when it opens, and after each response on a kept-alive one), or
 //!   it is closed: the same timer bounds slow headers and idle connections.
+//! - With TLS (`--tls-cert`, `--tls-key`: rustls, TLS 1.2 and 1.3, HTTP/1.1 by ALPN) the
+//!   handshake must also finish within the header-read timeout.
 //! - On shutdown the listener closes, idle connections close at once, and requests in flight
 //!   get `drain` to finish.
 
@@ -22,8 +24,13 @@ use axum::Router;
 use hyper_util::rt::{TokioIo, TokioTimer};
 use hyper_util::server::graceful::GracefulShutdown;
 use hyper_util::service::TowerToHyperService;
+use tokio::io::{AsyncRead, AsyncWrite};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tokio_rustls::TlsAcceptor;
+
+use crate::config::TlsFiles;
+use crate::error::ServerError;
 
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
@@ -157,6 +164,7 @@ pub(crate) async fn serve_connections(
     listener: TcpListener,
     app: Router,
     limits: ConnLimits,
+    tls: Option<TlsAcceptor>,
     metrics: &Metrics,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
@@ -197,9 +205,21 @@ pub(crate) async fn serve_connections(
             }
         };
         let _ = stream.set_nodelay(true);
-        let conn = graceful.watch(http.serve_connection(TokioIo::new(stream), service.clone()));
+        let watcher = graceful.watcher();
+        let http = http.clone();
+        let service = service.clone();
+        let tls = tls.clone();
+        let handshake = limits.header_read_timeout;
         tokio::spawn(async move {
-            if let Err(e) = conn.await {
+            let served = match tls {
+                None => serve_one(&http, watcher, TokioIo::new(stream), service).await,
+                Some(acceptor) => match tokio::time::timeout(handshake, acceptor.accept(stream)).await {
+                    Ok(Ok(s)) => serve_one(&http, watcher, TokioIo::new(s), service).await,
+                    Ok(Err(e)) => Err(format!("TLS handshake: {e}")),
+                    Err(_) => Err("TLS handshake: timed out".into()),
+                },
+            };
+            if let Err(e) = served {
                 tracing::debug!(%peer, "connection ended: {e}");
             }
             drop(slot);
@@ -213,6 +233,56 @@ pub(crate) async fn serve_connections(
         }
     }
     Ok(())
+}
+
+async fn serve_one<I>(
+    http: &hyper::server::conn::http1::Builder,
+    watcher: hyper_util::server::graceful::Watcher,
+    io: TokioIo<I>,
+    service: TowerToHyperService<Router>,
+) -> Result<(), String>
+where
+    I: AsyncRead + AsyncWrite + Unpin + Send + 'static,
+{
+    watcher
+        .watch(http.serve_connection(io, service))
+        .await
+        .map_err(|e| e.to_string())
+}
+
+/// The TLS acceptor of `files`: the certificate chain (leaf first) and its private key, PEM.
+pub(crate) fn tls_acceptor(files: &TlsFiles) -> Result<TlsAcceptor, ServerError> {
+    use rustls_pki_types::pem::PemObject;
+    use rustls_pki_types::{CertificateDer, PrivateKeyDer};
+    let certs: Vec<CertificateDer<'static>> = CertificateDer::pem_file_iter(&files.cert)
+        .and_then(|it| it.collect::<Result<Vec<_>, _>>())
+        .map_err(|e| ServerError::Tls(format!("certificate {}: {e}", files.cert.display())))?;
+    if certs.is_empty() {
+        return Err(ServerError::Tls(format!(
+            "certificate {}: no PEM CERTIFICATE block in it",
+            files.cert.display()
+        )));
+    }
+    let key = PrivateKeyDer::from_pem_file(&files.key)
+        .map_err(|e| ServerError::Tls(format!("private key {}: {e}", files.key.display())))?;
+    // ring, the one provider built in: aws-lc-rs (rustls's default, with post-quantum key
+    // exchange) needs a C and CMake build on every machine that builds FlyBy.
+    #[allow(deprecated)]
+    let provider = Arc::new(rustls::crypto::ring::default_provider());
+    let mut config = rustls::ServerConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .map_err(|e| ServerError::Tls(e.to_string()))?
+        .with_no_client_auth()
+        .with_single_cert(certs, key)
+        .map_err(|e| {
+            ServerError::Tls(format!(
+                "{} and {} do not make a usable pair: {e}",
+                files.cert.display(),
+                files.key.display()
+            ))
+        })?;
+    config.alpn_protocols = vec![b"http/1.1".to_vec()];
+    Ok(TlsAcceptor::from(Arc::new(config)))
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@
 //! this module; it uses none of theirs.
 
 use std::future::Future;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::anyhow;
@@ -45,15 +45,69 @@ pub struct SourceArgs {
     pub remote: RemoteArgs,
 }
 
-/// `--server` and `--token` of the user commands.
+/// `--server` and how to call it, of the user commands.
 #[derive(clap::Args, Clone, Debug)]
 pub struct RemoteArgs {
-    /// A FlyBy server (http://HOST:PORT): ask it instead of a local database
+    /// A FlyBy server (http://HOST:PORT or https://...): ask it instead of a local database
     #[arg(long, value_name = "URL", value_parser = server_url)]
     pub server: Option<String>,
-    /// The user role's bearer token for --server
+    #[command(flatten)]
+    pub credentials: UserCredentials,
+}
+
+/// The user token (on the command line, in the environment or in a file) and the CA file.
+#[derive(clap::Args, Clone, Debug)]
+pub struct UserCredentials {
+    /// The user role's bearer token for --server (visible to `ps`: prefer --token-file)
     #[arg(long, env = "FLYBY_USER_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// A file holding the user role's bearer token (its one line)
+    #[arg(long, value_name = "FILE", env = "FLYBY_USER_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// Also trust the CA certificates of this PEM file for an https:// server (an internal CA
+    /// or a self-signed server; the system's roots are trusted anyway)
+    #[arg(long, value_name = "PEM", env = "FLYBY_CA_FILE")]
+    pub ca_file: Option<PathBuf>,
+}
+
+impl UserCredentials {
+    /// The token, from `--token` or `--token-file`.
+    pub fn token(&self) -> anyhow::Result<Option<String>> {
+        token_from(
+            self.token.as_deref(),
+            self.token_file.as_deref(),
+            "FLYBY_USER_TOKEN",
+        )
+    }
+}
+
+/// The one token of `--token` (`var`) or `--token-file` (`var_FILE`): both is an error, a
+/// file must hold exactly one non-empty line.
+pub fn token_from(token: Option<&str>, file: Option<&Path>, var: &str) -> anyhow::Result<Option<String>> {
+    match (token, file) {
+        (Some(_), Some(_)) => Err(anyhow!(
+            "give the token once: --token ({var}) or --token-file ({var}_FILE), not both"
+        )),
+        (Some(t), None) => Ok(Some(t.to_string())),
+        (None, None) => Ok(None),
+        (None, Some(p)) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| anyhow!("--token-file ({var}_FILE) {}: cannot read it: {e}", p.display()))?;
+            let lines: Vec<&str> = text.lines().map(str::trim).filter(|l| !l.is_empty()).collect();
+            match lines.as_slice() {
+                [one] => Ok(Some(one.to_string())),
+                [] => Err(anyhow!(
+                    "--token-file ({var}_FILE) {}: the file is empty",
+                    p.display()
+                )),
+                more => Err(anyhow!(
+                    "--token-file ({var}_FILE) {}: holds {} lines; it must hold the one token",
+                    p.display(),
+                    more.len()
+                )),
+            }
+        }
+    }
 }
 
 /// Where a command reads from.
@@ -75,7 +129,7 @@ impl SourceArgs {
 
     pub fn source(&self) -> anyhow::Result<Source> {
         match &self.remote.server {
-            Some(url) => Ok(Source::Remote(Remote::new(url, self.remote.token.as_deref())?)),
+            Some(url) => Ok(Source::Remote(Remote::new(url, &self.remote.credentials)?)),
             None => Ok(Source::Local(
                 self.db.clone().unwrap_or_else(|| PathBuf::from(DEFAULT_DB)),
             )),
@@ -91,11 +145,15 @@ pub struct Remote {
 }
 
 impl Remote {
-    pub fn new(url: &str, token: Option<&str>) -> anyhow::Result<Remote> {
-        let client = Client::new(url, token).map_err(|e| match e {
-            ClientError::BadToken(rule) => anyhow!("--token: {rule}"),
-            other => anyhow!("--server: {other}"),
-        })?;
+    pub fn new(url: &str, credentials: &UserCredentials) -> anyhow::Result<Remote> {
+        let token = credentials.token()?;
+        let client = Client::with_ca_file(url, token.as_deref(), credentials.ca_file.as_deref()).map_err(
+            |e| match e {
+                ClientError::BadToken(rule) => anyhow!("--token: {rule}"),
+                e @ ClientError::BadCaFile { .. } => anyhow!("--ca-file (FLYBY_CA_FILE): {e}"),
+                other => anyhow!("--server: {other}"),
+            },
+        )?;
         Ok(Remote {
             url: client.base_url(),
             client,
@@ -153,7 +211,9 @@ impl Remote {
                 budget.as_secs()
             ),
             ClientError::Api { status: 401, .. } if !self.has_token => {
-                format!("{what}: give the user token with --token or FLYBY_USER_TOKEN")
+                format!(
+                    "{what}: give the user token with --token-file, FLYBY_USER_TOKEN_FILE, --token or FLYBY_USER_TOKEN"
+                )
             }
             _ => what.to_string(),
         };

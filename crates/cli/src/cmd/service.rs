@@ -23,6 +23,9 @@ Environment:
   FLYBY_USER_TOKEN    comma-separated bearer tokens of the user role (submit, read, cancel)
   FLYBY_WORKER_TOKEN  comma-separated bearer tokens of the worker role (register, claim, report)
   FLYBY_METRICS_TOKEN comma-separated bearer tokens that may read /metrics (unset: anyone may)
+  FLYBY_USER_TOKEN_FILE, FLYBY_WORKER_TOKEN_FILE, FLYBY_METRICS_TOKEN_FILE
+                      a file of more such tokens, one per line or comma-separated (a systemd \
+credential, a mounted Kubernetes Secret)
   FLYBY_LOG           log filter (tracing EnvFilter syntax, e.g. `info`, `flyby_server=debug`); \
 default info
   FLYBY_LOG_FORMAT    log format, text or json (as --log-format)";
@@ -36,6 +39,8 @@ its result, hands it back past that, and exits 0. A second signal exits at once.
 Environment:
   FLYBY_SERVER        the server's URL (as --server)
   FLYBY_WORKER_TOKEN  the worker role's bearer token (as --token)
+  FLYBY_WORKER_TOKEN_FILE  a file holding it (as --token-file)
+  FLYBY_CA_FILE       CA certificates to trust for an https:// server (as --ca-file)
   FLYBY_LOG           log filter (tracing EnvFilter syntax, e.g. `info`, `flyby_client=debug`); \
 default info
   FLYBY_LOG_FORMAT    log format, text or json (as --log-format)";
@@ -54,6 +59,13 @@ pub struct ServeArgs {
     /// Log format [default: the file's `[log] format`, else text]
     #[arg(long, value_enum, env = "FLYBY_LOG_FORMAT")]
     pub log_format: Option<LogFormat>,
+    /// Serve HTTPS with this certificate chain (PEM, leaf first; with --tls-key) [default: the
+    /// file's `[tls] cert`, else plain HTTP]
+    #[arg(long, value_name = "PEM")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of --tls-cert (PEM: PKCS#8, PKCS#1 or SEC1)
+    #[arg(long, value_name = "PEM")]
+    pub tls_key: Option<PathBuf>,
 }
 
 fn concurrency(s: &str) -> Result<usize, String> {
@@ -76,9 +88,20 @@ pub struct WorkerArgs {
     /// The FlyBy server (http://HOST:PORT)
     #[arg(long, value_name = "URL", env = "FLYBY_SERVER", value_parser = server_url)]
     pub server: String,
-    /// The worker role's bearer token
-    #[arg(long, env = "FLYBY_WORKER_TOKEN", hide_env_values = true)]
-    pub token: String,
+    /// The worker role's bearer token (visible to `ps`: prefer --token-file)
+    #[arg(
+        long,
+        env = "FLYBY_WORKER_TOKEN",
+        hide_env_values = true,
+        required_unless_present = "token_file"
+    )]
+    pub token: Option<String>,
+    /// A file holding the worker role's bearer token (its one line)
+    #[arg(long, value_name = "FILE", env = "FLYBY_WORKER_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// Also trust the CA certificates of this PEM file for an https:// server
+    #[arg(long, value_name = "PEM", env = "FLYBY_CA_FILE")]
+    pub ca_file: Option<PathBuf>,
     #[command(flatten)]
     pub backend: BackendArgs,
     /// Job slots: each claims and trains on its own (on the CPU each trainer also uses every
@@ -106,6 +129,7 @@ pub fn serve(a: ServeArgs) -> anyhow::Result<()> {
     if let Some(f) = a.log_format {
         config.log_format = f.into();
     }
+    config.set_tls(a.tls_cert, a.tls_key)?;
     logging::init("info", config.log_format.into())?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -120,7 +144,9 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     let stop = crate::signals::stop_flag()?;
     let opts = WorkerOptions {
         server: a.server,
-        token: a.token,
+        token: super::remote::token_from(a.token.as_deref(), a.token_file.as_deref(), "FLYBY_WORKER_TOKEN")?
+            .context("no worker token: give --token-file (FLYBY_WORKER_TOKEN_FILE) or --token (FLYBY_WORKER_TOKEN)")?,
+        ca_file: a.ca_file,
         backend: a.backend.backend.into(),
         gpu_adapter: a.backend.gpu_adapter.clone(),
         concurrency: a.concurrency,

@@ -64,6 +64,7 @@ pub(crate) fn config(max_body_bytes: u64) -> Config {
         header_read_timeout_ms: 30_000,
         tick_ms: 250,
         log_format: LogFormat::default(),
+        tls: None,
     }
 }
 

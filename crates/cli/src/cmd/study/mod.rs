@@ -203,12 +203,11 @@ pub struct ResumeArgs {
 pub struct SubmitArgs {
     /// Study file (TOML; see configs/studies/), checked here before it is sent
     pub file: PathBuf,
-    /// The FlyBy server (http://HOST:PORT)
+    /// The FlyBy server (http://HOST:PORT or https://...)
     #[arg(long, value_name = "URL", value_parser = server_url)]
     pub server: String,
-    /// The user role's bearer token
-    #[arg(long, env = "FLYBY_USER_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
+    #[command(flatten)]
+    pub credentials: crate::cmd::remote::UserCredentials,
     /// Print `{"id": N}`
     #[arg(long)]
     pub json: bool,

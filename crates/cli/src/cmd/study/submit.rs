@@ -9,7 +9,7 @@ pub(super) async fn submit(a: SubmitArgs) -> anyhow::Result<()> {
     let text = std::fs::read_to_string(&a.file).with_context(|| format!("reading {}", a.file.display()))?;
     // A fast, clear error for a bad file before anything is sent (the server checks again).
     flyby_codesign::Study::from_toml_str(&text, &a.file.display().to_string())?;
-    let r = crate::cmd::remote::Remote::new(&a.server, a.token.as_deref())?;
+    let r = crate::cmd::remote::Remote::new(&a.server, &a.credentials)?;
     let resp = r
         .call_once(&format!("submitting {}", a.file.display()), || {
             r.client.submit_study_toml(&text)
