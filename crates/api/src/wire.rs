@@ -441,6 +441,8 @@ pub struct Readiness {
     pub status: String,
     /// Since the orchestrator last came round, ms.
     pub orchestrator_seen_ms_ago: i64,
+    /// Times the orchestrator panicked and was started again since the server started.
+    pub orchestrator_restarts: u64,
 }
 
 #[cfg(test)]

@@ -896,6 +896,7 @@ fn a_metrics_token_guards_metrics_and_the_probes_need_none() {
     let text = r.text().unwrap();
     assert!(text.contains("flyby_jobs{state=\"queued\"} 0"), "{text}");
     assert!(text.contains("flyby_connections_open"), "{text}");
+    assert!(text.contains("flyby_orchestrator_restarts_total 0"), "{text}");
     // Ready once the orchestrator has come round (it does every tick, 250 ms by default).
     let ready = server.get("/readyz");
     assert_eq!(ready["status"], "ready", "{ready}");

@@ -59,7 +59,8 @@
 //! `hand_back` (a stop, a device fault) requeues without counting the attempt.
 //!
 //! # Orchestrator
-//! One task. After results (coalesced over a short window) and on every tick (`tick_ms`) it
+//! One task, supervised: after a panic it is logged, counted (`flyby_orchestrator_restarts`,
+//! `/readyz`) and started again a second later. After results (coalesced over a short window) and on every tick (`tick_ms`) it
 //! finishes each running study's generation once it is complete (tell, next ask, or the
 //! study completed at its budget); on every tick it expires leases (requeue while attempts
 //! remain, then the candidate fails with the reason). All state is in the store, so a
@@ -256,7 +257,7 @@ pub fn app(store: Store, config: Config) -> (Router, tokio::sync::watch::Sender<
         if let Err(e) = orchestrator::boot(&orchestrated).await {
             tracing::error!("boot: granting live leases: {e}");
         }
-        orchestrator::run(orchestrated).await
+        orchestrator::supervised(orchestrated).await
     });
     (router(st), tx)
 }
@@ -279,7 +280,7 @@ pub async fn serve(
     // Before the orchestrator's first expiry and the first claim (which may take over an
     // expired lease): the previous run's leases get their period first.
     orchestrator::boot(&st).await?;
-    let orchestrator = tokio::spawn(orchestrator::run(st.clone()));
+    let orchestrator = tokio::spawn(orchestrator::supervised(st.clone()));
     let addr = listener.local_addr()?;
     let scheme = if tls.is_some() { "https" } else { "http" };
     tracing::info!(%addr, scheme, db = %st.config.db.display(), lease_ms = st.config.lease_ms, "serving");

@@ -49,6 +49,7 @@ pub(crate) struct Metrics {
     pub failures: Counter<u64, AtomicU64>,
     pub lease_expiries: Family<OutcomeLabels, Counter<u64, AtomicU64>>,
     pub generations_finished: Counter<u64, AtomicU64>,
+    pub orchestrator_restarts: Counter<u64, AtomicU64>,
     pub connections_open: Gauge,
     pub connections_refused: Family<ReasonLabels, Counter<u64, AtomicU64>>,
 }
@@ -103,6 +104,12 @@ impl Metrics {
             "Generations finished by the orchestrator",
             generations_finished.clone(),
         );
+        let orchestrator_restarts = Counter::default();
+        registry.register(
+            "flyby_orchestrator_restarts",
+            "Times the orchestrator panicked and was started again",
+            orchestrator_restarts.clone(),
+        );
         let connections_open = Gauge::default();
         registry.register(
             "flyby_connections_open",
@@ -126,6 +133,7 @@ impl Metrics {
             failures,
             lease_expiries,
             generations_finished,
+            orchestrator_restarts,
             connections_open,
             connections_refused,
         }

@@ -40,6 +40,51 @@ pub(crate) async fn boot(st: &AppState) -> Result<(), StoreError> {
     Ok(())
 }
 
+/// Runs the orchestrator, and runs it again after a panic (logged, counted in `/metrics` and
+/// `/readyz`), a second apart, until it returns (the server is shutting down). All its state
+/// is in the store, so a restarted orchestrator carries on where it stopped.
+pub(crate) async fn supervised(st: Arc<AppState>) {
+    let counted = st.clone();
+    supervise(
+        move || run(st.clone()),
+        move |panic| {
+            counted.metrics.orchestrator_restarts.inc();
+            counted
+                .orchestrator_restarts
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            tracing::error!("the orchestrator panicked ({panic}); restarting it in 1 s");
+        },
+        Duration::from_secs(1),
+    )
+    .await
+}
+
+/// `task()` on its own tokio task until it returns; after each panic `on_panic(message)`, a
+/// pause, and `task()` again.
+async fn supervise<F, Fut>(task: F, on_panic: impl Fn(String), pause: Duration)
+where
+    F: Fn() -> Fut,
+    Fut: std::future::Future<Output = ()> + Send + 'static,
+{
+    loop {
+        match tokio::spawn(task()).await {
+            Ok(()) => return,
+            Err(e) if e.is_panic() => {
+                let p = e.into_panic();
+                let msg = p
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| p.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "a panic without a message".into());
+                on_panic(msg);
+                tokio::time::sleep(pause).await;
+            }
+            // Cancelled: the runtime is going away.
+            Err(_) => return,
+        }
+    }
+}
+
 pub(crate) async fn run(st: Arc<AppState>) {
     let mut shutdown = st.shutdown.clone();
     let tick = Duration::from_millis(st.config.tick_ms);
@@ -177,4 +222,35 @@ async fn advance(st: &AppState, id: i64, started: &mut HashSet<i64>) -> Result<(
         st.jobs_ready.notify_waiters();
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+    use std::sync::atomic::{AtomicU32, Ordering};
+
+    #[tokio::test]
+    async fn a_panicking_task_is_restarted_until_it_returns() {
+        let runs = Arc::new(AtomicU32::new(0));
+        let panics = Arc::new(Mutex::new(Vec::new()));
+        let r = runs.clone();
+        let p = panics.clone();
+        supervise(
+            move || {
+                let r = r.clone();
+                async move {
+                    let n = r.fetch_add(1, Ordering::SeqCst);
+                    if n < 2 {
+                        panic!("pass {n} broke");
+                    }
+                }
+            },
+            move |m| p.lock().unwrap().push(m),
+            Duration::from_millis(1),
+        )
+        .await;
+        assert_eq!(runs.load(Ordering::SeqCst), 3);
+        assert_eq!(*panics.lock().unwrap(), ["pass 0 broke", "pass 1 broke"]);
+    }
 }

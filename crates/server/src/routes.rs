@@ -595,6 +595,9 @@ pub(crate) async fn readyz(State(st): St) -> Res<Json<Readiness>> {
         (None, ago) => Ok(Json(Readiness {
             status: "ready".into(),
             orchestrator_seen_ms_ago: ago,
+            orchestrator_restarts: st
+                .orchestrator_restarts
+                .load(std::sync::atomic::Ordering::Relaxed),
         })),
     }
 }

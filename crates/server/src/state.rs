@@ -36,6 +36,8 @@ pub(crate) struct AppState {
     pub orchestrator_seen: AtomicI64,
     /// The last write the orchestrator made failed, with this error (`None`: it succeeded).
     pub write_failure: Mutex<Option<String>>,
+    /// Times the orchestrator panicked and was started again.
+    pub orchestrator_restarts: std::sync::atomic::AtomicU64,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -56,6 +58,7 @@ impl AppState {
             shutdown,
             orchestrator_seen: AtomicI64::new(flyby_study::now_ms()),
             write_failure: Mutex::new(None),
+            orchestrator_restarts: std::sync::atomic::AtomicU64::new(0),
         }
     }
 
