@@ -16,10 +16,10 @@ pub use report::{
     StudyLine, StudyList, StudyShow, StudyStatus,
 };
 pub use wire::{
-    Backend, CancelResponse, ClaimRequest, CompleteRequest, CompleteResponse, FailRequest, FailResponse,
-    Health, HeartbeatRequest, HeartbeatResponse, Job, Liveness, MAX_CLAIM_WAIT_MS, MAX_METRIC_LINES,
-    MAX_NAME_CHARS, MAX_REASON_CHARS, MAX_SEEDS, Readiness, RegisterRequest, RegisterResponse,
-    SubmitResponse, TableStored, Validate, decode, field_path,
+    Backend, CancelResponse, ClaimRequest, CompleteRequest, CompleteResponse, DEFAULT_PAGE_LIMIT,
+    FailRequest, FailResponse, Health, HeartbeatRequest, HeartbeatResponse, Job, Liveness, MAX_CLAIM_WAIT_MS,
+    MAX_METRIC_LINES, MAX_NAME_CHARS, MAX_PAGE_LIMIT, MAX_REASON_CHARS, MAX_SEEDS, Page, Readiness,
+    RegisterRequest, RegisterResponse, SubmitResponse, TableStored, Validate, decode, field_path,
 };
 
 /// Every route's prefix.

@@ -52,6 +52,9 @@ pub struct StudyLine {
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 pub struct StudyList {
     pub studies: Vec<StudyLine>,
+    /// More studies follow: ask again with `cursor` set to this (absent on the last page).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next_cursor: Option<String>,
 }
 
 /// An objective as exported.
@@ -153,6 +156,9 @@ pub struct CandidateInfo {
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 pub struct CandidateList {
     pub candidates: Vec<CandidateInfo>,
+    /// More candidates follow: ask again with `cursor` set to this (absent on the last page).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next_cursor: Option<String>,
 }
 
 /// One member of the exported front.

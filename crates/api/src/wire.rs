@@ -21,6 +21,45 @@ pub const MAX_METRIC_LINES: usize = 200_000;
 pub const MAX_SEEDS: usize = 64;
 /// Most cores a worker may report.
 const MAX_CORES: u32 = 65_536;
+/// Most items one page of a list holds (`limit`).
+pub const MAX_PAGE_LIMIT: u32 = 10_000;
+/// The items of a page when the request gives no `limit`.
+pub const DEFAULT_PAGE_LIMIT: u32 = 1_000;
+
+/// Where one page of a list starts and how long it is: `?limit=N&cursor=C`. A cursor is what
+/// the previous page's `next_cursor` said (opaque to clients; here, the last id it held).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Page {
+    pub limit: u32,
+    /// Items after this id.
+    pub after: Option<i64>,
+}
+
+impl Page {
+    /// The page of `limit` (1..=[`MAX_PAGE_LIMIT`], default [`DEFAULT_PAGE_LIMIT`]) and `cursor`
+    /// (a `next_cursor`), each error naming its parameter.
+    pub fn parse(limit: Option<u32>, cursor: Option<&str>) -> Result<Page, ApiError> {
+        let limit = limit.unwrap_or(DEFAULT_PAGE_LIMIT);
+        if !(1..=MAX_PAGE_LIMIT).contains(&limit) {
+            return Err(ApiError::invalid(
+                "limit",
+                format!("must lie in 1..={MAX_PAGE_LIMIT} (got {limit})"),
+            ));
+        }
+        let after = match cursor {
+            None => None,
+            Some(c) => Some(c.parse::<i64>().ok().filter(|v| *v >= 0).ok_or_else(|| {
+                ApiError::invalid("cursor", "is not a cursor this server gave (next_cursor)")
+            })?),
+        };
+        Ok(Page { limit, after })
+    }
+
+    /// The `next_cursor` of a page that ended at `last_id` (with more after it).
+    pub fn cursor_after(last_id: i64) -> String {
+        last_id.to_string()
+    }
+}
 
 /// A request body's rules, checked after it decoded.
 pub trait Validate {
@@ -448,6 +487,31 @@ pub struct Readiness {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pages_are_checked_and_their_cursors_round_trip() {
+        assert_eq!(
+            Page::parse(None, None).unwrap(),
+            Page {
+                limit: DEFAULT_PAGE_LIMIT,
+                after: None
+            }
+        );
+        let c = Page::cursor_after(41);
+        assert_eq!(Page::parse(Some(7), Some(&c)).unwrap().after, Some(41));
+        for (limit, cursor, field) in [
+            (Some(0), None, "limit"),
+            (Some(MAX_PAGE_LIMIT + 1), None, "limit"),
+            (None, Some("abc"), "cursor"),
+            (None, Some("-3"), "cursor"),
+        ] {
+            let e = Page::parse(limit, cursor).unwrap_err();
+            assert_eq!(
+                (e.code, e.field.as_deref()),
+                (ErrorCode::InvalidValue, Some(field))
+            );
+        }
+    }
 
     #[test]
     fn decode_names_the_field_of_each_kind_of_error() {

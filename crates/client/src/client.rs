@@ -429,9 +429,25 @@ impl Client {
         self.post_json(self.v1(&["studies"]), study).await
     }
 
-    /// `GET /v1/studies`.
+    /// `GET /v1/studies`, every page of it.
     pub async fn list_studies(&self) -> Result<StudyList, ClientError> {
-        self.get_json(self.v1(&["studies"])).await
+        let mut all = StudyList {
+            studies: Vec::new(),
+            next_cursor: None,
+        };
+        let mut cursor: Option<String> = None;
+        loop {
+            let mut url = self.v1(&["studies"]);
+            if let Some(c) = &cursor {
+                url.query_pairs_mut().append_pair("cursor", c);
+            }
+            let page: StudyList = self.get_json(url).await?;
+            all.studies.extend(page.studies);
+            match page.next_cursor {
+                Some(c) if Some(&c) != cursor.as_ref() => cursor = Some(c),
+                _ => return Ok(all),
+            }
+        }
     }
 
     /// `GET /v1/studies/{id}`.
@@ -445,13 +461,29 @@ impl Client {
             .await
     }
 
-    /// `GET /v1/studies/{id}/candidates[?generation=G]`.
+    /// `GET /v1/studies/{id}/candidates[?generation=G]`, every page of it.
     pub async fn candidates(&self, id: i64, generation: Option<u32>) -> Result<CandidateList, ClientError> {
-        let mut url = self.v1(&["studies", &id.to_string(), "candidates"]);
-        if let Some(g) = generation {
-            url.query_pairs_mut().append_pair("generation", &g.to_string());
+        let mut all = CandidateList {
+            candidates: Vec::new(),
+            next_cursor: None,
+        };
+        let mut cursor: Option<String> = None;
+        loop {
+            let mut url = self.v1(&["studies", &id.to_string(), "candidates"]);
+            if let Some(g) = generation {
+                url.query_pairs_mut().append_pair("generation", &g.to_string());
+            }
+            if let Some(c) = &cursor {
+                url.query_pairs_mut().append_pair("cursor", c);
+            }
+            let page: CandidateList = self.get_json(url).await?;
+            all.candidates.extend(page.candidates);
+            // A cursor that does not move would loop for ever: the list ends there.
+            match page.next_cursor {
+                Some(c) if Some(&c) != cursor.as_ref() => cursor = Some(c),
+                _ => return Ok(all),
+            }
         }
-        self.get_json(url).await
     }
 
     /// `GET /v1/studies/{id}/pareto` as the server's text: byte for byte what the local

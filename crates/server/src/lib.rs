@@ -21,7 +21,9 @@
 //!
 //! # Routes
 //! Users submit a study (TOML, or the same keys as JSON; decoded key by key for errors naming
-//! the key, then validated as a study file), list, show, read generations, candidates and
+//! the key, then validated as a study file), list (pages of `limit`, default 1,000, up to
+//! 10,000, after `cursor`: the previous page's `next_cursor`; the client follows them), show,
+//! read generations, candidates (paged the same way) and
 //! the Pareto front (JSON, or CSV with `Accept: text/csv`, byte for byte the local export),
 //! download a policy (SHA-256 in `x-flyby-sha256`) and cancel. Workers register, claim (a
 //! long poll, woken when jobs are queued), heartbeat, complete, fail, and get / put rotor

@@ -165,11 +165,56 @@ pub(crate) async fn submit_study(
     Ok(r)
 }
 
-#[utoipa::path(get, path = "/v1/studies", tag = "studies",
-    responses((status = 200, body = StudyList), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)),
+/// `?limit=&cursor=` of a list.
+#[derive(serde::Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct PageQuery {
+    /// Items on this page, 1..=10000 (default 1000).
+    #[param(minimum = 1, maximum = 10000)]
+    limit: Option<u32>,
+    /// The previous page's `next_cursor`.
+    cursor: Option<String>,
+}
+
+/// A query string decoded, or an error naming what is wrong with it.
+fn query<T>(
+    q: Result<Query<T>, axum::extract::rejection::QueryRejection>,
+    fields: &[&str],
+) -> Result<T, AppError> {
+    q.map(|Query(t)| t).map_err(|e| {
+        let m = e.body_text();
+        let code = if m.contains("unknown field") {
+            ErrorCode::UnknownField
+        } else {
+            ErrorCode::InvalidValue
+        };
+        // serde names the parameter it could not decode (`limit: invalid digit ...`).
+        let field = fields
+            .iter()
+            .find(|f| m.contains(&format!("{f}:")) || m.contains(&format!("`{f}`")))
+            .map(|f| f.to_string());
+        AppError(ApiError {
+            code,
+            message: format!("query: {m}"),
+            field: field.filter(|_| code == ErrorCode::InvalidValue),
+        })
+    })
+}
+
+#[utoipa::path(get, path = "/v1/studies", tag = "studies", params(PageQuery),
+    responses((status = 200, body = StudyList), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 422, body = ErrorBody)),
     security(("user" = [])))]
-pub(crate) async fn list_studies(State(st): St, _: UserAuth) -> Res<Json<StudyList>> {
-    Ok(Json(flyby_study::report::list(&st.store).await?))
+pub(crate) async fn list_studies(
+    State(st): St,
+    _: UserAuth,
+    q: Result<Query<PageQuery>, axum::extract::rejection::QueryRejection>,
+) -> Res<Json<StudyList>> {
+    let q = query(q, &["limit", "cursor"])?;
+    let page = flyby_api::Page::parse(q.limit, q.cursor.as_deref())?;
+    Ok(Json(
+        flyby_study::report::list_page(&st.store, page.after, page.limit).await?,
+    ))
 }
 
 #[utoipa::path(get, path = "/v1/studies/{id}", tag = "studies", params(("id" = i64, Path)),
@@ -189,6 +234,11 @@ pub(crate) async fn study_generations(State(st): St, _: UserAuth, Id(id): Id) ->
 pub(crate) struct CandidateQuery {
     /// Only this generation's candidates.
     generation: Option<u32>,
+    /// Candidates on this page, 1..=10000 (default 1000).
+    #[param(minimum = 1, maximum = 10000)]
+    limit: Option<u32>,
+    /// The previous page's `next_cursor`.
+    cursor: Option<String>,
 }
 
 #[utoipa::path(get, path = "/v1/studies/{id}/candidates", tag = "studies", params(("id" = i64, Path), CandidateQuery),
@@ -200,21 +250,10 @@ pub(crate) async fn study_candidates(
     Id(id): Id,
     q: Result<Query<CandidateQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Res<Json<CandidateList>> {
-    let Query(q) = q.map_err(|e| {
-        let m = e.body_text();
-        let code = if m.contains("unknown field") {
-            ErrorCode::UnknownField
-        } else {
-            ErrorCode::InvalidValue
-        };
-        AppError(ApiError {
-            code,
-            message: format!("query: {m}"),
-            field: Some("generation".into()).filter(|_| code == ErrorCode::InvalidValue),
-        })
-    })?;
+    let q = query(q, &["generation", "limit", "cursor"])?;
+    let page = flyby_api::Page::parse(q.limit, q.cursor.as_deref())?;
     Ok(Json(
-        flyby_study::report::candidates(&st.store, id, q.generation).await?,
+        flyby_study::report::candidates_page(&st.store, id, q.generation, page.after, page.limit).await?,
     ))
 }
 

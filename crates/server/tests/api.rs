@@ -377,6 +377,42 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
             Some("generation"),
         ),
         (
+            "a page of no candidates",
+            u(&format!("/v1/studies/{id}/candidates?limit=0")),
+            Some(USER),
+            None,
+            422,
+            "invalid_value",
+            Some("limit"),
+        ),
+        (
+            "a limit that is not a number",
+            u("/v1/studies?limit=many"),
+            Some(USER),
+            None,
+            422,
+            "invalid_value",
+            Some("limit"),
+        ),
+        (
+            "a page past the largest",
+            u("/v1/studies?limit=10001"),
+            Some(USER),
+            None,
+            422,
+            "invalid_value",
+            Some("limit"),
+        ),
+        (
+            "a made-up cursor",
+            u(&format!("/v1/studies/{id}/candidates?cursor=abc")),
+            Some(USER),
+            None,
+            422,
+            "invalid_value",
+            Some("cursor"),
+        ),
+        (
             "a table key without the version prefix",
             u("/v1/rotor-tables/abc"),
             Some(WORKER),
@@ -624,5 +660,47 @@ async fn openapi_lists_exactly_what_the_server_serves() {
             "{name}: {}",
             doc["components"]["schemas"][name]
         );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lists_come_in_pages_that_join_into_the_whole_list() {
+    let server = App::new(65536).await;
+    let id = server.submit(TINY).await;
+    server.submit(TINY).await;
+    server.submit(TINY).await;
+    for (path, key) in [
+        (format!("/v1/studies/{id}/candidates"), "candidates"),
+        ("/v1/studies".to_string(), "studies"),
+    ] {
+        let whole = server.get(&path).await;
+        assert!(whole.get("next_cursor").is_none(), "{whole}");
+        let whole = whole[key].as_array().unwrap().clone();
+        assert!(whole.len() >= 3, "{path}: {}", whole.len());
+        let mut joined: Vec<Value> = Vec::new();
+        let mut cursor: Option<String> = None;
+        let mut pages = 0;
+        loop {
+            let sep = if path.contains('?') { '&' } else { '?' };
+            let url = match &cursor {
+                Some(c) => format!("{path}{sep}limit=2&cursor={c}"),
+                None => format!("{path}{sep}limit=2"),
+            };
+            let page = server.get(&url).await;
+            let items = page[key].as_array().unwrap();
+            assert!(items.len() <= 2, "{url}: {page}");
+            joined.extend(items.iter().cloned());
+            pages += 1;
+            match page.get("next_cursor").and_then(Value::as_str) {
+                Some(c) => {
+                    assert_eq!(items.len(), 2, "a page before the last is full: {page}");
+                    cursor = Some(c.to_string());
+                }
+                None => break,
+            }
+            assert!(pages <= whole.len(), "the pages never end");
+        }
+        assert_eq!(joined, whole, "{path}");
+        assert_eq!(pages, whole.len().div_ceil(2), "{path}");
     }
 }

@@ -61,6 +61,32 @@ impl Store {
         rows.iter().map(|row| self.candidate_row(row)).collect()
     }
 
+    /// At most `limit` candidates of `study` (of `generation`, if given) with ids above
+    /// `after`, by id: one page of a listing that reads no more than it returns.
+    pub async fn candidates_page(
+        &self,
+        study: i64,
+        generation: Option<u32>,
+        after: Option<i64>,
+        limit: u32,
+    ) -> Result<Vec<CandidateRow>> {
+        let mut conn = self.pool.acquire().await.map_err(self.e())?;
+        self.study_status(&mut conn, study).await?;
+        let sql = format!(
+            "{SELECT_CANDIDATE} WHERE c.study_id = ?1 AND (?2 IS NULL OR c.generation = ?2) \
+             AND c.id > ?3 ORDER BY c.id LIMIT ?4"
+        );
+        let rows = sqlx::query(&sql)
+            .bind(study)
+            .bind(generation.map(i64::from))
+            .bind(after.unwrap_or(0))
+            .bind(i64::from(limit))
+            .fetch_all(&mut *conn)
+            .await
+            .map_err(self.e())?;
+        rows.iter().map(|row| self.candidate_row(row)).collect()
+    }
+
     /// Candidates of `study`'s generation `generation` still queued or running.
     pub async fn unfinished_candidates(&self, study: i64, generation: u32) -> Result<i64> {
         sqlx::query_scalar(

@@ -45,10 +45,17 @@ impl Store {
 
     /// Every study, oldest first.
     pub async fn list_studies(&self) -> Result<Vec<StudySummary>> {
+        self.list_studies_page(None, u32::MAX).await
+    }
+
+    /// At most `limit` studies with ids above `after`, oldest first.
+    pub async fn list_studies_page(&self, after: Option<i64>, limit: u32) -> Result<Vec<StudySummary>> {
         let rows = sqlx::query(
             "SELECT id, name, status, population, generations, created_at, updated_at \
-             FROM studies ORDER BY id",
+             FROM studies WHERE id > ?1 ORDER BY id LIMIT ?2",
         )
+        .bind(after.unwrap_or(0))
+        .bind(i64::from(limit))
         .fetch_all(&self.pool)
         .await
         .map_err(self.e())?;

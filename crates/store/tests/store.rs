@@ -1988,3 +1988,69 @@ async fn a_checkpoint_writes_the_log_back_and_truncates_it() {
     // Nothing lost: the data are in the database file now.
     assert_eq!(store.list_studies().await.unwrap().len(), 21);
 }
+
+#[tokio::test]
+async fn a_study_of_50000_candidates_lists_page_by_page() {
+    let (_dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = store
+        .create_study(&NewStudy {
+            population: 25_000,
+            ..new_study("big", 3)
+        })
+        .await
+        .unwrap();
+    // Two generations of 25,000 (no jobs: infeasible candidates are stored as they are).
+    let gen_of =
+        |g: u64| -> Vec<NewCandidate> { (0..25_000u64).map(|i| infeasible(g * 25_000 + i + 1)).collect() };
+    store
+        .start_generation(study, 0, "{}", &gen_of(0), 3, 1_000)
+        .await
+        .unwrap();
+    store
+        .finish_generation(study, 0, None, &[], "{}", Some((&gen_of(1), 3)), 1_500)
+        .await
+        .unwrap();
+    let mut seen: Vec<i64> = Vec::new();
+    let mut after = None;
+    let mut pages = 0;
+    loop {
+        let page = store.candidates_page(study, None, after, 1_000).await.unwrap();
+        assert!(page.len() <= 1_000);
+        if page.is_empty() {
+            break;
+        }
+        pages += 1;
+        seen.extend(page.iter().map(|c| c.id));
+        after = page.last().map(|c| c.id);
+    }
+    assert_eq!((pages, seen.len()), (50, 50_000));
+    assert!(seen.windows(2).all(|w| w[0] < w[1]), "ids in order, none twice");
+    assert_eq!(
+        seen,
+        store
+            .candidates(study, None)
+            .await
+            .unwrap()
+            .iter()
+            .map(|c| c.id)
+            .collect::<Vec<_>>()
+    );
+    // A generation's pages hold only that generation.
+    let last_gen = store.candidates_page(study, Some(1), None, 10_000).await.unwrap();
+    assert_eq!(last_gen.len(), 10_000);
+    assert!(last_gen.iter().all(|c| c.generation == 1));
+    assert_eq!(last_gen[0].id, seen[25_000]);
+    // Studies page the same way.
+    let second = store.create_study(&new_study("small", 4)).await.unwrap();
+    assert_eq!(
+        store
+            .list_studies_page(Some(study), 10)
+            .await
+            .unwrap()
+            .iter()
+            .map(|s| s.id)
+            .collect::<Vec<_>>(),
+        [second]
+    );
+}

@@ -28,10 +28,20 @@ pub fn status(s: flyby_store::StudyStatus) -> StudyStatus {
 
 /// Every study, as `flyby study list` shows them.
 pub async fn list(store: &Store) -> Result<StudyList, StudyError> {
+    list_page(store, None, u32::MAX).await
+}
+
+/// At most `limit` studies after id `after`, with the cursor of the next page if more follow.
+pub async fn list_page(store: &Store, after: Option<i64>, limit: u32) -> Result<StudyList, StudyError> {
+    // One more than asked: whether another page follows, without a count.
+    let mut rows = store.list_studies_page(after, limit.saturating_add(1)).await?;
+    let more = rows.len() > limit as usize;
+    rows.truncate(limit as usize);
     Ok(StudyList {
-        studies: store
-            .list_studies()
-            .await?
+        next_cursor: more
+            .then(|| rows.last().map(|s| flyby_api::Page::cursor_after(s.id)))
+            .flatten(),
+        studies: rows
             .into_iter()
             .map(|s| StudyLine {
                 id: s.id,
@@ -102,9 +112,39 @@ pub async fn candidates(
     id: i64,
     generation: Option<u32>,
 ) -> Result<CandidateList, StudyError> {
-    let (_, study) = load_study(store, id).await?;
     let rows = store.candidates(id, generation).await?;
+    candidate_list(store, id, rows, None).await
+}
+
+/// At most `limit` candidates after id `after` (of `generation`, if given), with the cursor
+/// of the next page if more follow.
+pub async fn candidates_page(
+    store: &Store,
+    id: i64,
+    generation: Option<u32>,
+    after: Option<i64>,
+    limit: u32,
+) -> Result<CandidateList, StudyError> {
+    let mut rows = store
+        .candidates_page(id, generation, after, limit.saturating_add(1))
+        .await?;
+    let more = rows.len() > limit as usize;
+    rows.truncate(limit as usize);
+    let next = more
+        .then(|| rows.last().map(|c| flyby_api::Page::cursor_after(c.id)))
+        .flatten();
+    candidate_list(store, id, rows, next).await
+}
+
+async fn candidate_list(
+    store: &Store,
+    id: i64,
+    rows: Vec<flyby_store::CandidateRow>,
+    next_cursor: Option<String>,
+) -> Result<CandidateList, StudyError> {
+    let (_, study) = load_study(store, id).await?;
     Ok(CandidateList {
+        next_cursor,
         candidates: rows
             .into_iter()
             .map(|c| CandidateInfo {
