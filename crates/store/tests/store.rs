@@ -7,6 +7,18 @@ use sqlx::sqlite::{SqliteConnectOptions, SqliteConnection};
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
+/// Waits (up to 10 s) until the last connection to `path` has gone: SQLite checkpoints the
+/// WAL into the file and deletes it when its last connection closes, and sqlx finishes that
+/// close on its worker thread after `Store::close` returns. A test that compares or copies
+/// the file's bytes must wait for it.
+fn wait_closed(path: &Path) {
+    let wal = PathBuf::from(format!("{}-wal", path.display()));
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while wal.exists() && std::time::Instant::now() < until {
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+}
+
 fn tmp() -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("flyby.db");
@@ -1785,6 +1797,7 @@ async fn a_read_only_handle_never_writes_creates_or_migrates() {
     let study = populated(&store).await;
     store.close().await;
     drop(store);
+    wait_closed(&path);
     // The database file's bytes (its side files come and go with the pool's connections).
     let before = std::fs::read(&path).unwrap();
     let ro = Store::open_read_only(&path).await.unwrap();
@@ -1795,6 +1808,7 @@ async fn a_read_only_handle_never_writes_creates_or_migrates() {
     assert!(refused.to_string().contains("readonly"), "{refused}");
     ro.close().await;
     drop(ro);
+    wait_closed(&path);
     assert!(
         std::fs::read(&path).unwrap() == before,
         "reading changed the file"
@@ -1838,6 +1852,7 @@ async fn a_reading_open_of_an_older_schema_is_refused_and_a_writing_one_keeps_a_
     let store = Store::open(&path).await.unwrap();
     assert_eq!(store.info().await.unwrap().schema_version, known_schema_version());
     store.close().await;
+    wait_closed(&path);
     // The copy is the file as schema 3 left it: its migrations, its study, and it opens as a
     // database in its own right.
     let copy = dir.path().join("flyby.db.schema-3.bak");
