@@ -3,8 +3,8 @@
 //!
 //! - At most `limits.max_connections` connections in all and `limits.max_connections_per_ip`
 //!   from one peer address. A connection over either cap is answered `503 unavailable`
-//!   (`Connection: close`, `Retry-After: 1`) without reading it, and closed; a client retries
-//!   it like any 503.
+//!   (`Connection: close`, `Retry-After: 1`) without reading it, and closed (over TLS, only
+//!   closed); a client retries it like any 503 or closed connection.
 //! - A connection must deliver a complete request head within `limits.header_read_timeout_ms`
 //!   of being ready for one (when it opens, and after each response on a kept-alive one), or
 //!   it is closed: the same timer bounds slow headers and idle connections.
@@ -136,7 +136,9 @@ impl Admission {
         })
     }
 
-    fn refuse(&self, stream: TcpStream, peer: SocketAddr, why: Refused) {
+    /// Turns a connection away: a plain-HTTP one gets the 503 first, a TLS one (which could
+    /// not read it before a handshake) only the close.
+    fn refuse(&self, stream: TcpStream, peer: SocketAddr, why: Refused, tls: bool) {
         self.refused
             .get_or_create(&ReasonLabels {
                 reason: why.as_str().into(),
@@ -144,7 +146,9 @@ impl Admission {
             .inc();
         // A fresh socket's send buffer takes the whole answer; a client that cannot take it
         // gets the close alone. Either way it is not waited for.
-        let _ = stream.try_write(BUSY);
+        if !tls {
+            let _ = stream.try_write(BUSY);
+        }
         drop(stream);
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -200,7 +204,7 @@ pub(crate) async fn serve_connections(
         let slot = match admission.admit(peer.ip()) {
             Ok(s) => s,
             Err(why) => {
-                admission.refuse(stream, peer, why);
+                admission.refuse(stream, peer, why, tls.is_some());
                 continue;
             }
         };

@@ -220,7 +220,11 @@ pub(crate) async fn list_studies(
 #[utoipa::path(get, path = "/v1/studies/{id}", tag = "studies", params(("id" = i64, Path)),
     responses((status = 200, body = StudyShow), (status = 404, body = ErrorBody)), security(("user" = [])))]
 pub(crate) async fn show_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<StudyShow>> {
-    Ok(Json(flyby_study::report::show(&st.store, id).await?))
+    // It reads every candidate of the study: on the blocking pool, not a request thread.
+    let store = st.store.clone();
+    Ok(Json(
+        off_runtime(async move { flyby_study::report::show(&store, id).await }).await??,
+    ))
 }
 
 #[utoipa::path(get, path = "/v1/studies/{id}/generations", tag = "studies", params(("id" = i64, Path)),
@@ -288,7 +292,9 @@ pub(crate) async fn study_pareto(
             format!("the front is served as application/json or text/csv (Accept: {accept})"),
         ));
     }
-    let p = flyby_study::report::pareto(&st.store, id).await?;
+    // The non-dominated filter over every evaluated candidate: on the blocking pool.
+    let store = st.store.clone();
+    let p = off_runtime(async move { flyby_study::report::pareto(&store, id).await }).await??;
     // Byte for byte what `flyby pareto export` writes locally.
     Ok(if csv {
         ([(CONTENT_TYPE, "text/csv; charset=utf-8")], p.to_csv()).into_response()
