@@ -28,6 +28,12 @@ pub(crate) const MAX_CURRICULUM_WINDOW: usize = 1_000_000;
 /// Largest `start_level` a configuration may name (the task's own level count is checked
 /// when the trainer is built).
 pub(crate) const MAX_LEVEL: usize = 1024;
+/// Largest value-loss weight (the policy-gradient term weighs 1).
+pub(crate) const MAX_VF_COEF: f64 = 10.0;
+/// Largest entropy-bonus weight.
+pub(crate) const MAX_ENT_COEF: f64 = 1.0;
+/// Largest gradient-norm clip.
+pub(crate) const MAX_GRAD_NORM: f64 = 1000.0;
 /// Memory a trainer may allocate for its rollout buffer, network copies, optimiser state and
 /// minibatch workspaces (8 GiB); see [`TrainConfig::memory_estimate`].
 pub const MAX_TRAIN_MEMORY_BYTES: u128 = 8 << 30;
@@ -232,18 +238,20 @@ impl TrainConfig {
         if !(self.gae_lambda.is_finite() && (0.0..=1.0).contains(&self.gae_lambda)) {
             return Err(err(src, "gae_lambda", self.gae_lambda, "must be in [0, 1]"));
         }
-        if !(self.vf_coef.is_finite() && self.vf_coef >= 0.0) {
-            return Err(err(src, "vf_coef", self.vf_coef, "must be finite and >= 0"));
+        // The loss weights are relative to the policy-gradient term (weight 1): past these
+        // bounds one term drowns the others and the run learns nothing, while exiting 0.
+        if !(self.vf_coef.is_finite() && (0.0..=MAX_VF_COEF).contains(&self.vf_coef)) {
+            return Err(err(src, "vf_coef", self.vf_coef, "must be in [0, 10]"));
         }
-        if !(self.ent_coef.is_finite() && self.ent_coef >= 0.0) {
-            return Err(err(src, "ent_coef", self.ent_coef, "must be finite and >= 0"));
+        if !(self.ent_coef.is_finite() && (0.0..=MAX_ENT_COEF).contains(&self.ent_coef)) {
+            return Err(err(src, "ent_coef", self.ent_coef, "must be in [0, 1]"));
         }
-        if !finite_pos(self.max_grad_norm) {
+        if !(finite_pos(self.max_grad_norm) && self.max_grad_norm <= MAX_GRAD_NORM) {
             return Err(err(
                 src,
                 "max_grad_norm",
                 self.max_grad_norm,
-                "must be finite and > 0",
+                "must be in (0, 1000]",
             ));
         }
         if !(finite_pos(self.adam_eps) && self.adam_eps < 1.0) {
@@ -357,6 +365,10 @@ mod tests {
             ("gamma = 1.5", "gamma"),
             ("num_envs = 0", "num_envs"),
             ("max_grad_norm = nan", "max_grad_norm"),
+            ("max_grad_norm = 1e9", "max_grad_norm"),
+            ("ent_coef = 1e30", "ent_coef"),
+            ("ent_coef = 1.5", "ent_coef"),
+            ("vf_coef = 11", "vf_coef"),
         ] {
             let e = TrainConfig::from_toml_str(text, "x.toml").unwrap_err();
             let msg = e.to_string();
