@@ -431,21 +431,35 @@ impl Client {
 
     /// `GET /v1/studies`, every page of it.
     pub async fn list_studies(&self) -> Result<StudyList, ClientError> {
-        let mut all = StudyList {
-            studies: Vec::new(),
+        let mut studies = Vec::new();
+        self.every_page(self.v1(&["studies"]), |p: StudyList| {
+            studies.extend(p.studies);
+            p.next_cursor
+        })
+        .await?;
+        Ok(StudyList {
+            studies,
             next_cursor: None,
-        };
+        })
+    }
+
+    /// Every page of the list at `url`, one `cursor` after another; `take` keeps a page's items
+    /// and gives back its `next_cursor`.
+    async fn every_page<P: DeserializeOwned>(
+        &self,
+        url: Url,
+        mut take: impl FnMut(P) -> Option<String>,
+    ) -> Result<(), ClientError> {
         let mut cursor: Option<String> = None;
         loop {
-            let mut url = self.v1(&["studies"]);
+            let mut page_url = url.clone();
             if let Some(c) = &cursor {
-                url.query_pairs_mut().append_pair("cursor", c);
+                page_url.query_pairs_mut().append_pair("cursor", c);
             }
-            let page: StudyList = self.get_json(url).await?;
-            all.studies.extend(page.studies);
-            match page.next_cursor {
+            // A cursor that does not move would loop for ever: the list ends there.
+            match take(self.get_json(page_url).await?) {
                 Some(c) if Some(&c) != cursor.as_ref() => cursor = Some(c),
-                _ => return Ok(all),
+                _ => return Ok(()),
             }
         }
     }
@@ -463,27 +477,20 @@ impl Client {
 
     /// `GET /v1/studies/{id}/candidates[?generation=G]`, every page of it.
     pub async fn candidates(&self, id: i64, generation: Option<u32>) -> Result<CandidateList, ClientError> {
-        let mut all = CandidateList {
-            candidates: Vec::new(),
-            next_cursor: None,
-        };
-        let mut cursor: Option<String> = None;
-        loop {
-            let mut url = self.v1(&["studies", &id.to_string(), "candidates"]);
-            if let Some(g) = generation {
-                url.query_pairs_mut().append_pair("generation", &g.to_string());
-            }
-            if let Some(c) = &cursor {
-                url.query_pairs_mut().append_pair("cursor", c);
-            }
-            let page: CandidateList = self.get_json(url).await?;
-            all.candidates.extend(page.candidates);
-            // A cursor that does not move would loop for ever: the list ends there.
-            match page.next_cursor {
-                Some(c) if Some(&c) != cursor.as_ref() => cursor = Some(c),
-                _ => return Ok(all),
-            }
+        let mut url = self.v1(&["studies", &id.to_string(), "candidates"]);
+        if let Some(g) = generation {
+            url.query_pairs_mut().append_pair("generation", &g.to_string());
         }
+        let mut candidates = Vec::new();
+        self.every_page(url, |p: CandidateList| {
+            candidates.extend(p.candidates);
+            p.next_cursor
+        })
+        .await?;
+        Ok(CandidateList {
+            candidates,
+            next_cursor: None,
+        })
     }
 
     /// `GET /v1/studies/{id}/pareto` as the server's text: byte for byte what the local
@@ -785,6 +792,69 @@ mod tests {
             }
         });
         format!("http://{addr}")
+    }
+
+    /// A server answering `GET /v1/studies[?cursor=C]` with `page(C)`, counting requests.
+    async fn serve_pages(
+        page: fn(Option<&str>) -> String,
+    ) -> (String, std::sync::Arc<std::sync::atomic::AtomicUsize>) {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let url = format!("http://{}", l.local_addr().unwrap());
+        let count = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let n = count.clone();
+        tokio::spawn(async move {
+            while let Ok((mut s, _)) = l.accept().await {
+                let mut buf = vec![0u8; 4096];
+                let got = s.read(&mut buf).await.unwrap_or(0);
+                let head = String::from_utf8_lossy(&buf[..got]).into_owned();
+                let target = head.split_whitespace().nth(1).unwrap_or("").to_string();
+                let cursor = target.split_once("cursor=").map(|(_, c)| c.to_string());
+                n.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                let body = page(cursor.as_deref());
+                let r = format!(
+                    "HTTP/1.1 200 OK\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+                    body.len()
+                );
+                let _ = s.write_all(r.as_bytes()).await;
+            }
+        });
+        (url, count)
+    }
+
+    #[tokio::test]
+    async fn a_list_is_read_page_by_page_and_a_cursor_that_does_not_move_ends_it() {
+        let (url, count) = serve_pages(|c| {
+            let line = |id: i64| format!(r#"{{"id":{id},"name":"s{id}","status":"running"}}"#);
+            match c {
+                None => format!(r#"{{"studies":[{},{}],"next_cursor":"2"}}"#, line(1), line(2)),
+                Some("2") => format!(r#"{{"studies":[{},{}],"next_cursor":"4"}}"#, line(3), line(4)),
+                _ => format!(r#"{{"studies":[{}]}}"#, line(5)),
+            }
+        })
+        .await;
+        let all = Client::new(&url, Some("t"))
+            .unwrap()
+            .list_studies()
+            .await
+            .unwrap();
+        assert_eq!(
+            all.studies.iter().map(|s| s.id).collect::<Vec<_>>(),
+            [1, 2, 3, 4, 5]
+        );
+        assert_eq!(
+            (all.next_cursor, count.load(std::sync::atomic::Ordering::SeqCst)),
+            (None, 3)
+        );
+        // A server that keeps naming the same cursor: read twice, then the list ends.
+        let (url, count) = serve_pages(|_| r#"{"studies":[],"next_cursor":"7"}"#.to_string()).await;
+        let all = Client::new(&url, Some("t"))
+            .unwrap()
+            .list_studies()
+            .await
+            .unwrap();
+        assert!(all.studies.is_empty());
+        assert_eq!(count.load(std::sync::atomic::Ordering::SeqCst), 2);
     }
 
     #[tokio::test]
