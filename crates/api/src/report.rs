@@ -45,6 +45,9 @@ impl std::fmt::Display for StudyStatus {
 pub struct StudyLine {
     pub id: i64,
     pub name: String,
+    /// Who submitted it (a user token's name; `local` for the CLI); null before schema 5.
+    #[serde(default)]
+    pub owner: Option<String>,
     pub status: StudyStatus,
 }
 
@@ -78,6 +81,9 @@ pub struct GenerationInfo {
 pub struct StudyShow {
     pub id: i64,
     pub name: String,
+    /// Who submitted it (a user token's name; `local` for the CLI); null before schema 5.
+    #[serde(default)]
+    pub owner: Option<String>,
     /// running, completed, failed, cancelled.
     pub status: StudyStatus,
     pub failure_reason: Option<String>,
@@ -90,11 +96,22 @@ pub struct StudyShow {
     pub objectives: Vec<ObjectiveInfo>,
     /// Candidates by status.
     pub candidates: BTreeMap<String, usize>,
+    /// Why candidates failed or are infeasible: each distinct reason with how many candidates
+    /// gave it, the most common first (at most 10).
+    #[serde(default)]
+    pub failure_reasons: Vec<FailureCount>,
     pub generation_log: Vec<GenerationInfo>,
     /// Best value of each objective over the feasible results so far.
     pub best: BTreeMap<String, f64>,
     pub created_at: i64,
     pub updated_at: i64,
+}
+
+/// One reason candidates failed, and how many gave it.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct FailureCount {
+    pub reason: String,
+    pub candidates: usize,
 }
 
 /// `GET /v1/studies/{id}/generations`: `{"generations": [...]}`.
@@ -142,6 +159,13 @@ pub struct CandidateInfo {
     pub lease_expires_at: Option<i64>,
     /// The last error a worker reported (kept when the job was retried).
     pub last_error: Option<String>,
+    /// Who delivered the stored result: a worker's registered name (`local` for the CLI's
+    /// own runner); null before schema 5 or before a result.
+    #[serde(default)]
+    pub completed_by: Option<String>,
+    /// That worker's version.
+    #[serde(default)]
+    pub worker_version: Option<String>,
     /// The trained controller's success rate on the held-out episodes (mean over its training
     /// seeds); null when not trained.
     #[serde(default)]

@@ -154,6 +154,19 @@ fn id(field: &str, v: i64) -> Result<(), ApiError> {
     Ok(())
 }
 
+/// Characters of a lease token: 64 lowercase hex digits (256 random bits).
+pub const LEASE_TOKEN_LEN: usize = 64;
+
+fn lease_token(v: &str) -> Result<(), ApiError> {
+    if v.len() != LEASE_TOKEN_LEN || !v.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f')) {
+        return Err(ApiError::invalid(
+            "lease_token",
+            format!("must be the {LEASE_TOKEN_LEN} lowercase hex digits the claim returned"),
+        ));
+    }
+    Ok(())
+}
+
 fn attempt(v: u32) -> Result<(), ApiError> {
     if v < 1 {
         return Err(ApiError::invalid(
@@ -275,6 +288,10 @@ pub struct Job {
     pub lease_expires_at: i64,
     pub lease_ms: u64,
     pub heartbeat_ms: u64,
+    /// This claim's secret: every heartbeat, completion and failure of this attempt must
+    /// send it back. Only its SHA-256 is stored; a worker that lost it cannot prove its lease.
+    #[schema(min_length = 64, max_length = 64, pattern = "^[0-9a-f]{64}$")]
+    pub lease_token: String,
     /// The candidate's training job (`flyby_codesign::CandidateSpec`): vehicle, task, training
     /// configuration, seeds, evaluation, objectives. Self-contained.
     #[schema(value_type = Object)]
@@ -287,6 +304,9 @@ pub struct Job {
 pub struct HeartbeatRequest {
     pub worker_id: i64,
     pub attempt: u32,
+    /// The `lease_token` of the claim that returned this attempt.
+    #[schema(min_length = 64, max_length = 64, pattern = "^[0-9a-f]{64}$")]
+    pub lease_token: String,
     /// Training samples done so far in the current seed (for progress).
     #[serde(default)]
     pub steps: Option<u64>,
@@ -295,7 +315,8 @@ pub struct HeartbeatRequest {
 impl Validate for HeartbeatRequest {
     fn validate(&self) -> Result<(), ApiError> {
         id("worker_id", self.worker_id)?;
-        attempt(self.attempt)
+        attempt(self.attempt)?;
+        lease_token(&self.lease_token)
     }
 }
 
@@ -311,6 +332,9 @@ pub struct HeartbeatResponse {
 pub struct CompleteRequest {
     pub worker_id: i64,
     pub attempt: u32,
+    /// The `lease_token` of the claim that returned this attempt.
+    #[schema(min_length = 64, max_length = 64, pattern = "^[0-9a-f]{64}$")]
+    pub lease_token: String,
     /// The training-based objectives the job asked for (`flyby_codesign::CandidateResult`),
     /// averaged over its seeds. The server adds the vehicle's own objectives.
     pub objectives: BTreeMap<String, f64>,
@@ -336,6 +360,7 @@ impl Validate for CompleteRequest {
     fn validate(&self) -> Result<(), ApiError> {
         id("worker_id", self.worker_id)?;
         attempt(self.attempt)?;
+        lease_token(&self.lease_token)?;
         for (k, v) in &self.objectives {
             if !v.is_finite() {
                 return Err(ApiError::invalid(format!("objectives.{k}"), "must be finite"));
@@ -397,6 +422,9 @@ pub struct CompleteResponse {
 pub struct FailRequest {
     pub worker_id: i64,
     pub attempt: u32,
+    /// The `lease_token` of the claim that returned this attempt.
+    #[schema(min_length = 64, max_length = 64, pattern = "^[0-9a-f]{64}$")]
+    pub lease_token: String,
     /// Why (1..=4096 characters); kept with the candidate.
     pub reason: String,
     /// `true`: the failure is the worker's (a panic, out of memory), so the job goes back to
@@ -413,6 +441,7 @@ impl Validate for FailRequest {
     fn validate(&self) -> Result<(), ApiError> {
         id("worker_id", self.worker_id)?;
         attempt(self.attempt)?;
+        lease_token(&self.lease_token)?;
         text("reason", &self.reason, 1, MAX_REASON_CHARS)?;
         if self.hand_back && !self.retry {
             return Err(ApiError::invalid(
@@ -556,16 +585,25 @@ mod tests {
 
     #[test]
     fn a_hand_back_needs_retry_and_is_left_out_when_false() {
+        let token = "ab".repeat(32);
         let e = decode::<FailRequest>(
-            br#"{"worker_id": 1, "attempt": 1, "reason": "x", "retry": false, "hand_back": true}"#,
+            format!(
+                r#"{{"worker_id": 1, "attempt": 1, "lease_token": "{token}", "reason": "x", "retry": false, "hand_back": true}}"#
+            )
+            .as_bytes(),
         )
         .unwrap_err();
         assert_eq!(
             (e.code, e.field.as_deref()),
             (ErrorCode::InvalidValue, Some("hand_back"))
         );
-        let old: FailRequest =
-            decode(br#"{"worker_id": 1, "attempt": 1, "reason": "x", "retry": true}"#).unwrap();
+        let old: FailRequest = decode(
+            format!(
+                r#"{{"worker_id": 1, "attempt": 1, "lease_token": "{token}", "reason": "x", "retry": true}}"#
+            )
+            .as_bytes(),
+        )
+        .unwrap();
         assert!(!old.hand_back);
         assert!(!serde_json::to_string(&old).unwrap().contains("hand_back"));
         let back = FailRequest {

@@ -301,7 +301,7 @@ fn local_cancel_and_watch_work_on_a_database() {
     let rt = tokio::runtime::Runtime::new().unwrap();
     rt.block_on(async {
         let store = flyby_store::Store::open(&d.join("s.db")).await.unwrap();
-        flyby_study::create_study(&store, &study(), "s.toml", 1)
+        flyby_study::create_study(&store, &study(), "s.toml", "local", 1)
             .await
             .unwrap();
     });

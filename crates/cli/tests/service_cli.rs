@@ -320,6 +320,7 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
         .clone();
     assert_eq!(taken["status"], "evaluated", "{taken}");
     assert_eq!(taken["attempt"], 2, "{taken}");
+    assert_eq!(taken["completed_by"], "survivor", "{taken}");
     assert!(
         taken["last_error"]
             .as_str()
@@ -327,8 +328,9 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
             .contains("expired (owner doomed)"),
         "{taken}"
     );
-    // The same (job, candidate, result) with the same name and the same result as the first
-    // worker would send it, had it only been cut off: the lease moved on, 409, nothing changes.
+    // The same (job, candidate, result) with the same name as the first worker would send
+    // it, had it only been cut off (its lease token died with it; any token will do, the
+    // attempt moved on): 409, nothing changes.
     let (status, reg) = server.post_json(
         "/v1/workers/register",
         WORKER,
@@ -345,7 +347,7 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
     let policy = base64::engine::general_purpose::STANDARD.encode(policy.bytes().unwrap());
     let before = server.get(&format!("/v1/studies/{id}/candidates"));
     let late = json!({
-        "worker_id": reg["worker_id"], "attempt": 1,
+        "worker_id": reg["worker_id"], "attempt": 1, "lease_token": "0".repeat(64),
         "objectives": {"mean_return": 1.0e6}, "seeds": [{"seed": 1}], "policy_seed": 1,
         "wall_s": 1.0, "metrics": [], "policy": policy,
     });
@@ -355,7 +357,7 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
     let (status, err) = server.post_json(
         &format!("/v1/jobs/{job}/heartbeat"),
         WORKER,
-        &json!({"worker_id": reg["worker_id"], "attempt": 1}),
+        &json!({"worker_id": reg["worker_id"], "attempt": 1, "lease_token": "0".repeat(64)}),
     );
     assert_eq!((status, err["error"]["code"].as_str()), (409, Some("lease_lost")));
     assert_eq!(server.get(&format!("/v1/studies/{id}/candidates")), before);

@@ -264,16 +264,17 @@ async fn worker(s: Arc<Shared>, k: usize) -> Samples {
         if measuring {
             out.claim.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        let (jid, attempt) = (
+        let (jid, attempt, token) = (
             job["job_id"].as_i64().unwrap_or(0),
             job["attempt"].as_u64().unwrap_or(0),
+            job["lease_token"].as_str().unwrap_or("").to_string(),
         );
         let seed = job["spec"]["seeds"][0].as_u64().unwrap_or(0);
         let t = Instant::now();
         match post(
             &s,
             &format!("/v1/jobs/{jid}/heartbeat"),
-            &json!({"worker_id": id, "attempt": attempt}),
+            &json!({"worker_id": id, "attempt": attempt, "lease_token": token}),
         )
         .await
         {
@@ -288,7 +289,8 @@ async fn worker(s: Arc<Shared>, k: usize) -> Samples {
             }
         }
         let body = json!({
-            "worker_id": id, "attempt": attempt, "objectives": {"mean_return": (jid % 97) as f64},
+            "worker_id": id, "attempt": attempt, "lease_token": token,
+            "objectives": {"mean_return": (jid % 97) as f64},
             "seeds": [{"seed": seed, "eval": {"success_rate": 1.0}}], "policy_seed": seed, "wall_s": 0.0, "metrics": [],
             "policy": s.policy,
         });

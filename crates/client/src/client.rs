@@ -869,6 +869,7 @@ mod tests {
         let req = HeartbeatRequest {
             worker_id: 1,
             attempt: 1,
+            lease_token: "0".repeat(64),
             steps: None,
         };
         let e = c.heartbeat(5, &req).await.unwrap_err();

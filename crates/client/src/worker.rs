@@ -30,7 +30,8 @@ use flyby_api::{
 use flyby_codesign::CandidateResult;
 use flyby_sim::{TableCache, TableKey};
 use flyby_worker::{
-    Backoff, ClaimedJob, Completed, FailKind, JobQueue, Lease, NoEvents, QueueError, RunError, seed_from_name,
+    Backoff, ClaimedJob, Completed, FailKind, JobQueue, Lease, LeaseToken, NoEvents, QueueError, RunError,
+    seed_from_name,
 };
 use serde::Serialize;
 use serde_json::value::RawValue;
@@ -114,15 +115,17 @@ pub enum WorkerError {
     Result(String),
 }
 
-/// The request that reports `result` for job attempt `attempt`: objectives, each seed's
+/// The lease token a call of `lease`'s attempt sends back (empty if the claim had none: the
+/// server then refuses the call, naming `lease_token`).
+fn token_of(lease: &Lease) -> String {
+    lease.token.map(|t| t.to_hex()).unwrap_or_default()
+}
+
+/// The request that reports `result` for `lease`'s attempt: objectives, each seed's
 /// outcome as a JSON object, the policy seed, wall time, the training curve lines as raw JSON
 /// and the policy file in base64 (standard alphabet, padded). Checked against the request's
 /// rules before it is returned.
-pub fn complete_request(
-    worker_id: i64,
-    attempt: u32,
-    result: CandidateResult,
-) -> Result<CompleteRequest, WorkerError> {
+pub fn complete_request(lease: &Lease, result: CandidateResult) -> Result<CompleteRequest, WorkerError> {
     let seeds = result
         .seeds
         .iter()
@@ -142,8 +145,9 @@ pub fn complete_request(
         })
         .collect::<Result<Vec<_>, _>>()?;
     let req = CompleteRequest {
-        worker_id,
-        attempt,
+        worker_id: lease.holder,
+        attempt: lease.attempt,
+        lease_token: token_of(lease),
         objectives: result.objectives,
         objective_stderr: result.objective_stderr,
         seeds,
@@ -369,6 +373,7 @@ impl JobQueue for HttpQueue {
                     candidate_id: job.candidate_id,
                     attempt: job.attempt,
                     holder: worker_id,
+                    token: LeaseToken::from_hex(&job.lease_token),
                 },
                 study_id: job.study_id,
                 generation: job.generation,
@@ -389,6 +394,7 @@ impl JobQueue for HttpQueue {
         let req = HeartbeatRequest {
             worker_id: lease.holder,
             attempt: lease.attempt,
+            lease_token: token_of(lease),
             steps,
         };
         self.client
@@ -399,7 +405,7 @@ impl JobQueue for HttpQueue {
     }
 
     fn prepare(&self, lease: &Lease, result: CandidateResult) -> Result<CompleteRequest, String> {
-        complete_request(lease.holder, lease.attempt, result).map_err(|e| e.to_string())
+        complete_request(lease, result).map_err(|e| e.to_string())
     }
 
     async fn complete(&self, lease: &Lease, req: &CompleteRequest) -> Result<Completed, QueueError> {
@@ -416,6 +422,7 @@ impl JobQueue for HttpQueue {
         let req = FailRequest {
             worker_id: lease.holder,
             attempt: lease.attempt,
+            lease_token: token_of(lease),
             reason: reason.chars().take(flyby_api::MAX_REASON_CHARS).collect(),
             retry: kind.retry(),
             hand_back: kind.retry() && !kind.charged(),
@@ -575,6 +582,16 @@ mod tests {
     use flyby_rl::{EvalReport, PointMass, Policy, TrainConfig, Trainer};
     use std::collections::BTreeMap;
 
+    fn test_lease() -> Lease {
+        Lease {
+            job_id: 3,
+            candidate_id: 4,
+            attempt: 2,
+            holder: 7,
+            token: LeaseToken::from_hex(&"c0".repeat(32)),
+        }
+    }
+
     fn tiny_policy() -> Policy {
         let cfg = TrainConfig {
             num_envs: 8,
@@ -632,7 +649,7 @@ mod tests {
     fn a_result_round_trips_through_the_servers_decoder() {
         let r = result();
         let policy_bytes = r.policy.to_bytes().unwrap();
-        let req = complete_request(7, 2, r).unwrap();
+        let req = complete_request(&test_lease(), r).unwrap();
         let bytes = serde_json::to_vec(&req).unwrap();
         let back: CompleteRequest = decode(&bytes).unwrap();
         assert_eq!((back.worker_id, back.attempt), (7, 2));
@@ -664,11 +681,11 @@ mod tests {
     fn a_result_that_breaks_the_rules_is_not_sent() {
         let mut r = result();
         r.objectives.insert("success_rate".into(), f64::NAN);
-        let e = complete_request(7, 2, r).unwrap_err();
+        let e = complete_request(&test_lease(), r).unwrap_err();
         assert!(e.to_string().contains("objectives.success_rate"), "{e}");
         let mut r = result();
         r.metrics.push("not json".into());
-        let e = complete_request(7, 2, r).unwrap_err();
+        let e = complete_request(&test_lease(), r).unwrap_err();
         assert!(e.to_string().contains("metrics line 2"), "{e}");
     }
 

@@ -107,6 +107,20 @@ impl CandidateSpec {
     pub fn task(&self) -> Result<Task, CodesignError> {
         Ok(Task::from_name(&self.task)?)
     }
+
+    /// The evaluation episodes' time limit, s (the task's episode length unless the job's
+    /// environment sets one).
+    pub fn time_limit_s(&self, task: &Task) -> f64 {
+        f64::from(self.env.episode_steps.unwrap_or(task.spec.episode_steps)) * self.env.dt
+    }
+
+    /// Whether `value` can be this job's training objective `kind`
+    /// ([`ObjectiveKind::check_value`] with this job's time limit): the one check of a
+    /// reported objective, wherever it was trained.
+    pub fn check_objective(&self, kind: ObjectiveKind, value: f64) -> Result<(), String> {
+        let task = self.task().map_err(|e| e.to_string())?;
+        kind.check_value(value, self.time_limit_s(&task))
+    }
 }
 
 /// The scored seeds of one candidate so far.
@@ -175,7 +189,7 @@ impl Scores {
     ) -> Result<CandidateResult, CodesignError> {
         let seeds = self.seeds;
         let dt = spec.env.dt;
-        let time_limit_s = f64::from(spec.env.episode_steps.unwrap_or(task.spec.episode_steps)) * dt;
+        let time_limit_s = spec.time_limit_s(task);
         let n = seeds.len() as f64;
         let mut objectives = BTreeMap::new();
         let mut objective_stderr = BTreeMap::new();

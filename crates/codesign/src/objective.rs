@@ -148,6 +148,48 @@ impl ObjectiveKind {
         }
     }
 
+    /// What the value can physically be, as a closed interval: a reported value outside it is
+    /// not a measurement (a server refuses it). `time_limit_s` is the episode's time limit
+    /// (what a failed episode counts for `lap_time_s`). The return has no physical bound (the
+    /// reward's terms are the task's), only finiteness.
+    pub fn physical_range(self, time_limit_s: f64) -> (f64, f64) {
+        match self {
+            ObjectiveKind::SuccessRate => (0.0, 1.0),
+            ObjectiveKind::MeanReturn => (f64::MIN, f64::MAX),
+            ObjectiveKind::LapTime => (0.0, time_limit_s),
+            ObjectiveKind::MaxTilt => (0.0, 180.0),
+            ObjectiveKind::HoverPower
+            | ObjectiveKind::HoverEndurance
+            | ObjectiveKind::Mass
+            | ObjectiveKind::Span
+            | ObjectiveKind::MissionEnergy
+            | ObjectiveKind::EnergyPerLap
+            | ObjectiveKind::FlightEndurance
+            | ObjectiveKind::PositionRmse => (0.0, f64::MAX),
+        }
+    }
+
+    /// `Ok` if `value` is finite and inside [`ObjectiveKind::physical_range`], else the rule
+    /// it breaks.
+    pub fn check_value(self, value: f64, time_limit_s: f64) -> Result<(), String> {
+        let (lo, hi) = self.physical_range(time_limit_s);
+        if !value.is_finite() {
+            return Err(format!("must be finite (got {value})"));
+        }
+        if !(lo..=hi).contains(&value) {
+            let range = match (lo == f64::MIN, hi == f64::MAX) {
+                (_, true) => format!(">= {lo}"),
+                (true, false) => format!("<= {hi}"),
+                _ => format!("in [{lo}, {hi}]"),
+            };
+            return Err(format!(
+                "must be {range} (got {value}): {} cannot be that",
+                self.name()
+            ));
+        }
+        Ok(())
+    }
+
     /// The sense in which the quantity is better (used only to warn about a study that
     /// optimises it the other way round).
     pub fn natural_direction(self) -> Direction {
@@ -181,6 +223,30 @@ impl Direction {
         match self {
             Direction::Minimize => flyby_evo::Sense::Minimize,
             Direction::Maximize => flyby_evo::Sense::Maximize,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_value_outside_what_the_quantity_can_be_is_refused_with_its_rule() {
+        let lap = 10.0;
+        assert!(ObjectiveKind::SuccessRate.check_value(1.0, lap).is_ok());
+        let e = ObjectiveKind::SuccessRate.check_value(5.0, lap).unwrap_err();
+        assert!(e.contains("in [0, 1]") && e.contains("got 5"), "{e}");
+        assert!(ObjectiveKind::SuccessRate.check_value(-0.01, lap).is_err());
+        assert!(ObjectiveKind::LapTime.check_value(10.0, lap).is_ok());
+        assert!(ObjectiveKind::LapTime.check_value(10.5, lap).is_err());
+        assert!(ObjectiveKind::MaxTilt.check_value(181.0, lap).is_err());
+        let e = ObjectiveKind::MissionEnergy.check_value(-1.0, lap).unwrap_err();
+        assert!(e.contains(">= 0"), "{e}");
+        assert!(ObjectiveKind::MeanReturn.check_value(-1e9, lap).is_ok());
+        for kind in ObjectiveKind::ALL {
+            assert!(kind.check_value(f64::NAN, lap).is_err(), "{kind:?}");
+            assert!(kind.check_value(f64::INFINITY, lap).is_err(), "{kind:?}");
         }
     }
 }

@@ -652,6 +652,58 @@ impl RotorTable {
         Self::decode(&bytes, &path.display().to_string(), expect)
     }
 
+    /// Checks that the table holds `rotor`'s solves: re-solves `samples` grid nodes drawn with
+    /// `seed`, plus the nodes of largest |thrust| and |torque| (where an inflated value would
+    /// matter most), and compares each stored value with the solve (within 1e-4 of the value
+    /// plus 1e-6 of the table's largest, f32 rounding and another machine's last bits). For
+    /// tables that came from elsewhere (a worker's upload); a table built here needs none.
+    /// Errors name the first node that disagrees. The geometry is checked by
+    /// [`RotorTable::from_bytes`] with `expect`.
+    pub fn verify_nodes(&self, rotor: &Rotor, samples: usize, seed: u64) -> Result<(), RotorError> {
+        if rotor.geometry_hash() != self.geometry_hash {
+            return Err(RotorError::Table {
+                file: "<bytes>".into(),
+                rule: "the table was built for another rotor (geometry hash differs)".into(),
+            });
+        }
+        let vs = self.spec.v_nodes()?;
+        let ws = self.spec.omega_nodes();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut nodes: Vec<(usize, usize)> = (0..samples)
+            .map(|_| (rng.random_range(0..self.n_v), rng.random_range(0..self.n_omega)))
+            .collect();
+        for col in 0..2 {
+            let at = (0..self.data.len())
+                .max_by(|&a, &b| self.data[a][col].abs().total_cmp(&self.data[b][col].abs()))
+                .unwrap_or(0);
+            nodes.push((at / self.n_omega, at % self.n_omega));
+        }
+        let scale = [
+            self.max_abs_thrust() as f64,
+            self.data.iter().map(|d| d[1].abs()).fold(0.0, f32::max) as f64,
+        ];
+        for (i, j) in nodes {
+            let (v, w) = (vs[i], ws[j]);
+            let exact = rotor.solve(v, w, self.spec.rho)?;
+            let stored = self.data[i * self.n_omega + j];
+            for (k, (name, want)) in [("thrust", exact.thrust_n), ("torque", exact.torque_nm)]
+                .into_iter()
+                .enumerate()
+            {
+                let got = f64::from(stored[k]);
+                if (got - want).abs() > 1e-4 * want.abs() + 1e-6 * scale[k] {
+                    return Err(RotorError::Table {
+                        file: "<bytes>".into(),
+                        rule: format!(
+                            "node (V {v} m/s, omega {w} rad/s) holds {name} {got}, the BEM solve gives {want}"
+                        ),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Measures the table against full solves at `points` random (seeded)
     /// off-grid operating points spread uniformly over the grid.
     pub fn check_accuracy(

@@ -300,3 +300,58 @@ fn build_does_not_depend_on_the_thread_count() {
     }
     assert!(a.node(n_v, 0).is_none());
 }
+
+/// The table's nodes as a version-1 JSON file, with `edit` applied to the (thrust, torque)
+/// pairs: what anyone can write, since that form carries no content hash.
+fn edited_json(table: &RotorTable, edit: impl Fn(usize, &mut [f32; 2])) -> Vec<u8> {
+    let n_v = table.spec().v_nodes().unwrap().len();
+    let n_w = table.spec().omega_cells + 1;
+    let (mut thrust, mut torque) = (Vec::new(), Vec::new());
+    for i in 0..n_v {
+        for j in 0..n_w {
+            let mut node = table.node(i, j).unwrap();
+            edit(i * n_w + j, &mut node);
+            thrust.push(node[0]);
+            torque.push(node[1]);
+        }
+    }
+    serde_json::to_vec(&serde_json::json!({
+        "format": flyby_rotor::TABLE_FORMAT, "version": 1, "geometry_hash": table.geometry_hash(),
+        "spec": table.spec(), "thrust_n": thrust, "torque_nm": torque,
+    }))
+    .unwrap()
+}
+
+#[test]
+fn verifying_nodes_accepts_the_solves_and_refuses_an_inflated_table() {
+    let rotor = Rotor::apc_10x4_7();
+    let table = RotorTable::build(&rotor, &small_spec(&rotor)).unwrap();
+    table.verify_nodes(&rotor, 200, 1).unwrap();
+    // The same numbers read back from the unhashed form still verify.
+    let same = RotorTable::from_bytes(&edited_json(&table, |_, _| {}), Some(&rotor)).unwrap();
+    same.verify_nodes(&rotor, 200, 2).unwrap();
+    // Thrust scaled by 5 % everywhere: any sampled node shows it.
+    let scaled = RotorTable::from_bytes(&edited_json(&table, |_, n| n[0] *= 1.05), Some(&rotor)).unwrap();
+    let e = scaled.verify_nodes(&rotor, 1, 3).unwrap_err().to_string();
+    assert!(e.contains("thrust") && e.contains("the BEM solve gives"), "{e}");
+    // One node raised to the table's largest thrust and beyond: checked even with no samples.
+    let peak = table.max_abs_thrust();
+    let spike = RotorTable::from_bytes(
+        &edited_json(&table, |k, n| {
+            if k == 5 {
+                n[0] = 2.0 * peak;
+            }
+        }),
+        Some(&rotor),
+    )
+    .unwrap();
+    assert!(spike.verify_nodes(&rotor, 0, 4).is_err());
+    // Another rotor's table is refused on its geometry.
+    let other = Rotor::parametric(&ParametricBlade {
+        pitch_delta_deg: 3.0,
+        ..ParametricBlade::default()
+    })
+    .unwrap();
+    let e = table.verify_nodes(&other, 10, 5).unwrap_err().to_string();
+    assert!(e.contains("another rotor"), "{e}");
+}

@@ -24,10 +24,73 @@ impl Role {
     }
 }
 
-/// The known tokens' digests by role.
+/// Who a user token is: its name (the owner of the studies it submits) and whether it may
+/// see and cancel every study.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct User {
+    pub name: std::sync::Arc<str>,
+    pub admin: bool,
+}
+
+impl User {
+    /// Whether this user may see (and cancel) a study owned by `owner` (`None`: a study from
+    /// before owners were recorded, an admin's only).
+    pub fn may_see(&self, owner: Option<&str>) -> bool {
+        self.admin || owner == Some(&*self.name)
+    }
+}
+
+/// What a recognised token is.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Identity {
+    User(User),
+    Worker,
+    Metrics,
+}
+
+impl Identity {
+    pub fn role(&self) -> Role {
+        match self {
+            Identity::User(_) => Role::User,
+            Identity::Worker => Role::Worker,
+            Identity::Metrics => Role::Metrics,
+        }
+    }
+}
+
+/// The name of the user tokens configured without one (`FLYBY_USER_TOKEN`, `auth.user_tokens`,
+/// `auth.user_token_sha256`): they are admins, so a single-tenant server sees every study, also
+/// those stored before studies had owners.
+pub(crate) const UNNAMED_USER: &str = "admin";
+
+/// Whether `name` may name a user: 1..=64 characters of `A-Z a-z 0-9 . _ -`, and not `local`
+/// (the owner of studies the CLI runs on its own database).
+pub(crate) fn check_user_name(name: &str) -> Result<(), String> {
+    if name.is_empty() || name.len() > 64 {
+        return Err(format!(
+            "must have 1..=64 characters (has {})",
+            name.chars().count()
+        ));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-')))
+    {
+        return Err(format!(
+            "may hold only A-Z, a-z, 0-9, '.', '_' and '-' (has {:?})",
+            c
+        ));
+    }
+    if name == "local" {
+        return Err("`local` is the owner of the CLI's own studies; choose another name".into());
+    }
+    Ok(())
+}
+
+/// The known tokens' digests by role; a user token's with its name.
 #[derive(Clone)]
 pub struct Tokens {
-    user: Vec<[u8; 32]>,
+    user: Vec<([u8; 32], User)>,
     worker: Vec<[u8; 32]>,
     metrics: Vec<[u8; 32]>,
 }
@@ -49,6 +112,18 @@ pub fn hash_token(token: &str) -> [u8; 32] {
     Sha256::digest(token.as_bytes()).into()
 }
 
+/// A fresh lease token: 256 bits from the operating system's random source, as 64 lowercase
+/// hex digits. Secrets are the one random choice that is not seeded: a seed would make them
+/// guessable.
+pub(crate) fn lease_token() -> Result<String, String> {
+    use rand::TryRngCore;
+    let mut bytes = [0u8; 32];
+    rand::rngs::OsRng
+        .try_fill_bytes(&mut bytes)
+        .map_err(|e| format!("the operating system's random source failed: {e}"))?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
 /// A digest written as 64 hex digits.
 pub(crate) fn parse_hash(hex: &str) -> Result<[u8; 32], String> {
     let hex = hex.trim();
@@ -66,12 +141,23 @@ pub(crate) fn parse_hash(hex: &str) -> Result<[u8; 32], String> {
 }
 
 impl Tokens {
+    /// Unnamed user tokens (admins named [`UNNAMED_USER`]) and worker tokens.
     pub fn new(user: Vec<[u8; 32]>, worker: Vec<[u8; 32]>) -> Tokens {
+        let admin = User {
+            name: UNNAMED_USER.into(),
+            admin: true,
+        };
         Tokens {
-            user,
+            user: user.into_iter().map(|d| (d, admin.clone())).collect(),
             worker,
             metrics: Vec::new(),
         }
+    }
+
+    /// These tokens and a named user's.
+    pub fn with_user(mut self, digest: [u8; 32], user: User) -> Tokens {
+        self.user.push((digest, user));
+        self
     }
 
     /// These tokens, and `/metrics` readable only with one of `metrics` (none: by anyone).
@@ -85,24 +171,42 @@ impl Tokens {
         !self.metrics.is_empty()
     }
 
-    /// The role of `token`, if it is known. Every stored digest is compared, in constant time,
-    /// whatever matches, so the time taken says nothing about which digest (if any) matched.
+    /// Whether any user token is known (the server refuses to run without one).
+    pub fn has_users(&self) -> bool {
+        !self.user.is_empty()
+    }
+
+    /// The role of `token`, if it is known.
     pub fn role_of(&self, token: &str) -> Option<Role> {
+        self.identify(token).map(|i| i.role())
+    }
+
+    /// Who `token` is, if it is known. Every stored digest is compared, in constant time,
+    /// whatever matches, so the time taken says nothing about which digest (if any) matched.
+    pub fn identify(&self, token: &str) -> Option<Identity> {
         let h = hash_token(token);
-        let any = |list: &[[u8; 32]]| {
+        let any = |list: &mut dyn Iterator<Item = &[u8; 32]>| {
             let mut hit = subtle::Choice::from(0);
             for d in list {
                 hit |= d.ct_eq(&h);
             }
             bool::from(hit)
         };
-        let (user, worker, metrics) = (any(&self.user), any(&self.worker), any(&self.metrics));
-        if user {
-            Some(Role::User)
+        // The user found by a constant-time select over every entry, not by an early exit.
+        let mut found: Option<&User> = None;
+        for (d, u) in &self.user {
+            if bool::from(d.ct_eq(&h)) && found.is_none() {
+                found = Some(u);
+            }
+        }
+        let worker = any(&mut self.worker.iter());
+        let metrics = any(&mut self.metrics.iter());
+        if let Some(u) = found {
+            Some(Identity::User(u.clone()))
         } else if worker {
-            Some(Role::Worker)
+            Some(Identity::Worker)
         } else if metrics {
-            Some(Role::Metrics)
+            Some(Identity::Metrics)
         } else {
             None
         }
@@ -138,5 +242,27 @@ mod tests {
         );
         assert!(parse_hash("xyz").is_err());
         assert!(parse_hash(&"g".repeat(64)).is_err());
+    }
+
+    #[test]
+    fn a_named_user_sees_its_own_studies_and_an_admin_every_one() {
+        let alice = User {
+            name: "alice".into(),
+            admin: false,
+        };
+        let t = Tokens::new(vec![hash_token("legacy-user-token-0123")], vec![])
+            .with_user(hash_token("alice-token-0123456789"), alice.clone());
+        assert_eq!(
+            t.identify("alice-token-0123456789"),
+            Some(Identity::User(alice.clone()))
+        );
+        let Some(Identity::User(legacy)) = t.identify("legacy-user-token-0123") else {
+            panic!("the unnamed token is a user");
+        };
+        assert_eq!((&*legacy.name, legacy.admin), (UNNAMED_USER, true));
+        assert!(alice.may_see(Some("alice")));
+        assert!(!alice.may_see(Some("bob")));
+        assert!(!alice.may_see(None));
+        assert!(legacy.may_see(Some("bob")) && legacy.may_see(None));
     }
 }

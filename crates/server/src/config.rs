@@ -97,6 +97,19 @@ struct AuthSection {
     metrics_tokens: Vec<String>,
     #[serde(default)]
     metrics_token_sha256: Vec<String>,
+    /// Named user tokens: `[[auth.users]] name = "alice", token_sha256 = "..."`.
+    #[serde(default)]
+    users: Vec<UserEntry>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct UserEntry {
+    name: String,
+    token: Option<String>,
+    token_sha256: Option<String>,
+    #[serde(default)]
+    admin: bool,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -273,18 +286,52 @@ impl Config {
                 })?);
             }
         }
-        if user.is_empty() || worker.is_empty() {
-            return Err(ServerError::Config(format!(
-                "no {} tokens: set {} (comma-separated) or `auth.{}_tokens` / `auth.{}_token_sha256` in \
-                 the configuration file; the server never runs without authentication",
-                if user.is_empty() { "user" } else { "worker" },
-                if user.is_empty() {
-                    USER_TOKEN_ENV
-                } else {
-                    WORKER_TOKEN_ENV
+        let mut tokens = Tokens::new(user, worker.clone()).with_metrics(metrics);
+        let mut names = std::collections::HashSet::new();
+        for (i, u) in file.auth.users.iter().enumerate() {
+            let key = format!("auth.users[{i}]");
+            crate::auth::check_user_name(&u.name)
+                .map_err(|rule| ServerError::Config(format!("{origin}: `{key}.name`: {rule}")))?;
+            if !names.insert(u.name.as_str()) {
+                return Err(ServerError::Config(format!(
+                    "{origin}: `{key}.name`: {:?} is named twice; each user has one entry",
+                    u.name
+                )));
+            }
+            let digest = match (&u.token, &u.token_sha256) {
+                (Some(t), None) if t.len() >= 16 => hash_token(t),
+                (Some(t), None) => {
+                    return Err(ServerError::Config(format!(
+                        "{origin}: `{key}.token` has {} characters; use at least 16",
+                        t.len()
+                    )));
+                }
+                (None, Some(h)) => parse_hash(h)
+                    .map_err(|rule| ServerError::Config(format!("{origin}: `{key}.token_sha256`: {rule}")))?,
+                _ => {
+                    return Err(ServerError::Config(format!(
+                        "{origin}: `{key}` needs exactly one of `token` and `token_sha256`"
+                    )));
+                }
+            };
+            tokens = tokens.with_user(
+                digest,
+                crate::auth::User {
+                    name: u.name.as_str().into(),
+                    admin: u.admin,
                 },
-                if user.is_empty() { "user" } else { "worker" },
-                if user.is_empty() { "user" } else { "worker" },
+            );
+        }
+        if !tokens.has_users() || worker.is_empty() {
+            let user = !tokens.has_users();
+            return Err(ServerError::Config(format!(
+                "no {} tokens: set {} (comma-separated) or `auth.{}_tokens` / `auth.{}_token_sha256`{} in \
+                 the configuration file; the server never runs without authentication",
+                if user { "user" } else { "worker" },
+                if user { USER_TOKEN_ENV } else { WORKER_TOKEN_ENV },
+                if user { "user" } else { "worker" },
+                if user { "user" } else { "worker" },
+                if user { " / `[[auth.users]]`" } else { "" },
             )));
         }
         let max_connections = bounded(
@@ -302,7 +349,7 @@ impl Config {
         Ok(Config {
             listen,
             db,
-            tokens: Tokens::new(user, worker).with_metrics(metrics),
+            tokens,
             lease_ms: bounded("leases.lease_ms", file.leases.lease_ms, 60_000, LEASE_MS)?,
             max_body_bytes: bounded(
                 "limits.max_body_bytes",
@@ -443,5 +490,59 @@ mod tests {
         );
         let c = with(&format!("{TOKENS}[limits]\nmax_connections = 100\n")).unwrap();
         assert_eq!((c.max_connections, c.max_connections_per_ip), (100, 100));
+    }
+
+    #[test]
+    fn named_users_are_checked_and_identified() {
+        if std::env::var_os(USER_TOKEN_ENV).is_some() || std::env::var_os(WORKER_TOKEN_ENV).is_some() {
+            return;
+        }
+        let worker =
+            "worker_token_sha256 = [\"ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad\"]\n";
+        let users = |entries: &str| with(&format!("[auth]\n{worker}{entries}"));
+        // named users alone are enough user tokens
+        let c = users(
+            "[[auth.users]]\nname = \"alice\"\ntoken = \"alice-0123456789abcdef\"\n\
+             [[auth.users]]\nname = \"ops\"\ntoken_sha256 = \"ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ae\"\nadmin = true\n",
+        )
+        .unwrap();
+        match c.tokens.identify("alice-0123456789abcdef") {
+            Some(crate::auth::Identity::User(u)) => assert_eq!((&*u.name, u.admin), ("alice", false)),
+            other => panic!("{other:?}"),
+        }
+        for (entry, want) in [
+            (
+                "name = \"\"\ntoken = \"alice-0123456789abcdef\"",
+                "auth.users[0].name`: must have 1..=64",
+            ),
+            (
+                "name = \"a b\"\ntoken = \"alice-0123456789abcdef\"",
+                "auth.users[0].name`: may hold only",
+            ),
+            (
+                "name = \"local\"\ntoken = \"alice-0123456789abcdef\"",
+                "`local` is the owner",
+            ),
+            (
+                "name = \"a\"\ntoken = \"short\"",
+                "auth.users[0].token` has 5 characters",
+            ),
+            ("name = \"a\"", "needs exactly one of `token` and `token_sha256`"),
+            (
+                "name = \"a\"\ntoken_sha256 = \"12\"",
+                "auth.users[0].token_sha256`: must be 64 hex digits",
+            ),
+            (
+                "name = \"a\"\ntoken = \"alice-0123456789abcdef\"\nrole = \"x\"",
+                "unknown field `role`",
+            ),
+        ] {
+            let e = err(users(&format!("[[auth.users]]\n{entry}\n")));
+            assert!(e.contains(want), "{entry}: {e}");
+        }
+        let twice = "[[auth.users]]\nname = \"a\"\ntoken = \"alice-0123456789abcdef\"\n";
+        let e = err(users(&format!("{twice}{}", twice.replace("alice", "other"))));
+        assert!(e.contains("auth.users[1].name`: \"a\" is named twice"), "{e}");
+        assert!(err(users("")).contains("[[auth.users]]"));
     }
 }

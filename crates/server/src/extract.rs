@@ -11,11 +11,11 @@ use axum::http::request::Parts;
 use flyby_api::{ErrorCode, Validate};
 use serde::de::DeserializeOwned;
 
-use crate::auth::Role;
+use crate::auth::{Identity, Role, User};
 use crate::error::AppError;
 use crate::state::AppState;
 
-fn role(parts: &Parts, state: &AppState) -> Result<Role, AppError> {
+fn identity(parts: &Parts, state: &AppState) -> Result<Identity, AppError> {
     let Some(value) = parts.headers.get(AUTHORIZATION) else {
         return Err(AppError::new(
             ErrorCode::Unauthorized,
@@ -36,12 +36,13 @@ fn role(parts: &Parts, state: &AppState) -> Result<Role, AppError> {
     state
         .config
         .tokens
-        .role_of(token)
+        .identify(token)
         .ok_or_else(|| AppError::new(ErrorCode::Unauthorized, "the bearer token is not recognised"))
 }
 
-fn require(parts: &Parts, state: &AppState, want: Role) -> Result<(), AppError> {
-    let got = role(parts, state)?;
+fn require(parts: &Parts, state: &AppState, want: Role) -> Result<Identity, AppError> {
+    let who = identity(parts, state)?;
+    let got = who.role();
     if got != want {
         return Err(AppError::new(
             ErrorCode::Forbidden,
@@ -52,16 +53,22 @@ fn require(parts: &Parts, state: &AppState, want: Role) -> Result<(), AppError> 
             ),
         ));
     }
-    Ok(())
+    Ok(who)
 }
 
-/// A request with a user token (submit, read, cancel).
-pub(crate) struct UserAuth;
+/// A request with a user token (submit, read, cancel): who it is.
+pub(crate) struct UserAuth(pub User);
 
 impl FromRequestParts<Arc<AppState>> for UserAuth {
     type Rejection = AppError;
     async fn from_request_parts(parts: &mut Parts, state: &Arc<AppState>) -> Result<Self, AppError> {
-        require(parts, state, Role::User).map(|_| UserAuth)
+        match require(parts, state, Role::User)? {
+            Identity::User(u) => Ok(UserAuth(u)),
+            other => Err(AppError::new(
+                ErrorCode::Internal,
+                format!("a {} identity passed the user check", other.role().as_str()),
+            )),
+        }
     }
 }
 

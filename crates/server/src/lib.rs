@@ -109,7 +109,7 @@ use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-pub use auth::{Role, Tokens, hash_token};
+pub use auth::{Role, Tokens, User, hash_token};
 pub use config::{
     Config, DEFAULT_DB, DEFAULT_LISTEN, LogFormat, METRICS_TOKEN_ENV, TlsFiles, USER_TOKEN_ENV,
     WORKER_TOKEN_ENV,

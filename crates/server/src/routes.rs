@@ -21,6 +21,7 @@ use flyby_store::{CompletionCheck, Requeue, StoreError, WorkerInfo};
 use flyby_study::{TrainedResult, now_ms};
 use sha2::{Digest, Sha256};
 
+use crate::auth::User;
 use crate::error::AppError;
 use crate::extract::{Id, JsonBody, MetricsAuth, RawBody, UserAuth, WorkerAuth, media_type};
 use crate::metrics::OutcomeLabels;
@@ -134,22 +135,22 @@ fn file_error(path: &str, message: &str) -> ApiError {
     security(("user" = [])))]
 pub(crate) async fn submit_study(
     State(st): St,
-    _: UserAuth,
+    UserAuth(user): UserAuth,
     headers: HeaderMap,
     RawBody(body): RawBody,
 ) -> Res<Response> {
     let text = study_text(&headers, &body)?;
     let store = st.store.clone();
-    let (id, study) =
-        off_runtime(
-            async move { flyby_study::create_study(&store, &text, "submitted study", now_ms()).await },
-        )
-        .await??;
+    let owner = user.name.clone();
+    let (id, study) = off_runtime(async move {
+        flyby_study::create_study(&store, &text, "submitted study", &owner, now_ms()).await
+    })
+    .await??;
     let name = study.file.name.clone();
     st.remember_study(id, study);
     st.jobs_ready.notify_waiters();
     st.touch_study(id);
-    tracing::info!(study = id, name = %name, "study submitted");
+    tracing::info!(study = id, name = ?name, owner = %user.name, "study submitted");
     let mut r = (
         StatusCode::CREATED,
         Json(SubmitResponse {
@@ -163,6 +164,16 @@ pub(crate) async fn submit_study(
         r.headers_mut().insert(LOCATION, v);
     }
     Ok(r)
+}
+
+/// Study `id`, if `user` may see it; else `not_found`, as for a study that does not exist (a
+/// user learns nothing of another's studies, not even that they exist).
+async fn visible_study(st: &AppState, user: &User, id: i64) -> Res<()> {
+    let owner = st.store.study_owner(id).await?;
+    if !user.may_see(owner.as_deref()) {
+        return Err(StoreError::NotFound { what: "study", id }.into());
+    }
+    Ok(())
 }
 
 /// `?limit=&cursor=` of a list.
@@ -207,19 +218,26 @@ fn query<T>(
     security(("user" = [])))]
 pub(crate) async fn list_studies(
     State(st): St,
-    _: UserAuth,
+    UserAuth(user): UserAuth,
     q: Result<Query<PageQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Res<Json<StudyList>> {
     let q = query(q, &["limit", "cursor"])?;
     let page = flyby_api::Page::parse(q.limit, q.cursor.as_deref())?;
     Ok(Json(
-        flyby_study::report::list_page(&st.store, page.after, page.limit).await?,
+        flyby_study::report::list_page(
+            &st.store,
+            (!user.admin).then_some(&*user.name),
+            page.after,
+            page.limit,
+        )
+        .await?,
     ))
 }
 
 #[utoipa::path(get, path = "/v1/studies/{id}", tag = "studies", params(("id" = i64, Path)),
     responses((status = 200, body = StudyShow), (status = 404, body = ErrorBody)), security(("user" = [])))]
-pub(crate) async fn show_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<StudyShow>> {
+pub(crate) async fn show_study(State(st): St, UserAuth(user): UserAuth, Id(id): Id) -> Res<Json<StudyShow>> {
+    visible_study(&st, &user, id).await?;
     // It reads every candidate of the study: on the blocking pool, not a request thread.
     let store = st.store.clone();
     Ok(Json(
@@ -229,7 +247,12 @@ pub(crate) async fn show_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Js
 
 #[utoipa::path(get, path = "/v1/studies/{id}/generations", tag = "studies", params(("id" = i64, Path)),
     responses((status = 200, body = GenerationList), (status = 404, body = ErrorBody)), security(("user" = [])))]
-pub(crate) async fn study_generations(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<GenerationList>> {
+pub(crate) async fn study_generations(
+    State(st): St,
+    UserAuth(user): UserAuth,
+    Id(id): Id,
+) -> Res<Json<GenerationList>> {
+    visible_study(&st, &user, id).await?;
     Ok(Json(flyby_study::report::generations(&st.store, id).await?))
 }
 
@@ -250,10 +273,11 @@ pub(crate) struct CandidateQuery {
     security(("user" = [])))]
 pub(crate) async fn study_candidates(
     State(st): St,
-    _: UserAuth,
+    UserAuth(user): UserAuth,
     Id(id): Id,
     q: Result<Query<CandidateQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Res<Json<CandidateList>> {
+    visible_study(&st, &user, id).await?;
     let q = query(q, &["generation", "limit", "cursor"])?;
     let page = flyby_api::Page::parse(q.limit, q.cursor.as_deref())?;
     Ok(Json(
@@ -268,10 +292,11 @@ pub(crate) async fn study_candidates(
     security(("user" = [])))]
 pub(crate) async fn study_pareto(
     State(st): St,
-    _: UserAuth,
+    UserAuth(user): UserAuth,
     Id(id): Id,
     headers: HeaderMap,
 ) -> Res<Response> {
+    visible_study(&st, &user, id).await?;
     let accept = headers
         .get(ACCEPT)
         .and_then(|v| v.to_str().ok())
@@ -310,9 +335,14 @@ pub(crate) async fn study_pareto(
     responses((status = 200, body = CancelResponse), (status = 404, body = ErrorBody),
         (status = 409, body = ErrorBody, description = "The study already completed or failed")),
     security(("user" = [])))]
-pub(crate) async fn cancel_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<Json<CancelResponse>> {
+pub(crate) async fn cancel_study(
+    State(st): St,
+    UserAuth(user): UserAuth,
+    Id(id): Id,
+) -> Res<Json<CancelResponse>> {
+    visible_study(&st, &user, id).await?;
     st.store.cancel_study(id, now_ms()).await?;
-    tracing::info!(study = id, "study cancelled");
+    tracing::info!(study = id, by = %user.name, "study cancelled");
     let row = st.store.study(id).await?;
     Ok(Json(CancelResponse {
         id,
@@ -325,7 +355,15 @@ pub(crate) async fn cancel_study(State(st): St, _: UserAuth, Id(id): Id) -> Res<
         description = "The policy file (safetensors); its SHA-256 in `x-flyby-sha256`"),
         (status = 404, body = ErrorBody)),
     security(("user" = [])))]
-pub(crate) async fn candidate_policy(State(st): St, _: UserAuth, Id(id): Id) -> Res<Response> {
+pub(crate) async fn candidate_policy(State(st): St, UserAuth(user): UserAuth, Id(id): Id) -> Res<Response> {
+    let (_, owner) = st.store.candidate_owner(id).await?;
+    if !user.may_see(owner.as_deref()) {
+        return Err(StoreError::NotFound {
+            what: "candidate",
+            id,
+        }
+        .into());
+    }
     Ok(octets(flyby_study::report::policy(&st.store, id).await?))
 }
 
@@ -354,7 +392,7 @@ pub(crate) async fn register_worker(
             now,
         )
         .await?;
-    st.remember_worker(id, &r.name, now);
+    st.remember_worker(id, &r.name, &r.version, now);
     tracing::info!(worker = id, name = %r.name, cores = r.cores, gpu = ?r.gpu, backend = r.backend.as_str(), "worker registered");
     Ok(Json(RegisterResponse {
         worker_id: id,
@@ -387,7 +425,13 @@ pub(crate) async fn claim_job(
         ready.as_mut().enable();
         let now = now_ms();
         let lease_ms = st.config.lease_ms as i64;
-        if let Some(j) = st.store.claim_job(&owner, None, now, lease_ms).await? {
+        let token = crate::auth::lease_token().map_err(|e| AppError::new(ErrorCode::Internal, e))?;
+        let digest = sha256_hex(token.as_bytes());
+        if let Some(j) = st
+            .store
+            .claim_job(&owner, Some(&digest), None, now, lease_ms)
+            .await?
+        {
             st.metrics.claims.inc();
             tracing::info!(job = j.job_id, candidate = j.candidate_id, attempt = j.attempt, worker = %owner, "job claimed");
             let spec = serde_json::value::RawValue::from_string(j.payload_json).map_err(|e| {
@@ -407,6 +451,7 @@ pub(crate) async fn claim_job(
                 lease_expires_at: j.lease_expires_at,
                 lease_ms: st.config.lease_ms,
                 heartbeat_ms: st.config.heartbeat_ms(),
+                lease_token: token,
                 spec,
             })
             .into_response());
@@ -447,7 +492,14 @@ pub(crate) async fn heartbeat(
     let owner = st.worker_name(r.worker_id, now).await?;
     let expires = st
         .store
-        .heartbeat(job, r.attempt, Some(&owner), now, st.config.lease_ms as i64)
+        .heartbeat(
+            job,
+            r.attempt,
+            Some(&owner),
+            Some(&sha256_hex(r.lease_token.as_bytes())),
+            now,
+            st.config.lease_ms as i64,
+        )
         .await?;
     Ok(Json(HeartbeatResponse {
         lease_expires_at: expires,
@@ -468,11 +520,13 @@ pub(crate) async fn complete_job(
     JsonBody(r): JsonBody<CompleteRequest>,
 ) -> Res<Json<CompleteResponse>> {
     let now = now_ms();
-    let owner = st.worker_name(r.worker_id, now).await?;
+    let worker = st.worker(r.worker_id, now).await?;
+    let owner = worker.name.clone();
+    let digest = sha256_hex(r.lease_token.as_bytes());
     let row = st.store.job(job).await?;
     // Refused before the policy is decoded; accepted while this attempt holds the lease, or the
     // job was requeued after it and nobody claimed it again, or its result is stored already.
-    if row.completion(r.attempt, Some(&owner)) == CompletionCheck::Lost {
+    if row.completion(r.attempt, Some(&owner), Some(&digest)) == CompletionCheck::Lost {
         return Err(StoreError::LeaseLost {
             job,
             attempt: r.attempt,
@@ -492,8 +546,13 @@ pub(crate) async fn complete_job(
         metrics: r.metrics.into_iter().map(|m| m.get().to_string()).collect(),
         policy,
     };
-    let accepted =
-        flyby_study::accept_result(&st.store, &study, &row, r.attempt, Some(&owner), &result, now).await?;
+    let who = flyby_study::Delivery {
+        owner: Some(&owner),
+        token_sha256: Some(&digest),
+        by: &worker.name,
+        version: &worker.version,
+    };
+    let accepted = flyby_study::accept_result(&st.store, &study, &row, r.attempt, &who, &result, now).await?;
     let objectives = accepted.objectives;
     if accepted.fresh {
         st.metrics.completions.inc();
@@ -530,7 +589,15 @@ pub(crate) async fn fail_job(
     };
     let requeued = st
         .store
-        .fail_job(job, r.attempt, Some(&owner), &r.reason, how, now)
+        .fail_job(
+            job,
+            r.attempt,
+            Some(&owner),
+            Some(&sha256_hex(r.lease_token.as_bytes())),
+            &r.reason,
+            how,
+            now,
+        )
         .await?;
     st.metrics.failures.inc();
     if requeued {
@@ -539,6 +606,18 @@ pub(crate) async fn fail_job(
     st.touch_study(study);
     tracing::warn!(job, worker = %owner, requeued, hand_back = r.hand_back, reason = %r.reason, "job failed");
     Ok(Json(FailResponse { requeued }))
+}
+
+/// Grid nodes of an uploaded rotor table re-solved before it is kept (with the largest two):
+/// about 10 ms of BEM solves, and a table changed at one node in ten is caught with
+/// probability 1 - 0.9^64 > 0.998.
+const TABLE_CHECK_NODES: usize = 64;
+
+/// The seed of one upload's node sample: from the operating system, so an uploader cannot
+/// know which nodes will be checked (logged with a refusal, so it can be replayed).
+fn table_check_seed() -> Res<u64> {
+    let token = crate::auth::lease_token().map_err(|e| AppError::new(ErrorCode::Internal, e))?;
+    u64::from_str_radix(&token[..16], 16).map_err(|e| AppError::new(ErrorCode::Internal, e.to_string()))
 }
 
 /// A rotor table key ([`flyby_sim::TableKey`]'s text form, `rt1-` and 64 hex digits).
@@ -581,18 +660,37 @@ pub(crate) async fn put_table(
     RawBody(body): RawBody,
 ) -> Res<Json<TableStored>> {
     let key = table_key(&key)?;
-    // The bytes must be a table, and the table the one the key names.
-    let cache = flyby_sim::TableCache::default();
-    cache
-        .insert_bytes(&body)
-        .map_err(|e| AppError(ApiError::invalid("body", e.to_string())))?;
-    if !cache.contains(&key) {
+    // Only a table a queued job needs, and only once its numbers are the rotor's: every later
+    // worker flies on the stored copy.
+    let Some(vehicle) = st.table_need(&key).await? else {
         return Err(AppError(ApiError::invalid(
             "key",
-            "the table is not the one this key names (another rotor geometry or grid)",
+            "no job of this server needs this rotor table",
         )));
+    };
+    let text = key.to_string();
+    if st.store.rotor_table(&text).await?.is_some() {
+        return Ok(Json(TableStored {
+            key: text,
+            stored: false,
+        }));
     }
-    let key = key.to_string();
+    let seed = table_check_seed()?;
+    let (bytes, checked) = {
+        let key = key.clone();
+        tokio::task::spawn_blocking(move || {
+            let r = vehicle.verify_rotor_table(&key, &body, TABLE_CHECK_NODES, seed);
+            (body, r)
+        })
+        .await
+        .map_err(|e| AppError::new(ErrorCode::Internal, format!("table check: {e}")))?
+    };
+    if let Err(e) = checked {
+        tracing::warn!(key = %text, seed, error = %e, "rotor table upload refused");
+        return Err(AppError(ApiError::invalid("body", e.to_string())));
+    }
+    let body = bytes;
+    let key = text;
     let stored = st.store.rotor_table(&key).await?.is_none();
     if stored {
         st.store.put_rotor_table(&key, &body, now_ms()).await?;

@@ -22,8 +22,11 @@ pub(crate) struct AppState {
     pub metrics: Metrics,
     /// Validated study files by id (a study's file never changes once stored).
     studies: Mutex<HashMap<i64, Arc<Study>>>,
-    /// Registered workers: id -> (name, last request, unix ms).
-    workers: Mutex<HashMap<i64, (Arc<str>, i64)>>,
+    /// The rotor tables the jobs queued so far need: key -> a vehicle with that rotor, and the
+    /// last job id read into it.
+    table_needs: tokio::sync::Mutex<(HashMap<flyby_sim::TableKey, Arc<flyby_sim::VehicleSpec>>, i64)>,
+    /// Registered workers: id -> who it is, and its last request (unix ms).
+    workers: Mutex<HashMap<i64, (KnownWorker, i64)>>,
     /// Woken when jobs are queued (new study, next generation, requeue): waiting claims retry.
     pub jobs_ready: Notify,
     /// Woken when a result or failure arrives: the orchestrator looks for finished generations.
@@ -52,6 +55,7 @@ impl AppState {
             metrics: Metrics::new(),
             studies: Mutex::new(HashMap::new()),
             workers: Mutex::new(HashMap::new()),
+            table_needs: tokio::sync::Mutex::new((HashMap::new(), 0)),
             jobs_ready: Notify::new(),
             results_arrived: Notify::new(),
             touched: Mutex::new(std::collections::HashSet::new()),
@@ -77,28 +81,70 @@ impl AppState {
         lock(&self.studies).insert(id, Arc::new(study));
     }
 
-    pub(crate) fn remember_worker(&self, id: i64, name: &str, now: i64) {
-        lock(&self.workers).insert(id, (Arc::from(name), now));
+    pub(crate) fn remember_worker(&self, id: i64, name: &str, version: &str, now: i64) {
+        let known = KnownWorker {
+            name: Arc::from(name),
+            version: Arc::from(version),
+        };
+        lock(&self.workers).insert(id, (known, now));
     }
 
-    /// The name (the lease owner) of registered worker `id`, noting that it was seen `now`;
+    /// Registered worker `id` (its name is the lease owner), noting that it was seen `now`;
     /// `unknown_worker` if it never registered.
-    pub(crate) async fn worker_name(&self, id: i64, now: i64) -> Result<Arc<str>, AppError> {
+    pub(crate) async fn worker(&self, id: i64, now: i64) -> Result<KnownWorker, AppError> {
         if let Some(e) = lock(&self.workers).get_mut(&id) {
             e.1 = now;
             return Ok(e.0.clone());
         }
         match self.store.worker(id).await? {
             Some(w) => {
-                let name: Arc<str> = Arc::from(w.info.name.as_str());
-                lock(&self.workers).insert(id, (name.clone(), now));
-                Ok(name)
+                let known = KnownWorker {
+                    name: Arc::from(w.info.name.as_str()),
+                    version: Arc::from(w.info.version.as_deref().unwrap_or("unknown")),
+                };
+                lock(&self.workers).insert(id, (known.clone(), now));
+                Ok(known)
             }
             None => Err(AppError::new(
                 flyby_api::ErrorCode::UnknownWorker,
                 format!("worker {id} is not registered (POST /v1/workers/register first)"),
             )),
         }
+    }
+
+    /// A vehicle of a job this server queued whose rotor table is `key` (`None`: no job needs
+    /// it). Reads the jobs queued since the last call.
+    pub(crate) async fn table_need(
+        &self,
+        key: &flyby_sim::TableKey,
+    ) -> Result<Option<Arc<flyby_sim::VehicleSpec>>, AppError> {
+        let mut g = self.table_needs.lock().await;
+        if let Some(v) = g.0.get(key) {
+            return Ok(Some(v.clone()));
+        }
+        loop {
+            let page = self.store.job_payloads_after(g.1, 1_000).await?;
+            let Some(&(last, _)) = page.last() else {
+                break;
+            };
+            for (_, payload) in &page {
+                // a payload is a CandidateSpec (the orchestrator wrote it); one that does not
+                // read needs no table anyone could upload
+                let Ok(spec) = serde_json::from_str::<flyby_codesign::CandidateSpec>(payload) else {
+                    continue;
+                };
+                if let Ok(k) = spec.vehicle.rotor_table_key() {
+                    g.0.entry(k).or_insert_with(|| Arc::new(spec.vehicle));
+                }
+            }
+            g.1 = last;
+        }
+        Ok(g.0.get(key).cloned())
+    }
+
+    /// The name of registered worker `id` (the lease owner); see [`AppState::worker`].
+    pub(crate) async fn worker_name(&self, id: i64, now: i64) -> Result<Arc<str>, AppError> {
+        Ok(self.worker(id, now).await?.name)
     }
 
     /// Workers that made a request at or after `since` (unix ms).
@@ -165,4 +211,13 @@ where
     tokio::task::spawn_blocking(move || handle.block_on(f))
         .await
         .map_err(|e| AppError::new(flyby_api::ErrorCode::Internal, format!("background task: {e}")))
+}
+
+/// A registered worker as the server remembers it.
+#[derive(Clone, Debug)]
+pub(crate) struct KnownWorker {
+    /// Its registered name: the owner of its leases, and `completed_by` of its results.
+    pub name: Arc<str>,
+    /// The version it registered with.
+    pub version: Arc<str>,
 }

@@ -7,8 +7,9 @@
 
 mod common;
 
-use common::{App, TINY, USER, WORKER};
+use common::{ALICE, App, BOB, TINY, USER, WORKER};
 use serde_json::{Value, json};
+use tower::ServiceExt;
 
 /// Everything a user or worker can get wrong, each with its status and code, and the database
 /// (as the API shows it) unchanged afterwards.
@@ -38,6 +39,9 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
     assert_eq!(status, 200, "{job}");
     let job_id = job["job_id"].as_i64().unwrap();
     let seed = job["spec"]["seeds"][0].as_u64().unwrap();
+    let tok = job["lease_token"].as_str().unwrap().to_string();
+    assert_eq!(tok.len(), 64, "{job}");
+    let forged = "0".repeat(64);
     let snapshot = || async {
         json!({
             "studies": server.get("/v1/studies").await,
@@ -50,14 +54,14 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
     let u = |p: &str| p.to_string();
     let json_body = |v: Value| Some(("application/json", serde_json::to_vec(&v).unwrap()));
     let complete = json!({
-        "worker_id": other["worker_id"], "attempt": 1, "objectives": {"mean_return": 1.0},
+        "worker_id": other["worker_id"], "attempt": 1, "lease_token": tok, "objectives": {"mean_return": 1.0},
         "seeds": [{}], "policy_seed": 1, "wall_s": 1.0, "metrics": [], "policy": "AAAA",
     });
     let big = vec![b'x'; 100_000];
     // A completion from the lease holder, with one part varied per case.
     let from_me = |objectives: Value, policy_seed: u64, policy: &str| {
         json_body(json!({
-            "worker_id": me, "attempt": 1, "objectives": objectives, "seeds": [{}],
+            "worker_id": me, "attempt": 1, "lease_token": tok, "objectives": objectives, "seeds": [{}],
             "policy_seed": policy_seed, "wall_s": 1.0, "metrics": [], "policy": policy,
         }))
     };
@@ -174,7 +178,7 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
             "heartbeat for a job leased to someone else",
             u(&format!("/v1/jobs/{job_id}/heartbeat")),
             Some(WORKER),
-            json_body(json!({"worker_id": other["worker_id"], "attempt": 1})),
+            json_body(json!({"worker_id": other["worker_id"], "attempt": 1, "lease_token": tok})),
             409,
             "lease_lost",
             None,
@@ -183,7 +187,9 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
             "failure for a job leased to someone else",
             u(&format!("/v1/jobs/{job_id}/fail")),
             Some(WORKER),
-            json_body(json!({"worker_id": other["worker_id"], "attempt": 1, "reason": "x", "retry": false})),
+            json_body(
+                json!({"worker_id": other["worker_id"], "attempt": 1, "lease_token": tok, "reason": "x", "retry": false}),
+            ),
             409,
             "lease_lost",
             None,
@@ -193,7 +199,7 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
             u(&format!("/v1/jobs/{job_id}/fail")),
             Some(WORKER),
             json_body(
-                json!({"worker_id": me, "attempt": 1, "reason": "x", "retry": false, "hand_back": true}),
+                json!({"worker_id": me, "attempt": 1, "lease_token": tok, "reason": "x", "retry": false, "hand_back": true}),
             ),
             422,
             "invalid_value",
@@ -203,16 +209,61 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
             "the right worker with a stale attempt",
             u(&format!("/v1/jobs/{job_id}/fail")),
             Some(WORKER),
-            json_body(json!({"worker_id": me, "attempt": 2, "reason": "x", "retry": false})),
+            json_body(
+                json!({"worker_id": me, "attempt": 2, "lease_token": tok, "reason": "x", "retry": false}),
+            ),
             409,
             "lease_lost",
             None,
         ),
         (
+            "the holder's worker id and attempt with a forged lease token: heartbeat",
+            u(&format!("/v1/jobs/{job_id}/heartbeat")),
+            Some(WORKER),
+            json_body(json!({"worker_id": me, "attempt": 1, "lease_token": forged})),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "the holder's worker id and attempt with a forged lease token: failure",
+            u(&format!("/v1/jobs/{job_id}/fail")),
+            Some(WORKER),
+            json_body(
+                json!({"worker_id": me, "attempt": 1, "lease_token": forged, "reason": "x", "retry": false}),
+            ),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "the holder's worker id and attempt with a forged lease token: completion",
+            u(&format!("/v1/jobs/{job_id}/complete")),
+            Some(WORKER),
+            json_body({
+                let mut c = complete.clone();
+                c["worker_id"] = json!(me);
+                c["lease_token"] = json!(forged);
+                c
+            }),
+            409,
+            "lease_lost",
+            None,
+        ),
+        (
+            "a lease token that is not one",
+            u(&format!("/v1/jobs/{job_id}/heartbeat")),
+            Some(WORKER),
+            json_body(json!({"worker_id": me, "attempt": 1, "lease_token": "ABC"})),
+            422,
+            "invalid_value",
+            Some("lease_token"),
+        ),
+        (
             "an unknown job",
             u("/v1/jobs/999999/heartbeat"),
             Some(WORKER),
-            json_body(json!({"worker_id": me, "attempt": 1})),
+            json_body(json!({"worker_id": me, "attempt": 1, "lease_token": tok})),
             404,
             "not_found",
             None,
@@ -422,13 +473,13 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
             Some("key"),
         ),
         (
-            "a table that is not a table",
+            "a table no job needs",
             u("/v1/rotor-tables/rt1-0000000000000000000000000000000000000000000000000000000000000000"),
             Some(WORKER),
             Some(("application/octet-stream", b"junk".to_vec())),
             422,
             "invalid_value",
-            Some("body"),
+            Some("key"),
         ),
         (
             "a table nobody stored",
@@ -469,7 +520,7 @@ async fn bad_input_gets_the_right_error_and_changes_nothing() {
         .post_json(
             &format!("/v1/jobs/{job_id}/heartbeat"),
             WORKER,
-            &json!({"worker_id": me, "attempt": 1}),
+            &json!({"worker_id": me, "attempt": 1, "lease_token": tok}),
         )
         .await;
     assert_eq!(
@@ -524,7 +575,7 @@ async fn a_retried_completion_is_answered_again_and_a_hand_back_is_free() {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     let body = json!({
-        "worker_id": me, "attempt": job["attempt"], "objectives": r.objectives,
+        "worker_id": me, "attempt": job["attempt"], "lease_token": job["lease_token"], "objectives": r.objectives,
         "objective_stderr": r.objective_stderr, "seeds": r.seeds, "policy_seed": r.policy_seed,
         "wall_s": r.wall_s, "metrics": metrics,
         "policy": base64::engine::general_purpose::STANDARD.encode(r.policy.to_bytes().unwrap()),
@@ -558,6 +609,12 @@ async fn a_retried_completion_is_answered_again_and_a_hand_back_is_free() {
         (&json!("evaluated"), &json!(1), &json!(0)),
         "{cand}"
     );
+    // The result records who produced it.
+    assert_eq!(
+        (&cand["completed_by"], &cand["worker_version"]),
+        (&json!("w-retry"), &json!("0.1.0")),
+        "{cand}"
+    );
     // Another worker's copy of that result is still refused.
     let (_, other) = server
         .post_json(
@@ -582,7 +639,8 @@ async fn a_retried_completion_is_answered_again_and_a_hand_back_is_free() {
         .post_json(
             &format!("/v1/jobs/{next_id}/fail"),
             WORKER,
-            &json!({"worker_id": me, "attempt": next["attempt"], "reason": "interrupted: the worker is stopping",
+            &json!({"worker_id": me, "attempt": next["attempt"], "lease_token": next["lease_token"],
+                "reason": "interrupted: the worker is stopping",
                 "retry": true, "hand_back": true}),
         )
         .await;
@@ -703,4 +761,253 @@ async fn lists_come_in_pages_that_join_into_the_whole_list() {
         assert_eq!(joined, whole, "{path}");
         assert_eq!(pages, whole.len().div_ceil(2), "{path}");
     }
+}
+
+/// Studies belong to the user token that submitted them: a named user lists, reads, cancels
+/// and downloads only its own (another's answers 404, as a study that does not exist); the
+/// admin (an unnamed token) sees every one. A worker that registers a name already registered
+/// gets that worker's id, yet cannot touch its lease without the claim's token; an objective
+/// outside what it can physically be is refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn studies_have_owners_leases_their_token_and_objectives_their_range() {
+    let server = App::new(64 << 20).await;
+    let with_success = TINY.replace("name = \"mean_return\"", "name = \"success_rate\"");
+    let alices = server.submit_as(ALICE, &with_success).await;
+    let bobs = server.submit_as(BOB, TINY).await;
+    let list = |token: &'static str| {
+        let server = &server;
+        async move {
+            let (status, v) = server.call("GET", "/v1/studies", Some(token), None).await;
+            assert_eq!(status, 200, "{v}");
+            v["studies"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|s| {
+                    (
+                        s["id"].as_i64().unwrap(),
+                        s["owner"].as_str().unwrap().to_string(),
+                    )
+                })
+                .collect::<Vec<_>>()
+        }
+    };
+    assert_eq!(list(ALICE).await, [(alices, "alice".to_string())]);
+    assert_eq!(list(BOB).await, [(bobs, "bob".to_string())]);
+    assert_eq!(
+        list(USER).await,
+        [(alices, "alice".to_string()), (bobs, "bob".to_string())]
+    );
+    for path in [
+        format!("/v1/studies/{bobs}"),
+        format!("/v1/studies/{bobs}/candidates"),
+        format!("/v1/studies/{bobs}/generations"),
+        format!("/v1/studies/{bobs}/pareto"),
+    ] {
+        let (status, v) = server.call("GET", &path, Some(ALICE), None).await;
+        assert_eq!(
+            (status, v["error"]["code"].as_str()),
+            (404, Some("not_found")),
+            "{path}: {v}"
+        );
+    }
+    let (status, v) = server
+        .post_json(&format!("/v1/studies/{bobs}/cancel"), ALICE, &json!({}))
+        .await;
+    assert_eq!(
+        (status, v["error"]["code"].as_str()),
+        (404, Some("not_found")),
+        "{v}"
+    );
+    let (status, v) = server
+        .call("GET", &format!("/v1/studies/{bobs}"), Some(BOB), None)
+        .await;
+    assert_eq!(
+        (status, v["status"].as_str(), v["owner"].as_str()),
+        (200, Some("running"), Some("bob")),
+        "{v}"
+    );
+
+    // Two holders of the worker secret register the same name: the same id, not the same lease.
+    let register = || async {
+        let (status, reg) = server
+            .post_json(
+                "/v1/workers/register",
+                WORKER,
+                &json!({"name": "gpu-7", "cores": 2, "backend": "cpu", "version": "0.1.0"}),
+            )
+            .await;
+        assert_eq!(status, 200, "{reg}");
+        reg["worker_id"].as_i64().unwrap()
+    };
+    let (me, impostor) = (register().await, register().await);
+    assert_eq!(me, impostor);
+    let (status, job) = server
+        .post_json("/v1/jobs/claim", WORKER, &json!({"worker_id": me}))
+        .await;
+    assert_eq!(status, 200, "{job}");
+    assert_eq!(job["study_id"], alices, "{job}");
+    let (job_id, tok) = (job["job_id"].as_i64().unwrap(), job["lease_token"].clone());
+    let mut guesses = 0;
+    for guess in ["0".repeat(64), "f".repeat(64), {
+        let mut t = tok.as_str().unwrap().to_string();
+        let last = if t.ends_with('0') { "1" } else { "0" };
+        t.replace_range(63..64, last);
+        t
+    }] {
+        let (status, v) = server
+            .post_json(
+                &format!("/v1/jobs/{job_id}/heartbeat"),
+                WORKER,
+                &json!({"worker_id": impostor, "attempt": job["attempt"], "lease_token": guess}),
+            )
+            .await;
+        assert_eq!(
+            (status, v["error"]["code"].as_str()),
+            (409, Some("lease_lost")),
+            "{v}"
+        );
+        guesses += 1;
+    }
+    assert_eq!(guesses, 3);
+    let (status, v) = server
+        .post_json(
+            &format!("/v1/jobs/{job_id}/heartbeat"),
+            WORKER,
+            &json!({"worker_id": me, "attempt": job["attempt"], "lease_token": tok}),
+        )
+        .await;
+    assert_eq!(status, 200, "{v}");
+
+    // success_rate is a fraction: 5 (or below 0) is not a measurement, and nothing is stored.
+    let before = server.get(&format!("/v1/studies/{alices}/candidates")).await;
+    let seed = job["spec"]["seeds"][0].clone();
+    for bad in [5.0, -0.25] {
+        let (status, v) = server
+            .post_json(
+                &format!("/v1/jobs/{job_id}/complete"),
+                WORKER,
+                &json!({"worker_id": me, "attempt": job["attempt"], "lease_token": tok,
+                    "objectives": {"success_rate": bad}, "seeds": [{"eval": {"success_rate": 1.0}}],
+                    "policy_seed": seed, "wall_s": 1.0, "metrics": [], "policy": "AAAA"}),
+            )
+            .await;
+        assert_eq!(
+            (status, v["error"]["code"].as_str(), v["error"]["field"].as_str()),
+            (422, Some("invalid_value"), Some("objectives.success_rate")),
+            "{v}"
+        );
+        assert!(
+            v["error"]["message"].as_str().unwrap().contains("in [0, 1]"),
+            "{v}"
+        );
+    }
+    assert_eq!(
+        server.get(&format!("/v1/studies/{alices}/candidates")).await,
+        before
+    );
+
+    // A candidate's policy is its study owner's (and the admin's) to download.
+    let cand = job["candidate_id"].as_i64().unwrap();
+    let (status, v) = server
+        .call("GET", &format!("/v1/candidates/{cand}/policy"), Some(BOB), None)
+        .await;
+    assert_eq!(
+        (status, v["error"]["code"].as_str()),
+        (404, Some("not_found")),
+        "{v}"
+    );
+}
+
+/// A rotor table upload is kept only when a queued job needs its key and its numbers are the
+/// rotor's own: a table with doubled thrust (in the unhashed JSON form anyone can write) is
+/// refused naming a node and the BEM value, a table for another key too; the real one is
+/// stored once and served back byte for byte.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_forged_rotor_table_is_refused_and_the_real_one_kept() {
+    let server = App::new(64 << 20).await;
+    server.submit(TINY).await;
+    let (_, reg) = server
+        .post_json(
+            "/v1/workers/register",
+            WORKER,
+            &json!({"name": "w-tables", "cores": 2, "backend": "cpu", "version": "0.1.0"}),
+        )
+        .await;
+    let (status, job) = server
+        .post_json("/v1/jobs/claim", WORKER, &json!({"worker_id": reg["worker_id"]}))
+        .await;
+    assert_eq!(status, 200, "{job}");
+    let spec: flyby_codesign::CandidateSpec = serde_json::from_value(job["spec"].clone()).unwrap();
+    let key = spec.vehicle.rotor_table_key().unwrap();
+    let (real, forged) = tokio::task::spawn_blocking(move || {
+        let cache = flyby_sim::TableCache::default();
+        let vehicle = spec.vehicle(&cache).unwrap();
+        let t = vehicle.table();
+        let vs = t.spec().v_nodes().unwrap();
+        let n_w = t.spec().omega_cells + 1;
+        let (mut thrust, mut torque) = (Vec::new(), Vec::new());
+        for i in 0..vs.len() {
+            for j in 0..n_w {
+                let [th, q] = t.node(i, j).unwrap();
+                thrust.push(2.0 * th);
+                torque.push(q);
+            }
+        }
+        let forged = json!({
+            "format": flyby_rotor::TABLE_FORMAT, "version": 1,
+            "geometry_hash": t.geometry_hash(), "spec": t.spec(),
+            "thrust_n": thrust, "torque_nm": torque,
+        });
+        (vehicle.table_bytes(), serde_json::to_vec(&forged).unwrap())
+    })
+    .await
+    .unwrap();
+    let path = format!("/v1/rotor-tables/{key}");
+    let put = |bytes: Vec<u8>, path: String| {
+        let server = &server;
+        async move {
+            server
+                .call(
+                    "PUT",
+                    &path,
+                    Some(WORKER),
+                    Some(("application/octet-stream", bytes)),
+                )
+                .await
+        }
+    };
+    let (status, v) = put(forged, path.clone()).await;
+    assert_eq!(
+        (status, v["error"]["code"].as_str(), v["error"]["field"].as_str()),
+        (422, Some("invalid_value"), Some("body")),
+        "{v}"
+    );
+    let msg = v["error"]["message"].as_str().unwrap();
+    assert!(msg.contains("thrust") && msg.contains("BEM solve"), "{msg}");
+    let (status, v) = server.call("GET", &path, Some(WORKER), None).await;
+    assert_eq!(status, 404, "a refused table was stored: {v}");
+    // the real table under a key no job needs: refused on the key
+    let other = format!("/v1/rotor-tables/rt1-{}", "ab".repeat(32));
+    let (status, v) = put(real.clone(), other).await;
+    assert_eq!((status, v["error"]["field"].as_str()), (422, Some("key")), "{v}");
+    let (status, v) = put(real.clone(), path.clone()).await;
+    assert_eq!((status, &v["stored"]), (200, &json!(true)), "{v}");
+    let (status, v) = put(real.clone(), path.clone()).await;
+    assert_eq!((status, &v["stored"]), (200, &json!(false)), "{v}");
+    let resp = server
+        .router
+        .clone()
+        .oneshot(
+            axum::http::Request::builder()
+                .uri(&path)
+                .header("authorization", format!("Bearer {WORKER}"))
+                .body(axum::body::Body::empty())
+                .unwrap(),
+        )
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), 200);
+    let back = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    assert_eq!(back.as_ref(), real.as_slice());
 }

@@ -8,6 +8,7 @@ use sqlx::sqlite::{SqliteConnection, SqliteRow};
 const SELECT_CANDIDATE: &str = "SELECT c.id, c.study_id, c.generation, c.evo_id, c.genome_json, \
      c.vehicle_json, c.objectives_json, c.objective_stderr_json, c.margins_json, c.metrics_summary_json, c.rank, \
      c.crowding, c.status, c.failure_reason, c.policy_id, c.created_at, c.updated_at, \
+     c.completed_by, c.worker_version, \
      j.id AS job_id, j.state AS job_state, j.attempt, j.max_attempts, j.charged, j.lease_owner, \
      j.lease_expires_at, j.last_error \
      FROM candidates c LEFT JOIN jobs j ON j.candidate_id = c.id";
@@ -41,6 +42,8 @@ impl Store {
             lease_owner: self.get(row, "lease_owner")?,
             lease_expires_at: self.get(row, "lease_expires_at")?,
             last_error: self.get(row, "last_error")?,
+            completed_by: self.get(row, "completed_by")?,
+            worker_version: self.get(row, "worker_version")?,
         })
     }
 

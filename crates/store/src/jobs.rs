@@ -13,11 +13,13 @@ impl Store {
     /// whatever the number of finished jobs). Sets the lease to `now + lease_ms`, bumps the
     /// attempt, records `owner` as its `last_owner` and marks the candidate running, in one
     /// transaction around one `UPDATE ... RETURNING`. An expired lease taken over this way is
-    /// charged as its expiry would be (not when it had the boot grace). `None` when nothing
-    /// is claimable.
+    /// charged as its expiry would be (not when it had the boot grace). `token_sha256` (the
+    /// digest of the server's per-claim lease token; `None` for a local runner) replaces the
+    /// previous attempt's. `None` when nothing is claimable.
     pub async fn claim_job(
         &self,
         owner: &str,
+        token_sha256: Option<&str>,
         study: Option<i64>,
         now: i64,
         lease_ms: i64,
@@ -33,7 +35,7 @@ impl Store {
             // SET's right-hand sides see the row before the update: `state = 'leased'` is the
             // expired lease being taken over.
             "UPDATE jobs SET state = 'leased', lease_owner = ?1, last_owner = ?1, \
-             lease_expires_at = ?2 + ?3, attempt = attempt + 1, \
+             lease_expires_at = ?2 + ?3, attempt = attempt + 1, lease_token_sha256 = ?5, \
              charged = charged + CASE WHEN state = 'leased' AND boot_grace = 0 THEN 1 ELSE 0 END, \
              boot_grace = 0, updated_at = ?2 \
              WHERE id = COALESCE( \
@@ -52,6 +54,7 @@ impl Store {
         .bind(now)
         .bind(lease_ms)
         .bind(study)
+        .bind(token_sha256)
         .fetch_optional(&mut *tx)
         .await
         .map_err(self.e())?;
@@ -83,11 +86,22 @@ impl Store {
         Ok(Some(job))
     }
 
+    /// At most `limit` jobs with ids above `after`, by id: (job id, payload JSON). For
+    /// indexing what jobs need (the server's rotor-table keys) without re-reading old ones.
+    pub async fn job_payloads_after(&self, after: i64, limit: u32) -> Result<Vec<(i64, String)>> {
+        sqlx::query_as("SELECT id, payload_json FROM jobs WHERE id > ?1 ORDER BY id LIMIT ?2")
+            .bind(after)
+            .bind(i64::from(limit))
+            .fetch_all(&self.pool)
+            .await
+            .map_err(self.e())
+    }
+
     /// One job, with its candidate's vehicle summary; `NotFound` if there is none.
     pub async fn job(&self, id: i64) -> Result<JobRow> {
         let row = sqlx::query(
             "SELECT j.id, j.candidate_id, j.study_id, j.state, j.attempt, j.max_attempts, j.charged, \
-             j.lease_owner, j.lease_expires_at, j.last_owner, j.payload_json, c.vehicle_json FROM jobs j \
+             j.lease_owner, j.lease_expires_at, j.last_owner, j.lease_token_sha256, j.payload_json, c.vehicle_json FROM jobs j \
              JOIN candidates c ON c.id = j.candidate_id WHERE j.id = ?1",
         )
         .bind(id)
@@ -106,13 +120,14 @@ impl Store {
             lease_owner: self.get(&row, "lease_owner")?,
             lease_expires_at: self.get(&row, "lease_expires_at")?,
             last_owner: self.get(&row, "last_owner")?,
+            lease_token_sha256: self.get(&row, "lease_token_sha256")?,
             payload_json: self.get(&row, "payload_json")?,
             vehicle_json: self.get(&row, "vehicle_json")?,
         })
     }
 
-    /// Extends the lease of `job` to `now + lease_ms` if `attempt` (of `owner`,
-    /// when given) still holds it (even past its expiry, as long as no one
+    /// Extends the lease of `job` to `now + lease_ms` if `attempt` (of `owner` and with the
+    /// claim's token digest, when given) still holds it (even past its expiry, as long as no one
     /// re-claimed it); `LeaseLost` otherwise, `NotFound` for an unknown job.
     /// Ends the lease's boot grace (its holder is alive: a later expiry is charged).
     /// Returns the new expiry.
@@ -121,6 +136,7 @@ impl Store {
         job: i64,
         attempt: u32,
         owner: Option<&str>,
+        token_sha256: Option<&str>,
         now: i64,
         lease_ms: i64,
     ) -> Result<i64> {
@@ -132,13 +148,15 @@ impl Store {
         }
         let done = sqlx::query(
             "UPDATE jobs SET lease_expires_at = ?3 + ?4, boot_grace = 0, updated_at = ?3 \
-             WHERE id = ?1 AND attempt = ?2 AND state = 'leased' AND (?5 IS NULL OR lease_owner = ?5)",
+             WHERE id = ?1 AND attempt = ?2 AND state = 'leased' AND (?5 IS NULL OR lease_owner = ?5) \
+             AND (?6 IS NULL OR lease_token_sha256 = ?6)",
         )
         .bind(job)
         .bind(i64::from(attempt))
         .bind(now)
         .bind(lease_ms)
         .bind(owner)
+        .bind(token_sha256)
         .execute(&self.writer)
         .await
         .map_err(self.e())?;
@@ -180,17 +198,19 @@ impl Store {
         Ok(done.rows_affected())
     }
 
-    /// Inside a transaction: `job` must be leased by `attempt` (and by `owner`,
-    /// when given). Returns (candidate id, max_attempts, charged attempts).
+    /// Inside a transaction: `job` must be leased by `attempt` (and by `owner`, with the
+    /// claim's token digest, when given). Returns (candidate id, max_attempts, charged attempts).
     async fn fence(
         &self,
         conn: &mut SqliteConnection,
         job: i64,
         attempt: u32,
         owner: Option<&str>,
+        token_sha256: Option<&str>,
     ) -> Result<(i64, u32, u32)> {
         let row = sqlx::query(
-            "SELECT candidate_id, state, attempt, max_attempts, charged, lease_owner FROM jobs WHERE id = ?1",
+            "SELECT candidate_id, state, attempt, max_attempts, charged, lease_owner, lease_token_sha256 \
+             FROM jobs WHERE id = ?1",
         )
         .bind(job)
         .fetch_optional(&mut *conn)
@@ -201,7 +221,9 @@ impl Store {
         let current = self.get_u32(&row, "attempt")?;
         let holder: Option<String> = self.get(&row, "lease_owner")?;
         let owner_ok = owner.is_none_or(|o| holder.as_deref() == Some(o));
-        if state != JobState::Leased || current != attempt || !owner_ok {
+        let token: Option<String> = self.get(&row, "lease_token_sha256")?;
+        let token_ok = token_sha256.is_none_or(|t| token.as_deref() == Some(t));
+        if state != JobState::Leased || current != attempt || !owner_ok || !token_ok {
             return Err(StoreError::LeaseLost { job, attempt });
         }
         Ok((
@@ -226,6 +248,7 @@ impl Store {
         job: i64,
         attempt: u32,
         owner: Option<&str>,
+        token_sha256: Option<&str>,
         r: &JobOutcome,
         now: i64,
     ) -> Result<Completion> {
@@ -234,6 +257,7 @@ impl Store {
         let candidate: Option<i64> = sqlx::query_scalar(
             "UPDATE jobs SET state = 'done', lease_owner = NULL, lease_expires_at = NULL, \
              boot_grace = 0, updated_at = ?2 WHERE id = ?1 AND attempt = ?3 \
+             AND (?5 IS NULL OR lease_token_sha256 = ?5) \
              AND ((state = 'leased' AND (?4 IS NULL OR lease_owner = ?4)) \
                OR (state = 'queued' AND (?4 IS NULL OR last_owner = ?4))) \
              RETURNING candidate_id",
@@ -242,6 +266,7 @@ impl Store {
         .bind(now)
         .bind(i64::from(attempt))
         .bind(owner)
+        .bind(token_sha256)
         .fetch_optional(&mut *tx)
         .await
         .map_err(self.e())?;
@@ -252,11 +277,12 @@ impl Store {
                 // transaction rolls back when dropped).
                 let stored: Option<i64> = sqlx::query_scalar(
                     "SELECT id FROM jobs WHERE id = ?1 AND state = 'done' AND attempt = ?2 \
-                     AND (?3 IS NULL OR last_owner = ?3)",
+                     AND (?3 IS NULL OR last_owner = ?3) AND (?4 IS NULL OR lease_token_sha256 = ?4)",
                 )
                 .bind(job)
                 .bind(i64::from(attempt))
                 .bind(owner)
+                .bind(token_sha256)
                 .fetch_optional(&mut *tx)
                 .await
                 .map_err(self.e())?;
@@ -265,7 +291,7 @@ impl Store {
                 }
                 // Names the refusal (NotFound or LeaseLost); a fence that passes here would
                 // contradict the statement above.
-                self.fence(&mut tx, job, attempt, owner).await?;
+                self.fence(&mut tx, job, attempt, owner, token_sha256).await?;
                 return Err(invalid(
                     "complete",
                     format!("job {job} changed during its completion"),
@@ -293,7 +319,7 @@ impl Store {
             "UPDATE candidates SET status = 'evaluated', objectives_json = ?2, \
              vehicle_json = COALESCE(?3, vehicle_json), margins_json = COALESCE(?4, margins_json), \
              metrics_summary_json = ?5, policy_id = ?6, failure_reason = NULL, updated_at = ?7, \
-             objective_stderr_json = ?8 WHERE id = ?1",
+             objective_stderr_json = ?8, completed_by = ?9, worker_version = ?10 WHERE id = ?1",
         )
         .bind(candidate)
         .bind(&r.objectives_json)
@@ -303,6 +329,8 @@ impl Store {
         .bind(policy_id)
         .bind(now)
         .bind(&r.objective_stderr_json)
+        .bind(&r.completed_by)
+        .bind(&r.worker_version)
         .execute(&mut *tx)
         .await
         .map_err(self.e())?;
@@ -332,17 +360,20 @@ impl Store {
     /// the job back in the queue while attempts remain (candidate queued, reason kept as the
     /// job's `last_error`), else fails it; [`Requeue::Free`] puts it back without counting the
     /// attempt. Returns whether the job went back to the queue.
+    #[allow(clippy::too_many_arguments)]
     pub async fn fail_job(
         &self,
         job: i64,
         attempt: u32,
         owner: Option<&str>,
+        token_sha256: Option<&str>,
         reason: &str,
         how: Requeue,
         now: i64,
     ) -> Result<bool> {
         let mut tx = self.begin().await?;
-        let (candidate, max_attempts, charged) = self.fence(&mut tx, job, attempt, owner).await?;
+        let (candidate, max_attempts, charged) =
+            self.fence(&mut tx, job, attempt, owner, token_sha256).await?;
         let (requeued, charge) = match how {
             Requeue::No => (false, true),
             Requeue::Charged => (charged + 1 < max_attempts, true),

@@ -25,8 +25,8 @@ impl Store {
         };
         let id: i64 = sqlx::query_scalar(
             "INSERT INTO studies (name, config_toml, config_json, seed, population, generations, \
-             status, reference_point_json, optimizer_state_json, created_at, updated_at) \
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, 'running', ?7, ?8, ?9, ?9) RETURNING id",
+             status, reference_point_json, optimizer_state_json, created_at, updated_at, owner) \
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, 'running', ?7, ?8, ?9, ?9, ?10) RETURNING id",
         )
         .bind(&s.name)
         .bind(&s.config_toml)
@@ -37,6 +37,7 @@ impl Store {
         .bind(reference)
         .bind(&s.optimizer_state_json)
         .bind(s.now)
+        .bind(&s.owner)
         .fetch_one(&self.writer)
         .await
         .map_err(self.e())?;
@@ -45,17 +46,24 @@ impl Store {
 
     /// Every study, oldest first.
     pub async fn list_studies(&self) -> Result<Vec<StudySummary>> {
-        self.list_studies_page(None, u32::MAX).await
+        self.list_studies_page(None, None, u32::MAX).await
     }
 
-    /// At most `limit` studies with ids above `after`, oldest first.
-    pub async fn list_studies_page(&self, after: Option<i64>, limit: u32) -> Result<Vec<StudySummary>> {
+    /// At most `limit` studies with ids above `after` (of `owner` only, when given), oldest
+    /// first.
+    pub async fn list_studies_page(
+        &self,
+        owner: Option<&str>,
+        after: Option<i64>,
+        limit: u32,
+    ) -> Result<Vec<StudySummary>> {
         let rows = sqlx::query(
-            "SELECT id, name, status, population, generations, created_at, updated_at \
-             FROM studies WHERE id > ?1 ORDER BY id LIMIT ?2",
+            "SELECT id, name, owner, status, population, generations, created_at, updated_at \
+             FROM studies WHERE id > ?1 AND (?3 IS NULL OR owner = ?3) ORDER BY id LIMIT ?2",
         )
         .bind(after.unwrap_or(0))
         .bind(i64::from(limit))
+        .bind(owner)
         .fetch_all(&self.pool)
         .await
         .map_err(self.e())?;
@@ -64,6 +72,7 @@ impl Store {
                 Ok(StudySummary {
                     id: self.get(row, "id")?,
                     name: self.get(row, "name")?,
+                    owner: self.get(row, "owner")?,
                     status: self.parse("studies.status", &self.get::<String>(row, "status")?)?,
                     population: self.get_u32(row, "population")?,
                     generations: self.get_u32(row, "generations")?,
@@ -72,6 +81,32 @@ impl Store {
                 })
             })
             .collect()
+    }
+
+    /// Who owns study `id` (`None` before schema 5); `NotFound` if there is no such study. One
+    /// primary-key read, for checking access before a heavier one.
+    pub async fn study_owner(&self, id: i64) -> Result<Option<String>> {
+        let row: Option<(Option<String>,)> = sqlx::query_as("SELECT owner FROM studies WHERE id = ?1")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await
+            .map_err(self.e())?;
+        row.map(|r| r.0).ok_or(StoreError::NotFound { what: "study", id })
+    }
+
+    /// The study of candidate `id` and its owner; `NotFound` if there is no such candidate.
+    pub async fn candidate_owner(&self, id: i64) -> Result<(i64, Option<String>)> {
+        let row: Option<(i64, Option<String>)> = sqlx::query_as(
+            "SELECT s.id, s.owner FROM candidates c JOIN studies s ON s.id = c.study_id WHERE c.id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(self.e())?;
+        row.ok_or(StoreError::NotFound {
+            what: "candidate",
+            id,
+        })
     }
 
     /// One study with its progress counts; `NotFound` if there is none.
@@ -100,6 +135,7 @@ impl Store {
         Ok(StudyRow {
             id: self.get(&row, "id")?,
             name: self.get(&row, "name")?,
+            owner: self.get(&row, "owner")?,
             config_toml: self.get(&row, "config_toml")?,
             config_json: self.get(&row, "config_json")?,
             seed: u64_from_db(self.get(&row, "seed")?),

@@ -125,6 +125,8 @@ pub struct NewStudy {
     pub reference_point: Option<Vec<f64>>,
     /// The optimizer's state before generation 0 (JSON text).
     pub optimizer_state_json: String,
+    /// Who submitted it: the user token's name (`local` for the CLI).
+    pub owner: Option<String>,
     /// Unix milliseconds.
     pub now: i64,
 }
@@ -134,6 +136,8 @@ pub struct NewStudy {
 pub struct StudySummary {
     pub id: i64,
     pub name: String,
+    /// Who submitted it; `None` before schema 5.
+    pub owner: Option<String>,
     pub status: StudyStatus,
     pub population: u32,
     pub generations: u32,
@@ -146,6 +150,8 @@ pub struct StudySummary {
 pub struct StudyRow {
     pub id: i64,
     pub name: String,
+    /// Who submitted it; `None` before schema 5.
+    pub owner: Option<String>,
     pub config_toml: String,
     pub config_json: String,
     pub seed: u64,
@@ -261,6 +267,10 @@ pub struct JobOutcome {
     pub policy: Option<Vec<u8>>,
     /// One JSON text per training update or evaluation, in order.
     pub metrics: Vec<String>,
+    /// Who delivered the result: a remote worker's registered name, or `local`.
+    pub completed_by: Option<String>,
+    /// That worker's version (`flyby --version` of the process that trained it).
+    pub worker_version: Option<String>,
 }
 
 /// A generation.
@@ -308,6 +318,10 @@ pub struct CandidateRow {
     pub lease_expires_at: Option<i64>,
     /// The last error a worker reported (kept when the job was retried).
     pub last_error: Option<String>,
+    /// Who delivered the stored result (a worker's registered name, or `local`), and its
+    /// version; `None` before schema 5 or before a result.
+    pub completed_by: Option<String>,
+    pub worker_version: Option<String>,
 }
 
 /// Connection settings and schema, as the database reports them.
@@ -360,21 +374,31 @@ pub struct JobRow {
     pub lease_expires_at: Option<i64>,
     /// The owner of attempt `attempt`, kept after its lease ended.
     pub last_owner: Option<String>,
+    /// SHA-256 (hex) of the lease token of attempt `attempt` (a server's claims only), kept
+    /// after its lease ended.
+    #[serde(skip)]
+    pub lease_token_sha256: Option<String>,
     pub payload_json: String,
     /// The candidate's vehicle summary (`candidates.vehicle_json`).
     pub vehicle_json: Option<String>,
 }
 
 impl JobRow {
-    /// Whether `attempt` (of `owner`, when given; `None`, the local runner, matches any owner)
-    /// may complete the job now: [`CompletionCheck::Open`] while it is the latest attempt and
+    /// Whether `attempt` (of `owner` and with the lease token digest `token_sha256`, when
+    /// given; `None`, the local runner, matches any owner and token) may complete the job now: [`CompletionCheck::Open`] while it is the latest attempt and
     /// the job is leased by it or requeued after it (not claimed again),
     /// [`CompletionCheck::Stored`] once its result is stored, else [`CompletionCheck::Lost`].
     /// [`crate::Store::complete_job`] checks this again inside its transaction; this is for
     /// refusing early.
-    pub fn completion(&self, attempt: u32, owner: Option<&str>) -> CompletionCheck {
+    pub fn completion(
+        &self,
+        attempt: u32,
+        owner: Option<&str>,
+        token_sha256: Option<&str>,
+    ) -> CompletionCheck {
         let by = |holder: &Option<String>| owner.is_none_or(|o| holder.as_deref() == Some(o));
-        if self.attempt != attempt {
+        let token_ok = token_sha256.is_none_or(|t| self.lease_token_sha256.as_deref() == Some(t));
+        if self.attempt != attempt || !token_ok {
             return CompletionCheck::Lost;
         }
         match self.state {

@@ -35,6 +35,7 @@ fn new_study(name: &str, seed: u64) -> NewStudy {
         generations: 2,
         reference_point: Some(vec![1.0, 2.5]),
         optimizer_state_json: "{\"gen\":0}".to_string(),
+        owner: Some("alice".to_string()),
         now: 1_000,
     }
 }
@@ -72,6 +73,8 @@ fn outcome(tag: u32, policy: Option<Vec<u8>>) -> JobOutcome {
             "{\"update\":0,\"loss\":1.5}".to_string(),
             "{\"update\":1,\"loss\":0.75}".to_string(),
         ],
+        completed_by: Some(format!("worker-{tag}")),
+        worker_version: Some("0.0.0-test".to_string()),
     }
 }
 
@@ -143,7 +146,7 @@ async fn open_creates_reopen_keeps_data_and_migrates_once() {
         migration_rows(&path).await,
         (1..=known_schema_version()).collect::<Vec<_>>()
     );
-    assert_eq!(known_schema_version(), 4);
+    assert_eq!(known_schema_version(), 5);
 }
 
 #[tokio::test]
@@ -303,17 +306,20 @@ async fn newer_migration_is_refused_before_anything_is_written() {
             known,
         } => {
             assert_eq!(p, &path);
-            assert_eq!((*found, *known), (7, 4));
+            assert_eq!((*found, *known), (7, known_schema_version()));
         }
         other => panic!("expected NewerSchema, got {other:?}"),
     }
     let msg = err.to_string();
     assert!(
-        msg.contains("was written by a newer flyby: schema 7, this build knows up to 4"),
+        msg.contains(&format!(
+            "was written by a newer flyby: schema 7, this build knows up to {}",
+            known_schema_version()
+        )),
         "{msg}"
     );
     assert_eq!(snapshot(dir.path()), before, "the newer database was modified");
-    assert_eq!(migration_rows(&path).await, vec![1, 2, 3, 4, 7]);
+    assert_eq!(migration_rows(&path).await, vec![1, 2, 3, 4, 5, 7]);
 }
 
 #[tokio::test]
@@ -321,7 +327,7 @@ async fn newer_app_meta_version_is_refused() {
     let (dir, path) = tmp();
     Store::open(&path).await.unwrap().close().await;
     let mut conn = raw(&path).await;
-    sqlx::query("UPDATE app_meta SET schema_version = 5")
+    sqlx::query("UPDATE app_meta SET schema_version = 6")
         .execute(&mut conn)
         .await
         .unwrap();
@@ -332,8 +338,8 @@ async fn newer_app_meta_version_is_refused() {
         matches!(
             err,
             StoreError::NewerSchema {
-                found: 5,
-                known: 4,
+                found: 6,
+                known: 5,
                 ..
             }
         ),
@@ -402,7 +408,7 @@ async fn memory_store_works() {
         .unwrap();
     assert_eq!(refs.len(), 2);
     let clone = store.clone();
-    let job = clone.claim_job("w", None, 20, 1000).await.unwrap().unwrap();
+    let job = clone.claim_job("w", None, None, 20, 1000).await.unwrap().unwrap();
     assert_eq!(job.evo_id, 1);
     assert_eq!(store.info().await.unwrap().schema_version, known_schema_version());
 }
@@ -456,7 +462,11 @@ async fn generation_claim_complete_finish_round_trip() {
     assert_eq!(inf.job_id, None);
 
     let mut claimed = Vec::new();
-    while let Some(job) = store.claim_job("w1", Some(study), 3_000, 60_000).await.unwrap() {
+    while let Some(job) = store
+        .claim_job("w1", None, Some(study), 3_000, 60_000)
+        .await
+        .unwrap()
+    {
         claimed.push(job);
     }
     assert_eq!(
@@ -482,7 +492,10 @@ async fn generation_claim_complete_finish_round_trip() {
         .unwrap_err();
     assert!(matches!(early, StoreError::InvalidState { .. }), "{early:?}");
 
-    store.heartbeat(j0.job_id, 1, None, 4_000, 60_000).await.unwrap();
+    store
+        .heartbeat(j0.job_id, 1, None, None, 4_000, 60_000)
+        .await
+        .unwrap();
     assert_eq!(
         store.candidate(j0.candidate_id).await.unwrap().lease_expires_at,
         Some(64_000)
@@ -491,7 +504,14 @@ async fn generation_claim_complete_finish_round_trip() {
     for (i, job) in claimed.iter().enumerate() {
         let pol = (i == 0).then(|| policy.clone());
         store
-            .complete_job(job.job_id, job.attempt, None, &outcome(i as u32, pol), 5_000)
+            .complete_job(
+                job.job_id,
+                job.attempt,
+                None,
+                None,
+                &outcome(i as u32, pol),
+                5_000,
+            )
             .await
             .unwrap();
     }
@@ -500,7 +520,14 @@ async fn generation_claim_complete_finish_round_trip() {
     let stored = store.candidate(j0.candidate_id).await.unwrap();
     assert_eq!(
         store
-            .complete_job(j0.job_id, 1, None, &outcome(7, Some(b"other".to_vec())), 5_100)
+            .complete_job(
+                j0.job_id,
+                1,
+                None,
+                None,
+                &outcome(7, Some(b"other".to_vec())),
+                5_100
+            )
             .await
             .unwrap(),
         Completion::AlreadyStored
@@ -512,7 +539,7 @@ async fn generation_claim_complete_finish_round_trip() {
     );
     // Another attempt's completion of a done job is still refused.
     assert!(matches!(
-        store.complete_job(j0.job_id, 2, None, &outcome(0, None), 5_100).await,
+        store.complete_job(j0.job_id, 2, None, None, &outcome(0, None), 5_100).await,
         Err(StoreError::LeaseLost { job, attempt: 2 }) if job == j0.job_id
     ));
     let c0 = store.candidate(j0.candidate_id).await.unwrap();
@@ -545,7 +572,13 @@ async fn generation_claim_complete_finish_round_trip() {
     );
     let row = store.study(study).await.unwrap();
     assert_eq!(row.candidates_evaluated, 4, "3 evaluated + 1 infeasible");
-    assert!(store.claim_job("w1", None, 6_000, 1_000).await.unwrap().is_none());
+    assert!(
+        store
+            .claim_job("w1", None, None, 6_000, 1_000)
+            .await
+            .unwrap()
+            .is_none()
+    );
 
     // Finish generation 0 and start 1 in one go.
     let ranks = [
@@ -590,11 +623,15 @@ async fn generation_claim_complete_finish_round_trip() {
     assert_eq!(store.candidates(study, None).await.unwrap().len(), 6);
 
     for _ in 0..2 {
-        let job = store.claim_job("w2", None, 8_000, 1_000).await.unwrap().unwrap();
+        let job = store
+            .claim_job("w2", None, None, 8_000, 1_000)
+            .await
+            .unwrap()
+            .unwrap();
         assert_eq!(job.generation, 1);
         assert_eq!(job.max_attempts, 2);
         store
-            .complete_job(job.job_id, job.attempt, None, &outcome(9, None), 8_500)
+            .complete_job(job.job_id, job.attempt, None, None, &outcome(9, None), 8_500)
             .await
             .unwrap();
     }
@@ -633,7 +670,7 @@ async fn claims_are_exclusive_under_concurrency() {
         tasks.push(tokio::spawn(async move {
             let mut mine = Vec::new();
             while let Some(job) = store
-                .claim_job(&format!("worker-{t}"), None, 10, 60_000)
+                .claim_job(&format!("worker-{t}"), None, None, 10, 60_000)
                 .await
                 .unwrap()
             {
@@ -666,11 +703,21 @@ async fn fencing_rejects_a_stale_attempt_and_exhausted_jobs_fail() {
         .unwrap();
     let cand = refs[0].candidate_id;
 
-    let first = store.claim_job("A", None, 0, 1_000).await.unwrap().unwrap();
+    let first = store.claim_job("A", None, None, 0, 1_000).await.unwrap().unwrap();
     assert_eq!(first.attempt, 1);
     // Not expired yet (expiry is strict: lease_expires_at < now).
-    assert!(store.claim_job("B", None, 1_000, 1_000).await.unwrap().is_none());
-    let second = store.claim_job("B", None, 1_001, 1_000).await.unwrap().unwrap();
+    assert!(
+        store
+            .claim_job("B", None, None, 1_000, 1_000)
+            .await
+            .unwrap()
+            .is_none()
+    );
+    let second = store
+        .claim_job("B", None, None, 1_001, 1_000)
+        .await
+        .unwrap()
+        .unwrap();
     assert_eq!((second.job_id, second.attempt), (first.job_id, 2));
     let job = first.job_id;
 
@@ -680,17 +727,17 @@ async fn fencing_rejects_a_stale_attempt_and_exhausted_jobs_fail() {
         Err(StoreError::LeaseLost { job: j, attempt: 1 }) if j == job => {}
         other => panic!("expected LeaseLost, got {other:?}"),
     };
-    lost(store.heartbeat(job, 1, None, 1_100, 1_000).await.map(drop));
+    lost(store.heartbeat(job, 1, None, None, 1_100, 1_000).await.map(drop));
     lost(
         store
-            .complete_job(job, 1, None, &outcome(1, Some(vec![1, 2, 3])), 1_100)
+            .complete_job(job, 1, None, None, &outcome(1, Some(vec![1, 2, 3])), 1_100)
             .await
             .map(drop),
     );
     for how in [Requeue::No, Requeue::Charged, Requeue::Free] {
         lost(
             store
-                .fail_job(job, 1, None, "stale worker", how, 1_100)
+                .fail_job(job, 1, None, None, "stale worker", how, 1_100)
                 .await
                 .map(drop),
         );
@@ -702,17 +749,23 @@ async fn fencing_rejects_a_stale_attempt_and_exhausted_jobs_fail() {
     );
     assert!(store.training_metrics(cand).await.unwrap().is_empty());
     assert!(matches!(
-        store.heartbeat(9_999, 1, None, 0, 10).await,
+        store.heartbeat(9_999, 1, None, None, 0, 10).await,
         Err(StoreError::NotFound {
             what: "job",
             id: 9_999
         })
     ));
 
-    store.heartbeat(job, 2, None, 1_500, 1_000).await.unwrap();
+    store.heartbeat(job, 2, None, None, 1_500, 1_000).await.unwrap();
     assert_eq!(store.candidate(cand).await.unwrap().lease_expires_at, Some(2_500));
     // B goes silent; attempts exhausted: nobody can claim it, expiry fails it.
-    assert!(store.claim_job("C", None, 3_000, 1_000).await.unwrap().is_none());
+    assert!(
+        store
+            .claim_job("C", None, None, 3_000, 1_000)
+            .await
+            .unwrap()
+            .is_none()
+    );
     let report = store.expire_leases(3_000).await.unwrap();
     assert_eq!(
         report,
@@ -732,7 +785,7 @@ async fn fencing_rejects_a_stale_attempt_and_exhausted_jobs_fail() {
     assert_eq!(c.charged_attempts, Some(2));
     lost_2(
         store
-            .complete_job(job, 2, None, &outcome(1, None), 3_100)
+            .complete_job(job, 2, None, None, &outcome(1, None), 3_100)
             .await
             .map(drop),
         job,
@@ -759,7 +812,7 @@ async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain(
         .await
         .unwrap();
 
-    let a = store.claim_job("A", None, 0, 100).await.unwrap().unwrap();
+    let a = store.claim_job("A", None, None, 0, 100).await.unwrap().unwrap();
     let report = store.expire_leases(101).await.unwrap();
     assert_eq!(report.requeued, vec![a.job_id]);
     let c = store.candidate(a.candidate_id).await.unwrap();
@@ -768,24 +821,24 @@ async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain(
     assert_eq!(c.attempt, Some(1));
     assert!(c.last_error.unwrap().contains("expired"));
     lost_1(
-        store.heartbeat(a.job_id, 1, None, 102, 100).await.map(drop),
+        store.heartbeat(a.job_id, 1, None, None, 102, 100).await.map(drop),
         a.job_id,
     );
 
-    let a2 = store.claim_job("A", None, 200, 100).await.unwrap().unwrap();
+    let a2 = store.claim_job("A", None, None, 200, 100).await.unwrap().unwrap();
     assert_eq!((a2.job_id, a2.attempt), (a.job_id, 2));
     store
-        .fail_job(a2.job_id, 2, None, "NaN in the loss", Requeue::Charged, 210)
+        .fail_job(a2.job_id, 2, None, None, "NaN in the loss", Requeue::Charged, 210)
         .await
         .unwrap();
     let c = store.candidate(a.candidate_id).await.unwrap();
     assert_eq!(c.status, CandidateStatus::Queued);
     assert_eq!(c.last_error.as_deref(), Some("NaN in the loss"));
-    let a3 = store.claim_job("A", None, 300, 100).await.unwrap().unwrap();
+    let a3 = store.claim_job("A", None, None, 300, 100).await.unwrap().unwrap();
     assert_eq!(a3.attempt, 3);
     // Last attempt: a retry request still fails it for good.
     store
-        .fail_job(a3.job_id, 3, None, "NaN again", Requeue::Charged, 310)
+        .fail_job(a3.job_id, 3, None, None, "NaN again", Requeue::Charged, 310)
         .await
         .unwrap();
     let c = store.candidate(a.candidate_id).await.unwrap();
@@ -794,10 +847,10 @@ async fn expired_leases_are_requeued_and_fail_job_retries_while_attempts_remain(
     assert_eq!(c.job_state, Some(JobState::Failed));
 
     // No retry asked: failed at once.
-    let b = store.claim_job("B", None, 400, 100).await.unwrap().unwrap();
+    let b = store.claim_job("B", None, None, 400, 100).await.unwrap().unwrap();
     assert_eq!(b.candidate_id, refs[1].candidate_id);
     store
-        .fail_job(b.job_id, 1, None, "unstable airframe", Requeue::No, 410)
+        .fail_job(b.job_id, 1, None, None, "unstable airframe", Requeue::No, 410)
         .await
         .unwrap();
     let c = store.candidate(b.candidate_id).await.unwrap();
@@ -824,8 +877,8 @@ async fn boot_grace_keeps_leases_and_their_expiry_is_not_charged() {
         .unwrap();
     // Two leases of 100 ms from t = 0; the server was down until t = 1000, so both expired
     // long ago by their stored time.
-    let a = store.claim_job("A", None, 0, 100).await.unwrap().unwrap();
-    let b = store.claim_job("B", None, 0, 100).await.unwrap().unwrap();
+    let a = store.claim_job("A", None, None, 0, 100).await.unwrap().unwrap();
+    let b = store.claim_job("B", None, None, 0, 100).await.unwrap().unwrap();
     assert_eq!(store.grant_boot_grace(1_000, 100).await.unwrap(), 2);
     let c = store.candidate(a.candidate_id).await.unwrap();
     assert_eq!(
@@ -833,13 +886,22 @@ async fn boot_grace_keeps_leases_and_their_expiry_is_not_charged() {
         (Some(JobState::Leased), Some(1_100))
     );
     // Within the granted period: nobody can take them over, nothing expires.
-    assert!(store.claim_job("C", None, 1_050, 100).await.unwrap().is_none());
+    assert!(
+        store
+            .claim_job("C", None, None, 1_050, 100)
+            .await
+            .unwrap()
+            .is_none()
+    );
     assert_eq!(
         store.expire_leases(1_050).await.unwrap(),
         ExpiredReport::default()
     );
     // B's holder is alive: its heartbeat ends the grace.
-    store.heartbeat(b.job_id, 1, Some("B"), 1_050, 200).await.unwrap();
+    store
+        .heartbeat(b.job_id, 1, Some("B"), None, 1_050, 200)
+        .await
+        .unwrap();
     // A's holder never came back: its lease expires, requeued and not counted.
     let report = store.expire_leases(1_200).await.unwrap();
     assert_eq!(report.requeued, vec![a.job_id]);
@@ -861,18 +923,22 @@ async fn boot_grace_keeps_leases_and_their_expiry_is_not_charged() {
     assert!(c.last_error.unwrap().contains("expired (owner B)"));
     // A grace over an expired lease also lets a claim take it over without a charge.
     let b2 = store
-        .claim_job("B", Some(study), 1_400, 100)
+        .claim_job("B", None, Some(study), 1_400, 100)
         .await
         .unwrap()
         .unwrap();
     let a2 = store
-        .claim_job("A", Some(study), 1_400, 100)
+        .claim_job("A", None, Some(study), 1_400, 100)
         .await
         .unwrap()
         .unwrap();
     assert_eq!((b2.job_id, a2.job_id), (a.job_id, b.job_id));
     assert_eq!(store.grant_boot_grace(2_000, 100).await.unwrap(), 2);
-    let taken = store.claim_job("C", None, 2_101, 100).await.unwrap().unwrap();
+    let taken = store
+        .claim_job("C", None, None, 2_101, 100)
+        .await
+        .unwrap()
+        .unwrap();
     assert_eq!((taken.job_id, taken.attempt), (a.job_id, 3));
     let c = store.candidate(a.candidate_id).await.unwrap();
     assert_eq!(
@@ -881,7 +947,11 @@ async fn boot_grace_keeps_leases_and_their_expiry_is_not_charged() {
     );
     // b's job has charged 1 of 2: its expiry after a heartbeat would fail it, but with the
     // boot grace a claim may still take it over, uncharged.
-    let taken = store.claim_job("C", None, 2_101, 100).await.unwrap().unwrap();
+    let taken = store
+        .claim_job("C", None, None, 2_101, 100)
+        .await
+        .unwrap()
+        .unwrap();
     assert_eq!((taken.job_id, taken.attempt), (b.job_id, 3));
     assert_eq!(
         store.candidate(b.candidate_id).await.unwrap().charged_attempts,
@@ -901,21 +971,21 @@ async fn a_completion_while_requeued_is_accepted_once() {
         .start_generation(study, 0, "{}", &[queued(1), queued(2)], 3, 0)
         .await
         .unwrap();
-    let a = store.claim_job("A", None, 0, 100).await.unwrap().unwrap();
+    let a = store.claim_job("A", None, None, 0, 100).await.unwrap().unwrap();
     // A's lease expires while its result is on the way: the job is requeued, nobody claims it.
     assert_eq!(store.expire_leases(101).await.unwrap().requeued, vec![a.job_id]);
     let row = store.job(a.job_id).await.unwrap();
     assert_eq!(row.state, JobState::Queued);
-    assert_eq!(row.completion(1, Some("A")), CompletionCheck::Open);
-    assert_eq!(row.completion(1, Some("B")), CompletionCheck::Lost);
-    assert_eq!(row.completion(2, Some("A")), CompletionCheck::Lost);
+    assert_eq!(row.completion(1, Some("A"), None), CompletionCheck::Open);
+    assert_eq!(row.completion(1, Some("B"), None), CompletionCheck::Lost);
+    assert_eq!(row.completion(2, Some("A"), None), CompletionCheck::Lost);
     // Another owner or another attempt is refused, and nothing changes.
     let before = store.candidate(a.candidate_id).await.unwrap();
     for (attempt, owner) in [(1, "B"), (2, "A")] {
         assert!(
             matches!(
                 store
-                    .complete_job(a.job_id, attempt, Some(owner), &outcome(1, None), 110)
+                    .complete_job(a.job_id, attempt, Some(owner), None, &outcome(1, None), 110)
                     .await,
                 Err(StoreError::LeaseLost { .. })
             ),
@@ -926,7 +996,7 @@ async fn a_completion_while_requeued_is_accepted_once() {
     // The late result is the newest there is: stored.
     assert_eq!(
         store
-            .complete_job(a.job_id, 1, Some("A"), &outcome(1, Some(vec![9, 9])), 120)
+            .complete_job(a.job_id, 1, Some("A"), None, &outcome(1, Some(vec![9, 9])), 120)
             .await
             .unwrap(),
         Completion::Stored
@@ -940,26 +1010,26 @@ async fn a_completion_while_requeued_is_accepted_once() {
     // The same again: answered, nothing written twice.
     assert_eq!(
         store
-            .complete_job(a.job_id, 1, Some("A"), &outcome(1, Some(vec![9, 9])), 130)
+            .complete_job(a.job_id, 1, Some("A"), None, &outcome(1, Some(vec![9, 9])), 130)
             .await
             .unwrap(),
         Completion::AlreadyStored
     );
     assert_eq!(store.candidate(a.candidate_id).await.unwrap(), c);
     assert_eq!(
-        store.job(a.job_id).await.unwrap().completion(1, Some("A")),
+        store.job(a.job_id).await.unwrap().completion(1, Some("A"), None),
         CompletionCheck::Stored
     );
     // Nothing left to claim of it: the next claim is the other candidate.
-    let b = store.claim_job("B", None, 140, 100).await.unwrap().unwrap();
+    let b = store.claim_job("B", None, None, 140, 100).await.unwrap().unwrap();
     assert_ne!(b.job_id, a.job_id);
     // Once a requeued job is claimed again, the old attempt's result is refused.
     assert_eq!(store.expire_leases(241).await.unwrap().requeued, vec![b.job_id]);
-    let b2 = store.claim_job("C", None, 250, 100).await.unwrap().unwrap();
+    let b2 = store.claim_job("C", None, None, 250, 100).await.unwrap().unwrap();
     assert_eq!((b2.job_id, b2.attempt), (b.job_id, 2));
     assert!(matches!(
         store
-            .complete_job(b.job_id, 1, Some("B"), &outcome(2, None), 260)
+            .complete_job(b.job_id, 1, Some("B"), None, &outcome(2, None), 260)
             .await,
         Err(StoreError::LeaseLost { attempt: 1, .. })
     ));
@@ -980,14 +1050,22 @@ async fn free_requeues_are_not_charged() {
     // Handed back five times with a limit of two attempts: still queued, nothing charged.
     for k in 1..=5u32 {
         let j = store
-            .claim_job("w", None, i64::from(k), 100)
+            .claim_job("w", None, None, i64::from(k), 100)
             .await
             .unwrap()
             .unwrap();
         assert_eq!(j.attempt, k);
         assert!(
             store
-                .fail_job(j.job_id, k, Some("w"), "interrupted", Requeue::Free, i64::from(k))
+                .fail_job(
+                    j.job_id,
+                    k,
+                    Some("w"),
+                    None,
+                    "interrupted",
+                    Requeue::Free,
+                    i64::from(k)
+                )
                 .await
                 .unwrap()
         );
@@ -998,17 +1076,25 @@ async fn free_requeues_are_not_charged() {
         (CandidateStatus::Queued, Some(JobState::Queued), Some(5), Some(0))
     );
     // Two worker faults use the two attempts: the second fails the candidate.
-    let j = store.claim_job("w", None, 10, 100).await.unwrap().unwrap();
+    let j = store.claim_job("w", None, None, 10, 100).await.unwrap().unwrap();
     assert!(
         store
-            .fail_job(j.job_id, j.attempt, None, "panicked", Requeue::Charged, 11)
+            .fail_job(j.job_id, j.attempt, None, None, "panicked", Requeue::Charged, 11)
             .await
             .unwrap()
     );
-    let j = store.claim_job("w", None, 12, 100).await.unwrap().unwrap();
+    let j = store.claim_job("w", None, None, 12, 100).await.unwrap().unwrap();
     assert!(
         !store
-            .fail_job(j.job_id, j.attempt, None, "panicked again", Requeue::Charged, 13)
+            .fail_job(
+                j.job_id,
+                j.attempt,
+                None,
+                None,
+                "panicked again",
+                Requeue::Charged,
+                13
+            )
             .await
             .unwrap()
     );
@@ -1117,9 +1203,9 @@ async fn a_failing_statement_inside_finish_generation_changes_nothing() {
         .start_generation(study, 0, "{\"s\":0}", &[queued(1), infeasible(2)], 1, 0)
         .await
         .unwrap();
-    let job = store.claim_job("w", None, 1, 100).await.unwrap().unwrap();
+    let job = store.claim_job("w", None, None, 1, 100).await.unwrap().unwrap();
     store
-        .complete_job(job.job_id, 1, None, &outcome(1, None), 2)
+        .complete_job(job.job_id, 1, None, None, &outcome(1, None), 2)
         .await
         .unwrap();
 
@@ -1179,7 +1265,7 @@ async fn a_failing_statement_inside_finish_generation_changes_nothing() {
     assert_eq!(store.candidates(study, None).await.unwrap(), cands_before);
     assert_eq!(store.generations(study).await.unwrap(), gens_before);
     assert!(
-        store.claim_job("w", None, 20, 100).await.unwrap().is_none(),
+        store.claim_job("w", None, None, 20, 100).await.unwrap().is_none(),
         "no job of the refused generation"
     );
 
@@ -1247,10 +1333,10 @@ async fn a_corrupted_policy_blob_is_detected_on_read() {
         .start_generation(study, 0, "{}", &[queued(1)], 1, 0)
         .await
         .unwrap();
-    let job = store.claim_job("w", None, 0, 100).await.unwrap().unwrap();
+    let job = store.claim_job("w", None, None, 0, 100).await.unwrap().unwrap();
     let policy: Vec<u8> = (0..=255u8).cycle().take(10_000).collect();
     store
-        .complete_job(job.job_id, 1, None, &outcome(1, Some(policy.clone())), 1)
+        .complete_job(job.job_id, 1, None, None, &outcome(1, Some(policy.clone())), 1)
         .await
         .unwrap();
     assert_eq!(store.policy_bytes(refs[0].candidate_id).await.unwrap().2, policy);
@@ -1300,12 +1386,20 @@ async fn cancel_study_cancels_open_jobs_in_one_go() {
         .start_generation(other, 0, "{}", &[queued(1)], 2, 0)
         .await
         .unwrap();
-    let done = store.claim_job("w", Some(study), 1, 100).await.unwrap().unwrap();
+    let done = store
+        .claim_job("w", None, Some(study), 1, 100)
+        .await
+        .unwrap()
+        .unwrap();
     store
-        .complete_job(done.job_id, 1, None, &outcome(1, None), 2)
+        .complete_job(done.job_id, 1, None, None, &outcome(1, None), 2)
         .await
         .unwrap();
-    let leased = store.claim_job("w", Some(study), 3, 100).await.unwrap().unwrap();
+    let leased = store
+        .claim_job("w", None, Some(study), 3, 100)
+        .await
+        .unwrap()
+        .unwrap();
 
     store.cancel_study(study, 10).await.unwrap();
     let st = store.study(study).await.unwrap();
@@ -1323,19 +1417,19 @@ async fn cancel_study_cancels_open_jobs_in_one_go() {
     );
     assert!(matches!(
         store
-            .complete_job(leased.job_id, 1, None, &outcome(1, None), 11)
+            .complete_job(leased.job_id, 1, None, None, &outcome(1, None), 11)
             .await,
         Err(StoreError::LeaseLost { .. })
     ));
     assert!(
         store
-            .claim_job("w", Some(study), 12, 100)
+            .claim_job("w", None, Some(study), 12, 100)
             .await
             .unwrap()
             .is_none()
     );
     // The other study is untouched.
-    let j = store.claim_job("w", None, 12, 100).await.unwrap().unwrap();
+    let j = store.claim_job("w", None, None, 12, 100).await.unwrap().unwrap();
     assert_eq!(j.study_id, other);
     // Cancelling again is a no-op; completing a cancelled study is refused.
     store.cancel_study(study, 13).await.unwrap();
@@ -1420,26 +1514,30 @@ async fn a_lease_is_fenced_by_its_owner_as_well_as_its_attempt() {
         .start_generation(id, 0, "{}", &[queued(1), queued(2)], 3, 10)
         .await
         .unwrap();
-    let job = store.claim_job("alice", None, 20, 1000).await.unwrap().unwrap();
+    let job = store
+        .claim_job("alice", None, None, 20, 1000)
+        .await
+        .unwrap()
+        .unwrap();
     let before = store.candidates(id, None).await.unwrap();
     // Bob presents alice's job id and attempt: refused, nothing changes.
     let lost = |r: Result<(), StoreError>| assert!(matches!(r, Err(StoreError::LeaseLost { .. })), "{r:?}");
     lost(
         store
-            .heartbeat(job.job_id, job.attempt, Some("bob"), 30, 1000)
+            .heartbeat(job.job_id, job.attempt, Some("bob"), None, 30, 1000)
             .await
             .map(drop)
             .map(drop),
     );
     lost(
         store
-            .complete_job(job.job_id, job.attempt, Some("bob"), &outcome(1, None), 30)
+            .complete_job(job.job_id, job.attempt, Some("bob"), None, &outcome(1, None), 30)
             .await
             .map(drop),
     );
     lost(
         store
-            .fail_job(job.job_id, job.attempt, Some("bob"), "x", Requeue::No, 30)
+            .fail_job(job.job_id, job.attempt, Some("bob"), None, "x", Requeue::No, 30)
             .await
             .map(drop)
             .map(drop),
@@ -1452,7 +1550,7 @@ async fn a_lease_is_fenced_by_its_owner_as_well_as_its_attempt() {
     // Alice's own calls go through.
     assert_eq!(
         store
-            .heartbeat(job.job_id, job.attempt, Some("alice"), 40, 1000)
+            .heartbeat(job.job_id, job.attempt, Some("alice"), None, 40, 1000)
             .await
             .unwrap(),
         1040
@@ -1463,6 +1561,7 @@ async fn a_lease_is_fenced_by_its_owner_as_well_as_its_attempt() {
                 job.job_id,
                 job.attempt,
                 Some("alice"),
+                None,
                 "diverged",
                 Requeue::No,
                 50
@@ -1538,12 +1637,12 @@ async fn release_leases_hands_back_one_studys_live_leases_only() {
         .unwrap();
     // Long leases that have not expired.
     let a = store
-        .claim_job("A", Some(s1), 0, 1_000_000)
+        .claim_job("A", None, Some(s1), 0, 1_000_000)
         .await
         .unwrap()
         .unwrap();
     let b = store
-        .claim_job("B", Some(s2), 0, 1_000_000)
+        .claim_job("B", None, Some(s2), 0, 1_000_000)
         .await
         .unwrap()
         .unwrap();
@@ -1558,17 +1657,28 @@ async fn release_leases_hands_back_one_studys_live_leases_only() {
     assert!(c.last_error.unwrap().contains("released"));
     // The old attempt is fenced off; the other study's lease is untouched.
     lost_1(
-        store.heartbeat(a.job_id, 1, None, 11, 100).await.map(drop),
+        store.heartbeat(a.job_id, 1, None, None, 11, 100).await.map(drop),
         a.job_id,
     );
-    store.heartbeat(b.job_id, 1, None, 11, 1_000_000).await.unwrap();
-    let a2 = store.claim_job("A", Some(s1), 20, 100).await.unwrap().unwrap();
+    store
+        .heartbeat(b.job_id, 1, None, None, 11, 1_000_000)
+        .await
+        .unwrap();
+    let a2 = store
+        .claim_job("A", None, Some(s1), 20, 100)
+        .await
+        .unwrap()
+        .unwrap();
     assert_eq!((a2.job_id, a2.attempt), (a.job_id, 2));
     // A release is not counted (the local runner's resume is its boot): released again past
     // its attempt limit of 2, the job is still requeued, nothing charged.
     let report = store.release_leases(s1, 30).await.unwrap();
     assert_eq!(report.requeued, vec![a.job_id]);
-    let a3 = store.claim_job("A", Some(s1), 40, 100).await.unwrap().unwrap();
+    let a3 = store
+        .claim_job("A", None, Some(s1), 40, 100)
+        .await
+        .unwrap()
+        .unwrap();
     assert_eq!((a3.job_id, a3.attempt), (a.job_id, 3));
     let report = store.release_leases(s1, 50).await.unwrap();
     assert_eq!((report.requeued, report.failed), (vec![a.job_id], vec![]));
@@ -1671,8 +1781,8 @@ async fn a_schema_1_database_is_migrated_with_its_rows_kept() {
     // The lease's holder is its last owner: it can still complete, and the store goes on.
     let row = store.job(1).await.unwrap();
     assert_eq!(row.last_owner.as_deref(), Some("w"));
-    assert_eq!(row.completion(2, Some("w")), CompletionCheck::Open);
-    let next = store.claim_job("x", None, 50, 100).await.unwrap().unwrap();
+    assert_eq!(row.completion(2, Some("w"), None), CompletionCheck::Open);
+    let next = store.claim_job("x", None, None, 50, 100).await.unwrap().unwrap();
     assert_eq!((next.job_id, next.attempt), (2, 2));
 }
 
@@ -1684,13 +1794,13 @@ async fn a_long_training_curve_is_stored_whole_and_in_order() {
         .start_generation(id, 0, "{}", &[queued(1)], 3, 10)
         .await
         .unwrap();
-    let job = store.claim_job("w", None, 20, 1000).await.unwrap().unwrap();
+    let job = store.claim_job("w", None, None, 20, 1000).await.unwrap().unwrap();
     let mut o = outcome(1, None);
     // More lines than one INSERT carries, and not a multiple of it.
     o.metrics = (0..1203).map(|i| format!("{{\"update\":{i}}}")).collect();
     assert_eq!(
         store
-            .complete_job(job.job_id, job.attempt, Some("w"), &o, 30)
+            .complete_job(job.job_id, job.attempt, Some("w"), None, &o, 30)
             .await
             .unwrap(),
         Completion::Stored
@@ -1704,7 +1814,7 @@ async fn a_long_training_curve_is_stored_whole_and_in_order() {
     again.policy = Some(b"a second policy".to_vec());
     assert_eq!(
         store
-            .complete_job(job.job_id, job.attempt, Some("w"), &again, 40)
+            .complete_job(job.job_id, job.attempt, Some("w"), None, &again, 40)
             .await
             .unwrap(),
         Completion::AlreadyStored
@@ -1713,12 +1823,12 @@ async fn a_long_training_curve_is_stored_whole_and_in_order() {
     assert_eq!(store.candidate(job.candidate_id).await.unwrap().policy_id, policy);
     assert!(matches!(
         store
-            .complete_job(job.job_id, job.attempt, Some("x"), &o, 40)
+            .complete_job(job.job_id, job.attempt, Some("x"), None, &o, 40)
             .await,
         Err(StoreError::LeaseLost { .. })
     ));
     assert!(matches!(
-        store.complete_job(job.job_id + 1, 1, None, &o, 40).await,
+        store.complete_job(job.job_id + 1, 1, None, None, &o, 40).await,
         Err(StoreError::NotFound { .. })
     ));
 }
@@ -1763,13 +1873,13 @@ async fn populated(store: &Store) -> i64 {
         .unwrap();
     for i in 0..2u32 {
         let job = store
-            .claim_job("w1", Some(study), 3_000, 60_000)
+            .claim_job("w1", None, Some(study), 3_000, 60_000)
             .await
             .unwrap()
             .unwrap();
         let policy = (i == 0).then(|| b"policy bytes \x00\x01".to_vec());
         store
-            .complete_job(job.job_id, job.attempt, None, &outcome(i, policy), 4_000)
+            .complete_job(job.job_id, job.attempt, None, None, &outcome(i, policy), 4_000)
             .await
             .unwrap();
     }
@@ -2060,7 +2170,7 @@ async fn a_study_of_50000_candidates_lists_page_by_page() {
     let second = store.create_study(&new_study("small", 4)).await.unwrap();
     assert_eq!(
         store
-            .list_studies_page(Some(study), 10)
+            .list_studies_page(None, Some(study), 10)
             .await
             .unwrap()
             .iter()
@@ -2068,4 +2178,114 @@ async fn a_study_of_50000_candidates_lists_page_by_page() {
             .collect::<Vec<_>>(),
         [second]
     );
+}
+
+#[tokio::test]
+async fn a_lease_token_fences_every_call_of_its_attempt_and_results_record_who_made_them() {
+    let store = Store::open_memory().await.unwrap();
+    let study = store.create_study(&new_study("tokens", 1)).await.unwrap();
+    store
+        .create_study(&NewStudy {
+            owner: Some("bob".to_string()),
+            ..new_study("bobs", 2)
+        })
+        .await
+        .unwrap();
+    store
+        .start_generation(study, 0, "{}", &[queued(1), queued(2)], 3, 0)
+        .await
+        .unwrap();
+    let (mine, other) = ("a".repeat(64), "b".repeat(64));
+    let a = store
+        .claim_job("w", Some(&mine), None, 0, 100)
+        .await
+        .unwrap()
+        .unwrap();
+    let lost = |r: Result<(), StoreError>| assert!(matches!(r, Err(StoreError::LeaseLost { .. })), "{r:?}");
+    // The same worker name with another token (a second holder of the worker secret that
+    // registered the same name) is refused by every call, and nothing changes.
+    let before = store.job(a.job_id).await.unwrap();
+    lost(
+        store
+            .heartbeat(a.job_id, 1, Some("w"), Some(&other), 10, 100)
+            .await
+            .map(drop),
+    );
+    lost(
+        store
+            .complete_job(a.job_id, 1, Some("w"), Some(&other), &outcome(1, None), 10)
+            .await
+            .map(drop),
+    );
+    lost(
+        store
+            .fail_job(a.job_id, 1, Some("w"), Some(&other), "forged", Requeue::No, 10)
+            .await
+            .map(drop),
+    );
+    assert_eq!(store.job(a.job_id).await.unwrap(), before);
+    assert_eq!(
+        before.completion(1, Some("w"), Some(&other)),
+        CompletionCheck::Lost
+    );
+    assert_eq!(
+        before.completion(1, Some("w"), Some(&mine)),
+        CompletionCheck::Open
+    );
+    // The holder's token works, also after the lease expired and the job was requeued.
+    store
+        .heartbeat(a.job_id, 1, Some("w"), Some(&mine), 20, 100)
+        .await
+        .unwrap();
+    assert_eq!(store.expire_leases(200).await.unwrap().requeued, vec![a.job_id]);
+    let late = store.job(a.job_id).await.unwrap();
+    assert_eq!(late.completion(1, Some("w"), Some(&other)), CompletionCheck::Lost);
+    lost(
+        store
+            .complete_job(a.job_id, 1, Some("w"), Some(&other), &outcome(1, None), 210)
+            .await
+            .map(drop),
+    );
+    assert_eq!(
+        store
+            .complete_job(a.job_id, 1, Some("w"), Some(&mine), &outcome(3, None), 220)
+            .await
+            .unwrap(),
+        Completion::Stored
+    );
+    let c = store.candidate(a.candidate_id).await.unwrap();
+    assert_eq!(c.completed_by.as_deref(), Some("worker-3"));
+    assert_eq!(c.worker_version.as_deref(), Some("0.0.0-test"));
+    // A retry with the other token is not told it was stored.
+    lost(
+        store
+            .complete_job(a.job_id, 1, Some("w"), Some(&other), &outcome(3, None), 230)
+            .await
+            .map(drop),
+    );
+    // A new claim replaces the token: the old one no longer fences the new attempt.
+    let b = store
+        .claim_job("w", Some(&other), None, 300, 100)
+        .await
+        .unwrap()
+        .unwrap();
+    lost(
+        store
+            .heartbeat(b.job_id, 1, Some("w"), Some(&mine), 310, 100)
+            .await
+            .map(drop),
+    );
+    store
+        .heartbeat(b.job_id, 1, Some("w"), Some(&other), 310, 100)
+        .await
+        .unwrap();
+    // Studies keep their owner, and a list can be one owner's.
+    let all = store.list_studies_page(None, None, 10).await.unwrap();
+    assert_eq!(
+        all.iter().map(|s| s.owner.as_deref()).collect::<Vec<_>>(),
+        [Some("alice"), Some("bob")]
+    );
+    let bobs = store.list_studies_page(Some("bob"), None, 10).await.unwrap();
+    assert_eq!(bobs.iter().map(|s| s.name.as_str()).collect::<Vec<_>>(), ["bobs"]);
+    assert_eq!(store.study(study).await.unwrap().owner.as_deref(), Some("alice"));
 }

@@ -16,5 +16,5 @@ pub use orchestrator::{
     load_study, minimization_vector, now_ms, reference_point, running_generation, start_first_generation,
     stored_margins, stored_objectives, stored_success_rate, stored_vehicle,
 };
-pub use result::{Accepted, TrainedResult, accept_result};
+pub use result::{Accepted, Delivery, TrainedResult, accept_result};
 pub use runner::{MAX_LOCAL_WORKERS, NoProgress, Progress, RunOptions, StoreQueue, run_study};

@@ -32,12 +32,14 @@ fn json<T: serde::Serialize>(v: &T) -> Result<String, StudyError> {
     serde_json::to_string(v).map_err(|e| StudyError::Json(e.to_string()))
 }
 
-/// Creates a study from its file text and queues its first generation. The file is validated
-/// completely before anything is written.
+/// Creates a study from its file text, owned by `owner` (a user token's name, or `local`),
+/// and queues its first generation. The file is validated completely before anything is
+/// written.
 pub async fn create_study(
     store: &Store,
     text: &str,
     origin: &str,
+    owner: &str,
     now: i64,
 ) -> Result<(i64, Study), StudyError> {
     let study = Study::from_toml_str(text, origin)?;
@@ -54,6 +56,7 @@ pub async fn create_study(
             generations: s.generations as u32,
             reference_point: reference,
             optimizer_state_json: json(&opt)?,
+            owner: Some(owner.to_string()),
             now,
         })
         .await?;

@@ -4,8 +4,8 @@
 use std::collections::BTreeMap;
 
 use flyby_api::{
-    CandidateInfo, CandidateList, FrontMember, GenerationInfo, GenerationList, ObjectiveInfo, ParetoExport,
-    StudyLine, StudyList, StudyShow, StudyStatus,
+    CandidateInfo, CandidateList, FailureCount, FrontMember, GenerationInfo, GenerationList, ObjectiveInfo,
+    ParetoExport, StudyLine, StudyList, StudyShow, StudyStatus,
 };
 use flyby_store::{CandidateRow, Store};
 
@@ -28,13 +28,21 @@ pub fn status(s: flyby_store::StudyStatus) -> StudyStatus {
 
 /// Every study, as `flyby study list` shows them.
 pub async fn list(store: &Store) -> Result<StudyList, StudyError> {
-    list_page(store, None, u32::MAX).await
+    list_page(store, None, None, u32::MAX).await
 }
 
-/// At most `limit` studies after id `after`, with the cursor of the next page if more follow.
-pub async fn list_page(store: &Store, after: Option<i64>, limit: u32) -> Result<StudyList, StudyError> {
+/// At most `limit` studies after id `after` (of `owner` only, when given), with the cursor of
+/// the next page if more follow.
+pub async fn list_page(
+    store: &Store,
+    owner: Option<&str>,
+    after: Option<i64>,
+    limit: u32,
+) -> Result<StudyList, StudyError> {
     // One more than asked: whether another page follows, without a count.
-    let mut rows = store.list_studies_page(after, limit.saturating_add(1)).await?;
+    let mut rows = store
+        .list_studies_page(owner, after, limit.saturating_add(1))
+        .await?;
     let more = rows.len() > limit as usize;
     rows.truncate(limit as usize);
     Ok(StudyList {
@@ -46,24 +54,48 @@ pub async fn list_page(store: &Store, after: Option<i64>, limit: u32) -> Result<
             .map(|s| StudyLine {
                 id: s.id,
                 name: s.name,
+                owner: s.owner,
                 status: status(s.status),
             })
             .collect(),
     })
 }
 
+/// Distinct candidate failure reasons `flyby study show` reports, most common first.
+pub const MAX_FAILURE_REASONS: usize = 10;
+
 /// One study as `flyby study show` shows it.
 pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
     let (row, study) = load_study(store, id).await?;
     let cands = store.candidates(id, None).await?;
     let mut by_status = BTreeMap::new();
+    let mut reasons: BTreeMap<&str, usize> = BTreeMap::new();
     for c in &cands {
         *by_status.entry(c.status.to_string()).or_insert(0) += 1;
+        if let Some(r) = &c.failure_reason {
+            *reasons.entry(r.as_str()).or_insert(0) += 1;
+        }
     }
+    // the most common first, ties by text; a study whose every candidate fails for one reason
+    // shows it once
+    let mut failure_reasons: Vec<FailureCount> = reasons
+        .into_iter()
+        .map(|(reason, candidates)| FailureCount {
+            reason: reason.to_string(),
+            candidates,
+        })
+        .collect();
+    failure_reasons.sort_by(|a, b| {
+        b.candidates
+            .cmp(&a.candidates)
+            .then_with(|| a.reason.cmp(&b.reason))
+    });
+    failure_reasons.truncate(MAX_FAILURE_REASONS);
     let generation_log = generation_infos(store.generations(id).await?);
     Ok(StudyShow {
         id,
         name: row.name,
+        owner: row.owner,
         status: status(row.status),
         failure_reason: row.failure_reason,
         generations_completed: row.generations_completed,
@@ -74,6 +106,7 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
         task: study.file.training.task.clone(),
         objectives: objectives_of(&study),
         candidates: by_status,
+        failure_reasons,
         generation_log,
         best: crate::orchestrator::best_values(&study, &cands),
         created_at: row.created_at,
@@ -174,6 +207,8 @@ async fn candidate_list(
                 lease_owner: c.lease_owner,
                 lease_expires_at: c.lease_expires_at,
                 last_error: c.last_error,
+                completed_by: c.completed_by,
+                worker_version: c.worker_version,
             })
             .collect(),
     })

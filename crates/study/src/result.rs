@@ -59,6 +59,31 @@ pub struct Accepted {
     pub fresh: bool,
 }
 
+/// Who delivers a result, and how the delivery proves it holds the job's lease.
+#[derive(Clone, Copy, Debug)]
+pub struct Delivery<'a> {
+    /// The lease owner; `None` (the local runner) matches any.
+    pub owner: Option<&'a str>,
+    /// SHA-256 (hex) of the lease token the claim handed out; `None` (the local runner, whose
+    /// claims have none) matches any.
+    pub token_sha256: Option<&'a str>,
+    /// Stored as the result's `completed_by`: a worker's registered name, or `local`.
+    pub by: &'a str,
+    /// Stored as the result's `worker_version`.
+    pub version: &'a str,
+}
+
+impl Delivery<'static> {
+    /// The CLI's own runner: no lease proof beyond the attempt, recorded as `local` with this
+    /// build's version.
+    pub const LOCAL: Delivery<'static> = Delivery {
+        owner: None,
+        token_sha256: None,
+        by: "local",
+        version: env!("CARGO_PKG_VERSION"),
+    };
+}
+
 fn invalid(field: impl Into<String>, rule: impl Into<String>) -> StudyError {
     StudyError::InvalidResult {
         field: field.into(),
@@ -67,7 +92,7 @@ fn invalid(field: impl Into<String>, rule: impl Into<String>) -> StudyError {
 }
 
 /// Checks `r` against the spec of job `row` (as just read from the store) and stores it, if
-/// `attempt` (of `owner`, when given) may still complete the job (it holds the lease, or the
+/// `attempt` (proven by `who`'s owner and lease token, when given) may still complete the job (it holds the lease, or the
 /// job was requeued after it and nobody claimed it again: [`JobRow::completion`]): the
 /// objectives must be exactly the training objectives the job asked for, finite; the policy
 /// must load as a flyby policy for the simulator's observation and action sizes; the policy
@@ -83,12 +108,12 @@ pub async fn accept_result(
     study: &Study,
     row: &JobRow,
     attempt: u32,
-    owner: Option<&str>,
+    who: &Delivery<'_>,
     r: &TrainedResult,
     now: i64,
 ) -> Result<Accepted, StudyError> {
     let job = row.id;
-    match row.completion(attempt, owner) {
+    match row.completion(attempt, who.owner, who.token_sha256) {
         CompletionCheck::Lost => return Err(StoreError::LeaseLost { job, attempt }.into()),
         CompletionCheck::Stored => return stored(store, row).await,
         CompletionCheck::Open => {}
@@ -110,11 +135,10 @@ pub async fn accept_result(
         }
     }
     for (k, v) in &r.objectives {
-        if !v.is_finite() {
-            return Err(invalid(
-                format!("objectives.{k}"),
-                format!("must be finite (got {v})"),
-            ));
+        // every key is one the job asked for (checked above), so it names a kind
+        if let Some(kind) = flyby_codesign::ObjectiveKind::from_name(k) {
+            spec.check_objective(kind, *v)
+                .map_err(|rule| invalid(format!("objectives.{k}"), rule))?;
         }
     }
     if let Some(missing) = asked.iter().find(|k| !r.objectives.contains_key(**k)) {
@@ -225,8 +249,13 @@ pub async fn accept_result(
         metrics_summary_json: Some(summary.to_string()),
         policy: Some(r.policy.clone()),
         metrics: r.metrics.clone(),
+        completed_by: Some(who.by.to_string()),
+        worker_version: Some(who.version.to_string()),
     };
-    match store.complete_job(job, attempt, owner, &outcome, now).await? {
+    match store
+        .complete_job(job, attempt, who.owner, who.token_sha256, &outcome, now)
+        .await?
+    {
         Completion::Stored => Ok(Accepted {
             objectives,
             fresh: true,

@@ -17,7 +17,7 @@ use crate::error::StudyError;
 use crate::orchestrator::{
     GenerationDone, finish_generation, load_study, now_ms, running_generation, start_first_generation,
 };
-use crate::result::{TrainedResult, accept_result};
+use crate::result::{Delivery, TrainedResult, accept_result};
 
 /// How the local runner works.
 #[derive(Clone, Debug)]
@@ -129,7 +129,7 @@ impl JobQueue for StoreQueue {
         while jobs.len() < max {
             let claimed = self
                 .store
-                .claim_job(&self.owner, Some(self.study_id), now_ms(), self.lease_ms)
+                .claim_job(&self.owner, None, Some(self.study_id), now_ms(), self.lease_ms)
                 .await;
             let Some(job) = claimed.map_err(|e| self.error(e))? else {
                 break;
@@ -145,6 +145,7 @@ impl JobQueue for StoreQueue {
                     candidate_id: job.candidate_id,
                     attempt: job.attempt,
                     holder: 0,
+                    token: None,
                 },
                 study_id: job.study_id,
                 generation: job.generation,
@@ -159,7 +160,7 @@ impl JobQueue for StoreQueue {
 
     async fn heartbeat(&self, lease: &Lease, _steps: Option<u64>) -> Result<(), QueueError> {
         self.store
-            .heartbeat(lease.job_id, lease.attempt, None, now_ms(), self.lease_ms)
+            .heartbeat(lease.job_id, lease.attempt, None, None, now_ms(), self.lease_ms)
             .await
             .map(|_| ())
             .map_err(|e| self.error(e))
@@ -171,12 +172,20 @@ impl JobQueue for StoreQueue {
 
     async fn complete(&self, lease: &Lease, r: &TrainedResult) -> Result<Completed, QueueError> {
         let row = self.store.job(lease.job_id).await.map_err(|e| self.error(e))?;
-        accept_result(&self.store, &self.study, &row, lease.attempt, None, r, now_ms())
-            .await
-            .map(|a| Completed {
-                objectives: a.objectives,
-            })
-            .map_err(|e| self.study_error(e))
+        accept_result(
+            &self.store,
+            &self.study,
+            &row,
+            lease.attempt,
+            &Delivery::LOCAL,
+            r,
+            now_ms(),
+        )
+        .await
+        .map(|a| Completed {
+            objectives: a.objectives,
+        })
+        .map_err(|e| self.study_error(e))
     }
 
     async fn fail(&self, lease: &Lease, reason: &str, kind: FailKind) -> Result<bool, QueueError> {
@@ -186,7 +195,7 @@ impl JobQueue for StoreQueue {
             FailKind::Device | FailKind::HandBack => Requeue::Free,
         };
         self.store
-            .fail_job(lease.job_id, lease.attempt, None, reason, how, now_ms())
+            .fail_job(lease.job_id, lease.attempt, None, None, reason, how, now_ms())
             .await
             .map_err(|e| self.error(e))
     }

@@ -62,7 +62,7 @@ fn opts(workers: usize) -> RunOptions {
 
 async fn run_fresh(path: &std::path::Path, workers: usize) -> (Store, i64) {
     let store = Store::open(path).await.unwrap();
-    let (id, _) = flyby_study::create_study(&store, TINY, "tiny.toml", 1)
+    let (id, _) = flyby_study::create_study(&store, TINY, "tiny.toml", "local", 1)
         .await
         .unwrap();
     let row = flyby_study::run_study(
@@ -198,7 +198,7 @@ async fn an_interrupted_study_resumes_to_the_same_result() {
     let (reference, ref_id) = run_fresh(&dir.path().join("ref.db"), 1).await;
 
     let store = Store::open(&dir.path().join("cut.db")).await.unwrap();
-    let (id, _) = flyby_study::create_study(&store, TINY, "tiny.toml", 1)
+    let (id, _) = flyby_study::create_study(&store, TINY, "tiny.toml", "local", 1)
         .await
         .unwrap();
     let flag = Arc::new(AtomicBool::new(false));

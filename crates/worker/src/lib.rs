@@ -42,4 +42,4 @@ pub use lifecycle::{
     DELIVERY_BUDGET, Events, JobEnd, MAX_BATCH, MAX_SLOTS, NoEvents, Options, RunError, RunReport,
     TABLE_BUDGET, run,
 };
-pub use queue::{ClaimedJob, Completed, FailKind, JobQueue, Lease, QueueError};
+pub use queue::{ClaimedJob, Completed, FailKind, JobQueue, Lease, LeaseToken, QueueError};

@@ -20,6 +20,39 @@ pub struct Lease {
     /// The queue's id of the worker the job was leased to (a remote worker's registration;
     /// 0 for a local run).
     pub holder: i64,
+    /// The claim's secret, which a server wants back with every call of this attempt;
+    /// `None` for the local store's claims.
+    pub token: Option<LeaseToken>,
+}
+
+/// A server's per-claim lease token: 32 random bytes, 64 lowercase hex digits on the wire.
+/// Its `Debug` does not print it (leases are logged).
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct LeaseToken([u8; 32]);
+
+impl LeaseToken {
+    /// The token from its 64 hex digits; `None` if it is not that.
+    pub fn from_hex(hex: &str) -> Option<LeaseToken> {
+        if hex.len() != 64 || !hex.is_ascii() {
+            return None;
+        }
+        let mut out = [0u8; 32];
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).ok()?;
+        }
+        Some(LeaseToken(out))
+    }
+
+    /// The 64 lowercase hex digits.
+    pub fn to_hex(&self) -> String {
+        self.0.iter().map(|b| format!("{b:02x}")).collect()
+    }
+}
+
+impl std::fmt::Debug for LeaseToken {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("LeaseToken(..)")
+    }
 }
 
 /// A job a claim returned.

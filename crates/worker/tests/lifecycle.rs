@@ -64,6 +64,7 @@ fn job(id: i64, spec_json: String, heartbeat_ms: u64) -> ClaimedJob {
             candidate_id: 100 + id,
             attempt: 1,
             holder: 7,
+            token: None,
         },
         study_id: 1,
         generation: 0,

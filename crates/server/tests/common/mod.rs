@@ -6,13 +6,16 @@
 use axum::Router;
 use axum::body::Body;
 use axum::http::Request;
-use flyby_server::{Config, LogFormat, Tokens, hash_token};
+use flyby_server::{Config, LogFormat, Tokens, User, hash_token};
 use flyby_store::Store;
 use serde_json::Value;
 use tower::ServiceExt;
 
 pub(crate) const USER: &str = "user-token-for-tests-0001";
 pub(crate) const WORKER: &str = "worker-token-for-tests-0001";
+/// Named users (not admins); `USER` is an unnamed token, an admin.
+pub(crate) const ALICE: &str = "alice-token-for-tests-0001";
+pub(crate) const BOB: &str = "bob-token-for-tests-0001";
 
 /// A study small enough to train in seconds: 6 candidates, 2 generations, 4,096 steps each.
 pub(crate) const TINY: &str = r#"
@@ -55,7 +58,21 @@ pub(crate) fn config(max_body_bytes: u64) -> Config {
     Config {
         listen: "127.0.0.1:0".parse().unwrap(),
         db: ":memory:".into(),
-        tokens: Tokens::new(vec![hash_token(USER)], vec![hash_token(WORKER)]),
+        tokens: Tokens::new(vec![hash_token(USER)], vec![hash_token(WORKER)])
+            .with_user(
+                hash_token(ALICE),
+                User {
+                    name: "alice".into(),
+                    admin: false,
+                },
+            )
+            .with_user(
+                hash_token(BOB),
+                User {
+                    name: "bob".into(),
+                    admin: false,
+                },
+            ),
         lease_ms: 60_000,
         max_body_bytes,
         request_timeout_ms: 30_000,
@@ -137,11 +154,15 @@ impl App {
     }
 
     pub(crate) async fn submit(&self, toml_text: &str) -> i64 {
+        self.submit_as(USER, toml_text).await
+    }
+
+    pub(crate) async fn submit_as(&self, token: &str, toml_text: &str) -> i64 {
         let (status, v) = self
             .call(
                 "POST",
                 "/v1/studies",
-                Some(USER),
+                Some(token),
                 Some(("application/toml", toml_text.as_bytes().to_vec())),
             )
             .await;

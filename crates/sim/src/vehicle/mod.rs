@@ -210,6 +210,48 @@ impl VehicleSpec {
         Ok(TableKey::for_rotor(&feasibility::resolve(self, "vehicle")?.rotor))
     }
 
+    /// Checks that `bytes` are this vehicle's rotor table, as a server must before it keeps an
+    /// upload others will fly on: at most the size the largest allowed table has, the rotor's
+    /// geometry and its default grid (so `key` is [`VehicleSpec::rotor_table_key`]), intact
+    /// (content hash), and `samples` grid nodes drawn with `seed` (plus the largest) equal to
+    /// fresh BEM solves ([`RotorTable::verify_nodes`]). Errors name the rule.
+    pub fn verify_rotor_table(
+        &self,
+        key: &TableKey,
+        bytes: &[u8],
+        samples: usize,
+        seed: u64,
+    ) -> Result<(), SimError> {
+        // a header of a few hundred bytes, a grid block, then two f32 per node
+        let most = 4096 + 8 * crate::rotor_api::limits::MAX_TABLE_NODES;
+        let bad = |rule: String| SimError::invalid("table bytes", "rotor table", rule);
+        if bytes.len() > most {
+            return Err(bad(format!(
+                "{} bytes, more than the largest table allowed ({most})",
+                bytes.len()
+            )));
+        }
+        let rotor = feasibility::resolve(self, "vehicle")?.rotor;
+        if TableKey::for_rotor(&rotor) != *key {
+            return Err(bad(format!("{key} is not this vehicle's rotor table")));
+        }
+        let table = crate::rotor_api::RotorTable::from_bytes(bytes, Some(&rotor)).map_err(|source| {
+            SimError::Rotor {
+                origin: "table bytes".into(),
+                source,
+            }
+        })?;
+        if TableKey::new(table.geometry_hash(), table.spec()) != *key {
+            return Err(bad("the table's grid is not the rotor's default grid".into()));
+        }
+        table
+            .verify_nodes(&rotor, samples, seed)
+            .map_err(|source| SimError::Rotor {
+                origin: "table bytes".into(),
+                source,
+            })
+    }
+
     /// Replaces the motor by motor catalogue entry `index` (a genome's integer), keeping the
     /// speed response (`min_speed_rad_s`, `time_constant_s`); clears `mass.motor_kg` (the
     /// catalogue motor has its own mass). Errors name the index and the catalogue size.

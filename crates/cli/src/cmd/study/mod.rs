@@ -367,6 +367,7 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                     &store,
                     &text,
                     &a.file.display().to_string(),
+                    "local",
                     flyby_study::now_ms(),
                 )
                 .await?;
@@ -403,7 +404,7 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                     println!("{}", serde_json::to_string(&l)?);
                 } else {
                     for s in &l.studies {
-                        println!("{:>5}  {:<10}  {}", s.id, s.status, s.name);
+                        println!("{:>5}  {:<10}  {}", s.id, s.status, flyby_api::printable(&s.name));
                     }
                 }
                 Ok(())

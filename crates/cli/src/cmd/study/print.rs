@@ -6,9 +6,13 @@ use super::reader::PlotData;
 use crate::plot::{self, Panel, Series};
 
 pub(super) fn print_show(s: &flyby_api::StudyShow) {
-    println!("study {} `{}`: {}", s.id, s.name, s.status);
+    use flyby_api::printable;
+    println!("study {} `{}`: {}", s.id, printable(&s.name), s.status);
+    if let Some(o) = &s.owner {
+        println!("  owner: {}", printable(o));
+    }
     if let Some(r) = &s.failure_reason {
-        println!("  reason: {r}");
+        println!("  reason: {}", printable(r));
     }
     println!(
         "  generations {}/{}, candidates finished {} (population {}), task {}",
@@ -16,6 +20,13 @@ pub(super) fn print_show(s: &flyby_api::StudyShow) {
     );
     let counts: Vec<String> = s.candidates.iter().map(|(k, v)| format!("{v} {k}")).collect();
     println!("  candidates: {}", counts.join(", "));
+    for f in &s.failure_reasons {
+        println!(
+            "  {} x failed or infeasible: {}",
+            f.candidates,
+            printable(&f.reason)
+        );
+    }
     for g in &s.generation_log {
         println!(
             "  generation {:>3}: {:<9} {} candidates, hypervolume {}",

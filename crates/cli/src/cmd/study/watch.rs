@@ -38,7 +38,11 @@ pub(super) async fn watch(a: WatchArgs) -> anyhow::Result<()> {
         if first {
             say(format!(
                 "study {} `{}`: {} generations of {} candidates, task {}",
-                s.id, s.name, s.generations, s.population, s.task
+                s.id,
+                flyby_api::printable(&s.name),
+                s.generations,
+                s.population,
+                s.task
             ));
             first = false;
         }
@@ -80,7 +84,7 @@ pub(super) async fn watch(a: WatchArgs) -> anyhow::Result<()> {
             s.id,
             s.failure_reason
                 .as_deref()
-                .map(|r| format!(": {r}"))
+                .map(|r| format!(": {}", flyby_api::printable(r)))
                 .unwrap_or_default()
         ),
         other => bail!("study {} {other}", s.id),
