@@ -200,14 +200,18 @@ impl Backend {
 pub struct RegisterRequest {
     /// Unique per worker process (host name and pid by default): letters, digits, `.`, `-`,
     /// `_`, `:`, `/`; 1..=128 characters. Registering a known name again re-uses its id.
+    #[schema(min_length = 1, max_length = 128, pattern = "^[A-Za-z0-9._:/-]+$")]
     pub name: String,
     /// CPU cores the worker may use (1..=65536).
+    #[schema(minimum = 1, maximum = 65536)]
     pub cores: u32,
     /// The GPU's name, if the worker has one.
     #[serde(default)]
+    #[schema(min_length = 1, max_length = 128)]
     pub gpu: Option<String>,
     pub backend: Backend,
     /// The worker's `flyby` version.
+    #[schema(min_length = 1, max_length = 128)]
     pub version: String,
 }
 
@@ -254,9 +258,11 @@ pub struct RegisterResponse {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ClaimRequest {
+    #[schema(minimum = 1)]
     pub worker_id: i64,
     /// With no job queued, wait up to this long for one (0..=30000 ms; 0 answers at once).
     #[serde(default)]
+    #[schema(maximum = 30000)]
     pub wait_ms: u64,
 }
 
@@ -302,7 +308,9 @@ pub struct Job {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct HeartbeatRequest {
+    #[schema(minimum = 1)]
     pub worker_id: i64,
+    #[schema(minimum = 1)]
     pub attempt: u32,
     /// The `lease_token` of the claim that returned this attempt.
     #[schema(min_length = 64, max_length = 64, pattern = "^[0-9a-f]{64}$")]
@@ -330,7 +338,9 @@ pub struct HeartbeatResponse {
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CompleteRequest {
+    #[schema(minimum = 1)]
     pub worker_id: i64,
+    #[schema(minimum = 1)]
     pub attempt: u32,
     /// The `lease_token` of the claim that returned this attempt.
     #[schema(min_length = 64, max_length = 64, pattern = "^[0-9a-f]{64}$")]
@@ -343,13 +353,14 @@ pub struct CompleteRequest {
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub objective_stderr: BTreeMap<String, f64>,
     /// One outcome object per training seed (stored as given).
-    #[schema(value_type = Vec<Object>)]
+    #[schema(value_type = Vec<Object>, min_items = 1, max_items = 64)]
     pub seeds: Vec<serde_json::Value>,
     pub policy_seed: u64,
     /// Training wall time, s.
+    #[schema(minimum = 0)]
     pub wall_s: f64,
     /// The training curve: one JSON object per update or evaluation, in order.
-    #[schema(value_type = Vec<Object>)]
+    #[schema(value_type = Vec<Object>, max_items = 200000)]
     pub metrics: Vec<Box<RawValue>>,
     /// The trained policy's file (safetensors, flyby policy format), base64 (standard alphabet,
     /// padded).
@@ -420,12 +431,15 @@ pub struct CompleteResponse {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FailRequest {
+    #[schema(minimum = 1)]
     pub worker_id: i64,
+    #[schema(minimum = 1)]
     pub attempt: u32,
     /// The `lease_token` of the claim that returned this attempt.
     #[schema(min_length = 64, max_length = 64, pattern = "^[0-9a-f]{64}$")]
     pub lease_token: String,
     /// Why (1..=4096 characters); kept with the candidate.
+    #[schema(min_length = 1, max_length = 4096)]
     pub reason: String,
     /// `true`: the failure is the worker's (a panic, out of memory), so the job goes back to
     /// the queue while it has attempts left. `false`: it would fail anywhere (training

@@ -178,6 +178,14 @@ fn route_table() -> OpenApiRouter<Arc<AppState>> {
 /// The OpenAPI document of every route the server serves (and `/openapi.json` itself).
 pub fn openapi() -> utoipa::openapi::OpenApi {
     let (_, mut doc) = route_table().split_for_parts();
+    for (path, item) in doc.paths.paths.iter_mut() {
+        for op in [&mut item.get, &mut item.put, &mut item.post, &mut item.delete]
+            .into_iter()
+            .flatten()
+        {
+            document_errors(path, op);
+        }
+    }
     doc.paths.paths.insert(
         "/openapi.json".into(),
         utoipa::openapi::path::PathItem::new(
@@ -189,6 +197,105 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
         ),
     );
     doc
+}
+
+/// Adds to `op` (of `path`) every error status the server's shared machinery can answer,
+/// each with the error body, and the path id's rule: the one home of what the extractors,
+/// the body limit and the store answer for every route, so no operation's annotation can
+/// forget one. A status an operation documents itself keeps its own description.
+fn document_errors(path: &str, op: &mut utoipa::openapi::path::Operation) {
+    use utoipa::openapi::schema::{Object, Schema, Type};
+    use utoipa::openapi::{ContentBuilder, Ref, RefOr, ResponseBuilder};
+    let secured = op.security.as_ref().is_some_and(|s| !s.is_empty());
+    let mut add = |status: &str, what: &str| {
+        op.responses
+            .responses
+            .entry(status.to_string())
+            .or_insert_with(|| {
+                RefOr::T(
+                    ResponseBuilder::new()
+                        .description(what)
+                        .content(
+                            "application/json",
+                            ContentBuilder::new()
+                                .schema(Some(Ref::from_schema_name("ErrorBody")))
+                                .build(),
+                        )
+                        .build(),
+                )
+            });
+    };
+    if path.starts_with(flyby_api::API_PREFIX) {
+        add(
+            "503",
+            "`unavailable`: the database is busy or full, or the server is stopping; retry",
+        );
+        add(
+            "408",
+            "`timeout`: the request took longer than the server's limit; retry",
+        );
+        add(
+            "500",
+            "`internal`: a fault of the server (logged); nothing was changed",
+        );
+    }
+    if secured {
+        add(
+            "401",
+            "`unauthorized`: no bearer token, or one the server does not know",
+        );
+        add("403", "`forbidden`: a token of another role");
+    }
+    if path.contains("{id}") {
+        add(
+            "404",
+            "`not_found`: no such study, candidate or job (or not yours)",
+        );
+        add("422", "`invalid_value`: the id is not an integer >= 1");
+    }
+    if path.contains("{key}") {
+        add("404", "`not_found`: nothing stored under the key");
+        add(
+            "422",
+            "`invalid_value`: not a table key (`rt1-` and 64 hex digits)",
+        );
+    }
+    let has_query = op
+        .parameters
+        .iter()
+        .flatten()
+        .any(|p| matches!(p.parameter_in, utoipa::openapi::path::ParameterIn::Query));
+    if has_query {
+        add(
+            "422",
+            "`invalid_value` / `unknown_field`: a query parameter breaks its rule",
+        );
+    }
+    if op.request_body.is_some() {
+        add("400", "`malformed_body`: the body does not parse");
+        add(
+            "413",
+            "`payload_too_large`: the body is larger than the server's limit",
+        );
+        add(
+            "415",
+            "`unsupported_media_type`: another content type than the ones listed",
+        );
+        add(
+            "422",
+            "`invalid_value` / `unknown_field`: a field breaks its rule (named in `field`)",
+        );
+    }
+    for p in op.parameters.iter_mut().flatten() {
+        if p.name == "id" {
+            let mut o = Object::with_type(Type::Integer);
+            o.format = Some(utoipa::openapi::SchemaFormat::KnownFormat(
+                utoipa::openapi::KnownFormat::Int64,
+            ));
+            o.minimum = Some(utoipa::Number::Int(1));
+            p.schema = Some(RefOr::T(Schema::Object(o)));
+        }
+    }
 }
 
 /// Times each request (by matched route), and answers `timeout` when it takes too long.

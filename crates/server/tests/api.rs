@@ -1011,3 +1011,146 @@ async fn a_forged_rotor_table_is_refused_and_the_real_one_kept() {
     let back = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
     assert_eq!(back.as_ref(), real.as_slice());
 }
+
+/// The document and the router together: every operation is probed with what a client gets
+/// wrong (no token, another role's token, an id of -5 and one that does not exist, a body
+/// that does not parse, one of another type, one past the size limit), and every status
+/// the server answers must be documented for that operation, with the error body. Path ids
+/// are documented with their rule (an integer >= 1).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_status_an_operation_answers_is_documented_with_its_rules() {
+    let server = App::new(4096).await;
+    server.submit(TINY).await;
+    let (_, doc) = server.call("GET", "/openapi.json", None, None).await;
+    let mut probes = 0;
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for method in ["get", "post", "put", "delete"] {
+            let Some(op) = item.get(method) else { continue };
+            let responses = op["responses"].as_object().unwrap();
+            let roles: Vec<&str> = op["security"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|r| r.as_object())
+                .flat_map(|r| r.keys().map(String::as_str))
+                .collect();
+            let (own, other) = match roles.first() {
+                Some(&"worker") => (Some(WORKER), Some(USER)),
+                Some(_) => (Some(USER), Some(WORKER)),
+                None => (None, None),
+            };
+            for p in op["parameters"].as_array().into_iter().flatten() {
+                if p["name"] == "id" {
+                    assert_eq!(p["schema"]["minimum"], 1, "{method} {path}: {p}");
+                }
+            }
+            let json = |b: &[u8]| Some(("application/json", b.to_vec()));
+            let mut cases: Vec<(&str, String, Option<&str>, Option<(&str, Vec<u8>)>)> = vec![(
+                "no token",
+                path.replace("{id}", "1").replace("{key}", "k"),
+                None,
+                None,
+            )];
+            if other.is_some() {
+                cases.push(("another role", path.replace("{id}", "1"), other, None));
+            }
+            if path.contains("{id}") {
+                cases.push(("id -5", path.replace("{id}", "-5"), own, json(b"{}")));
+                cases.push(("no such id", path.replace("{id}", "999999"), own, json(b"{}")));
+            }
+            if path.contains("{key}") {
+                cases.push(("a bad key", path.replace("{key}", "nope"), own, None));
+            }
+            if op.get("requestBody").is_some() {
+                let at = path
+                    .replace("{id}", "1")
+                    .replace("{key}", &format!("rt1-{}", "0".repeat(64)));
+                cases.push(("a body that does not parse", at.clone(), own, json(b"{\"x\": ")));
+                cases.push((
+                    "a body of another type",
+                    at.clone(),
+                    own,
+                    Some(("text/plain", b"x".to_vec())),
+                ));
+                cases.push(("a body past the limit", at, own, json(&vec![b' '; 8192])));
+            }
+            for (what, url, token, body) in cases {
+                let (status, v) = server.call(&method.to_uppercase(), &url, token, body).await;
+                probes += 1;
+                let documented = &responses.get(&status.to_string());
+                assert!(
+                    documented.is_some(),
+                    "{method} {path}, {what}: answered {status} {v}, documented {:?}",
+                    responses.keys().collect::<Vec<_>>()
+                );
+                if status >= 400 {
+                    let schema = &documented.unwrap()["content"]["application/json"]["schema"];
+                    assert_eq!(
+                        schema["$ref"], "#/components/schemas/ErrorBody",
+                        "{method} {path} {status}: {schema}"
+                    );
+                    assert!(v["error"]["code"].is_string(), "{method} {path}, {what}: {v}");
+                }
+                if what == "id -5" {
+                    assert_eq!(
+                        status, 422,
+                        "{method} {path}: an id below 1 is refused by its rule: {v}"
+                    );
+                }
+            }
+        }
+    }
+    assert!(probes > 60, "{probes} probes");
+    // The rules the request schemas state are the server's own limits.
+    let schema = |name: &str, field: &str| doc["components"]["schemas"][name]["properties"][field].clone();
+    let n = |v: Value, key: &str| v[key].as_u64().unwrap_or_else(|| panic!("{key} of {v}"));
+    assert_eq!(
+        n(schema("RegisterRequest", "name"), "maxLength"),
+        flyby_api::MAX_NAME_CHARS as u64
+    );
+    assert_eq!(n(schema("RegisterRequest", "name"), "minLength"), 1);
+    assert_eq!(n(schema("RegisterRequest", "cores"), "maximum"), 65_536);
+    assert_eq!(
+        n(schema("ClaimRequest", "wait_ms"), "maximum"),
+        flyby_api::MAX_CLAIM_WAIT_MS
+    );
+    assert_eq!(
+        n(schema("FailRequest", "reason"), "maxLength"),
+        flyby_api::MAX_REASON_CHARS as u64
+    );
+    assert_eq!(
+        n(schema("CompleteRequest", "seeds"), "maxItems"),
+        flyby_api::MAX_SEEDS as u64
+    );
+    assert_eq!(
+        n(schema("CompleteRequest", "metrics"), "maxItems"),
+        flyby_api::MAX_METRIC_LINES as u64
+    );
+    for name in [
+        "ClaimRequest",
+        "HeartbeatRequest",
+        "CompleteRequest",
+        "FailRequest",
+    ] {
+        assert_eq!(n(schema(name, "worker_id"), "minimum"), 1, "{name}");
+    }
+    for name in ["HeartbeatRequest", "CompleteRequest", "FailRequest"] {
+        assert_eq!(n(schema(name, "attempt"), "minimum"), 1, "{name}");
+        let t = schema(name, "lease_token");
+        assert_eq!(
+            n(t.clone(), "maxLength"),
+            flyby_api::LEASE_TOKEN_LEN as u64,
+            "{name}"
+        );
+        assert_eq!(t["pattern"], "^[0-9a-f]{64}$", "{name}");
+    }
+    // and a body that breaks one is refused by the server with that field
+    let (status, v) = server
+        .post_json(
+            "/v1/workers/register",
+            WORKER,
+            &json!({"name": "a b", "cores": 1, "backend": "cpu", "version": "1"}),
+        )
+        .await;
+    assert_eq!((status, v["error"]["field"].as_str()), (422, Some("name")), "{v}");
+}
