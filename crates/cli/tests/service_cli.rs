@@ -602,6 +602,78 @@ fn a_result_finished_while_the_server_was_down_is_accepted_at_attempt_1() {
     );
 }
 
+/// A database that cannot grow (`limits.max_db_bytes` below its size: SQLite answers
+/// `SQLITE_FULL`, as on a full disk): completions are answered 503 `unavailable` and nothing
+/// is stored; the worker keeps its results, and delivers each once, at attempt 1, to a server
+/// started again with room.
+#[test]
+fn a_full_database_answers_unavailable_and_workers_deliver_once_there_is_room() {
+    let _g = heavy();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let port = common::free_port();
+    let study = TinyStudy {
+        population: 4,
+        generations: 1,
+        ..tiny()
+    };
+    let mut first = Server::start_on(d, port, None, "server-1.log");
+    let id = first.submit(&study.toml());
+    assert!(
+        first.proc.terminate(Duration::from_secs(30)),
+        "{}",
+        first.proc.log()
+    );
+    let size = std::fs::metadata(d.join("server.db")).unwrap().len();
+    assert!(
+        size >= 65_536,
+        "the stored study is {size} bytes: the cap below would leave it room"
+    );
+    let mut full = Server::start_on(
+        d,
+        port,
+        Some("[limits]\nmax_db_bytes = 65536\n"),
+        "server-full.log",
+    );
+    let w = start_worker(d, &full.url, "w", &[], &[]);
+    wait_for(
+        "a result to be refused for want of room",
+        Duration::from_secs(180),
+        &[&w, &full.proc],
+        || {
+            full.proc.log().contains("database busy or failing")
+                && w.log().contains("sending the result of candidate")
+        },
+    );
+    let show = full.get(&format!("/v1/studies/{id}"));
+    assert_eq!(show["candidates_evaluated"], 0, "{show}");
+    assert!(
+        w.log().contains("503") || w.log().contains("unavailable"),
+        "{}",
+        w.log()
+    );
+    assert!(
+        full.proc.terminate(Duration::from_secs(30)),
+        "{}",
+        full.proc.log()
+    );
+    let roomy = Server::start_on(d, port, None, "server-roomy.log");
+    wait_for(
+        "the study to complete",
+        Duration::from_secs(300),
+        &[&w, &roomy.proc],
+        || roomy.get(&format!("/v1/studies/{id}"))["status"] == "completed",
+    );
+    let list = assert_complete_once(&roomy, id, 1);
+    let log = w.log();
+    for c in list["candidates"].as_array().unwrap() {
+        let started = format!("job started: candidate {} ", c["id"]);
+        assert_eq!(log.matches(&started).count(), 1, "{started}:\n{log}");
+        assert_eq!(c["completed_by"], "w", "{c}");
+    }
+    assert!(!log.contains("result dropped"), "{log}");
+}
+
 #[test]
 fn a_busy_worker_sigtermed_hands_its_lease_back_uncharged() {
     let _g = heavy();

@@ -27,6 +27,8 @@ const BODY_BYTES: (u64, u64) = (64 * 1024, 1 << 30);
 const TIMEOUT_MS: (u64, u64) = (1_000, 600_000);
 const TICK_MS: (u64, u64) = (10, 60_000);
 const CONNECTIONS: (u64, u64) = (1, 1_000_000);
+/// `limits.max_db_bytes`: 64 KiB (a few pages past the schema) to 1 PiB.
+const DB_BYTES: (u64, u64) = (65_536, 1 << 50);
 const HEADER_READ_MS: (u64, u64) = (100, 600_000);
 
 /// How logs are written.
@@ -126,6 +128,7 @@ struct LimitSection {
     max_connections: Option<u64>,
     max_connections_per_ip: Option<u64>,
     header_read_timeout_ms: Option<u64>,
+    max_db_bytes: Option<u64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -160,6 +163,10 @@ pub struct Config {
     /// Longest wait for a complete request head, ms, on a new connection or an idle kept-alive
     /// one; then the connection is closed.
     pub header_read_timeout_ms: u64,
+    /// The database file may grow to about this many bytes (`None`: as the disk allows). Past
+    /// it, writes that need room fail as on a full disk: answered 503 `unavailable`, nothing
+    /// changed, workers keep their results and retry; raise it and restart to go on.
+    pub max_db_bytes: Option<u64>,
     /// How often the orchestrator expires leases and looks for finished generations, ms (it
     /// also runs at once after every completion or failure).
     pub tick_ms: u64,
@@ -371,6 +378,11 @@ impl Config {
                 30_000,
                 HEADER_READ_MS,
             )?,
+            max_db_bytes: file
+                .limits
+                .max_db_bytes
+                .map(|v| bounded("limits.max_db_bytes", Some(v), v, DB_BYTES))
+                .transpose()?,
             tick_ms: bounded("orchestrator.tick_ms", file.orchestrator.tick_ms, 250, TICK_MS)?,
             log_format: file.log.format.unwrap_or_default(),
             tls: tls_files(file.tls.cert, file.tls.key, "`tls.cert`", "`tls.key`")?,

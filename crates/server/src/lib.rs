@@ -382,7 +382,7 @@ pub async fn serve(
     // refused while this one runs (it would expire or release this server's leases).
     // A bad certificate or key is refused before the database is touched.
     let tls = config.tls.as_ref().map(listen::tls_acceptor).transpose()?;
-    let store = Store::open_exclusive(&config.db, "flyby serve").await?;
+    let store = Store::open_exclusive_capped(&config.db, "flyby serve", config.max_db_bytes).await?;
     let (tx, rx) = tokio::sync::watch::channel(false);
     let tx = Arc::new(tx);
     let st = Arc::new(AppState::new(store.clone(), config, rx));

@@ -1019,6 +1019,8 @@ async fn a_forged_rotor_table_is_refused_and_the_real_one_kept() {
 /// are documented with their rule (an integer >= 1).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_status_an_operation_answers_is_documented_with_its_rules() {
+    /// What is wrong, the URL, the token and the body of one probe.
+    type Probe<'a> = (&'a str, String, Option<&'a str>, Option<(&'a str, Vec<u8>)>);
     let server = App::new(4096).await;
     server.submit(TINY).await;
     let (_, doc) = server.call("GET", "/openapi.json", None, None).await;
@@ -1045,7 +1047,7 @@ async fn every_status_an_operation_answers_is_documented_with_its_rules() {
                 }
             }
             let json = |b: &[u8]| Some(("application/json", b.to_vec()));
-            let mut cases: Vec<(&str, String, Option<&str>, Option<(&str, Vec<u8>)>)> = vec![(
+            let mut cases: Vec<Probe> = vec![(
                 "no token",
                 path.replace("{id}", "1").replace("{key}", "k"),
                 None,

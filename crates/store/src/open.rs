@@ -43,6 +43,15 @@ impl Store {
     /// Nothing keeps a second process from opening the same file; a process that must be the
     /// file's only writer opens it with [`Store::open_exclusive`].
     pub async fn open(path: &Path) -> Result<Store> {
+        Store::open_capped(path, None).await
+    }
+
+    /// [`Store::open`] with the file capped at about `max_bytes` (SQLite's `max_page_count`
+    /// on every writing connection; `None`: no cap). A write that would grow the file past
+    /// the cap fails as a full disk does (`SQLITE_FULL`, [`StoreError::is_transient`]) and
+    /// changes nothing; reads, and writes that reuse pages (a heartbeat), go on. A cap below
+    /// the file's size holds it at its size.
+    pub async fn open_capped(path: &Path, max_bytes: Option<u64>) -> Result<Store> {
         if let Found::Schema(version) = inspect(path).await?
             && version < known_schema_version()
         {
@@ -75,7 +84,26 @@ impl Store {
             path: path.to_path_buf(),
             source,
         };
-        let writer = connect(1).await.map_err(sqlx_err)?;
+        let writer = SqlitePoolOptions::new()
+            .max_connections(1)
+            .acquire_timeout(BUSY_TIMEOUT * 3)
+            .after_connect(move |conn, _| {
+                Box::pin(async move {
+                    if let Some(max) = max_bytes {
+                        let page: i64 = sqlx::query_scalar("PRAGMA page_size")
+                            .fetch_one(&mut *conn)
+                            .await?;
+                        let pages = (max / page.max(1) as u64).clamp(1, i64::MAX as u64);
+                        sqlx::query(&format!("PRAGMA max_page_count = {pages}"))
+                            .execute(&mut *conn)
+                            .await?;
+                    }
+                    Ok(())
+                })
+            })
+            .connect_with(options.clone())
+            .await
+            .map_err(sqlx_err)?;
         let pool = connect(MAX_CONNECTIONS).await.map_err(sqlx_err)?;
         let store = Store {
             pool,
@@ -94,8 +122,13 @@ impl Store {
     /// holder, when another process holds it. `holder` says who this is (e.g.
     /// `flyby serve`); it is written into the lock file for the next one's message.
     pub async fn open_exclusive(path: &Path, holder: &str) -> Result<Store> {
+        Store::open_exclusive_capped(path, holder, None).await
+    }
+
+    /// [`Store::open_exclusive`] with [`Store::open_capped`]'s size cap.
+    pub async fn open_exclusive_capped(path: &Path, holder: &str, max_bytes: Option<u64>) -> Result<Store> {
         let lock = crate::lock::WriterLock::take(path, holder)?;
-        let mut store = Store::open(path).await?;
+        let mut store = Store::open_capped(path, max_bytes).await?;
         store.lock = Some(Arc::new(lock));
         Ok(store)
     }

@@ -2289,3 +2289,54 @@ async fn a_lease_token_fences_every_call_of_its_attempt_and_results_record_who_m
     assert_eq!(bobs.iter().map(|s| s.name.as_str()).collect::<Vec<_>>(), ["bobs"]);
     assert_eq!(store.study(study).await.unwrap().owner.as_deref(), Some("alice"));
 }
+
+#[tokio::test]
+async fn a_capped_file_refuses_growth_as_a_full_disk_and_keeps_what_it_has() {
+    let (_dir, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = store.create_study(&new_study("full", 1)).await.unwrap();
+    store
+        .start_generation(study, 0, "{}", &[queued(1), queued(2)], 3, 0)
+        .await
+        .unwrap();
+    store.close().await;
+    wait_closed(&path);
+    // Capped below its size: the file may not grow at all.
+    let store = Store::open_capped(&path, Some(4096)).await.unwrap();
+    let job = store
+        .claim_job("w", None, None, 10, 1_000)
+        .await
+        .unwrap()
+        .unwrap();
+    store
+        .heartbeat(job.job_id, 1, None, None, 20, 1_000)
+        .await
+        .unwrap();
+    let before = store.candidate(job.candidate_id).await.unwrap();
+    let big = outcome(1, Some(vec![7u8; 1 << 20]));
+    let err = store
+        .complete_job(job.job_id, 1, None, None, &big, 30)
+        .await
+        .unwrap_err();
+    assert!(err.is_transient(), "a full file is worth retrying: {err:?}");
+    assert_eq!(
+        store.candidate(job.candidate_id).await.unwrap(),
+        before,
+        "a refused write changed the file"
+    );
+    store.close().await;
+    wait_closed(&path);
+    // Room again: the same result is stored, the lease still held.
+    let store = Store::open(&path).await.unwrap();
+    assert_eq!(
+        store
+            .complete_job(job.job_id, 1, None, None, &big, 40)
+            .await
+            .unwrap(),
+        Completion::Stored
+    );
+    assert_eq!(
+        store.candidate(job.candidate_id).await.unwrap().status,
+        CandidateStatus::Evaluated
+    );
+}

@@ -79,6 +79,7 @@ pub(crate) fn config(max_body_bytes: u64) -> Config {
         max_connections: 16_384,
         max_connections_per_ip: 2_048,
         header_read_timeout_ms: 30_000,
+        max_db_bytes: None,
         tick_ms: 250,
         log_format: LogFormat::default(),
         tls: None,
