@@ -118,6 +118,9 @@ pub struct FailureCount {
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 pub struct GenerationList {
     pub generations: Vec<GenerationInfo>,
+    /// More generations follow: ask again with `cursor` set to this (absent on the last page).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next_cursor: Option<String>,
 }
 
 /// One candidate as listed: what was bred, what it became, and where its job stands.

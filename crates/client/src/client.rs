@@ -469,10 +469,21 @@ impl Client {
         self.get_json(self.v1(&["studies", &id.to_string()])).await
     }
 
-    /// `GET /v1/studies/{id}/generations`.
+    /// `GET /v1/studies/{id}/generations`, every page of it.
     pub async fn generations(&self, id: i64) -> Result<GenerationList, ClientError> {
-        self.get_json(self.v1(&["studies", &id.to_string(), "generations"]))
-            .await
+        let mut all = GenerationList {
+            generations: Vec::new(),
+            next_cursor: None,
+        };
+        self.every_page(
+            self.v1(&["studies", &id.to_string(), "generations"]),
+            |p: GenerationList| {
+                all.generations.extend(p.generations);
+                p.next_cursor
+            },
+        )
+        .await?;
+        Ok(all)
     }
 
     /// `GET /v1/studies/{id}/candidates[?generation=G]`, every page of it.

@@ -165,18 +165,34 @@ fn hv_slice(mut pts: Vec<Vec<f64>>, r: &[f64]) -> f64 {
 }
 
 /// Indices of the points not dominated by any other point (minimisation); of several identical
-/// points only the first is kept.
+/// points only the first is kept. Ascending. O(n log n + n f) for a front of f points: in
+/// lexicographic order a point can be dominated only by an earlier one, so each point is
+/// compared with the front kept so far, never with the whole set.
 pub fn non_dominated<P: AsRef<[f64]>>(points: &[P]) -> Vec<usize> {
-    let n = points.len();
-    (0..n)
-        .filter(|&i| {
-            let p = points[i].as_ref();
-            !(0..n).any(|j| {
-                let q = points[j].as_ref();
-                j != i && (dominance(q, p) == Dominance::Dominates || (j < i && q == p))
-            })
-        })
-        .collect()
+    // -0.0 and 0.0 compare equal here, as they do in `dominance`
+    let value_cmp = |x: &f64, y: &f64| x.partial_cmp(y).unwrap_or_else(|| x.total_cmp(y));
+    let lex = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| value_cmp(x, y))
+            .find(|o| *o != Ordering::Equal)
+            .unwrap_or(Ordering::Equal)
+    };
+    let mut order: Vec<usize> = (0..points.len()).collect();
+    order.sort_by(|&a, &b| lex(points[a].as_ref(), points[b].as_ref()).then(a.cmp(&b)));
+    let mut front: Vec<usize> = Vec::new();
+    for i in order {
+        let p = points[i].as_ref();
+        let beaten = front.iter().any(|&j| {
+            let q = points[j].as_ref();
+            q == p || dominance(q, p) == Dominance::Dominates
+        });
+        if !beaten {
+            front.push(i);
+        }
+    }
+    front.sort_unstable();
+    front
 }
 
 fn min_dist(p: &[f64], set: &[&[f64]]) -> f64 {
@@ -223,6 +239,47 @@ fn distance_mean<P: AsRef<[f64]>, Q: AsRef<[f64]>>(
 
 #[cfg(test)]
 mod tests {
+
+    /// The definition, point against every other point: the reference `non_dominated` must
+    /// agree with.
+    fn non_dominated_by_definition(points: &[Vec<f64>]) -> Vec<usize> {
+        let n = points.len();
+        (0..n)
+            .filter(|&i| {
+                !(0..n).any(|j| {
+                    j != i
+                        && (dominance(&points[j], &points[i]) == Dominance::Dominates
+                            || (j < i && points[j] == points[i]))
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_front_by_lexicographic_sweep_is_the_front_by_definition() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        for case in 0..300 {
+            let m = 1 + case % 4;
+            let n = rng.random_range(0..60);
+            // few distinct values: ties, duplicates and -0.0 next to 0.0
+            let points: Vec<Vec<f64>> = (0..n)
+                .map(|_| {
+                    (0..m)
+                        .map(|_| match rng.random_range(0..6) {
+                            0 => -0.0,
+                            k => f64::from(k) - 2.0,
+                        })
+                        .collect()
+                })
+                .collect();
+            assert_eq!(
+                non_dominated(&points),
+                non_dominated_by_definition(&points),
+                "{points:?}"
+            );
+        }
+    }
     use super::*;
 
     #[test]

@@ -245,15 +245,20 @@ pub(crate) async fn show_study(State(st): St, UserAuth(user): UserAuth, Id(id): 
     ))
 }
 
-#[utoipa::path(get, path = "/v1/studies/{id}/generations", tag = "studies", params(("id" = i64, Path)),
+#[utoipa::path(get, path = "/v1/studies/{id}/generations", tag = "studies", params(("id" = i64, Path), PageQuery),
     responses((status = 200, body = GenerationList), (status = 404, body = ErrorBody)), security(("user" = [])))]
 pub(crate) async fn study_generations(
     State(st): St,
     UserAuth(user): UserAuth,
     Id(id): Id,
+    q: Result<Query<PageQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Res<Json<GenerationList>> {
+    let q = query(q, &["limit", "cursor"])?;
+    let page = flyby_api::Page::parse(q.limit, q.cursor.as_deref())?;
     visible_study(&st, &user, id).await?;
-    Ok(Json(flyby_study::report::generations(&st.store, id).await?))
+    Ok(Json(
+        flyby_study::report::generations_page(&st.store, id, page.after, page.limit).await?,
+    ))
 }
 
 #[derive(serde::Deserialize, utoipa::IntoParams)]

@@ -727,6 +727,21 @@ async fn lists_come_in_pages_that_join_into_the_whole_list() {
     let id = server.submit(TINY).await;
     server.submit(TINY).await;
     server.submit(TINY).await;
+    // A study's generations page too (a new study has generation 0 only).
+    let gens = format!("/v1/studies/{id}/generations");
+    let first = server.get(&format!("{gens}?limit=1")).await;
+    assert_eq!(first["generations"].as_array().unwrap().len(), 1, "{first}");
+    assert!(first.get("next_cursor").is_none(), "{first}");
+    let after = server.get(&format!("{gens}?cursor=0")).await;
+    assert_eq!(after["generations"], json!([]), "{after}");
+    let (status, v) = server
+        .call("GET", &format!("{gens}?limit=0"), Some(USER), None)
+        .await;
+    assert_eq!(
+        (status, v["error"]["field"].as_str()),
+        (422, Some("limit")),
+        "{v}"
+    );
     for (path, key) in [
         (format!("/v1/studies/{id}/candidates"), "candidates"),
         ("/v1/studies".to_string(), "studies"),

@@ -90,6 +90,49 @@ impl Store {
         rows.iter().map(|row| self.candidate_row(row)).collect()
     }
 
+    /// The study's evaluated candidates, by id (what fronts and best values are made of; the
+    /// others are counted by [`Store::candidate_summary`]); `NotFound` for an unknown study.
+    pub async fn evaluated_candidates(&self, study: i64) -> Result<Vec<CandidateRow>> {
+        let mut conn = self.pool.acquire().await.map_err(self.e())?;
+        self.study_status(&mut conn, study).await?;
+        let sql =
+            format!("{SELECT_CANDIDATE} WHERE c.study_id = ?1 AND c.status = 'evaluated' ORDER BY c.id");
+        let rows = sqlx::query(&sql)
+            .bind(study)
+            .fetch_all(&mut *conn)
+            .await
+            .map_err(self.e())?;
+        rows.iter().map(|row| self.candidate_row(row)).collect()
+    }
+
+    /// The study's candidates counted by status, and its `reasons` most common failure
+    /// reasons with their counts (most common first, ties by text): two aggregates, whatever
+    /// the number of candidates.
+    pub async fn candidate_summary(
+        &self,
+        study: i64,
+        reasons: u32,
+    ) -> Result<(Vec<(String, u64)>, Vec<(String, u64)>)> {
+        let by_status: Vec<(String, i64)> = sqlx::query_as(
+            "SELECT status, count(*) FROM candidates WHERE study_id = ?1 GROUP BY status ORDER BY status",
+        )
+        .bind(study)
+        .fetch_all(&self.pool)
+        .await
+        .map_err(self.e())?;
+        let failures: Vec<(String, i64)> = sqlx::query_as(
+            "SELECT failure_reason, count(*) AS n FROM candidates WHERE study_id = ?1 \
+             AND failure_reason IS NOT NULL GROUP BY failure_reason ORDER BY n DESC, failure_reason LIMIT ?2",
+        )
+        .bind(study)
+        .bind(i64::from(reasons))
+        .fetch_all(&self.pool)
+        .await
+        .map_err(self.e())?;
+        let u = |v: Vec<(String, i64)>| v.into_iter().map(|(k, n)| (k, n.max(0) as u64)).collect();
+        Ok((u(by_status), u(failures)))
+    }
+
     /// Candidates of `study`'s generation `generation` still queued or running.
     pub async fn unfinished_candidates(&self, study: i64, generation: u32) -> Result<i64> {
         sqlx::query_scalar(

@@ -67,30 +67,17 @@ pub const MAX_FAILURE_REASONS: usize = 10;
 /// One study as `flyby study show` shows it.
 pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
     let (row, study) = load_study(store, id).await?;
-    let cands = store.candidates(id, None).await?;
-    let mut by_status = BTreeMap::new();
-    let mut reasons: BTreeMap<&str, usize> = BTreeMap::new();
-    for c in &cands {
-        *by_status.entry(c.status.to_string()).or_insert(0) += 1;
-        if let Some(r) = &c.failure_reason {
-            *reasons.entry(r.as_str()).or_insert(0) += 1;
-        }
-    }
-    // the most common first, ties by text; a study whose every candidate fails for one reason
-    // shows it once
-    let mut failure_reasons: Vec<FailureCount> = reasons
+    // Counted in SQL; only the evaluated candidates are read (for the best values).
+    let (counts, failures) = store.candidate_summary(id, MAX_FAILURE_REASONS as u32).await?;
+    let by_status: BTreeMap<String, usize> = counts.into_iter().map(|(k, n)| (k, n as usize)).collect();
+    let failure_reasons: Vec<FailureCount> = failures
         .into_iter()
-        .map(|(reason, candidates)| FailureCount {
-            reason: reason.to_string(),
-            candidates,
+        .map(|(reason, n)| FailureCount {
+            reason,
+            candidates: n as usize,
         })
         .collect();
-    failure_reasons.sort_by(|a, b| {
-        b.candidates
-            .cmp(&a.candidates)
-            .then_with(|| a.reason.cmp(&b.reason))
-    });
-    failure_reasons.truncate(MAX_FAILURE_REASONS);
+    let cands = store.evaluated_candidates(id).await?;
     let generation_log = generation_infos(store.generations(id).await?);
     Ok(StudyShow {
         id,
@@ -127,9 +114,34 @@ fn generation_infos(rows: Vec<flyby_store::GenerationRow>) -> Vec<GenerationInfo
 
 /// The study's generations (`NotFound` for an unknown study).
 pub async fn generations(store: &Store, id: i64) -> Result<GenerationList, StudyError> {
-    store.study(id).await?;
+    generations_page(store, id, None, u32::MAX).await
+}
+
+/// At most `limit` of the study's generations after generation `after`, with the cursor of the
+/// next page if more follow (a study has at most `MAX_GENERATIONS`, so the rows read are
+/// bounded whatever the page).
+pub async fn generations_page(
+    store: &Store,
+    id: i64,
+    after: Option<i64>,
+    limit: u32,
+) -> Result<GenerationList, StudyError> {
+    let mut rows: Vec<_> = store
+        .generations(id)
+        .await?
+        .into_iter()
+        .filter(|g| after.is_none_or(|a| i64::from(g.idx) > a))
+        .collect();
+    let more = rows.len() > limit as usize;
+    rows.truncate(limit as usize);
     Ok(GenerationList {
-        generations: generation_infos(store.generations(id).await?),
+        next_cursor: more
+            .then(|| {
+                rows.last()
+                    .map(|g| flyby_api::Page::cursor_after(i64::from(g.idx)))
+            })
+            .flatten(),
+        generations: generation_infos(rows),
     })
 }
 
@@ -229,7 +241,7 @@ fn objectives_of(study: &flyby_codesign::Study) -> Vec<ObjectiveInfo> {
 /// front, not only the last population's), sorted by the first objective then candidate id.
 pub async fn pareto(store: &Store, id: i64) -> Result<ParetoExport, StudyError> {
     let (row, study) = load_study(store, id).await?;
-    let cands = store.candidates(id, None).await?;
+    let cands = store.evaluated_candidates(id).await?;
     let points = feasible_points(&study, &cands);
     let vectors: Vec<&Vec<f64>> = points.iter().map(|p| &p.2).collect();
     let keep = flyby_evo::non_dominated(&vectors);
