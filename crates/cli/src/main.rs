@@ -77,6 +77,39 @@ enum BenchCommand {
     Gpu(cmd::gpu::BenchGpuArgs),
 }
 
+/// A refused value that came from an environment variable (its flag not given) rendered so
+/// that it names the variable: clap's own message names only the flag. `None` for any other
+/// error.
+fn blame_environment(e: &clap::Error) -> Option<String> {
+    use clap::error::{ContextKind, ContextValue, ErrorKind};
+    if !matches!(e.kind(), ErrorKind::InvalidValue | ErrorKind::ValueValidation) {
+        return None;
+    }
+    let Some(ContextValue::String(arg)) = e.get(ContextKind::InvalidArg) else {
+        return None;
+    };
+    let long = arg.split_whitespace().next()?.strip_prefix("--")?;
+    fn env_of(cmd: &clap::Command, long: &str) -> Option<String> {
+        cmd.get_arguments()
+            .find(|a| a.get_long() == Some(long))
+            .and_then(|a| a.get_env())
+            .map(|v| v.to_string_lossy().into_owned())
+            .or_else(|| cmd.get_subcommands().find_map(|c| env_of(c, long)))
+    }
+    let var = env_of(&<Cli as clap::CommandFactory>::command(), long)?;
+    let given = std::env::args().any(|a| a == format!("--{long}") || a.starts_with(&format!("--{long}=")));
+    if given || std::env::var_os(&var).is_none() {
+        return None;
+    }
+    let text = e.render().to_string();
+    let quoted = format!("'{arg}'");
+    Some(text.replacen(
+        &quoted,
+        &format!("{quoted} (from the environment variable {var}; --{long} was not given)"),
+        1,
+    ))
+}
+
 fn main() -> std::process::ExitCode {
     // `flyby ... | head` must end quietly when the reader goes away, as other command-line
     // tools do, instead of panicking on a broken pipe (Rust ignores SIGPIPE by default).
@@ -85,7 +118,16 @@ fn main() -> std::process::ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            if let Some(text) = blame_environment(&e) {
+                eprint!("{text}");
+                return std::process::ExitCode::from(2);
+            }
+            e.exit()
+        }
+    };
     // `serve` and `worker` set up their own logging (default `info`, a chosen format).
     if !matches!(cli.command, Command::Serve(_) | Command::Worker(_))
         && let Err(e) = logging::init("warn", logging::LogFormat::Text)

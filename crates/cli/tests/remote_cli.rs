@@ -176,6 +176,18 @@ fn bad_server_urls_are_refused_naming_the_flag() {
         !out.status.success() && err.contains("--server") && err.contains("http or https"),
         "{err}"
     );
+    // ... and the message blames the variable, since no --server was given
+    assert!(
+        err.contains("from the environment variable FLYBY_SERVER; --server was not given"),
+        "{err}"
+    );
+    // a --server on the command line is the flag's fault alone
+    let out = command(d, &["worker", "--token", "t", "--server", "ftp://h"])
+        .env("FLYBY_SERVER", "http://127.0.0.1:9")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && !err.contains("FLYBY_SERVER"), "{err}");
 }
 
 #[test]
@@ -314,4 +326,47 @@ fn local_cancel_and_watch_work_on_a_database() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("study 1 cancelled"));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["status"], "cancelled");
+}
+
+/// A flag's range in `--help` is the range its parser enforces: the help's `lo..=hi` for each
+/// ranged worker flag is quoted back by the error for a value just outside it.
+#[test]
+fn the_worker_help_states_the_ranges_its_flags_enforce() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let help = command(d, &["worker", "--help"]).output().unwrap();
+    let help = String::from_utf8_lossy(&help.stdout).to_string();
+    for flag in ["--concurrency", "--batch"] {
+        let at = help
+            .find(&format!("{flag} <"))
+            .unwrap_or_else(|| panic!("{flag} in\n{help}"));
+        let text = &help[at..];
+        let text = &text[..text[2..].find("\n      --").map_or(text.len(), |e| e + 2)];
+        let range = text
+            .split(|c: char| !(c.is_ascii_digit() || c == '.' || c == '='))
+            .find(|w| w.contains("..="))
+            .unwrap_or_else(|| panic!("{flag}: no range in its help:\n{text}"));
+        let hi: u64 = range.split("..=").nth(1).unwrap().parse().unwrap();
+        for bad in ["0".to_string(), (hi + 1).to_string()] {
+            let out = command(
+                d,
+                &[
+                    "worker",
+                    "--server",
+                    "http://127.0.0.1:9",
+                    "--token",
+                    "t",
+                    flag,
+                    &bad,
+                ],
+            )
+            .output()
+            .unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                !out.status.success() && err.contains(range),
+                "{flag} {bad}: help says {range}: {err}"
+            );
+        }
+    }
 }

@@ -313,7 +313,23 @@ impl Study {
         }
         train_config
             .validate(&format!("{origin} [training]"))
-            .map_err(|e| bad("training", e.to_string()))?;
+            .map_err(|e| match e {
+                // the study's own keys, as the user wrote them, when they set the field
+                flyby_rl::RlError::Config {
+                    field, value, rule, ..
+                } => {
+                    let key = match field {
+                        "total_steps" if t.steps.is_some() => "training.steps".to_string(),
+                        "num_envs" if t.envs.is_some() => "training.envs".to_string(),
+                        other => match &t.config {
+                            Some(name) => format!("training.config ({name}: `{other}`)"),
+                            None => format!("training (the {} recipe's `{other}`)", t.task),
+                        },
+                    };
+                    bad(&key, format!("{value}: {rule}"))
+                }
+                other => bad("training", other.to_string()),
+            })?;
         if !(1..=MAX_TRAINING_SEEDS).contains(&t.seeds) {
             return Err(bad(
                 "training.seeds",

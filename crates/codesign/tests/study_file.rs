@@ -142,6 +142,11 @@ fn bad_input_names_the_key_and_the_rule() {
             BASE.replace("steps = 4096", "steps = 4096\nseeds = 0"),
             &["training.seeds"],
         ),
+        // the key the user wrote, not the learner's field it sets
+        (
+            BASE.replace("steps = 4096", "steps = 99999999999999"),
+            &["training.steps", "99999999999999", "1..=10000000000"],
+        ),
         (
             format!("{BASE}[constraints]\nthrust_to_weight_min = 0.5\n"),
             &["thrust_to_weight_min", ">= 1"],

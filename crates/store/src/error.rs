@@ -12,6 +12,10 @@ pub enum StoreError {
         #[source]
         source: std::io::Error,
     },
+    /// The database's folder does not exist (a database file is created in an existing
+    /// folder only). Nothing was created.
+    #[error("{}: the folder {} does not exist (create it first)", path.display(), folder.display())]
+    NoFolder { path: PathBuf, folder: PathBuf },
     /// SQLite (through sqlx) failed.
     #[error("{}: database error: {source}", path.display())]
     Sqlx {

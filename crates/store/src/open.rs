@@ -52,6 +52,7 @@ impl Store {
     /// changes nothing; reads, and writes that reuse pages (a heartbeat), go on. A cap below
     /// the file's size holds it at its size.
     pub async fn open_capped(path: &Path, max_bytes: Option<u64>) -> Result<Store> {
+        check_folder(path)?;
         if let Found::Schema(version) = inspect(path).await?
             && version < known_schema_version()
         {
@@ -127,6 +128,7 @@ impl Store {
 
     /// [`Store::open_exclusive`] with [`Store::open_capped`]'s size cap.
     pub async fn open_exclusive_capped(path: &Path, holder: &str, max_bytes: Option<u64>) -> Result<Store> {
+        check_folder(path)?;
         let lock = crate::lock::WriterLock::take(path, holder)?;
         let mut store = Store::open_capped(path, max_bytes).await?;
         store.lock = Some(Arc::new(lock));
@@ -427,4 +429,20 @@ async fn inspect_tables(path: &Path, conn: &mut SqliteConnection) -> Result<Foun
         });
     }
     Ok(Found::Schema(schema_version))
+}
+
+/// [`StoreError::NoFolder`] when `path`'s folder is missing (SQLite would only say that it is
+/// "unable to open database file").
+fn check_folder(path: &Path) -> Result<()> {
+    let folder = match path.parent() {
+        Some(f) if !f.as_os_str().is_empty() => f,
+        _ => return Ok(()),
+    };
+    if folder.is_dir() {
+        return Ok(());
+    }
+    Err(StoreError::NoFolder {
+        path: path.to_path_buf(),
+        folder: folder.to_path_buf(),
+    })
 }

@@ -2340,3 +2340,21 @@ async fn a_capped_file_refuses_growth_as_a_full_disk_and_keeps_what_it_has() {
         CandidateStatus::Evaluated
     );
 }
+
+#[tokio::test]
+async fn a_database_in_a_missing_folder_names_the_folder_and_creates_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("no-such-folder").join("flyby.db");
+    for err in [
+        Store::open(&path).await.unwrap_err(),
+        Store::open_exclusive(&path, "test").await.unwrap_err(),
+    ] {
+        assert!(matches!(err, StoreError::NoFolder { .. }), "{err:?}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("no-such-folder") && msg.contains("does not exist"),
+            "{msg}"
+        );
+    }
+    assert!(!dir.path().join("no-such-folder").exists());
+}

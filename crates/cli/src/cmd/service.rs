@@ -104,8 +104,8 @@ pub struct WorkerArgs {
     pub ca_file: Option<PathBuf>,
     #[command(flatten)]
     pub backend: BackendArgs,
-    /// Job slots: each claims and trains on its own (on the CPU each trainer also uses every
-    /// core through the thread pool)
+    /// Job slots, 1..=256: each claims and trains on its own (on the CPU each trainer also uses
+    /// every core through the thread pool)
     #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = concurrency)]
     pub concurrency: usize,
     /// Jobs one slot claims at once, 1..=256 [default: 1 on the CPU, 256 on a GPU, where a
