@@ -100,6 +100,9 @@ pub struct StudyShow {
     /// gave it, the most common first (at most 10).
     #[serde(default)]
     pub failure_reasons: Vec<FailureCount>,
+    /// Stored results by who delivered them (a worker's registered name, or `local`).
+    #[serde(default)]
+    pub completed_by: BTreeMap<String, usize>,
     pub generation_log: Vec<GenerationInfo>,
     /// Best value of each objective over the feasible results so far.
     pub best: BTreeMap<String, f64>,

@@ -672,6 +672,15 @@ fn a_full_database_answers_unavailable_and_workers_deliver_once_there_is_room() 
         assert_eq!(c["completed_by"], "w", "{c}");
     }
     assert!(!log.contains("result dropped"), "{log}");
+    // study show counts the results by who delivered them
+    let evaluated = list["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["status"] == "evaluated")
+        .count();
+    let show = roomy.get(&format!("/v1/studies/{id}"));
+    assert_eq!(show["completed_by"], json!({"w": evaluated}), "{show}");
 }
 
 #[test]

@@ -105,14 +105,10 @@ impl Store {
         rows.iter().map(|row| self.candidate_row(row)).collect()
     }
 
-    /// The study's candidates counted by status, and its `reasons` most common failure
-    /// reasons with their counts (most common first, ties by text): two aggregates, whatever
-    /// the number of candidates.
-    pub async fn candidate_summary(
-        &self,
-        study: i64,
-        reasons: u32,
-    ) -> Result<(Vec<(String, u64)>, Vec<(String, u64)>)> {
+    /// The study's candidates counted by status, its `reasons` most common failure reasons
+    /// with their counts (most common first, ties by text), and its stored results counted
+    /// by who delivered them: three aggregates, whatever the number of candidates.
+    pub async fn candidate_summary(&self, study: i64, reasons: u32) -> Result<CandidateSummary> {
         let by_status: Vec<(String, i64)> = sqlx::query_as(
             "SELECT status, count(*) FROM candidates WHERE study_id = ?1 GROUP BY status ORDER BY status",
         )
@@ -129,8 +125,20 @@ impl Store {
         .fetch_all(&self.pool)
         .await
         .map_err(self.e())?;
+        let producers: Vec<(String, i64)> = sqlx::query_as(
+            "SELECT completed_by, count(*) FROM candidates WHERE study_id = ?1 \
+             AND completed_by IS NOT NULL GROUP BY completed_by ORDER BY completed_by",
+        )
+        .bind(study)
+        .fetch_all(&self.pool)
+        .await
+        .map_err(self.e())?;
         let u = |v: Vec<(String, i64)>| v.into_iter().map(|(k, n)| (k, n.max(0) as u64)).collect();
-        Ok((u(by_status), u(failures)))
+        Ok(CandidateSummary {
+            by_status: u(by_status),
+            failure_reasons: u(failures),
+            completed_by: u(producers),
+        })
     }
 
     /// Candidates of `study`'s generation `generation` still queued or running.

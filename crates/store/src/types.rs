@@ -273,6 +273,14 @@ pub struct JobOutcome {
     pub worker_version: Option<String>,
 }
 
+/// [`crate::Store::candidate_summary`]: counts, each list sorted as documented there.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct CandidateSummary {
+    pub by_status: Vec<(String, u64)>,
+    pub failure_reasons: Vec<(String, u64)>,
+    pub completed_by: Vec<(String, u64)>,
+}
+
 /// A generation.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct GenerationRow {

@@ -68,9 +68,14 @@ pub const MAX_FAILURE_REASONS: usize = 10;
 pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
     let (row, study) = load_study(store, id).await?;
     // Counted in SQL; only the evaluated candidates are read (for the best values).
-    let (counts, failures) = store.candidate_summary(id, MAX_FAILURE_REASONS as u32).await?;
-    let by_status: BTreeMap<String, usize> = counts.into_iter().map(|(k, n)| (k, n as usize)).collect();
-    let failure_reasons: Vec<FailureCount> = failures
+    let summary = store.candidate_summary(id, MAX_FAILURE_REASONS as u32).await?;
+    let count = |v: Vec<(String, u64)>| -> BTreeMap<String, usize> {
+        v.into_iter().map(|(k, n)| (k, n as usize)).collect()
+    };
+    let by_status = count(summary.by_status);
+    let completed_by = count(summary.completed_by);
+    let failure_reasons: Vec<FailureCount> = summary
+        .failure_reasons
         .into_iter()
         .map(|(reason, n)| FailureCount {
             reason,
@@ -94,6 +99,7 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
         objectives: objectives_of(&study),
         candidates: by_status,
         failure_reasons,
+        completed_by,
         generation_log,
         best: crate::orchestrator::best_values(&study, &cands),
         created_at: row.created_at,

@@ -20,6 +20,14 @@ pub(super) fn print_show(s: &flyby_api::StudyShow) {
     );
     let counts: Vec<String> = s.candidates.iter().map(|(k, v)| format!("{v} {k}")).collect();
     println!("  candidates: {}", counts.join(", "));
+    if !s.completed_by.is_empty() {
+        let by: Vec<String> = s
+            .completed_by
+            .iter()
+            .map(|(w, n)| format!("{n} by {}", printable(w)))
+            .collect();
+        println!("  results: {}", by.join(", "));
+    }
     for f in &s.failure_reasons {
         println!(
             "  {} x failed or infeasible: {}",
