@@ -471,19 +471,17 @@ impl Client {
 
     /// `GET /v1/studies/{id}/generations`, every page of it.
     pub async fn generations(&self, id: i64) -> Result<GenerationList, ClientError> {
-        let mut all = GenerationList {
-            generations: Vec::new(),
-            next_cursor: None,
-        };
-        self.every_page(
-            self.v1(&["studies", &id.to_string(), "generations"]),
-            |p: GenerationList| {
-                all.generations.extend(p.generations);
-                p.next_cursor
-            },
-        )
+        let mut generations = Vec::new();
+        let url = self.v1(&["studies", &id.to_string(), "generations"]);
+        self.every_page(url, |p: GenerationList| {
+            generations.extend(p.generations);
+            p.next_cursor
+        })
         .await?;
-        Ok(all)
+        Ok(GenerationList {
+            generations,
+            next_cursor: None,
+        })
     }
 
     /// `GET /v1/studies/{id}/candidates[?generation=G]`, every page of it.

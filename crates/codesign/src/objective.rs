@@ -177,10 +177,11 @@ impl ObjectiveKind {
             return Err(format!("must be finite (got {value})"));
         }
         if !(lo..=hi).contains(&value) {
-            let range = match (lo == f64::MIN, hi == f64::MAX) {
-                (_, true) => format!(">= {lo}"),
-                (true, false) => format!("<= {hi}"),
-                _ => format!("in [{lo}, {hi}]"),
+            // every bounded range is [0, hi] or [0, inf)
+            let range = if hi == f64::MAX {
+                format!(">= {lo}")
+            } else {
+                format!("in [{lo}, {hi}]")
             };
             return Err(format!(
                 "must be {range} (got {value}): {} cannot be that",

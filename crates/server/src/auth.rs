@@ -112,16 +112,21 @@ pub fn hash_token(token: &str) -> [u8; 32] {
     Sha256::digest(token.as_bytes()).into()
 }
 
-/// A fresh lease token: 256 bits from the operating system's random source, as 64 lowercase
-/// hex digits. Secrets are the one random choice that is not seeded: a seed would make them
-/// guessable.
-pub(crate) fn lease_token() -> Result<String, String> {
+/// `N` bytes from the operating system's random source. Secrets (and the choices an
+/// attacker must not predict) are the one random choice that is not seeded: a seed would
+/// make them guessable.
+pub(crate) fn os_random<const N: usize>() -> Result<[u8; N], String> {
     use rand::TryRngCore;
-    let mut bytes = [0u8; 32];
+    let mut bytes = [0u8; N];
     rand::rngs::OsRng
         .try_fill_bytes(&mut bytes)
         .map_err(|e| format!("the operating system's random source failed: {e}"))?;
-    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+    Ok(bytes)
+}
+
+/// A fresh lease token: 256 bits from [`os_random`], as 64 lowercase hex digits.
+pub(crate) fn lease_token() -> Result<String, String> {
+    Ok(os_random::<32>()?.iter().map(|b| format!("{b:02x}")).collect())
 }
 
 /// A digest written as 64 hex digits.
@@ -185,22 +190,21 @@ impl Tokens {
     /// whatever matches, so the time taken says nothing about which digest (if any) matched.
     pub fn identify(&self, token: &str) -> Option<Identity> {
         let h = hash_token(token);
-        let any = |list: &mut dyn Iterator<Item = &[u8; 32]>| {
+        let any = |list: &[[u8; 32]]| {
             let mut hit = subtle::Choice::from(0);
             for d in list {
                 hit |= d.ct_eq(&h);
             }
             bool::from(hit)
         };
-        // The user found by a constant-time select over every entry, not by an early exit.
+        // Every user digest is compared (no early exit); the first match names the user.
         let mut found: Option<&User> = None;
         for (d, u) in &self.user {
             if bool::from(d.ct_eq(&h)) && found.is_none() {
                 found = Some(u);
             }
         }
-        let worker = any(&mut self.worker.iter());
-        let metrics = any(&mut self.metrics.iter());
+        let (worker, metrics) = (any(&self.worker), any(&self.metrics));
         if let Some(u) = found {
             Some(Identity::User(u.clone()))
         } else if worker {

@@ -212,6 +212,12 @@ fn query<T>(
     })
 }
 
+/// The page a `?limit=&cursor=` query asks for.
+fn page_of(q: Result<Query<PageQuery>, axum::extract::rejection::QueryRejection>) -> Res<flyby_api::Page> {
+    let q = query(q, &["limit", "cursor"])?;
+    Ok(flyby_api::Page::parse(q.limit, q.cursor.as_deref())?)
+}
+
 #[utoipa::path(get, path = "/v1/studies", tag = "studies", params(PageQuery),
     responses((status = 200, body = StudyList), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
         (status = 422, body = ErrorBody)),
@@ -221,8 +227,7 @@ pub(crate) async fn list_studies(
     UserAuth(user): UserAuth,
     q: Result<Query<PageQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Res<Json<StudyList>> {
-    let q = query(q, &["limit", "cursor"])?;
-    let page = flyby_api::Page::parse(q.limit, q.cursor.as_deref())?;
+    let page = page_of(q)?;
     Ok(Json(
         flyby_study::report::list_page(
             &st.store,
@@ -238,7 +243,8 @@ pub(crate) async fn list_studies(
     responses((status = 200, body = StudyShow), (status = 404, body = ErrorBody)), security(("user" = [])))]
 pub(crate) async fn show_study(State(st): St, UserAuth(user): UserAuth, Id(id): Id) -> Res<Json<StudyShow>> {
     visible_study(&st, &user, id).await?;
-    // It reads every candidate of the study: on the blocking pool, not a request thread.
+    // It reads every evaluated candidate of the study: on the blocking pool, not a request
+    // thread.
     let store = st.store.clone();
     Ok(Json(
         off_runtime(async move { flyby_study::report::show(&store, id).await }).await??,
@@ -253,8 +259,7 @@ pub(crate) async fn study_generations(
     Id(id): Id,
     q: Result<Query<PageQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Res<Json<GenerationList>> {
-    let q = query(q, &["limit", "cursor"])?;
-    let page = flyby_api::Page::parse(q.limit, q.cursor.as_deref())?;
+    let page = page_of(q)?;
     visible_study(&st, &user, id).await?;
     Ok(Json(
         flyby_study::report::generations_page(&st.store, id, page.after, page.limit).await?,
@@ -616,14 +621,9 @@ pub(crate) async fn fail_job(
 /// Grid nodes of an uploaded rotor table re-solved before it is kept (with the largest two):
 /// about 10 ms of BEM solves, and a table changed at one node in ten is caught with
 /// probability 1 - 0.9^64 > 0.998.
+/// The sample's seed comes from the operating system, so an uploader cannot know which nodes
+/// will be checked (it is logged with a refusal, so the check can be replayed).
 const TABLE_CHECK_NODES: usize = 64;
-
-/// The seed of one upload's node sample: from the operating system, so an uploader cannot
-/// know which nodes will be checked (logged with a refusal, so it can be replayed).
-fn table_check_seed() -> Res<u64> {
-    let token = crate::auth::lease_token().map_err(|e| AppError::new(ErrorCode::Internal, e))?;
-    u64::from_str_radix(&token[..16], 16).map_err(|e| AppError::new(ErrorCode::Internal, e.to_string()))
-}
 
 /// A rotor table key ([`flyby_sim::TableKey`]'s text form, `rt1-` and 64 hex digits).
 fn table_key(key: &str) -> Res<flyby_sim::TableKey> {
@@ -674,33 +674,27 @@ pub(crate) async fn put_table(
         )));
     };
     let text = key.to_string();
-    if st.store.rotor_table(&text).await?.is_some() {
+    if st.store.has_rotor_table(&text).await? {
         return Ok(Json(TableStored {
             key: text,
             stored: false,
         }));
     }
-    let seed = table_check_seed()?;
-    let (bytes, checked) = {
-        let key = key.clone();
-        tokio::task::spawn_blocking(move || {
-            let r = vehicle.verify_rotor_table(&key, &body, TABLE_CHECK_NODES, seed);
-            (body, r)
-        })
-        .await
-        .map_err(|e| AppError::new(ErrorCode::Internal, format!("table check: {e}")))?
-    };
+    let seed =
+        u64::from_le_bytes(crate::auth::os_random().map_err(|e| AppError::new(ErrorCode::Internal, e))?);
+    let (body, checked) = tokio::task::spawn_blocking(move || {
+        let r = vehicle.verify_rotor_table(&key, &body, TABLE_CHECK_NODES, seed);
+        (body, r)
+    })
+    .await
+    .map_err(|e| AppError::new(ErrorCode::Internal, format!("table check: {e}")))?;
     if let Err(e) = checked {
         tracing::warn!(key = %text, seed, error = %e, "rotor table upload refused");
         return Err(AppError(ApiError::invalid("body", e.to_string())));
     }
-    let body = bytes;
-    let key = text;
-    let stored = st.store.rotor_table(&key).await?.is_none();
-    if stored {
-        st.store.put_rotor_table(&key, &body, now_ms()).await?;
-    }
-    Ok(Json(TableStored { key, stored }))
+    // two verified uploads of one key may race: the first insert wins, the other is told
+    let stored = st.store.put_rotor_table(&text, &body, now_ms()).await?;
+    Ok(Json(TableStored { key: text, stored }))
 }
 
 // ----- operations (no token) -----

@@ -47,16 +47,28 @@ impl Store {
             .map_err(self.e())
     }
 
-    /// Stores a rotor table under `hash`; an existing entry is kept as it is.
-    pub async fn put_rotor_table(&self, hash: &str, bytes: &[u8], now: i64) -> Result<()> {
-        sqlx::query("INSERT OR IGNORE INTO rotor_tables (hash, bytes, created_at) VALUES (?1, ?2, ?3)")
+    /// Stores a rotor table under `hash`; an existing entry is kept as it is. Returns whether
+    /// this call stored it.
+    pub async fn put_rotor_table(&self, hash: &str, bytes: &[u8], now: i64) -> Result<bool> {
+        let done =
+            sqlx::query("INSERT OR IGNORE INTO rotor_tables (hash, bytes, created_at) VALUES (?1, ?2, ?3)")
+                .bind(hash)
+                .bind(bytes)
+                .bind(now)
+                .execute(&self.writer)
+                .await
+                .map_err(self.e())?;
+        Ok(done.rows_affected() == 1)
+    }
+
+    /// Whether a rotor table is stored under `hash` (without reading its bytes).
+    pub async fn has_rotor_table(&self, hash: &str) -> Result<bool> {
+        let found: Option<i64> = sqlx::query_scalar("SELECT 1 FROM rotor_tables WHERE hash = ?1")
             .bind(hash)
-            .bind(bytes)
-            .bind(now)
-            .execute(&self.writer)
+            .fetch_optional(&self.pool)
             .await
             .map_err(self.e())?;
-        Ok(())
+        Ok(found.is_some())
     }
 
     /// The rotor table stored under `hash`, if any.

@@ -1474,8 +1474,10 @@ async fn cancel_study_cancels_open_jobs_in_one_go() {
 async fn rotor_tables_insert_or_ignore() {
     let store = Store::open_memory().await.unwrap();
     assert_eq!(store.rotor_table("abc").await.unwrap(), None);
-    store.put_rotor_table("abc", b"first", 1).await.unwrap();
-    store.put_rotor_table("abc", b"second", 2).await.unwrap();
+    assert!(!store.has_rotor_table("abc").await.unwrap());
+    assert!(store.put_rotor_table("abc", b"first", 1).await.unwrap());
+    assert!(!store.put_rotor_table("abc", b"second", 2).await.unwrap());
+    assert!(store.has_rotor_table("abc").await.unwrap());
     assert_eq!(
         store.rotor_table("abc").await.unwrap().as_deref(),
         Some(&b"first"[..])

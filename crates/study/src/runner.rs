@@ -211,6 +211,7 @@ impl JobQueue for StoreQueue {
         self.store
             .put_rotor_table(key.as_str(), &bytes, now_ms())
             .await
+            .map(drop)
             .map_err(|e| self.error(e))
     }
 }
