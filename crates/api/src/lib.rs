@@ -12,8 +12,8 @@ mod wire;
 
 pub use error::{ApiError, ErrorBody, ErrorCode};
 pub use report::{
-    CandidateInfo, CandidateList, FailureCount, FrontMember, GenerationInfo, GenerationList, ObjectiveInfo,
-    ParetoExport, StudyLine, StudyList, StudyShow, StudyStatus,
+    CandidateInfo, CandidateList, FailureCount, FrontMember, GenerationInfo, GenerationList, InheritedFrom,
+    ObjectiveInfo, ParetoExport, StudyLine, StudyList, StudyShow, StudyStatus,
 };
 pub use wire::{
     Backend, CancelResponse, ClaimRequest, CompleteRequest, CompleteResponse, DEFAULT_PAGE_LIMIT,

@@ -103,6 +103,15 @@ pub struct StudyShow {
     /// Stored results by who delivered them (a worker's registered name, or `local`).
     #[serde(default)]
     pub completed_by: BTreeMap<String, usize>,
+    /// Environment steps the study's training used so far, over every stored result.
+    #[serde(default)]
+    pub env_steps_total: u64,
+    /// The study's warm-start rule (`[training] inherit`: none, parent, nearest).
+    #[serde(default)]
+    pub inherit: String,
+    /// Candidates whose training starts from a relative's policy.
+    #[serde(default)]
+    pub inherited: usize,
     pub generation_log: Vec<GenerationInfo>,
     /// Best value of each objective over the feasible results so far.
     pub best: BTreeMap<String, f64>,
@@ -172,6 +181,14 @@ pub struct CandidateInfo {
     /// That worker's version.
     #[serde(default)]
     pub worker_version: Option<String>,
+    /// The relative whose trained policy this candidate's training starts from (chosen when
+    /// its generation was bred); null: trained from scratch.
+    #[serde(default)]
+    pub inherited_from: Option<InheritedFrom>,
+    /// Environment steps its training used, over all its training seeds; null before a
+    /// result.
+    #[serde(default)]
+    pub env_steps: Option<u64>,
     /// The trained controller's success rate on the held-out episodes (mean over its training
     /// seeds); null when not trained.
     #[serde(default)]
@@ -180,6 +197,14 @@ pub struct CandidateInfo {
     /// the study's `[evaluation] success_min`): what fronts and hypervolumes are made of.
     #[serde(default)]
     pub feasible: bool,
+}
+
+/// A candidate's warm start: the candidate whose policy it starts from, and that policy file's
+/// SHA-256.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct InheritedFrom {
+    pub candidate: i64,
+    pub policy_sha256: String,
 }
 
 /// `GET /v1/studies/{id}/candidates`: `{"candidates": [...]}`.

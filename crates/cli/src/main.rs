@@ -75,6 +75,9 @@ enum BenchCommand {
     Service(cmd::service::BenchServiceArgs),
     /// Both backends in one run: env steps/s and PPO training samples/s, CPU beside GPU
     Gpu(cmd::gpu::BenchGpuArgs),
+    /// A study under several training settings (warm starts) and seeds, side by side:
+    /// environment steps, wall time and hypervolume against one common reference point
+    Study(cmd::study::bench::BenchStudyArgs),
 }
 
 /// A refused value that came from an environment variable (its flag not given) rendered so
@@ -151,6 +154,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(BenchCommand::Train(a)) => cmd::rl::bench(a),
         Command::Bench(BenchCommand::Service(a)) => cmd::service::bench(a),
         Command::Bench(BenchCommand::Gpu(a)) => cmd::gpu::bench(a),
+        Command::Bench(BenchCommand::Study(a)) => cmd::study::bench::bench(a),
         Command::Serve(a) => cmd::service::serve(a),
         Command::Worker(a) => cmd::service::worker(a),
     };

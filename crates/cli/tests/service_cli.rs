@@ -36,12 +36,14 @@ use common::{
 };
 use serde_json::{Value, json};
 
-/// The tiny study of these tests: 6 candidates a generation, narrower genes.
+/// The tiny study of these tests: 6 candidates a generation, narrower genes; children start
+/// from their nearer parent's policy.
 fn tiny() -> TinyStudy {
     TinyStudy {
         population: 6,
         arm_length_m: (0.22, 0.32),
         battery: Some((0, 2)),
+        inherit: Some("parent"),
         ..TinyStudy::new("tiny-service")
     }
 }
@@ -82,10 +84,12 @@ fn local_reference() -> &'static (Value, Vec<String>) {
                     None => "-".to_string(),
                 };
                 format!(
-                    "{} {} {} {objectives}",
+                    "{} {} {} {objectives} from {:?} {:?}",
                     r.evo_id,
                     serde_json::to_string(&genome).unwrap(),
-                    r.status
+                    r.status,
+                    r.inherited_from,
+                    r.env_steps
                 )
             })
             .collect();
@@ -107,11 +111,13 @@ fn candidate_keys(list: &Value) -> Vec<String> {
                 serde_json::to_string(&c["objectives"]).unwrap()
             };
             format!(
-                "{} {} {} {}",
+                "{} {} {} {} from {:?} {:?}",
                 c["evo_id"],
                 serde_json::to_string(&c["genome"]).unwrap(),
                 c["status"].as_str().unwrap(),
-                objectives
+                objectives,
+                c["inherited_from"]["candidate"].as_i64(),
+                c["env_steps"].as_u64()
             )
         })
         .collect()
@@ -204,6 +210,25 @@ fn one_server_three_workers_give_the_local_runners_answer() {
 
     let list = assert_complete_once(&server, id, 1);
     assert_eq!(candidate_keys(&list), local_candidate_keys());
+    // Generation 1 trained from its parents' policies, each fetched from the server and
+    // checked against the digest bred into its job.
+    let inherited = list["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| !c["inherited_from"].is_null())
+        .count();
+    assert!(inherited > 0, "no candidate inherited a policy: {list}");
+    assert_eq!(shown["inherited"].as_u64(), Some(inherited as u64));
+    assert_eq!(shown["inherit"], "parent");
+    let steps: u64 = list["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|c| c["env_steps"].as_u64())
+        .sum();
+    assert!(steps > 0);
+    assert_eq!(shown["env_steps_total"].as_u64(), Some(steps));
     let remote = ok_json(&flyby(
         d,
         &[

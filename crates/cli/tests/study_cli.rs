@@ -18,7 +18,13 @@ fn flyby(args: &[&str], dir: &Path) -> std::process::Output {
 fn sigkill_mid_generation_then_resume_gives_the_same_front() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    TinyStudy::new("tiny-cli").write(d, "tiny.toml");
+    // Children start from their nearer parent's policy: the choice is bred into the jobs, so
+    // a resumed study trains the same children from the same policies.
+    TinyStudy {
+        inherit: Some("parent"),
+        ..TinyStudy::new("tiny-cli")
+    }
+    .write(d, "tiny.toml");
 
     // Uninterrupted reference run (default database name in the working directory).
     let done = ok(&flyby(&["study", "run", "tiny.toml", "--json"], d));
@@ -58,6 +64,33 @@ fn sigkill_mid_generation_then_resume_gives_the_same_front() {
     assert_eq!(at["status"], "running", "killed too late: {at}");
     assert!(at["generations_completed"].as_u64().unwrap() < 2);
 
+    // Resumed, and killed again while generation 1 (the inheriting children) trains.
+    let mut child = common::command(d, &["study", "resume", "1", "--db", "cut.db"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let mut killed_again = None;
+    while start.elapsed() < Duration::from_secs(300) {
+        std::thread::sleep(Duration::from_millis(50));
+        let out = flyby(&["study", "show", "1", "--db", "cut.db", "--json"], d);
+        if !out.status.success() {
+            continue;
+        }
+        let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        // generation 1 is bred: its inheriting children are queued or training
+        if s["generations_completed"].as_u64() >= Some(1) {
+            killed_again = Some(s);
+            break;
+        }
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let again = killed_again.expect("the resumed run never bred generation 1");
+    assert_eq!(again["status"], "running", "killed too late: {again}");
+    assert!(again["inherited"].as_u64().unwrap() > 0, "{again}");
+
     let resumed = ok(&flyby(&["study", "resume", "1", "--db", "cut.db", "--json"], d));
     assert_eq!(resumed["status"], "completed");
     assert_eq!(resumed["candidates_evaluated"], 8);
@@ -66,6 +99,14 @@ fn sigkill_mid_generation_then_resume_gives_the_same_front() {
         d,
     ));
     assert_eq!(front_key(&after), front_key(&reference));
+    // The same children inherited the same policies, at the same cost.
+    let shown = |db: &str| ok(&flyby(&["study", "show", "1", "--db", db, "--json"], d));
+    let (a, b) = (shown("flyby.db"), shown("cut.db"));
+    assert_eq!(
+        (a["inherited"].clone(), a["env_steps_total"].clone()),
+        (b["inherited"].clone(), b["env_steps_total"].clone())
+    );
+    assert!(a["inherited"].as_u64().unwrap() > 0);
 
     // Every candidate evaluated exactly once: 8 rows, one policy for each evaluated one, and no
     // completed job claimed more than twice (the killed one: once before, once after).

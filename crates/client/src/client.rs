@@ -631,6 +631,22 @@ impl Client {
         }
     }
 
+    /// `GET /v1/jobs/{id}/starting-policy`: the policy file job `id` starts from, its
+    /// SHA-256 checked against the server's header.
+    pub async fn starting_policy(&self, job: i64) -> Result<Vec<u8>, ClientError> {
+        let a = self
+            .call(
+                Method::GET,
+                self.v1(&["jobs", &job.to_string(), "starting-policy"]),
+                None,
+                "application/octet-stream",
+                None,
+            )
+            .await?;
+        a.check_sha256(true)?;
+        Ok(a.bytes)
+    }
+
     /// `PUT /v1/rotor-tables/{key}`.
     pub async fn put_rotor_table(&self, key: &str, bytes: &[u8]) -> Result<TableStored, ClientError> {
         let body = Body {

@@ -434,6 +434,13 @@ impl JobQueue for HttpQueue {
             .map_err(|e| classify(&e, Call::Fail))
     }
 
+    async fn starting_policy(&self, lease: &Lease, _candidate: i64) -> Result<Vec<u8>, QueueError> {
+        self.client
+            .starting_policy(lease.job_id)
+            .await
+            .map_err(|e| classify(&e, Call::Table))
+    }
+
     async fn rotor_table(&self, key: &TableKey) -> Result<Option<Vec<u8>>, QueueError> {
         self.client
             .rotor_table(key.as_str())

@@ -34,6 +34,25 @@ pub struct CandidateSpec {
     pub eval_seed: u64,
     /// The training-based objectives to report.
     pub objectives: Vec<ObjectiveKind>,
+    /// The relative whose trained policy every training seed starts from, with its own
+    /// budget; `None`: from scratch.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inherit: Option<Inherit>,
+}
+
+/// A candidate's warm start: the trained policy of a relative (chosen when its generation was
+/// bred: `flyby_codesign::relative`), named by the store's candidate id and the policy
+/// file's SHA-256, and the sample budget each training seed gets from it.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Inherit {
+    /// The store's id of the candidate whose policy this one starts from.
+    pub candidate: i64,
+    /// SHA-256 (lowercase hex) of that policy file.
+    pub policy_sha256: String,
+    /// Sample budget per training seed (the study's `inherit_steps`), in
+    /// `1..=train.total_steps`.
+    pub steps: u64,
 }
 
 /// What one training seed gave.
@@ -112,6 +131,44 @@ impl CandidateSpec {
     /// environment sets one).
     pub fn time_limit_s(&self, task: &Task) -> f64 {
         f64::from(self.env.episode_steps.unwrap_or(task.spec.episode_steps)) * self.env.dt
+    }
+
+    /// The policy this job starts from, read from `bytes` (the file `inherit` names): its
+    /// SHA-256 must be `inherit.policy_sha256`, and it must load as a policy of this job's
+    /// network for the simulator. `Ok(None)` for a job trained from scratch.
+    pub fn starting_policy(&self, bytes: Option<&[u8]>) -> Result<Option<Policy>, CodesignError> {
+        let Some(inherit) = &self.inherit else {
+            return Ok(None);
+        };
+        let bytes = bytes.ok_or_else(|| {
+            CodesignError::invalid(
+                "candidate",
+                "inherit",
+                format!(
+                    "starts from candidate {}'s policy, which was not given",
+                    inherit.candidate
+                ),
+            )
+        })?;
+        let digest = flyby_rl::file_sha256(bytes);
+        if digest != inherit.policy_sha256 {
+            return Err(CodesignError::invalid(
+                "candidate",
+                "inherit.policy_sha256",
+                format!(
+                    "the policy of candidate {} hashes to {digest}, not {}",
+                    inherit.candidate, inherit.policy_sha256
+                ),
+            ));
+        }
+        let label = format!("policy of candidate {}", inherit.candidate);
+        let p = Policy::from_bytes(bytes, std::path::Path::new(&label))?;
+        p.check_dims(
+            flyby_sim::OBS_DIM,
+            flyby_sim::ACT_DIM,
+            std::path::Path::new(&label),
+        )?;
+        Ok(Some(p))
     }
 
     /// Whether `value` can be this job's training objective `kind`
@@ -225,8 +282,18 @@ impl Scores {
     }
 }
 
-fn run_spec<'a>(spec: &'a CandidateSpec, task: &'a Task, vehicle: &'a Vehicle, seed: u64) -> RunSpec<'a> {
+fn run_spec<'a>(
+    spec: &'a CandidateSpec,
+    start: Option<&'a Policy>,
+    task: &'a Task,
+    vehicle: &'a Vehicle,
+    seed: u64,
+) -> RunSpec<'a> {
     RunSpec {
+        start: flyby_rl::Start {
+            policy: start,
+            steps: start.and(spec.inherit.as_ref()).map(|i| i.steps),
+        },
         task_name: &spec.task,
         task,
         vehicle,
@@ -235,6 +302,27 @@ fn run_spec<'a>(spec: &'a CandidateSpec, task: &'a Task, vehicle: &'a Vehicle, s
         seed,
         checkpoint_every: 0,
         eval: Some(spec.periodic_eval),
+    }
+}
+
+/// A starting policy is given exactly when the spec inherits one
+/// ([`CandidateSpec::starting_policy`] reads it).
+fn check_start(spec: &CandidateSpec, start: Option<&Policy>) -> Result<(), CodesignError> {
+    match (&spec.inherit, start) {
+        (Some(_), Some(_)) | (None, None) => Ok(()),
+        (Some(i), None) => Err(CodesignError::invalid(
+            "candidate",
+            "inherit",
+            format!(
+                "starts from candidate {}'s policy, which was not given",
+                i.candidate
+            ),
+        )),
+        (None, Some(_)) => Err(CodesignError::invalid(
+            "candidate",
+            "inherit",
+            "a starting policy was given to a job that trains from scratch",
+        )),
     }
 }
 
@@ -249,11 +337,13 @@ fn check_seeds(spec: &CandidateSpec) -> Result<(), CodesignError> {
 /// result, any thread count).
 pub fn train_candidate(
     spec: &CandidateSpec,
+    start: Option<&Policy>,
     tables: &TableCache,
     hooks: &mut dyn CandidateHooks,
 ) -> Result<CandidateResult, CodesignError> {
     let started = Instant::now();
     check_seeds(spec)?;
+    check_start(spec, start)?;
     let vehicle = spec.vehicle(tables)?;
     let task = spec.task()?;
     let mut scores = Scores::new();
@@ -262,7 +352,7 @@ pub fn train_candidate(
             index,
             inner: &mut *hooks,
         };
-        let out = train(&run_spec(spec, &task, &vehicle, seed), &mut h)?;
+        let out = train(&run_spec(spec, start, &task, &vehicle, seed), &mut h)?;
         scores.add(spec, &vehicle, &task, seed, out)?;
     }
     scores.finish(spec, &task, started)
@@ -276,16 +366,19 @@ pub fn train_candidate(
 pub fn train_candidates(
     backend: &Backend,
     specs: &[CandidateSpec],
+    starts: &[Option<&Policy>],
     tables: &TableCache,
     hooks: &mut [&mut dyn CandidateHooks],
 ) -> Result<Vec<Result<CandidateResult, CodesignError>>, CodesignError> {
     assert_eq!(specs.len(), hooks.len(), "one hooks object per candidate");
+    assert_eq!(specs.len(), starts.len(), "one start per candidate");
     let gpu = match backend {
         Backend::Cpu => {
             return Ok(specs
                 .iter()
+                .zip(starts)
                 .zip(hooks.iter_mut())
-                .map(|(s, h)| train_candidate(s, tables, &mut **h))
+                .map(|((s, st), h)| train_candidate(s, *st, tables, &mut **h))
                 .collect());
         }
         Backend::Gpu(g) => g,
@@ -296,7 +389,10 @@ pub fn train_candidates(
     // Vehicles and tasks first (a candidate whose vehicle cannot be built fails alone).
     let mut built: Vec<Option<(Vehicle, Task)>> = Vec::new();
     for (c, s) in specs.iter().enumerate() {
-        match check_seeds(s).and_then(|()| Ok((s.vehicle(tables)?, s.task()?))) {
+        match check_seeds(s)
+            .and_then(|()| check_start(s, starts[c]))
+            .and_then(|()| Ok((s.vehicle(tables)?, s.task()?)))
+        {
             Ok(vt) => built.push(Some(vt)),
             Err(e) => {
                 built.push(None);
@@ -324,7 +420,7 @@ pub fn train_candidates(
         for &c in &group {
             let (vehicle, task) = built[c].as_ref().expect("built");
             for (index, &seed) in specs[c].seeds.iter().enumerate() {
-                runs.push(run_spec(&specs[c], task, vehicle, seed));
+                runs.push(run_spec(&specs[c], starts[c], task, vehicle, seed));
                 owners.push((c, index, seed));
             }
         }
@@ -468,7 +564,7 @@ pub fn objective_noise(
             objectives: kinds.clone(),
             ..job.clone()
         };
-        let r = train_candidate(&one, tables, hooks)?;
+        let r = train_candidate(&one, None, tables, hooks)?;
         for (k, v) in r.objectives {
             values.entry(k).or_default().push(v);
         }

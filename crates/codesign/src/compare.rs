@@ -95,7 +95,7 @@ pub fn compare_baseline(
             ),
         ));
     };
-    let r = train_candidate(&job, tables, hooks)?;
+    let r = train_candidate(&job, None, tables, hooks)?;
     let objectives = study
         .objective_values(&r.objectives, &vehicle)
         .map_err(|rule| CodesignError::invalid(&study.origin, "baseline", rule))?;

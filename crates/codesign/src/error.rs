@@ -88,13 +88,45 @@ impl CodesignError {
     }
 
     pub(crate) fn from_toml(origin: &str, text: &str, e: toml::de::Error) -> CodesignError {
-        let line = e
-            .span()
-            .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        let at = e.span().map(|s| s.start.min(text.len()));
+        let line = at.map(|a| text[..a].matches('\n').count() + 1);
+        let message = match at.and_then(|a| key_at(text, a)) {
+            Some(key) => format!("`{key}`: {}", e.message()),
+            None => e.message().to_string(),
+        };
         CodesignError::Parse {
             origin: origin.to_string(),
             line,
-            message: e.message().to_string(),
+            message,
         }
     }
+}
+
+/// The dotted key whose value starts at byte `at` of a study file (`training.inherit`,
+/// `objective[1].direction`), read from the `key = value` line and the table header above
+/// it; `None` where the offset is not in such a line.
+fn key_at(text: &str, at: usize) -> Option<String> {
+    let start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[start..].lines().next()?;
+    let (key, _) = line.split_once('=')?;
+    let key = key.trim();
+    if key.is_empty() || key.starts_with('#') || key.starts_with('[') {
+        return None;
+    }
+    let mut table: Option<String> = None;
+    let mut counts: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
+    for l in text[..start].lines().map(str::trim) {
+        if let Some(name) = l.strip_prefix("[[").and_then(|r| r.split("]]").next()) {
+            let name = name.trim();
+            let n = counts.entry(name).or_insert(0);
+            table = Some(format!("{name}[{n}]"));
+            *n += 1;
+        } else if let Some(name) = l.strip_prefix('[').and_then(|r| r.split(']').next()) {
+            table = Some(name.trim().to_string());
+        }
+    }
+    Some(match table {
+        Some(t) => format!("{t}.{key}"),
+        None => key.to_string(),
+    })
 }

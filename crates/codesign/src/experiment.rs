@@ -212,6 +212,7 @@ pub fn run_experiment(
                 env_cfg: &env_cfg,
                 cfg: var.cfg.clone(),
                 seed,
+                start: Default::default(),
                 checkpoint_every: 0,
                 eval: None,
             };

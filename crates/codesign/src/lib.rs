@@ -96,6 +96,7 @@ mod compare;
 mod error;
 mod experiment;
 mod genome;
+mod inherit;
 mod objective;
 mod prepare;
 mod recipe;
@@ -103,7 +104,7 @@ mod study;
 mod training;
 
 pub use candidate::{
-    CandidateHooks, CandidateResult, CandidateSpec, NoiseReport, ObjectiveSpread, SeedOutcome,
+    CandidateHooks, CandidateResult, CandidateSpec, Inherit, NoiseReport, ObjectiveSpread, SeedOutcome,
     objective_noise, train_candidate, train_candidates,
 };
 pub use compare::{BaselineComparison, MemberVsBaseline, compare_baseline};
@@ -112,6 +113,7 @@ pub use experiment::{
     EXPERIMENTS, ExperimentHooks, Variant, VariantRuns, experiment_variants, mean_band, run_experiment,
 };
 pub use genome::{ARM_LENGTH_M, Gene};
+pub use inherit::{DEFAULT_INHERIT_FRACTION, Inheritance, Relative};
 pub use objective::{Direction, ObjectiveKind};
 pub use prepare::{Margins, Prepared, VehicleSummary, describe_violations, mission_success_rate};
 pub use recipe::{BUNDLED_CONFIGS, Recipe, bundled_config};

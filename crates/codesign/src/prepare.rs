@@ -152,6 +152,7 @@ impl Study {
                 .map(|(k, _)| *k)
                 .filter(|k| k.needs_training())
                 .collect(),
+            inherit: None,
         });
         Prepared {
             genome,

@@ -64,6 +64,17 @@ pub struct TrainingSection {
     /// Success rate that ends a run early; default: the task's recipe.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stop_at: Option<f64>,
+    /// Where a bred child's training starts (`none`, `parent`, `nearest`: `crate::Inheritance`).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub inherit: crate::Inheritance,
+    /// Sample budget per training seed of a child that inherits a policy; default: a quarter
+    /// of `steps` ([`crate::DEFAULT_INHERIT_FRACTION`]). In `1..=steps`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inherit_steps: Option<u64>,
+}
+
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 fn one() -> usize {
@@ -139,6 +150,17 @@ pub struct StudyFile {
     /// [`FeasibilityLimits::study`]'s values.
     #[serde(default = "FeasibilityLimits::study")]
     pub constraints: FeasibilityLimits,
+}
+
+impl StudyFile {
+    /// The file as TOML text (what [`Study::from_toml_str`] reads back to an equal file).
+    pub fn to_toml_string(&self) -> Result<String, CodesignError> {
+        toml::to_string(self).map_err(|e| CodesignError::Parse {
+            origin: self.name.clone(),
+            line: None,
+            message: format!("cannot be written as TOML: {e}"),
+        })
+    }
 }
 
 /// A validated study: everything derived once from the file.
@@ -335,6 +357,23 @@ impl Study {
                 "training.seeds",
                 format!("must lie in 1..={MAX_TRAINING_SEEDS} (got {})", t.seeds),
             ));
+        }
+        if let Some(s) = t.inherit_steps {
+            if t.inherit == crate::Inheritance::None {
+                return Err(bad(
+                    "training.inherit_steps",
+                    "is the budget of an inheriting child: set training.inherit to \"parent\" or \"nearest\", or remove it".into(),
+                ));
+            }
+            if !(1..=train_config.total_steps).contains(&s) {
+                return Err(bad(
+                    "training.inherit_steps",
+                    format!(
+                        "must lie in 1..=training.steps ({}) (got {s})",
+                        train_config.total_steps
+                    ),
+                ));
+            }
         }
         let periodic_eval = PeriodicEval {
             every: t.eval_every.unwrap_or(recipe.eval.every),

@@ -67,6 +67,8 @@ pub struct RunSpec<'a> {
     pub env_cfg: &'a EnvConfig,
     pub cfg: TrainConfig,
     pub seed: u64,
+    /// Where the run begins: from scratch, or a trained policy with its own budget.
+    pub start: flyby_rl::Start<'a>,
     /// Hand a checkpoint to [`TrainHooks::checkpoint`] every this many updates (0: never).
     pub checkpoint_every: usize,
     pub eval: Option<PeriodicEval>,
@@ -293,7 +295,7 @@ pub fn train(spec: &RunSpec<'_>, hooks: &mut dyn TrainHooks) -> Result<RunOutcom
         spec.cfg.num_envs,
         spec.seed,
     )?;
-    let mut t = Trainer::new(env, spec.cfg.clone(), spec.seed)?;
+    let mut t = Trainer::starting(env, spec.cfg.clone(), spec.seed, spec.start)?;
     while !t.is_done() {
         if hooks.cancelled() {
             st.stop = Some(StopReason::Cancelled);
@@ -367,6 +369,7 @@ pub fn train_cohort(
         .map(|s| AgentSpec {
             vehicle: s.vehicle,
             seed: s.seed,
+            start: s.start,
         })
         .collect();
     let mut t = GpuTrainer::new(gpu.clone(), &agents, first.task, first.env_cfg, first.cfg.clone())?;

@@ -147,6 +147,29 @@ fn bad_input_names_the_key_and_the_rule() {
             BASE.replace("steps = 4096", "steps = 99999999999999"),
             &["training.steps", "99999999999999", "1..=10000000000"],
         ),
+        // warm starts that cannot work
+        (
+            BASE.replace("steps = 4096", "steps = 4096\ninherit = \"grandparent\""),
+            &["training.inherit", "grandparent", "parent", "nearest"],
+        ),
+        (
+            BASE.replace(
+                "steps = 4096",
+                "steps = 4096\ninherit = \"parent\"\ninherit_steps = 8192",
+            ),
+            &["training.inherit_steps", "1..=training.steps (4096)", "8192"],
+        ),
+        (
+            BASE.replace(
+                "steps = 4096",
+                "steps = 4096\ninherit = \"nearest\"\ninherit_steps = 0",
+            ),
+            &["training.inherit_steps", "1..="],
+        ),
+        (
+            BASE.replace("steps = 4096", "steps = 4096\ninherit_steps = 1024"),
+            &["training.inherit_steps", "training.inherit"],
+        ),
         (
             format!("{BASE}[constraints]\nthrust_to_weight_min = 0.5\n"),
             &["thrust_to_weight_min", ">= 1"],
@@ -450,4 +473,82 @@ fn an_inline_vehicle_that_breaks_a_vehicle_rule_is_refused_when_the_file_is_read
     });
     let e = Study::from_toml_str(&hub, "inline.toml").unwrap_err().to_string();
     assert!(e.contains("vehicle.spec.mass.hub_kg"), "{e}");
+}
+
+#[test]
+fn a_child_inherits_from_its_nearer_usable_parent_or_the_nearest_relative() {
+    use flyby_codesign::{Inheritance, Relative};
+    let with = |rule: &str| {
+        Study::from_toml_str(
+            &BASE.replace("steps = 4096", &format!("steps = 4096\ninherit = \"{rule}\"")),
+            "t.toml",
+        )
+        .unwrap()
+    };
+    let none = Study::from_toml_str(BASE, "t.toml").unwrap();
+    assert_eq!(none.inheritance(), Inheritance::None);
+    let (parent, nearest) = (with("parent"), with("nearest"));
+    assert_eq!(parent.inherit_steps(), 1024, "a quarter of steps by default");
+    // genes: arm 0.2..0.3, radius 0.10..0.13, blades 2..3; a radius step of 0.03 is as far
+    // as an arm step of 0.1 once normalised
+    let rel = |candidate: i64, evo_id: u64, genome: [f64; 3]| Relative {
+        candidate,
+        evo_id,
+        genome: genome.to_vec(),
+        policy_sha256: format!("{candidate:064}"),
+    };
+    let pool = vec![
+        rel(10, 0, [0.20, 0.10, 2.0]),
+        rel(11, 1, [0.30, 0.13, 3.0]),
+        rel(12, 2, [0.25, 0.115, 2.0]),
+        rel(13, 3, [0.25, 0.115, 2.0]),
+    ];
+    let x = [0.24, 0.112, 2.0];
+    assert_eq!(none.choose_relative(&x, &[0, 1], &pool), None);
+    // parent: only the two parents count, the nearer one wins
+    assert_eq!(parent.choose_relative(&x, &[1, 0], &pool).unwrap().candidate, 10);
+    assert_eq!(
+        parent
+            .choose_relative(&[0.29, 0.125, 3.0], &[0, 1], &pool)
+            .unwrap()
+            .candidate,
+        11
+    );
+    // a parent without a usable policy (not in the pool) leaves the other; none: scratch
+    assert_eq!(parent.choose_relative(&x, &[1, 7], &pool).unwrap().candidate, 11);
+    assert_eq!(parent.choose_relative(&x, &[7, 8], &pool), None);
+    assert_eq!(
+        parent.choose_relative(&x, &[], &pool),
+        None,
+        "generation 0 trains from scratch"
+    );
+    // nearest: anyone, ties to the lower candidate id
+    assert_eq!(nearest.choose_relative(&x, &[0, 1], &pool).unwrap().candidate, 12);
+    let mut shuffled = pool.clone();
+    shuffled.reverse();
+    assert_eq!(nearest.choose_relative(&x, &[], &shuffled).unwrap().candidate, 12);
+    assert_eq!(nearest.choose_relative(&x, &[], &[]), None);
+    // normalised: 0.03 of radius is a whole span, 0.03 of arm is 0.3 of one
+    assert!(
+        nearest.gene_distance(&[0.2, 0.10, 2.0], &[0.2, 0.13, 2.0])
+            > nearest.gene_distance(&[0.2, 0.10, 2.0], &[0.23, 0.10, 2.0])
+    );
+    // the job records the choice and the budget
+    let prepared = nearest.prepare(&[0.25, 0.115, 2.0]);
+    let mut job = prepared.job.expect("a feasible genome gets a job");
+    assert!(job.inherit.is_none());
+    nearest.inherit_into(&mut job, &pool[2]);
+    let i = job.inherit.clone().unwrap();
+    assert_eq!(
+        (i.candidate, i.steps, i.policy_sha256.as_str()),
+        (12, 1024, pool[2].policy_sha256.as_str())
+    );
+    let text = serde_json::to_string(&job).unwrap();
+    let back: flyby_codesign::CandidateSpec = serde_json::from_str(&text).unwrap();
+    assert_eq!(back, job);
+    // the stored genome reads back as the vector
+    assert_eq!(
+        nearest.genome_vector(&prepared.genome).unwrap(),
+        vec![0.25, 0.115, 2.0]
+    );
 }

@@ -207,6 +207,11 @@ pub struct Candidate {
     pub generation: u64,
     /// One value per variable; integers hold integral values.
     pub x: Vec<f64>,
+    /// Ids of the two population members it was bred from (the mating's first parent first);
+    /// empty for the initial population. A caller may start the candidate's evaluation from
+    /// a relative's (a warm start): which parent is its business.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub parents: Vec<u64>,
 }
 
 /// What an evaluation produced.
@@ -404,7 +409,7 @@ impl Nsga2 {
             },
         };
         let xs = opt.initial_designs(designs);
-        opt.install_batch(xs);
+        opt.install_batch(xs.into_iter().map(|x| (x, Vec::new())).collect());
         Ok(opt)
     }
 
@@ -657,14 +662,19 @@ impl Nsga2 {
         survivors
     }
 
-    fn install_batch(&mut self, xs: Vec<Vec<f64>>) {
+    fn install_batch(&mut self, xs: Vec<(Vec<f64>, Vec<u64>)>) {
         let generation = self.s.generation;
         self.s.batch = xs
             .into_iter()
-            .map(|x| {
+            .map(|(x, parents)| {
                 let id = self.s.next_id;
                 self.s.next_id += 1;
-                Candidate { id, generation, x }
+                Candidate {
+                    id,
+                    generation,
+                    x,
+                    parents,
+                }
             })
             .collect();
         self.s.handed_out = 0;
@@ -762,7 +772,8 @@ impl Nsga2 {
             .collect()
     }
 
-    fn offspring_designs(&mut self) -> Vec<Vec<f64>> {
+    /// The next batch's designs, each with the ids of its two parents.
+    fn offspring_designs(&mut self) -> Vec<(Vec<f64>, Vec<u64>)> {
         let n = self.s.config.n_offspring();
         let cfg = self.s.config.clone();
         let n_var = self.s.spec.variables.len();
@@ -773,8 +784,8 @@ impl Nsga2 {
         let f: Vec<&[f64]> = flat.chunks_exact(self.s.spec.objectives.len()).collect();
         let mut seen: FxSet<Vec<u64>> = FxSet::with_capacity_and_hasher(4 * n + 16, Default::default());
         seen.extend(self.s.population.iter().map(|i| Self::key(&i.x)));
-        let mut out: Vec<Vec<f64>> = Vec::with_capacity(n);
-        let mut spare: Vec<Vec<f64>> = Vec::new();
+        let mut out: Vec<(Vec<f64>, Vec<u64>)> = Vec::with_capacity(n);
+        let mut spare: Vec<(Vec<f64>, Vec<u64>)> = Vec::new();
         for _ in 0..MAX_MATING_ROUNDS {
             let remaining = n - out.len();
             let n_matings = remaining.div_ceil(2);
@@ -782,8 +793,12 @@ impl Nsga2 {
             let vars = &self.s.spec.variables;
             let rng = &mut self.s.rng.0;
             for m in 0..n_matings {
-                let p1 = &self.s.population[parents[2 * m]].x;
-                let p2 = &self.s.population[parents[2 * m + 1]].x;
+                let (i1, i2) = (
+                    &self.s.population[parents[2 * m]],
+                    &self.s.population[parents[2 * m + 1]],
+                );
+                let ids = vec![i1.id, i2.id];
+                let (p1, p2) = (&i1.x, &i2.x);
                 let (mut c1, mut c2) = if rng.random::<f64>() < cfg.crossover_prob {
                     sbx(vars, p1, p2, cfg.crossover_eta, cfg.crossover_var_prob, rng)
                 } else {
@@ -796,9 +811,9 @@ impl Nsga2 {
                 }
                 for c in [c1, c2] {
                     if out.len() < n && (!cfg.eliminate_duplicates || seen.insert(Self::key(&c))) {
-                        out.push(c);
+                        out.push((c, ids.clone()));
                     } else if spare.len() < n {
-                        spare.push(c);
+                        spare.push((c, ids.clone()));
                     }
                 }
             }

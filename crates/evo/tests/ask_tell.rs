@@ -473,3 +473,52 @@ fn initial_designs_come_first_and_bad_ones_are_rejected() {
     assert!(Nsga2::with_initial_designs(spec.clone(), small(), 4, vec![vec![0.2]]).is_err());
     assert!(Nsga2::with_initial_designs(spec, small(), 4, vec![vec![0.2, 3.0]; 25]).is_err());
 }
+
+#[test]
+fn children_name_the_population_members_they_were_bred_from() {
+    let p = zdt1();
+    // No crossover and no mutation: every child is a copy of its first parent, so the
+    // recorded parents can be checked against the designs themselves.
+    let cfg = Nsga2Config {
+        crossover_prob: 0.0,
+        mutation_prob: 0.0,
+        eliminate_duplicates: false,
+        ..small()
+    };
+    let mut opt = Nsga2::new(p.spec(), cfg, 7).unwrap();
+    let first = opt.ask(usize::MAX);
+    assert!(
+        first.iter().all(|c| c.parents.is_empty()),
+        "the initial population has no parents"
+    );
+    opt.tell(first.iter().map(|c| evaluate(p.as_ref(), c)).collect())
+        .unwrap();
+    for _ in 0..3 {
+        let population: std::collections::HashMap<u64, Vec<f64>> =
+            opt.population().iter().map(|i| (i.id, i.x.clone())).collect();
+        let batch = opt.ask(usize::MAX);
+        for c in &batch {
+            assert_eq!(c.parents.len(), 2, "candidate {} names two parents", c.id);
+            for id in &c.parents {
+                assert!(population.contains_key(id), "parent {id} is a population member");
+            }
+            let copies = c.parents.iter().filter(|id| population[*id] == c.x).count();
+            assert!(copies >= 1, "candidate {} is a copy of one of its parents", c.id);
+        }
+        // The parents survive a round trip through the saved state.
+        let saved: Nsga2 = serde_json::from_str(&json(&opt)).unwrap();
+        assert_eq!(saved.pending(), batch);
+        opt.tell(batch.iter().map(|c| evaluate(p.as_ref(), c)).collect())
+            .unwrap();
+    }
+    // With crossover, a child's parents still are population members of its breeding.
+    let mut opt = Nsga2::new(p.spec(), small(), 7).unwrap();
+    step(&mut opt, p.as_ref(), 1);
+    let ids: Vec<u64> = opt.population().iter().map(|i| i.id).collect();
+    let batch = opt.ask(usize::MAX);
+    assert!(
+        batch
+            .iter()
+            .all(|c| c.parents.len() == 2 && c.parents.iter().all(|i| ids.contains(i)))
+    );
+}

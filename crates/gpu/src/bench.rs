@@ -102,6 +102,7 @@ pub fn train_gpu(
         .map(|a| AgentSpec {
             vehicle: &vehicle,
             seed: a as u64 + 1,
+            start: Default::default(),
         })
         .collect();
     let mut cfg = cfg.clone();

@@ -34,6 +34,9 @@ use crate::ppo::{
 pub struct AgentSpec<'a> {
     pub vehicle: &'a Vehicle,
     pub seed: u64,
+    /// Where the agent begins (from scratch by default, or a warm start with its own
+    /// budget), resolved as the CPU trainer does ([`flyby_rl::Start::begin`]).
+    pub start: flyby_rl::Start<'a>,
 }
 
 /// Most agents in one cohort.
@@ -50,6 +53,10 @@ struct Agent {
     curriculum: Curriculum,
     steps: u64,
     updates: usize,
+    /// Updates of this agent's budget.
+    budget: usize,
+    /// The level its first episodes are set to.
+    start_level: usize,
     active: bool,
     failed: bool,
 }
@@ -140,16 +147,22 @@ impl GpuTrainer {
         let (k, n, t_len) = (agents.len(), cfg.num_envs, cfg.rollout_steps);
         let mut hosts = Vec::new();
         let mut nets = Vec::new();
+        let mut start_norms = Vec::new();
         for a in agents {
-            let (net, rng) = flyby_rl::initial_net(&cfg, od, &flyby_rl::ACTION_CENTER, a.seed)?;
-            nets.push(net);
+            let b = a
+                .start
+                .begin(&cfg, od, &flyby_rl::ACTION_CENTER, levels, a.seed)?;
+            nets.push(b.net);
+            start_norms.push(b.obs_norm);
             hosts.push(Agent {
                 seed: a.seed,
-                rng,
+                rng: b.rng,
                 perm: (0..cfg.batch_size() as u32).collect(),
-                curriculum: Curriculum::new(cfg.curriculum, cfg.curriculum_window, cfg.start_level),
+                curriculum: Curriculum::new(cfg.curriculum, cfg.curriculum_window, b.level),
                 steps: 0,
                 updates: 0,
+                budget: b.updates,
+                start_level: b.level,
                 active: true,
                 failed: false,
             });
@@ -189,8 +202,8 @@ impl GpuTrainer {
         let env = GpuEnv::new(g, &vehicles, task, env_cfg, n, &seeds, capacity)?;
         // As the CPU trainer: the level applies to episodes started from now on (the first
         // episodes were drawn at level 0 and the curriculum ignores them).
-        for a in 0..k {
-            env.set_level(g, a, cfg.start_level)?;
+        for (a, h) in hosts.iter().enumerate() {
+            env.set_level(g, a, h.start_level)?;
         }
         let ppo: Vec<AgentPpo> = agents
             .iter()
@@ -239,6 +252,14 @@ impl GpuTrainer {
         let tgt_step = obs_norm.bind(g, &setup, env.obs(), &obs_r)?;
         let tgt_fin = obs_norm.bind(g, &setup, env.final_obs(), &fin_n)?;
         let tgt_last = obs_norm.bind(g, &setup, env.obs(), &last_n)?;
+        // A warm start's observation statistics replace the fresh ones.
+        for (a, n) in start_norms.iter().enumerate() {
+            if let Some(n) = n
+                && agents[a].start.policy.is_some()
+            {
+                obs_norm.write(g, a, n)?;
+            }
+        }
         let sampler = Sampler::new(
             g,
             &setup,
@@ -377,7 +398,7 @@ impl GpuTrainer {
     /// Whether agent `a` still trains (not stopped by the caller, not failed, budget left).
     pub fn is_active(&self, a: usize) -> bool {
         let g = &self.agents[a];
-        g.active && !g.failed && g.updates < self.num_updates()
+        g.active && !g.failed && g.updates < g.budget
     }
     /// Stops (or resumes) updating agent `a`; a stopped agent's parameters no longer change.
     pub fn set_active(&mut self, a: usize, active: bool) {
@@ -515,7 +536,8 @@ impl GpuTrainer {
         let lrs: Vec<f32> = (0..k)
             .map(|a| {
                 if active[a] {
-                    self.cfg.learning_rate_at(self.agents[a].updates) as f32
+                    let ag = &self.agents[a];
+                    self.cfg.learning_rate_over(ag.updates, ag.budget) as f32
                 } else {
                     0.0
                 }

@@ -41,7 +41,11 @@ fn hover_training_improves_on_the_gpu_as_on_the_cpu() {
     let cfg = small(50);
     let mut t = GpuTrainer::new(
         g,
-        &[AgentSpec { vehicle: &v, seed: 3 }],
+        &[AgentSpec {
+            vehicle: &v,
+            seed: 3,
+            start: Default::default(),
+        }],
         &task,
         &EnvConfig::default(),
         cfg.clone(),
@@ -120,7 +124,11 @@ fn a_cohort_of_four_vehicles_trains_each_agent_as_alone() {
     let specs: Vec<AgentSpec<'_>> = vehicles
         .iter()
         .zip(seeds)
-        .map(|(vehicle, seed)| AgentSpec { vehicle, seed })
+        .map(|(vehicle, seed)| AgentSpec {
+            vehicle,
+            seed,
+            start: Default::default(),
+        })
         .collect();
     let run = |specs: &[AgentSpec<'_>]| {
         let mut t = GpuTrainer::new(g.clone(), specs, &task, &EnvConfig::default(), cfg.clone()).unwrap();
@@ -187,6 +195,7 @@ fn oversized_cohorts_and_a_lost_device_are_clear_errors() {
         .map(|a| AgentSpec {
             vehicle: &v,
             seed: a as u64,
+            start: Default::default(),
         })
         .collect();
     match GpuTrainer::new(g.clone(), &specs, &task, &EnvConfig::default(), big) {
@@ -204,7 +213,11 @@ fn oversized_cohorts_and_a_lost_device_are_clear_errors() {
     // of hanging or returning garbage.
     let mut t = GpuTrainer::new(
         g.clone(),
-        &[AgentSpec { vehicle: &v, seed: 1 }],
+        &[AgentSpec {
+            vehicle: &v,
+            seed: 1,
+            start: Default::default(),
+        }],
         &task,
         &EnvConfig::default(),
         small(4),
@@ -219,4 +232,80 @@ fn oversized_cohorts_and_a_lost_device_are_clear_errors() {
         matches!(e, flyby_gpu::GpuError::DeviceLost { .. }) && e.to_string().contains("fell off the bus"),
         "{e}"
     );
+}
+
+#[test]
+fn warm_started_agents_with_their_own_budgets_share_a_cohort_with_fresh_ones() {
+    let g = gpu();
+    let task = Task::from_name("hover").unwrap();
+    let v = Vehicle::default_450();
+    let other = quad_variant("arm_length_m = 0.225", "arm_length_m = 0.25");
+    let cfg = small(6);
+    // The parent: trained on the CPU, as a study's earlier generation may have been.
+    let env = SimVecEnv::new(&v, &task, &EnvConfig::default(), cfg.num_envs, 5).unwrap();
+    let mut parent = Trainer::new(env, small(40), 5).unwrap();
+    parent.run(|_| {}).unwrap();
+    let p = flyby_rl::Policy::from_trainer(&parent, "quad450", "hover");
+    let warm = flyby_rl::Start {
+        policy: Some(&p),
+        steps: Some((cfg.batch_size() * 2) as u64),
+    };
+    let specs = [
+        AgentSpec {
+            vehicle: &v,
+            seed: 21,
+            start: Default::default(),
+        },
+        AgentSpec {
+            vehicle: &other,
+            seed: 22,
+            start: warm,
+        },
+    ];
+    let run = |specs: &[AgentSpec<'_>]| {
+        let mut t = GpuTrainer::new(g.clone(), specs, &task, &EnvConfig::default(), cfg.clone()).unwrap();
+        let first: Vec<_> = (0..specs.len())
+            .map(|a| (t.net(a).unwrap(), t.obs_norm(a).unwrap().unwrap(), t.level(a)))
+            .collect();
+        let mut ms = vec![Vec::new(); specs.len()];
+        while !t.is_done() {
+            for (a, u) in t.iterate().unwrap().into_iter().enumerate() {
+                if let Some(u) = u {
+                    ms[a].push(u.unwrap());
+                }
+            }
+        }
+        let nets: Vec<Vec<f32>> = (0..specs.len()).map(|a| t.net(a).unwrap().params).collect();
+        (first, ms, nets)
+    };
+    let (first, ms, nets) = run(&specs);
+    // The warm agent starts as the parent ended: parameters exactly, statistics to f32.
+    assert_eq!(first[1].0, p.net);
+    let pn = p.obs_norm.as_ref().unwrap();
+    assert_eq!(first[1].1.count.round(), pn.count.round());
+    for (x, y) in first[1].1.mean.iter().zip(&pn.mean) {
+        assert!((x - y).abs() <= 1e-6 * y.abs().max(1.0), "obs mean {x} vs {y}");
+    }
+    assert_eq!(first[1].2, p.info.level);
+    assert_eq!(first[0].2, 0, "the fresh agent starts at the config's level");
+    // Each trains to its own budget; the warm one stops alone.
+    assert_eq!((ms[0].len(), ms[1].len()), (6, 2));
+    // The warm agent flies like its parent from its first update; the fresh one does not.
+    let (fresh, inherited) = (mean_return(&ms[0][..2]), mean_return(&ms[1]));
+    eprintln!("first 2 updates: fresh {fresh:.2}, warm start {inherited:.2}");
+    assert!(inherited > fresh, "warm {inherited} vs fresh {fresh}");
+    // In the mixed cohort each agent is what it would be alone.
+    for a in 0..2 {
+        let (_, alone_ms, alone) = run(&specs[a..a + 1]);
+        assert_eq!(alone_ms[0].len(), ms[a].len());
+        let scale = alone[0].iter().map(|x| x.abs()).fold(0.0f32, f32::max);
+        let err = nets[a]
+            .iter()
+            .zip(&alone[0])
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+            / scale;
+        eprintln!("agent {a}: mixed cohort vs alone: max rel err {err:.2e}");
+        assert!(err <= 1e-4, "agent {a}: {err:.2e}");
+    }
 }

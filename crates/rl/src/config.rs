@@ -175,16 +175,27 @@ impl TrainConfig {
 
     /// Number of rollout/update iterations the budget allows (at least one).
     pub fn num_updates(&self) -> usize {
-        (self.total_steps.div_ceil(self.batch_size() as u64)).max(1) as usize
+        self.updates_for(self.total_steps)
     }
 
     /// The learning rate of update `update` (0-based): `learning_rate`, annealed linearly to
     /// zero over the run's updates when `anneal_lr` is on. The one schedule of both backends.
     pub fn learning_rate_at(&self, update: usize) -> f64 {
+        self.learning_rate_over(update, self.num_updates())
+    }
+
+    /// The learning rate of update `update` of a run of `updates` updates (a run with its own
+    /// budget: [`crate::Start::steps`]).
+    pub fn learning_rate_over(&self, update: usize, updates: usize) -> f64 {
         if !self.anneal_lr {
             return self.learning_rate;
         }
-        self.learning_rate * (1.0 - update as f64 / self.num_updates() as f64).max(0.0)
+        self.learning_rate * (1.0 - update as f64 / updates.max(1) as f64).max(0.0)
+    }
+
+    /// Updates a budget of `steps` samples allows (at least one).
+    pub fn updates_for(&self, steps: u64) -> usize {
+        (steps.div_ceil(self.batch_size() as u64)).max(1) as usize
     }
 
     /// Check every field's range; the error names the field, its value and the rule.

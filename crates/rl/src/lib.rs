@@ -114,8 +114,10 @@ pub use env::{Episode, PointMass, VecEnv, VecStep};
 pub use error::{Result, RlError};
 pub use net::{ActorCritic, Arch, Workspace};
 pub use norm::{ObsNorm, RewardNorm};
-pub use policy::{EvalReport, FlightReport, Policy, PolicyInfo, Stat, code_version, evaluate, write_atomic};
+pub use policy::{
+    EvalReport, FlightReport, Policy, PolicyInfo, Stat, code_version, evaluate, file_sha256, write_atomic,
+};
 pub use real::Real;
 pub use sim_env::{ACTION_CENTER, SimVecEnv};
 pub use train_bench::{TrainBenchReport, bench_train, train_bench_config};
-pub use trainer::{AgentJob, AgentResult, Trainer, UpdateMetrics, initial_net, train_many};
+pub use trainer::{AgentJob, AgentResult, Begin, Start, Trainer, UpdateMetrics, initial_net, train_many};

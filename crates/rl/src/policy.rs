@@ -166,6 +166,12 @@ fn content_hash<'a>(
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// SHA-256 (lowercase hex) of a policy file's bytes: the digest the store keeps beside a
+/// policy and a warm start names it by.
+pub fn file_sha256(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Metadata key of the content hash.
 const HASH_KEY: &str = "content_sha256";
 

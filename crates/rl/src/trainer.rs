@@ -104,6 +104,96 @@ pub fn initial_net(
     Ok((net, rng))
 }
 
+/// How a run begins. `Start::default()` is from scratch: the seed's initial network, the
+/// config's `total_steps` and `start_level`. Both backends read it through [`Start::begin`].
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Start<'a> {
+    /// A trained policy to continue from (a warm start): its parameters (actor, action noise
+    /// and value head) and its observation statistics carry over, and the curriculum starts
+    /// at the level it reached. The optimiser and the reward normaliser start fresh; the
+    /// random stream is the seed's, as from scratch.
+    pub policy: Option<&'a crate::Policy>,
+    /// The run's own sample budget in place of `total_steps`; the learning rate anneals over
+    /// it. At most `total_steps`.
+    pub steps: Option<u64>,
+}
+
+/// Where a run begins, resolved: its network, random stream, observation statistics,
+/// curriculum level and number of updates.
+pub struct Begin {
+    pub net: ActorCritic<f32>,
+    pub rng: ChaCha8Rng,
+    pub obs_norm: Option<ObsNorm>,
+    pub level: usize,
+    pub updates: usize,
+}
+
+impl Start<'_> {
+    /// Resolves the start for a run of `cfg` with `seed` on an env of `obs_dim` observations,
+    /// action centre `center` and `levels` curriculum levels. A starting policy must have the
+    /// config's network shape and, exactly when the config normalises observations, an
+    /// observation normaliser of `obs_dim` values.
+    pub fn begin(
+        &self,
+        cfg: &TrainConfig,
+        obs_dim: usize,
+        center: &[f32],
+        levels: usize,
+        seed: u64,
+    ) -> Result<Begin> {
+        let (mut net, rng) = initial_net(cfg, obs_dim, center, seed)?;
+        let bad = |field: &'static str, value: String, rule: &'static str| RlError::Config {
+            source_name: "starting policy".into(),
+            field,
+            value,
+            rule,
+        };
+        let updates = match self.steps {
+            Some(s) if s == 0 || s > cfg.total_steps => {
+                return Err(bad("steps", s.to_string(), "must be in 1..=total_steps"));
+            }
+            Some(s) => cfg.updates_for(s),
+            None => cfg.num_updates(),
+        };
+        let mut level = cfg.start_level;
+        let mut obs_norm = cfg.normalize_obs.then(|| ObsNorm::new(obs_dim));
+        if let Some(p) = self.policy {
+            if p.net.arch != net.arch || p.net.params.len() != net.params.len() {
+                return Err(bad(
+                    "arch",
+                    format!("{:?}", p.net.arch),
+                    "must be the training config's network (obs_dim, act_dim, hidden, layers)",
+                ));
+            }
+            if p.net.params.iter().any(|v| !v.is_finite()) {
+                return Err(bad("params", "non-finite".into(), "must all be finite"));
+            }
+            match (&p.obs_norm, cfg.normalize_obs) {
+                (Some(n), true) if n.dim() == obs_dim => obs_norm = Some(n.clone()),
+                (None, false) => {}
+                (n, _) => {
+                    return Err(bad(
+                        "obs_norm",
+                        n.as_ref()
+                            .map_or("none".into(), |n| format!("{} values", n.dim())),
+                        "must be present, with the env's observation size, exactly when the \
+                         config sets normalize_obs",
+                    ));
+                }
+            }
+            net.params.copy_from_slice(&p.net.params);
+            level = level.max(p.info.level);
+        }
+        Ok(Begin {
+            net,
+            rng,
+            obs_norm,
+            level: level.min(levels.saturating_sub(1)),
+            updates,
+        })
+    }
+}
+
 /// A PPO learner bound to one batch of environments.
 pub struct Trainer<E: VecEnv> {
     cfg: TrainConfig,
@@ -119,6 +209,8 @@ pub struct Trainer<E: VecEnv> {
     done_buf: Vec<bool>,
     curriculum: Curriculum,
     rng: ChaCha8Rng,
+    /// Updates of this run's budget.
+    updates: usize,
     buf: Rollout,
     step_out: VecStep,
     raw_obs: Vec<f32>,
@@ -131,7 +223,12 @@ pub struct Trainer<E: VecEnv> {
 
 impl<E: VecEnv> Trainer<E> {
     /// Validate `cfg` against `env` and initialise the network from `seed`.
-    pub fn new(mut env: E, cfg: TrainConfig, seed: u64) -> Result<Trainer<E>> {
+    pub fn new(env: E, cfg: TrainConfig, seed: u64) -> Result<Trainer<E>> {
+        Trainer::starting(env, cfg, seed, Start::default())
+    }
+
+    /// As [`Trainer::new`], beginning at `start` (a warm start and its own budget).
+    pub fn starting(mut env: E, cfg: TrainConfig, seed: u64, start: Start<'_>) -> Result<Trainer<E>> {
         cfg.validate("training config")?;
         let n = env.num_envs();
         if n != cfg.num_envs {
@@ -155,7 +252,6 @@ impl<E: VecEnv> Trainer<E> {
                 rule: "must be below the task's number of curriculum levels",
             });
         }
-        env.set_level(cfg.start_level);
         let center = env.action_center();
         if center.len() != ad {
             return Err(RlError::Env(format!(
@@ -163,7 +259,9 @@ impl<E: VecEnv> Trainer<E> {
                 center.len()
             )));
         }
-        let (net, rng) = initial_net(&cfg, od, &center, seed)?;
+        let begin = start.begin(&cfg, od, &center, env.num_levels(), seed)?;
+        env.set_level(begin.level);
+        let (net, rng) = (begin.net, begin.rng);
         let arch = net.arch;
         let np = arch.num_params();
         let t = cfg.rollout_steps;
@@ -186,11 +284,12 @@ impl<E: VecEnv> Trainer<E> {
             adam,
             grad: vec![0.0; np],
             chunks,
-            obs_norm: cfg.normalize_obs.then(|| ObsNorm::new(od)),
+            obs_norm: begin.obs_norm,
             rew_norm: cfg.normalize_reward.then(|| RewardNorm::new(n, cfg.gamma)),
             done_buf: vec![false; n],
-            curriculum: Curriculum::new(cfg.curriculum, cfg.curriculum_window, cfg.start_level),
+            curriculum: Curriculum::new(cfg.curriculum, cfg.curriculum_window, begin.level),
             rng,
+            updates: begin.updates,
             buf: Rollout {
                 obs: vec![0.0; bs * od],
                 act: vec![0.0; bs * ad],
@@ -245,8 +344,9 @@ impl<E: VecEnv> Trainer<E> {
     pub fn steps_done(&self) -> u64 {
         self.steps
     }
+    /// Updates of this run's budget (the config's, or its [`Start::steps`]).
     pub fn num_updates(&self) -> usize {
-        self.cfg.num_updates()
+        self.updates
     }
     pub fn is_done(&self) -> bool {
         self.update >= self.num_updates()
@@ -394,7 +494,7 @@ impl<E: VecEnv> Trainer<E> {
     /// the last good update.
     pub fn iterate(&mut self) -> Result<UpdateMetrics> {
         let level = self.curriculum.level();
-        let lr = self.cfg.learning_rate_at(self.update);
+        let lr = self.cfg.learning_rate_over(self.update, self.updates);
         let t0 = Instant::now();
         self.rollout()?;
         let rollout_s = t0.elapsed().as_secs_f64();

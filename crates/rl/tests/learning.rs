@@ -154,3 +154,98 @@ fn mismatched_env_and_start_level_are_errors() {
     let e = Trainer::new(PointMass::new(8, 0), cfg, 0).err().unwrap();
     assert!(e.to_string().contains("start_level"), "{e}");
 }
+
+#[test]
+fn a_warm_start_continues_the_policy_with_its_own_budget() {
+    use flyby_rl::{Policy, Start};
+    let cfg = TrainConfig {
+        normalize_obs: true,
+        curriculum: true,
+        curriculum_window: 32,
+        ..small_cfg(32, 32 * 64 * 40)
+    };
+    let mean = |ms: &[flyby_rl::UpdateMetrics]| {
+        let v: Vec<f64> = ms.iter().filter_map(|m| m.mean_return).collect();
+        v.iter().sum::<f64>() / v.len() as f64
+    };
+    let mut parent = Trainer::new(PointMass::new(32, 1), cfg.clone(), 1).unwrap();
+    let scratch = parent.run(|_| {}).unwrap();
+    let p = Policy::from_trainer(&parent, "point mass", "point mass");
+    // A child of another seed starts exactly where the parent ended.
+    let steps = 32 * 64 * 8;
+    let start = Start {
+        policy: Some(&p),
+        steps: Some(steps),
+    };
+    let mut child = Trainer::starting(PointMass::new(32, 2), cfg.clone(), 2, start).unwrap();
+    assert_eq!(
+        child.net(),
+        &p.net,
+        "parameters, action noise and value head carry over"
+    );
+    assert_eq!(
+        child.obs_norm(),
+        p.obs_norm.as_ref(),
+        "observation statistics carry over"
+    );
+    assert_eq!(
+        child.level(),
+        p.info.level,
+        "the curriculum starts at the parent's level"
+    );
+    assert_eq!(child.env().level(), p.info.level);
+    assert_eq!(child.num_updates(), 8, "its own budget");
+    let warm = child.run(|_| {}).unwrap();
+    assert_eq!(warm.len(), 8);
+    assert_eq!(child.steps_done(), steps);
+    // From the first update on, the child flies like the trained parent, not like a fresh
+    // network (whose first updates stand still at about -4.8).
+    let (fresh, inherited) = (mean(&scratch[..3]), mean(&warm[..3]));
+    eprintln!("first 3 updates: scratch {fresh:.2}, warm start {inherited:.2}");
+    assert!(inherited > fresh + 1.0, "warm {inherited} vs scratch {fresh}");
+    // And it keeps what the parent could (the returns of the parent's last updates, at the
+    // level both fly).
+    let (end, kept) = (mean(&scratch[scratch.len() - 3..]), mean(&warm[5..]));
+    eprintln!(
+        "last 3 updates: parent {end:.2} (level {}), child {kept:.2}",
+        p.info.level
+    );
+    assert!(
+        kept > end - 1.0 && kept > fresh + 1.0,
+        "child {kept} vs parent {end}"
+    );
+    // The same start gives the same run.
+    let mut again = Trainer::starting(PointMass::new(32, 2), cfg.clone(), 2, start).unwrap();
+    again.run(|_| {}).unwrap();
+    assert_eq!(again.net(), child.net());
+
+    // Starts that cannot work name the rule.
+    let err = |cfg: TrainConfig, start: Start<'_>| {
+        Trainer::starting(PointMass::new(32, 2), cfg, 2, start)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default()
+    };
+    for bad in [0, cfg.total_steps + 1] {
+        let e = err(
+            cfg.clone(),
+            Start {
+                policy: None,
+                steps: Some(bad),
+            },
+        );
+        assert!(e.contains("steps") && e.contains("1..=total_steps"), "{e}");
+    }
+    let wider = TrainConfig {
+        hidden: 32,
+        ..cfg.clone()
+    };
+    let e = err(wider, start);
+    assert!(e.contains("arch"), "{e}");
+    let raw = TrainConfig {
+        normalize_obs: false,
+        ..cfg.clone()
+    };
+    let e = err(raw, start);
+    assert!(e.contains("obs_norm") && e.contains("normalize_obs"), "{e}");
+}

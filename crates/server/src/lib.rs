@@ -168,6 +168,7 @@ fn route_table() -> OpenApiRouter<Arc<AppState>> {
         .routes(routes!(routes::heartbeat))
         .routes(routes!(routes::complete_job))
         .routes(routes!(routes::fail_job))
+        .routes(routes!(routes::starting_policy))
         .routes(routes!(routes::get_table, routes::put_table))
         .routes(routes!(routes::healthz))
         .routes(routes!(routes::livez))

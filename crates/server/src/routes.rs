@@ -636,6 +636,38 @@ fn table_key(key: &str) -> Res<flyby_sim::TableKey> {
     })
 }
 
+#[utoipa::path(get, path = "/v1/jobs/{id}/starting-policy", tag = "workers", params(("id" = i64, Path)),
+    responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>,
+        description = "The policy file the job's training starts from (its `inherit`); its SHA-256 in `x-flyby-sha256`"),
+        (status = 404, body = ErrorBody, description = "No such job, or the job trains from scratch")),
+    security(("worker" = [])))]
+pub(crate) async fn starting_policy(State(st): St, _: WorkerAuth, Id(id): Id) -> Res<Response> {
+    let job = st.store.job(id).await?;
+    let spec: flyby_codesign::CandidateSpec = serde_json::from_str(&job.payload_json).map_err(|e| {
+        AppError::new(
+            ErrorCode::Internal,
+            format!("job {id}'s payload is unreadable: {e}"),
+        )
+    })?;
+    let Some(inherit) = spec.inherit else {
+        return Err(AppError::new(
+            ErrorCode::NotFound,
+            format!("job {id} trains from scratch: it has no starting policy"),
+        ));
+    };
+    let (_, sha, bytes) = st.store.policy_bytes(inherit.candidate).await?;
+    if sha != inherit.policy_sha256 {
+        return Err(AppError::new(
+            ErrorCode::Internal,
+            format!(
+                "job {id} starts from candidate {}'s policy {}, but the stored one is {sha}",
+                inherit.candidate, inherit.policy_sha256
+            ),
+        ));
+    }
+    Ok(octets(bytes))
+}
+
 #[utoipa::path(get, path = "/v1/rotor-tables/{key}", tag = "workers", params(("key" = String, Path)),
     responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>), (status = 404, body = ErrorBody)),
     security(("worker" = [])))]

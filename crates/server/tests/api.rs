@@ -565,7 +565,7 @@ async fn a_retried_completion_is_answered_again_and_a_hand_back_is_free() {
     let r = tokio::task::spawn_blocking(move || {
         struct Quiet;
         impl flyby_codesign::CandidateHooks for Quiet {}
-        flyby_codesign::train_candidate(&spec, &flyby_sim::TableCache::default(), &mut Quiet).unwrap()
+        flyby_codesign::train_candidate(&spec, None, &flyby_sim::TableCache::default(), &mut Quiet).unwrap()
     })
     .await
     .unwrap();

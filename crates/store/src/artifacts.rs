@@ -35,6 +35,21 @@ impl Store {
         Ok((id, sha, bytes))
     }
 
+    /// `(candidate id, policy SHA-256)` of every candidate of the study with a stored policy,
+    /// by candidate id (the bytes are not read); `NotFound` if the study does not exist.
+    pub async fn policy_digests(&self, study: i64) -> Result<Vec<(i64, String)>> {
+        let mut conn = self.pool.acquire().await.map_err(self.e())?;
+        self.study_status(&mut conn, study).await?;
+        sqlx::query_as(
+            "SELECT c.id, p.sha256 FROM candidates c JOIN policies p ON p.id = c.policy_id \
+             WHERE c.study_id = ?1 ORDER BY c.id",
+        )
+        .bind(study)
+        .fetch_all(&mut *conn)
+        .await
+        .map_err(self.e())
+    }
+
     /// The candidate's training metric lines in order; `NotFound` if the
     /// candidate does not exist.
     pub async fn training_metrics(&self, candidate: i64) -> Result<Vec<String>> {

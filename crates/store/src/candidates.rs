@@ -8,7 +8,7 @@ use sqlx::sqlite::{SqliteConnection, SqliteRow};
 const SELECT_CANDIDATE: &str = "SELECT c.id, c.study_id, c.generation, c.evo_id, c.genome_json, \
      c.vehicle_json, c.objectives_json, c.objective_stderr_json, c.margins_json, c.metrics_summary_json, c.rank, \
      c.crowding, c.status, c.failure_reason, c.policy_id, c.created_at, c.updated_at, \
-     c.completed_by, c.worker_version, \
+     c.completed_by, c.worker_version, c.inherited_from, c.inherited_policy_sha256, c.env_steps, \
      j.id AS job_id, j.state AS job_state, j.attempt, j.max_attempts, j.charged, j.lease_owner, \
      j.lease_expires_at, j.last_error \
      FROM candidates c LEFT JOIN jobs j ON j.candidate_id = c.id";
@@ -44,6 +44,9 @@ impl Store {
             last_error: self.get(row, "last_error")?,
             completed_by: self.get(row, "completed_by")?,
             worker_version: self.get(row, "worker_version")?,
+            inherited_from: self.get(row, "inherited_from")?,
+            inherited_policy_sha256: self.get(row, "inherited_policy_sha256")?,
+            env_steps: self.get::<Option<i64>>(row, "env_steps")?.map(u64_from_db),
         })
     }
 
@@ -107,7 +110,8 @@ impl Store {
 
     /// The study's candidates counted by status, its `reasons` most common failure reasons
     /// with their counts (most common first, ties by text), and its stored results counted
-    /// by who delivered them: three aggregates, whatever the number of candidates.
+    /// by who delivered them, the environment steps of every stored result and the number of
+    /// candidates bred to inherit a policy: four aggregates, whatever the number of candidates.
     pub async fn candidate_summary(&self, study: i64, reasons: u32) -> Result<CandidateSummary> {
         let by_status: Vec<(String, i64)> = sqlx::query_as(
             "SELECT status, count(*) FROM candidates WHERE study_id = ?1 GROUP BY status ORDER BY status",
@@ -133,11 +137,20 @@ impl Store {
         .fetch_all(&self.pool)
         .await
         .map_err(self.e())?;
+        let (env_steps, inherited): (i64, i64) = sqlx::query_as(
+            "SELECT coalesce(sum(env_steps), 0), count(inherited_from) FROM candidates WHERE study_id = ?1",
+        )
+        .bind(study)
+        .fetch_one(&self.pool)
+        .await
+        .map_err(self.e())?;
         let u = |v: Vec<(String, i64)>| v.into_iter().map(|(k, n)| (k, n.max(0) as u64)).collect();
         Ok(CandidateSummary {
             by_status: u(by_status),
             failure_reasons: u(failures),
             completed_by: u(producers),
+            env_steps_total: env_steps.max(0) as u64,
+            inherited: inherited.max(0) as u64,
         })
     }
 

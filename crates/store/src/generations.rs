@@ -107,8 +107,9 @@ impl Store {
             }
             let candidate_id: i64 = sqlx::query_scalar(
                 "INSERT INTO candidates (study_id, generation, evo_id, genome_json, vehicle_json, \
-                 margins_json, status, failure_reason, created_at, updated_at) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?9) RETURNING id",
+                 margins_json, status, failure_reason, created_at, updated_at, inherited_from, \
+                 inherited_policy_sha256) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?9, ?10, ?11) RETURNING id",
             )
             .bind(study)
             .bind(i64::from(idx))
@@ -119,6 +120,8 @@ impl Store {
             .bind(c.status.as_str())
             .bind(&c.failure_reason)
             .bind(now)
+            .bind(c.inherited_from.as_ref().map(|r| r.0))
+            .bind(c.inherited_from.as_ref().map(|r| r.1.as_str()))
             .fetch_one(&mut *conn)
             .await
             .map_err(|e| {

@@ -319,7 +319,8 @@ impl Store {
             "UPDATE candidates SET status = 'evaluated', objectives_json = ?2, \
              vehicle_json = COALESCE(?3, vehicle_json), margins_json = COALESCE(?4, margins_json), \
              metrics_summary_json = ?5, policy_id = ?6, failure_reason = NULL, updated_at = ?7, \
-             objective_stderr_json = ?8, completed_by = ?9, worker_version = ?10 WHERE id = ?1",
+             objective_stderr_json = ?8, completed_by = ?9, worker_version = ?10, env_steps = ?11 \
+             WHERE id = ?1",
         )
         .bind(candidate)
         .bind(&r.objectives_json)
@@ -331,6 +332,7 @@ impl Store {
         .bind(&r.objective_stderr_json)
         .bind(&r.completed_by)
         .bind(&r.worker_version)
+        .bind(r.env_steps.map(crate::u64_to_db))
         .execute(&mut *tx)
         .await
         .map_err(self.e())?;

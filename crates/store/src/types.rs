@@ -184,6 +184,8 @@ pub struct NewCandidate {
     pub failure_reason: Option<String>,
     /// What a worker needs to train it (JSON text); ignored for infeasible ones.
     pub payload_json: String,
+    /// The candidate whose policy its training starts from, and that policy's SHA-256.
+    pub inherited_from: Option<(i64, String)>,
 }
 
 /// What was inserted for one [`NewCandidate`], in input order.
@@ -271,6 +273,8 @@ pub struct JobOutcome {
     pub completed_by: Option<String>,
     /// That worker's version (`flyby --version` of the process that trained it).
     pub worker_version: Option<String>,
+    /// Environment steps the training used, over all its seeds.
+    pub env_steps: Option<u64>,
 }
 
 /// [`crate::Store::candidate_summary`]: counts, each list sorted as documented there.
@@ -279,6 +283,10 @@ pub struct CandidateSummary {
     pub by_status: Vec<(String, u64)>,
     pub failure_reasons: Vec<(String, u64)>,
     pub completed_by: Vec<(String, u64)>,
+    /// Environment steps of every stored result.
+    pub env_steps_total: u64,
+    /// Candidates whose training starts from a relative's policy.
+    pub inherited: u64,
 }
 
 /// A generation.
@@ -330,6 +338,12 @@ pub struct CandidateRow {
     /// version; `None` before schema 5 or before a result.
     pub completed_by: Option<String>,
     pub worker_version: Option<String>,
+    /// The candidate whose policy its training started from (`None`: from scratch, or
+    /// before schema 6), and that policy's SHA-256.
+    pub inherited_from: Option<i64>,
+    pub inherited_policy_sha256: Option<String>,
+    /// Environment steps its training used, over all its seeds (`None` before a result).
+    pub env_steps: Option<u64>,
 }
 
 /// Connection settings and schema, as the database reports them.

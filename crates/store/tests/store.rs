@@ -49,6 +49,7 @@ fn queued(evo_id: u64) -> NewCandidate {
         status: CandidateStatus::Queued,
         failure_reason: None,
         payload_json: format!("{{\"train\":{evo_id}}}"),
+        inherited_from: None,
     }
 }
 
@@ -75,6 +76,7 @@ fn outcome(tag: u32, policy: Option<Vec<u8>>) -> JobOutcome {
         ],
         completed_by: Some(format!("worker-{tag}")),
         worker_version: Some("0.0.0-test".to_string()),
+        env_steps: Some(1000 + u64::from(tag)),
     }
 }
 
@@ -146,7 +148,7 @@ async fn open_creates_reopen_keeps_data_and_migrates_once() {
         migration_rows(&path).await,
         (1..=known_schema_version()).collect::<Vec<_>>()
     );
-    assert_eq!(known_schema_version(), 5);
+    assert_eq!(known_schema_version(), 6);
 }
 
 #[tokio::test]
@@ -290,7 +292,7 @@ async fn newer_migration_is_refused_before_anything_is_written() {
     let mut conn = raw(&path).await;
     sqlx::query(
         "INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time) \
-         VALUES (7, 'from the future', TRUE, x'00', 0)",
+         VALUES (8, 'from the future', TRUE, x'00', 0)",
     )
     .execute(&mut conn)
     .await
@@ -306,20 +308,20 @@ async fn newer_migration_is_refused_before_anything_is_written() {
             known,
         } => {
             assert_eq!(p, &path);
-            assert_eq!((*found, *known), (7, known_schema_version()));
+            assert_eq!((*found, *known), (8, known_schema_version()));
         }
         other => panic!("expected NewerSchema, got {other:?}"),
     }
     let msg = err.to_string();
     assert!(
         msg.contains(&format!(
-            "was written by a newer flyby: schema 7, this build knows up to {}",
+            "was written by a newer flyby: schema 8, this build knows up to {}",
             known_schema_version()
         )),
         "{msg}"
     );
     assert_eq!(snapshot(dir.path()), before, "the newer database was modified");
-    assert_eq!(migration_rows(&path).await, vec![1, 2, 3, 4, 5, 7]);
+    assert_eq!(migration_rows(&path).await, vec![1, 2, 3, 4, 5, 6, 8]);
 }
 
 #[tokio::test]
@@ -327,7 +329,7 @@ async fn newer_app_meta_version_is_refused() {
     let (dir, path) = tmp();
     Store::open(&path).await.unwrap().close().await;
     let mut conn = raw(&path).await;
-    sqlx::query("UPDATE app_meta SET schema_version = 6")
+    sqlx::query("UPDATE app_meta SET schema_version = 7")
         .execute(&mut conn)
         .await
         .unwrap();
@@ -338,8 +340,8 @@ async fn newer_app_meta_version_is_refused() {
         matches!(
             err,
             StoreError::NewerSchema {
-                found: 6,
-                known: 5,
+                found: 7,
+                known: 6,
                 ..
             }
         ),
@@ -2359,4 +2361,77 @@ async fn a_database_in_a_missing_folder_names_the_folder_and_creates_nothing() {
         );
     }
     assert!(!dir.path().join("no-such-folder").exists());
+}
+
+#[tokio::test]
+async fn a_warm_start_and_the_steps_a_result_cost_are_stored_with_the_candidate() {
+    let store = Store::open_memory().await.unwrap();
+    let id = store.create_study(&new_study("warm", 5)).await.unwrap();
+    store
+        .start_generation(id, 0, "{}", &[queued(1)], 2, 10)
+        .await
+        .unwrap();
+    let job = store.claim_job("w", None, None, 20, 1000).await.unwrap().unwrap();
+    assert_eq!(
+        store.candidate(job.candidate_id).await.unwrap().env_steps,
+        None,
+        "no result yet"
+    );
+    let policy = b"a policy file".to_vec();
+    store
+        .complete_job(
+            job.job_id,
+            job.attempt,
+            Some("w"),
+            None,
+            &outcome(4, Some(policy.clone())),
+            30,
+        )
+        .await
+        .unwrap();
+    let sha: String = Sha256::digest(&policy)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    assert_eq!(
+        store.policy_digests(id).await.unwrap(),
+        vec![(job.candidate_id, sha.clone())]
+    );
+    let parent = store.candidate(job.candidate_id).await.unwrap();
+    assert_eq!(parent.env_steps, Some(1004));
+    assert_eq!(
+        (parent.inherited_from, parent.inherited_policy_sha256),
+        (None, None)
+    );
+    // The next generation's child records the relative it starts from.
+    let child = NewCandidate {
+        inherited_from: Some((job.candidate_id, sha.clone())),
+        ..queued(2)
+    };
+    store
+        .finish_generation(id, 0, None, &[], "{}", Some((&[child][..], 2)), 40)
+        .await
+        .unwrap();
+    let rows = store.candidates(id, Some(1)).await.unwrap();
+    assert_eq!(rows[0].inherited_from, Some(job.candidate_id));
+    assert_eq!(rows[0].inherited_policy_sha256.as_deref(), Some(sha.as_str()));
+    assert_eq!(
+        store.policy_digests(id).await.unwrap().len(),
+        1,
+        "only stored policies"
+    );
+    // A digest that is not one is refused by the schema, and nothing is stored.
+    let other = store.create_study(&new_study("bad", 6)).await.unwrap();
+    let bad = NewCandidate {
+        inherited_from: Some((job.candidate_id, "abc".into())),
+        ..queued(1)
+    };
+    assert!(
+        store
+            .start_generation(other, 0, "{}", &[bad], 2, 50)
+            .await
+            .is_err()
+    );
+    assert!(store.generations(other).await.unwrap().is_empty());
+    assert!(store.candidates(other, None).await.unwrap().is_empty());
 }

@@ -4,6 +4,7 @@
 //! lifecycle over [`StoreQueue`]; the reports are built here as `flyby-api`'s wire types, for
 //! the CLI to print and the server to serve. Numeric work is `flyby-codesign`'s, SQL the store's.
 
+pub mod bench;
 mod error;
 mod orchestrator;
 pub mod report;

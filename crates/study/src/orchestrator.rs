@@ -12,7 +12,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use flyby_codesign::{Margins, Study, VehicleSummary};
+use flyby_codesign::{Inheritance, Margins, Relative, Study, VehicleSummary};
 use flyby_evo::{EvalResult, Nsga2, Sense};
 use flyby_store::{CandidateRow, CandidateStatus, NewCandidate, NewStudy, Store, StudyRow};
 
@@ -71,19 +71,38 @@ pub async fn load_study(store: &Store, id: i64) -> Result<(StudyRow, Study), Stu
     Ok((row, study))
 }
 
-/// The candidates of the optimizer's current batch, mapped and checked.
-fn batch_candidates(study: &Study, opt: &Nsga2) -> Result<Vec<NewCandidate>, StudyError> {
+/// The candidates of the optimizer's current batch, mapped and checked; a child to be trained
+/// starts from the relative the study's inherit rule picks among `relatives`
+/// ([`Study::choose_relative`]).
+fn batch_candidates(
+    study: &Study,
+    opt: &Nsga2,
+    relatives: &[Relative],
+) -> Result<Vec<NewCandidate>, StudyError> {
     use rayon::prelude::*;
     let mut opt = opt.clone();
     // Preparing a genome solves the rotor and motor operating points (milliseconds each): in
     // parallel, in batch order.
     let batch = opt.ask(usize::MAX);
-    let prepared: Vec<flyby_codesign::Prepared> = batch.par_iter().map(|c| study.prepare(&c.x)).collect();
+    let mut prepared: Vec<flyby_codesign::Prepared> = batch.par_iter().map(|c| study.prepare(&c.x)).collect();
+    let mut inherited = Vec::with_capacity(batch.len());
+    for (c, p) in batch.iter().zip(&mut prepared) {
+        let from = match &mut p.job {
+            Some(job) => study.choose_relative(&c.x, &c.parents, relatives).map(|r| {
+                study.inherit_into(job, r);
+                (r.candidate, r.policy_sha256.clone())
+            }),
+            None => None,
+        };
+        inherited.push(from);
+    }
     batch
         .into_iter()
         .zip(prepared)
-        .map(|(c, p)| {
+        .zip(inherited)
+        .map(|((c, p), inherited_from)| {
             Ok(NewCandidate {
+                inherited_from,
                 evo_id: c.id,
                 genome_json: json(&p.genome)?,
                 vehicle_json: p.vehicle.as_ref().map(json).transpose()?,
@@ -119,7 +138,7 @@ pub async fn start_first_generation(
         study: id,
         detail: format!("optimizer state: {e}"),
     })?;
-    let candidates = batch_candidates(study, &opt)?;
+    let candidates = batch_candidates(study, &opt, &[])?;
     match store
         .start_generation(id, 0, &row.optimizer_state_json, &candidates, MAX_ATTEMPTS, now)
         .await
@@ -272,6 +291,25 @@ pub fn reference_point(study: &Study, rows: &[CandidateRow]) -> Option<Vec<f64>>
         .collect()
 }
 
+/// The candidates a bred child may start from: feasible and flying the mission
+/// ([`is_feasible`]), with a stored policy (`digests`: candidate id -> its SHA-256).
+pub(crate) fn relatives(study: &Study, rows: &[CandidateRow], digests: &[(i64, String)]) -> Vec<Relative> {
+    let digest: HashMap<i64, &String> = digests.iter().map(|(c, d)| (*c, d)).collect();
+    rows.iter()
+        .filter(|r| is_feasible(study, r))
+        .filter_map(|r| {
+            let genome: serde_json::Map<String, serde_json::Value> =
+                serde_json::from_str(&r.genome_json).ok()?;
+            Some(Relative {
+                candidate: r.id,
+                evo_id: r.evo_id,
+                genome: study.genome_vector(&genome)?,
+                policy_sha256: digest.get(&r.id)?.to_string(),
+            })
+        })
+        .collect()
+}
+
 /// The generation a study is working on (the running one), if any.
 pub async fn running_generation(store: &Store, id: i64) -> Result<Option<u32>, StudyError> {
     Ok(store
@@ -380,7 +418,11 @@ pub async fn finish_generation(
     let next = if completed {
         None
     } else {
-        Some(batch_candidates(study, &opt)?)
+        let relatives = match study.inheritance() {
+            Inheritance::None => Vec::new(),
+            _ => relatives(study, &with_this, &store.policy_digests(id).await?),
+        };
+        Some(batch_candidates(study, &opt, &relatives)?)
     };
     store
         .finish_generation(

@@ -100,6 +100,9 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
         candidates: by_status,
         failure_reasons,
         completed_by,
+        env_steps_total: summary.env_steps_total,
+        inherit: study.inheritance().name().to_string(),
+        inherited: summary.inherited as usize,
         generation_log,
         best: crate::orchestrator::best_values(&study, &cands),
         created_at: row.created_at,
@@ -227,6 +230,13 @@ async fn candidate_list(
                 last_error: c.last_error,
                 completed_by: c.completed_by,
                 worker_version: c.worker_version,
+                inherited_from: c.inherited_from.zip(c.inherited_policy_sha256).map(
+                    |(candidate, policy_sha256)| flyby_api::InheritedFrom {
+                        candidate,
+                        policy_sha256,
+                    },
+                ),
+                env_steps: c.env_steps,
             })
             .collect(),
     })

@@ -197,6 +197,25 @@ pub async fn accept_result(
     policy
         .check_dims(flyby_sim::OBS_DIM, flyby_sim::ACT_DIM, Path::new(&label))
         .map_err(|e| invalid("policy", e.to_string()))?;
+    // what the training cost: each seed's steps, within the budget it was given (its
+    // inherit budget or the config's, rounded up to whole updates)
+    let budget = spec.train.batch_size() as u64
+        * spec
+            .train
+            .updates_for(spec.inherit.as_ref().map_or(spec.train.total_steps, |i| i.steps)) as u64;
+    let mut env_steps = 0u64;
+    for (i, o) in r.seeds.iter().enumerate() {
+        let steps = o.get("steps").and_then(|v| v.as_u64());
+        match steps {
+            Some(s) if s <= budget => env_steps += s,
+            _ => {
+                return Err(invalid(
+                    format!("seeds[{i}].steps"),
+                    format!("must be an integer in 0..={budget} (the job's sample budget per seed)"),
+                ));
+            }
+        }
+    }
     // the mission constraint reads each outcome's held-out success rate
     for (i, o) in r.seeds.iter().enumerate() {
         let rate = o
@@ -251,6 +270,7 @@ pub async fn accept_result(
         metrics: r.metrics.clone(),
         completed_by: Some(who.by.to_string()),
         worker_version: Some(who.version.to_string()),
+        env_steps: Some(env_steps),
     };
     match store
         .complete_job(job, attempt, who.owner, who.token_sha256, &outcome, now)

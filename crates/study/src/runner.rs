@@ -200,6 +200,14 @@ impl JobQueue for StoreQueue {
             .map_err(|e| self.error(e))
     }
 
+    async fn starting_policy(&self, _lease: &Lease, candidate: i64) -> Result<Vec<u8>, QueueError> {
+        self.store
+            .policy_bytes(candidate)
+            .await
+            .map(|(_, _, bytes)| bytes)
+            .map_err(|e| self.error(e))
+    }
+
     async fn rotor_table(&self, key: &TableKey) -> Result<Option<Vec<u8>>, QueueError> {
         self.store
             .rotor_table(key.as_str())

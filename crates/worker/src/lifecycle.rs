@@ -1,7 +1,7 @@
 //! The job lifecycle: slots that claim, train and deliver until the worker stops (or, for a
 //! local run, until the queue is drained).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::future::Future;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use flyby_codesign::{CandidateHooks, CandidateResult, CandidateSpec, CodesignError, train_candidates};
 use flyby_gpu::Backend;
+use flyby_rl::Policy;
 use flyby_sim::TableCache;
 
 use crate::backoff::Backoff;
@@ -156,7 +157,12 @@ struct Shared<Q> {
     /// The first error that ended the worker.
     fatal_error: OnceLock<RunError>,
     counts: Counts,
+    /// Starting policies fetched so far, by their file's SHA-256 (siblings share a parent).
+    policies: std::sync::Mutex<HashMap<String, Arc<Policy>>>,
 }
+
+/// Most starting policies kept in a worker's memory (a few hundred kB each).
+const POLICY_CACHE: usize = 64;
 
 impl<Q: JobQueue> Shared<Q> {
     /// No more claims: a stop was asked for, or something ended the worker.
@@ -238,6 +244,7 @@ pub async fn run<Q: JobQueue>(
         fatal_at: OnceLock::new(),
         fatal_error: OnceLock::new(),
         counts: Counts::default(),
+        policies: std::sync::Mutex::new(HashMap::new()),
     });
     let handles: Vec<_> = (0..slots).map(|k| tokio::spawn(slot(sh.clone(), k))).collect();
     for h in handles {
@@ -329,6 +336,9 @@ enum Trained {
     DeviceFault(String),
     /// Cancelled by lease loss or a stop.
     Cancelled,
+    /// Something the job needs could not be had from the queue in time (nobody's fault):
+    /// handed back uncounted.
+    Unavailable(String),
 }
 
 impl Trained {
@@ -341,6 +351,7 @@ impl Trained {
             Trained::Panicked(reason) => Err((reason, FailKind::Worker)),
             Trained::DeviceFault(reason) => Err((reason, FailKind::Device)),
             Trained::Cancelled => Err(("interrupted: the worker is stopping".into(), FailKind::HandBack)),
+            Trained::Unavailable(reason) => Err((reason, FailKind::HandBack)),
         }
     }
 }
@@ -350,6 +361,8 @@ impl Trained {
 struct Begun {
     job: ClaimedJob,
     spec: CandidateSpec,
+    /// The policy the job starts from (its `inherit`), once fetched.
+    start: Option<Arc<Policy>>,
     lost: Arc<AtomicBool>,
     steps: Arc<AtomicU64>,
     heartbeat: tokio::task::JoinHandle<()>,
@@ -387,6 +400,7 @@ async fn run_jobs<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, jobs: Vec<ClaimedJ
             Ok(spec) => begun.push(Begun {
                 job,
                 spec,
+                start: None,
                 lost,
                 steps,
                 heartbeat,
@@ -399,9 +413,16 @@ async fn run_jobs<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, jobs: Vec<ClaimedJ
         }
     }
     let mut ready = Vec::new();
-    for b in begun {
-        match ensure_table(sh, &b.spec).await {
-            Ok(()) => ready.push(b),
+    for mut b in begun {
+        let found = match ensure_table(sh, &b.spec).await {
+            Ok(()) => starting_policy(sh, &b.job.lease, &b.spec).await,
+            Err(t) => Err(t),
+        };
+        match found {
+            Ok(start) => {
+                b.start = start;
+                ready.push(b);
+            }
             Err(t) => {
                 let lost = b.lost.load(Ordering::Relaxed);
                 end_job(sh, k, &b.job, t, lost).await;
@@ -431,7 +452,11 @@ async fn train<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, ready: &[Begun]) -> V
         .map(|b| Hooks {
             slot: k,
             lease: b.job.lease,
-            budget: b.spec.train.total_steps,
+            budget: b
+                .spec
+                .inherit
+                .as_ref()
+                .map_or(b.spec.train.total_steps, |i| i.steps),
             events: sh.events.clone(),
             lost: b.lost.clone(),
             abort: abort.clone(),
@@ -439,6 +464,7 @@ async fn train<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, ready: &[Begun]) -> V
         })
         .collect();
     let specs: Vec<CandidateSpec> = ready.iter().map(|b| b.spec.clone()).collect();
+    let starts: Vec<Option<Arc<Policy>>> = ready.iter().map(|b| b.start.clone()).collect();
     if sh.backend.gpu().is_some() {
         tracing::info!(
             slot = k,
@@ -452,7 +478,8 @@ async fn train<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, ready: &[Begun]) -> V
         let mut hooks = hooks;
         let mut dyn_hooks: Vec<&mut dyn CandidateHooks> =
             hooks.iter_mut().map(|h| h as &mut dyn CandidateHooks).collect();
-        train_candidates(&backend, &specs, &tables, &mut dyn_hooks)
+        let starts: Vec<Option<&Policy>> = starts.iter().map(|s| s.as_deref()).collect();
+        train_candidates(&backend, &specs, &starts, &tables, &mut dyn_hooks)
     });
     let res = loop {
         tokio::select! {
@@ -545,6 +572,52 @@ async fn ensure_table<Q: JobQueue>(sh: &Arc<Shared<Q>>, spec: &CandidateSpec) ->
         }
     }
     Ok(())
+}
+
+/// The policy the job starts from, when its spec inherits one: this process's copy, else the
+/// queue's, checked against the spec's SHA-256 (`CandidateSpec::starting_policy`). `Err`: how
+/// the job ends instead (the queue unreachable past the table budget: back to the queue; a
+/// policy that is not the one named: the candidate fails).
+async fn starting_policy<Q: JobQueue>(
+    sh: &Arc<Shared<Q>>,
+    lease: &Lease,
+    spec: &CandidateSpec,
+) -> Result<Option<Arc<Policy>>, Trained> {
+    let Some(inherit) = &spec.inherit else {
+        return Ok(None);
+    };
+    let cached = sh
+        .policies
+        .lock()
+        .expect("policy cache")
+        .get(&inherit.policy_sha256)
+        .cloned();
+    if let Some(p) = cached {
+        return Ok(Some(p));
+    }
+    let limit = Instant::now() + sh.opts.table_budget;
+    let bytes = retry_transient(sh, "fetching the starting policy", limit, || {
+        sh.queue.starting_policy(lease, inherit.candidate)
+    })
+    .await
+    .map_err(|e| match e {
+        QueueError::Transient(e) | QueueError::Fatal(e) | QueueError::LeaseLost(e) => {
+            Trained::Unavailable(format!("fetching the starting policy: {e}"))
+        }
+        QueueError::Refused(e) => Trained::Failed(format!("the starting policy: {e}")),
+    })?;
+    let policy = spec
+        .starting_policy(Some(&bytes))
+        .map_err(|e| Trained::Failed(e.to_string()))?
+        .map(Arc::new);
+    if let Some(p) = &policy {
+        let mut cache = sh.policies.lock().expect("policy cache");
+        if cache.len() >= POLICY_CACHE {
+            cache.clear();
+        }
+        cache.insert(inherit.policy_sha256.clone(), p.clone());
+    }
+    Ok(policy)
 }
 
 /// `f` again while it fails transiently, until `limit` or the worker halts.

@@ -165,6 +165,14 @@ pub trait JobQueue: Send + Sync + 'static {
         kind: FailKind,
     ) -> impl Future<Output = Result<bool, QueueError>> + Send;
 
+    /// The policy file `lease`'s job starts from (the job's `inherit` names candidate
+    /// `candidate` and the file's SHA-256, which the lifecycle checks).
+    fn starting_policy(
+        &self,
+        lease: &Lease,
+        candidate: i64,
+    ) -> impl Future<Output = Result<Vec<u8>, QueueError>> + Send;
+
     /// The queue's copy of a rotor table (the bytes `flyby_sim::TableCache` writes), if any.
     fn rotor_table(&self, key: &TableKey)
     -> impl Future<Output = Result<Option<Vec<u8>>, QueueError>> + Send;

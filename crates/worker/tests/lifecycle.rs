@@ -88,6 +88,7 @@ enum Call {
     },
     GetTable,
     PutTable,
+    GetPolicy(i64),
 }
 
 #[derive(Default)]
@@ -102,6 +103,8 @@ struct FakeQueue {
     /// Jobs whose heartbeat was answered "lease lost", in order.
     lost_answers: Mutex<Vec<i64>>,
     tables: Mutex<BTreeMap<TableKey, Vec<u8>>>,
+    /// Stored policy files by candidate id.
+    policies: Mutex<BTreeMap<i64, Vec<u8>>>,
     calls: Mutex<Vec<Call>>,
     delivered: Mutex<Vec<CandidateResult>>,
 }
@@ -171,6 +174,16 @@ impl JobQueue for FakeQueue {
             reason: reason.to_string(),
         });
         Ok(kind.retry())
+    }
+
+    async fn starting_policy(&self, _lease: &Lease, candidate: i64) -> Result<Vec<u8>, QueueError> {
+        self.log(Call::GetPolicy(candidate));
+        self.policies
+            .lock()
+            .unwrap()
+            .get(&candidate)
+            .cloned()
+            .ok_or_else(|| QueueError::Refused(format!("no policy of candidate {candidate}")))
     }
 
     async fn rotor_table(&self, key: &TableKey) -> Result<Option<Vec<u8>>, QueueError> {
@@ -269,7 +282,7 @@ async fn a_result_survives_transient_errors_and_equals_the_candidate_trained_dir
     // The delivered result is what training the spec directly gives (training is seeded).
     struct Quiet;
     impl CandidateHooks for Quiet {}
-    let direct = train_candidate(&spec, &TableCache::default(), &mut Quiet).unwrap();
+    let direct = train_candidate(&spec, None, &TableCache::default(), &mut Quiet).unwrap();
     let delivered = queue.delivered.lock().unwrap().pop().unwrap();
     assert_eq!(delivered.objectives, direct.objectives);
     assert_eq!(
@@ -542,4 +555,90 @@ async fn a_fatal_claim_ends_the_worker_and_bad_options_are_refused() {
             .unwrap_err();
         assert!(matches!(e, RunError::Options(_)), "{e:?}");
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn inheriting_jobs_fetch_their_starting_policy_once_and_train_from_it() {
+    struct Quiet;
+    impl CandidateHooks for Quiet {}
+    // The parent: a candidate trained from scratch.
+    let parent_spec = spec(2048);
+    let parent = train_candidate(&parent_spec, None, &TableCache::default(), &mut Quiet).unwrap();
+    let bytes = parent.policy.to_bytes().unwrap();
+    let sha = flyby_rl::file_sha256(&bytes);
+    let child = |steps: u64, sha: &str| {
+        let mut s = spec(2048);
+        s.inherit = Some(flyby_codesign::Inherit {
+            candidate: 42,
+            policy_sha256: sha.to_string(),
+            steps,
+        });
+        s
+    };
+    let (a, b) = (child(1024, &sha), child(1024, &sha));
+    let forged = child(1024, &"0".repeat(64));
+    let queue = Arc::new(FakeQueue::with_jobs(vec![
+        job(1, serde_json::to_string(&a).unwrap(), 60_000),
+        job(2, serde_json::to_string(&b).unwrap(), 60_000),
+        job(3, serde_json::to_string(&forged).unwrap(), 60_000),
+    ]));
+    queue.policies.lock().unwrap().insert(42, bytes.clone());
+    let events = Arc::new(Record::default());
+    let report = run_with(&queue, options(), &events, Arc::new(AtomicBool::new(false)))
+        .await
+        .unwrap();
+    assert_eq!((report.completed, report.failed), (2, 1), "{report:?}");
+    // Siblings share the parent: fetched once for both (and again for the forged digest,
+    // which is not cached).
+    assert_eq!(
+        queue.count(|c| *c == Call::GetPolicy(42)),
+        2,
+        "{:?}",
+        queue.calls()
+    );
+    // The forged job fails as the candidate's, naming the digest it expected.
+    let calls = queue.calls();
+    let reason = calls
+        .iter()
+        .find_map(|c| match c {
+            Call::Fail { job: 3, kind, reason } => Some((*kind, reason.clone())),
+            _ => None,
+        })
+        .expect("job 3 failed");
+    assert_eq!(reason.0, FailKind::Candidate);
+    assert!(
+        reason.1.contains("inherit.policy_sha256") && reason.1.contains(&sha),
+        "{}",
+        reason.1
+    );
+    // Each delivered result is the child trained directly from the parent's policy, with
+    // its own budget.
+    let start = a.starting_policy(Some(&bytes)).unwrap().unwrap();
+    let direct = train_candidate(&a, Some(&start), &TableCache::default(), &mut Quiet).unwrap();
+    let budget = (a.train.updates_for(1024) * a.train.batch_size()) as u64;
+    assert!(budget < a.train.total_steps, "the child's budget is its own");
+    assert!(
+        direct.seeds.iter().all(|s| s.steps <= budget),
+        "{:?}",
+        direct.seeds
+    );
+    let delivered = queue.delivered.lock().unwrap().clone();
+    assert_eq!(delivered.len(), 2);
+    for d in &delivered {
+        assert_eq!(d.objectives, direct.objectives);
+        assert_eq!(d.policy.to_bytes().unwrap(), direct.policy.to_bytes().unwrap());
+        assert_eq!(d.seeds[0].steps, direct.seeds[0].steps);
+    }
+    // A job that names a policy trains from it, not from scratch.
+    assert_ne!(direct.policy.net.params, parent.policy.net.params);
+    let scratch = train_candidate(&spec(2048), None, &TableCache::default(), &mut Quiet).unwrap();
+    assert_ne!(
+        direct.policy.to_bytes().unwrap(),
+        scratch.policy.to_bytes().unwrap()
+    );
+    // Without the policy the job is refused, naming the key.
+    let e = train_candidate(&a, None, &TableCache::default(), &mut Quiet)
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("inherit"), "{e}");
 }

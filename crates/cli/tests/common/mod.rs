@@ -375,6 +375,8 @@ pub struct TinyStudy {
     pub arm_length_m: (f64, f64),
     /// The battery gene's catalogue range (absent: no battery gene).
     pub battery: Option<(u32, u32)>,
+    /// `training.inherit` (absent: the study's default, from scratch).
+    pub inherit: Option<&'static str>,
 }
 
 impl TinyStudy {
@@ -390,6 +392,7 @@ impl TinyStudy {
             episodes: 12,
             arm_length_m: (0.17, 0.32),
             battery: Some((0, 3)),
+            inherit: None,
         }
     }
 
@@ -405,6 +408,9 @@ impl TinyStudy {
         }
         if let Some(n) = self.eval_every {
             s.push_str(&format!("eval_every = {n}\n"));
+        }
+        if let Some(rule) = self.inherit {
+            s.push_str(&format!("inherit = \"{rule}\"\n"));
         }
         // tiny budgets do not learn to fly: the mission constraint is off
         s.push_str(&format!(

@@ -208,6 +208,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         env_cfg: &env_cfg,
         cfg,
         seed: args.seed,
+        start: Default::default(),
         checkpoint_every: args.checkpoint_every,
         eval,
     };

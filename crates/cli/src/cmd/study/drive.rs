@@ -19,7 +19,7 @@ use super::reader::{Reader, export_text};
 use super::{DriveArgs, export_format};
 
 /// Progress bars: the generation's candidates and one line per worker.
-struct Bars {
+pub(super) struct Bars {
     multi: MultiProgress,
     generation: ProgressBar,
     workers: Vec<ProgressBar>,
@@ -27,7 +27,7 @@ struct Bars {
 }
 
 impl Bars {
-    fn new(workers: usize) -> Bars {
+    pub(super) fn new(workers: usize) -> Bars {
         let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stderr());
         let generation = multi.add(ProgressBar::new(0));
         generation.set_style(
@@ -62,8 +62,16 @@ impl Bars {
 }
 
 impl Bars {
+    /// Clears every bar.
+    pub(super) fn finish(&self) {
+        self.generation.finish_and_clear();
+        for b in &self.workers {
+            b.finish_and_clear();
+        }
+    }
+
     /// A log line above the bars, or on its own line when stderr is not a terminal.
-    fn say(&self, line: &str) {
+    pub(super) fn say(&self, line: &str) {
         if self.multi.is_hidden() {
             eprintln!("{line}");
         } else {
@@ -159,10 +167,7 @@ pub(super) async fn drive(store: &Store, id: i64, args: &DriveArgs) -> anyhow::R
     let started = Instant::now();
     let cancel: Arc<AtomicBool> = stop;
     let res = flyby_study::run_study(store, id, &opts, TableCache::default(), bars.clone(), cancel).await;
-    bars.generation.finish_and_clear();
-    for b in &bars.workers {
-        b.finish_and_clear();
-    }
+    bars.finish();
     match res {
         Ok(_) => {}
         Err(e @ StudyError::Interrupted { .. }) => bail!("{e}"),

@@ -3,6 +3,7 @@
 //! (`--server`). Logic is in `flyby-study`, `flyby-codesign` and `flyby-client`; this module
 //! parses, calls and prints.
 
+pub mod bench;
 mod compare;
 mod drive;
 mod noise;

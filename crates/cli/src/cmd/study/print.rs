@@ -28,6 +28,16 @@ pub(super) fn print_show(s: &flyby_api::StudyShow) {
             .collect();
         println!("  results: {}", by.join(", "));
     }
+    println!(
+        "  training: {} environment steps; inherit {}{}",
+        s.env_steps_total,
+        s.inherit,
+        if s.inherit == "none" {
+            String::new()
+        } else {
+            format!(" ({} candidates start from a relative's policy)", s.inherited)
+        }
+    );
     for f in &s.failure_reasons {
         println!(
             "  {} x failed or infeasible: {}",

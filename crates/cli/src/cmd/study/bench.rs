@@ -1,0 +1,126 @@
+//! `flyby bench study`: a study file run under several training settings and seeds, side by
+//! side (`flyby_study::bench`), printed as a table and optionally written as JSON.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context;
+use flyby_study::RunOptions;
+use flyby_study::bench::{BenchReport, Setting, bench_settings};
+
+use super::drive::Bars;
+use crate::args::BackendArgs;
+
+/// `flyby bench study`.
+#[derive(clap::Args)]
+pub struct BenchStudyArgs {
+    /// The study file
+    pub study: PathBuf,
+    /// Training settings to compare: none, parent, nearest, each optionally with `:STEPS`
+    /// (its inherit budget per training seed); the first is the baseline of the ratios
+    #[arg(long, value_delimiter = ',', default_values_t = ["none".to_string(), "parent".to_string(), "nearest".to_string()])]
+    pub settings: Vec<String>,
+    /// Study seeds (`[search] seed`), one run of every setting each
+    #[arg(long, value_delimiter = ',', default_values_t = [1u64, 2, 3])]
+    pub seeds: Vec<u64>,
+    /// Candidates trained at once
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub workers: u64,
+    #[command(flatten)]
+    pub backend: BackendArgs,
+    /// Also write the report as JSON to this file
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the report as JSON instead of a table
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn bench(a: BenchStudyArgs) -> anyhow::Result<()> {
+    let study = flyby_codesign::Study::from_path(&a.study)?;
+    let settings: Vec<Setting> = a
+        .settings
+        .iter()
+        .map(|s| Setting::parse(s).map_err(|e| anyhow::anyhow!("--settings: {e}")))
+        .collect::<anyhow::Result<_>>()?;
+    if a.seeds.is_empty() {
+        anyhow::bail!("--seeds: give at least one seed");
+    }
+    let backend = a.backend.open()?;
+    let workers = if backend.gpu().is_some() {
+        1
+    } else {
+        a.workers as usize
+    };
+    let opts = RunOptions {
+        workers,
+        backend,
+        ..RunOptions::default()
+    };
+    let bars = Arc::new(Bars::new(workers));
+    let say = bars.clone();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let report = rt.block_on(bench_settings(
+        &study,
+        &settings,
+        &a.seeds,
+        &opts,
+        bars.clone(),
+        &move |setting: &str, seed: u64| say.say(&format!("run: {setting}, study seed {seed}")),
+    ))?;
+    bars.finish();
+    if let Some(p) = &a.out {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print_report(&report);
+    }
+    Ok(())
+}
+
+fn print_report(r: &BenchReport) {
+    println!("study `{}`, objectives {}", r.study, r.objectives.join(", "));
+    println!("common reference point (minimisation form): {:?}", r.reference);
+    println!(
+        "{:<16} {:>5} {:>12} {:>8} {:>8} {:>6} {:>10} {:>12}",
+        "setting", "seed", "env steps", "wall s", "trained", "front", "HV", "HV/M steps"
+    );
+    for run in &r.runs {
+        println!(
+            "{:<16} {:>5} {:>12} {:>8.1} {:>5}/{:<2} {:>6} {:>10.5} {:>12.5}",
+            run.setting,
+            run.seed,
+            run.env_steps,
+            run.wall_s,
+            run.inherited,
+            run.trained,
+            run.front_size,
+            run.hypervolume,
+            run.hypervolume_per_msteps
+        );
+    }
+    println!(
+        "{:<16} {:>14} {:>9} {:>12} {:>22} {:>12} {:>8} {:>8}",
+        "median", "env steps", "wall s", "HV", "HV range", "HV/M steps", "steps x", "HV x"
+    );
+    for s in &r.summary {
+        println!(
+            "{:<16} {:>14.0} {:>9.1} {:>12.5} {:>10.5}..{:<10.5} {:>12.5} {:>8.3} {:>8.3}",
+            s.setting,
+            s.median_env_steps,
+            s.median_wall_s,
+            s.median_hypervolume,
+            s.hypervolume_range.0,
+            s.hypervolume_range.1,
+            s.median_hypervolume_per_msteps,
+            s.env_steps_vs_first,
+            s.hypervolume_vs_first
+        );
+    }
+}

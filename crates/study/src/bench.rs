@@ -1,0 +1,246 @@
+//! `flyby bench study`: one study file run under several training settings and seeds, side by
+//! side, in one sitting: what each setting costs (environment steps, wall time) and what it
+//! finds (the hypervolume of its front against one reference point common to every run).
+//! Each run is a real local study on its own in-memory store, through the same runner as
+//! `flyby study run`.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use flyby_codesign::{Inheritance, Study};
+use flyby_sim::TableCache;
+use flyby_store::Store;
+use serde::Serialize;
+
+use crate::error::StudyError;
+use crate::orchestrator::{create_study, feasible_points};
+use crate::runner::{Progress, RunOptions, run_study};
+
+/// One training setting to compare.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Setting {
+    /// `[training] inherit`.
+    pub inherit: Inheritance,
+    /// `[training] inherit_steps` (absent: the study's default).
+    pub inherit_steps: Option<u64>,
+}
+
+impl Setting {
+    /// `none`, `parent`, `nearest`, with `:STEPS` for the inherit budget (`parent:100000`).
+    pub fn parse(text: &str) -> Result<Setting, String> {
+        let (rule, steps) = match text.split_once(':') {
+            Some((r, s)) => (
+                r,
+                Some(
+                    s.parse::<u64>()
+                        .map_err(|_| format!("`{text}`: the inherit budget after `:` must be an integer"))?,
+                ),
+            ),
+            None => (text, None),
+        };
+        let inherit = match rule {
+            "none" => Inheritance::None,
+            "parent" => Inheritance::Parent,
+            "nearest" => Inheritance::Nearest,
+            _ => {
+                return Err(format!(
+                    "`{text}`: must be none, parent or nearest, optionally with :STEPS"
+                ));
+            }
+        };
+        if inherit == Inheritance::None && steps.is_some() {
+            return Err(format!("`{text}`: none has no inherit budget"));
+        }
+        Ok(Setting {
+            inherit,
+            inherit_steps: steps,
+        })
+    }
+
+    /// Its name as [`Setting::parse`] reads it.
+    pub fn name(&self) -> String {
+        match self.inherit_steps {
+            Some(s) => format!("{}:{s}", self.inherit.name()),
+            None => self.inherit.name().to_string(),
+        }
+    }
+}
+
+/// One study run.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchRun {
+    pub setting: String,
+    pub seed: u64,
+    pub env_steps: u64,
+    pub wall_s: f64,
+    /// Candidates trained (evaluated or failed), and how many started from a relative.
+    pub trained: usize,
+    pub inherited: usize,
+    pub front_size: usize,
+    /// Hypervolume of the run's feasible front against [`BenchReport::reference`].
+    pub hypervolume: f64,
+    /// `hypervolume` per million environment steps.
+    pub hypervolume_per_msteps: f64,
+}
+
+/// Medians of one setting over the seeds, and their ratios to the first setting's.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchSummary {
+    pub setting: String,
+    pub median_env_steps: f64,
+    pub median_wall_s: f64,
+    pub median_hypervolume: f64,
+    /// Smallest and largest hypervolume over the seeds.
+    pub hypervolume_range: (f64, f64),
+    pub median_hypervolume_per_msteps: f64,
+    pub env_steps_vs_first: f64,
+    pub hypervolume_vs_first: f64,
+}
+
+/// Every run and each setting's summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    pub study: String,
+    pub objectives: Vec<String>,
+    /// The common reference point, in minimisation form (maximised objectives negated): each
+    /// objective's worst feasible value over every run plus 10 % of its range over them.
+    pub reference: Vec<f64>,
+    pub runs: Vec<BenchRun>,
+    pub summary: Vec<BenchSummary>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Runs `study` once per setting and seed (the study file's `[search] seed` replaced), each
+/// to completion on its own in-memory store with `opts`; `progress` hears every run's
+/// events and `started(setting, seed)` each run's start.
+pub async fn bench_settings(
+    study: &Study,
+    settings: &[Setting],
+    seeds: &[u64],
+    opts: &RunOptions,
+    progress: Arc<dyn Progress>,
+    started: &(dyn Fn(&str, u64) + Sync),
+) -> Result<BenchReport, StudyError> {
+    let mut raw = Vec::new();
+    for s in settings {
+        for &seed in seeds {
+            let mut file = study.file.clone();
+            file.search.seed = seed;
+            file.training.inherit = s.inherit;
+            file.training.inherit_steps = s.inherit_steps;
+            let text = file.to_toml_string()?;
+            started(&s.name(), seed);
+            let store = Store::open_memory().await?;
+            let begun = Instant::now();
+            let (id, variant) = create_study(&store, &text, "bench", "local", crate::now_ms()).await?;
+            run_study(
+                &store,
+                id,
+                opts,
+                TableCache::default(),
+                progress.clone(),
+                Arc::new(AtomicBool::new(false)),
+            )
+            .await?;
+            let wall_s = begun.elapsed().as_secs_f64();
+            let rows = store.candidates(id, None).await?;
+            let points: Vec<Vec<f64>> = feasible_points(&variant, &rows)
+                .into_iter()
+                .map(|p| p.2)
+                .collect();
+            let trained = rows.iter().filter(|r| r.job_id.is_some()).count();
+            let inherited = rows.iter().filter(|r| r.inherited_from.is_some()).count();
+            let env_steps = rows.iter().filter_map(|r| r.env_steps).sum();
+            raw.push((s.name(), seed, env_steps, wall_s, trained, inherited, points));
+            store.close().await;
+        }
+    }
+    let m = study.objectives.len();
+    let all: Vec<&Vec<f64>> = raw.iter().flat_map(|r| r.6.iter()).collect();
+    let reference: Vec<f64> = (0..m)
+        .map(|j| {
+            let hi = all.iter().map(|p| p[j]).fold(f64::NEG_INFINITY, f64::max);
+            let lo = all.iter().map(|p| p[j]).fold(f64::INFINITY, f64::min);
+            if !hi.is_finite() {
+                return 0.0;
+            }
+            let range = hi - lo;
+            hi + if range > 0.0 {
+                0.1 * range
+            } else {
+                (0.1 * hi.abs()).max(1e-6)
+            }
+        })
+        .collect();
+    let mut runs = Vec::new();
+    for (setting, seed, env_steps, wall_s, trained, inherited, points) in raw {
+        let front: Vec<&Vec<f64>> = flyby_evo::non_dominated(&points)
+            .into_iter()
+            .map(|i| &points[i])
+            .collect();
+        let hypervolume = if front.is_empty() {
+            0.0
+        } else {
+            flyby_evo::hypervolume(&front, &reference)?
+        };
+        runs.push(BenchRun {
+            setting,
+            seed,
+            env_steps,
+            wall_s,
+            trained,
+            inherited,
+            front_size: front.len(),
+            hypervolume,
+            hypervolume_per_msteps: hypervolume / (env_steps.max(1) as f64 / 1e6),
+        });
+    }
+    let mut by: BTreeMap<usize, Vec<&BenchRun>> = BTreeMap::new();
+    for r in &runs {
+        let k = settings.iter().position(|s| s.name() == r.setting).unwrap_or(0);
+        by.entry(k).or_default().push(r);
+    }
+    let mut summary: Vec<BenchSummary> = Vec::new();
+    for (k, rs) in by {
+        let hv: Vec<f64> = rs.iter().map(|r| r.hypervolume).collect();
+        let steps = median(rs.iter().map(|r| r.env_steps as f64).collect());
+        let hv_med = median(hv.clone());
+        let (first_steps, first_hv) = summary
+            .first()
+            .map_or((steps, hv_med), |f| (f.median_env_steps, f.median_hypervolume));
+        summary.push(BenchSummary {
+            setting: settings[k].name(),
+            median_env_steps: steps,
+            median_wall_s: median(rs.iter().map(|r| r.wall_s).collect()),
+            median_hypervolume: hv_med,
+            hypervolume_range: (
+                hv.iter().copied().fold(f64::INFINITY, f64::min),
+                hv.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            ),
+            median_hypervolume_per_msteps: median(rs.iter().map(|r| r.hypervolume_per_msteps).collect()),
+            env_steps_vs_first: steps / first_steps,
+            hypervolume_vs_first: hv_med / first_hv,
+        });
+    }
+    Ok(BenchReport {
+        study: study.file.name.clone(),
+        objectives: study.objective_names().iter().map(|s| s.to_string()).collect(),
+        reference,
+        runs,
+        summary,
+    })
+}
