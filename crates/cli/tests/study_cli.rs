@@ -107,6 +107,22 @@ fn sigkill_mid_generation_then_resume_gives_the_same_front() {
         (b["inherited"].clone(), b["env_steps_total"].clone())
     );
     assert!(a["inherited"].as_u64().unwrap() > 0);
+    // Candidate by candidate: what each started from, and what it cost.
+    let per = |db: &str| -> Vec<(serde_json::Value, serde_json::Value)> {
+        let l = ok(&flyby(&["study", "candidates", "1", "--db", db, "--json"], d));
+        l["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| (c["inherited_from"].clone(), c["env_steps"].clone()))
+            .collect()
+    };
+    let (pa, pb) = (per("flyby.db"), per("cut.db"));
+    assert_eq!(pa, pb);
+    assert!(
+        pa.iter()
+            .any(|(from, _)| from["policy_sha256"].as_str().is_some_and(|s| s.len() == 64))
+    );
 
     // Every candidate evaluated exactly once: 8 rows, one policy for each evaluated one, and no
     // completed job claimed more than twice (the killed one: once before, once after).

@@ -22,7 +22,8 @@
 //! errors naming the key: `name`, `[search]` (population, generations, seed), `[vehicle]`
 //! (a `base` preset or an inline `spec`: the fixed parts), `[training]` (a built-in task, an
 //! optional bundled `config`, `steps` per seed, `envs`, `seeds` per candidate, `eval_every`,
-//! `stop_at`), `[evaluation]` (held-out episodes and seed, `success_min`), `[[genome]]` (name, lower,
+//! `stop_at`, the warm-start rule `inherit` = `none` | `parent` | `nearest` and its budget
+//! `inherit_steps`: [`Inheritance`]), `[evaluation]` (held-out episodes and seed, `success_min`), `[[genome]]` (name, lower,
 //! upper), `[[objective]]` (name, direction, optional hypervolume `reference`),
 //! `[constraints]` (`thrust_to_weight_min` 1.5, `rotor_clearance_min` 0.05 diameters,
 //! `tip_mach_max` 0.7 by default). The limits (population, generations, seeds, evaluation

@@ -80,6 +80,9 @@ pub enum StudyCommand {
     List(ListArgs),
     /// Show one study's status and progress
     Show(ShowArgs),
+    /// List a study's candidates: status, what each training started from, the environment
+    /// steps it cost, objectives (`--json`: the API's candidate objects)
+    Candidates(CandidatesArgs),
     /// Follow a study until it ends: progress bar, each generation's hypervolume; exit status
     /// 0 when it completed, non-zero when it failed or was cancelled
     Watch(WatchArgs),
@@ -226,6 +229,19 @@ pub struct ListArgs {
 pub struct ShowArgs {
     #[arg(allow_negative_numbers = true, value_parser = id)]
     pub id: i64,
+    #[command(flatten)]
+    pub source: SourceArgs,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct CandidatesArgs {
+    #[arg(allow_negative_numbers = true, value_parser = id)]
+    pub id: i64,
+    /// Only this generation's (0 = the initial population)
+    #[arg(long, allow_negative_numbers = true, value_parser = |s: &str| int_in(s, 0, u32::MAX as u64).map(|v| v as u32))]
+    pub generation: Option<u32>,
     #[command(flatten)]
     pub source: SourceArgs,
     #[arg(long)]
@@ -422,6 +438,18 @@ pub fn run(cmd: StudyCommand) -> anyhow::Result<()> {
                     println!("{}", serde_json::to_string(&s)?);
                 } else {
                     print_show(&s);
+                }
+                Ok(())
+            }
+            StudyCommand::Candidates(a) => {
+                let r = Reader::new(&a.source).await?;
+                let list = r.candidates(a.id, a.generation).await;
+                r.close().await;
+                let list = list?;
+                if a.json {
+                    println!("{}", serde_json::to_string(&list)?);
+                } else {
+                    print::print_candidates(&list);
                 }
                 Ok(())
             }

@@ -64,6 +64,33 @@ pub(super) fn print_show(s: &flyby_api::StudyShow) {
     }
 }
 
+pub(super) fn print_candidates(list: &flyby_api::CandidateList) {
+    println!(
+        "{:>6} {:>4} {:<11} {:>10} {:>12}  objectives",
+        "id", "gen", "status", "from", "env steps"
+    );
+    for c in &list.candidates {
+        println!(
+            "{:>6} {:>4} {:<11} {:>10} {:>12}  {}",
+            c.id,
+            c.generation,
+            c.status,
+            match (&c.inherited_from, c.job_id) {
+                (Some(i), _) => i.candidate.to_string(),
+                (None, Some(_)) => "scratch".to_string(),
+                (None, None) => "-".to_string(),
+            },
+            c.env_steps.map_or("-".into(), |s| s.to_string()),
+            c.objectives.as_ref().map_or_else(
+                || c.failure_reason
+                    .as_deref()
+                    .map_or(String::new(), |r| flyby_api::printable(r).into_owned()),
+                fmt_objectives
+            )
+        );
+    }
+}
+
 pub(super) fn fmt_objectives(o: &std::collections::BTreeMap<String, f64>) -> String {
     o.iter()
         .map(|(k, v)| format!("{k} {v:.3}"))

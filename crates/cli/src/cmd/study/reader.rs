@@ -38,6 +38,22 @@ impl Reader {
         })
     }
 
+    pub(super) async fn candidates(
+        &self,
+        id: i64,
+        generation: Option<u32>,
+    ) -> anyhow::Result<flyby_api::CandidateList> {
+        Ok(match self {
+            Reader::Local(store) => report::candidates(store, id, generation).await?,
+            Reader::Remote(r) => {
+                r.call(&format!("study {id}'s candidates"), || {
+                    r.client.candidates(id, generation)
+                })
+                .await?
+            }
+        })
+    }
+
     /// One look for `study watch`: a server that restarts is waited for.
     pub(super) async fn poll(&self, id: i64) -> anyhow::Result<flyby_api::StudyShow> {
         match self {
