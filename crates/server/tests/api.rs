@@ -1171,3 +1171,31 @@ async fn every_status_an_operation_answers_is_documented_with_its_rules() {
         .await;
     assert_eq!((status, v["error"]["field"].as_str()), (422, Some("name")), "{v}");
 }
+
+/// A job's starting policy is a worker's to read, and only a job that inherits one has it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_trained_from_scratch_has_no_starting_policy() {
+    let server = App::new(64 << 20).await;
+    server.submit(TINY).await;
+    let (_, reg) = server
+        .post_json(
+            "/v1/workers/register",
+            WORKER,
+            &json!({"name": "w-start", "cores": 2, "backend": "cpu", "version": "0.1.0"}),
+        )
+        .await;
+    let (status, job) = server
+        .post_json("/v1/jobs/claim", WORKER, &json!({"worker_id": reg["worker_id"]}))
+        .await;
+    assert_eq!(status, 200, "{job}");
+    assert!(job["spec"]["inherit"].is_null(), "generation 0 trains from scratch: {job}");
+    let path = format!("/v1/jobs/{}/starting-policy", job["job_id"]);
+    let (status, v) = server.call("GET", &path, Some(WORKER), None).await;
+    assert_eq!((status, v["error"]["code"].as_str()), (404, Some("not_found")), "{v}");
+    assert!(v["error"]["message"].as_str().unwrap().contains("from scratch"), "{v}");
+    // A user token cannot read it; an unknown job is not found.
+    let (status, _) = server.call("GET", &path, Some(USER), None).await;
+    assert_eq!(status, 403);
+    let (status, v) = server.call("GET", "/v1/jobs/99999/starting-policy", Some(WORKER), None).await;
+    assert_eq!((status, v["error"]["code"].as_str()), (404, Some("not_found")), "{v}");
+}
