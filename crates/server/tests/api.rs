@@ -1188,14 +1188,30 @@ async fn a_job_trained_from_scratch_has_no_starting_policy() {
         .post_json("/v1/jobs/claim", WORKER, &json!({"worker_id": reg["worker_id"]}))
         .await;
     assert_eq!(status, 200, "{job}");
-    assert!(job["spec"]["inherit"].is_null(), "generation 0 trains from scratch: {job}");
+    assert!(
+        job["spec"]["inherit"].is_null(),
+        "generation 0 trains from scratch: {job}"
+    );
     let path = format!("/v1/jobs/{}/starting-policy", job["job_id"]);
     let (status, v) = server.call("GET", &path, Some(WORKER), None).await;
-    assert_eq!((status, v["error"]["code"].as_str()), (404, Some("not_found")), "{v}");
-    assert!(v["error"]["message"].as_str().unwrap().contains("from scratch"), "{v}");
+    assert_eq!(
+        (status, v["error"]["code"].as_str()),
+        (404, Some("not_found")),
+        "{v}"
+    );
+    assert!(
+        v["error"]["message"].as_str().unwrap().contains("from scratch"),
+        "{v}"
+    );
     // A user token cannot read it; an unknown job is not found.
     let (status, _) = server.call("GET", &path, Some(USER), None).await;
     assert_eq!(status, 403);
-    let (status, v) = server.call("GET", "/v1/jobs/99999/starting-policy", Some(WORKER), None).await;
-    assert_eq!((status, v["error"]["code"].as_str()), (404, Some("not_found")), "{v}");
+    let (status, v) = server
+        .call("GET", "/v1/jobs/99999/starting-policy", Some(WORKER), None)
+        .await;
+    assert_eq!(
+        (status, v["error"]["code"].as_str()),
+        (404, Some("not_found")),
+        "{v}"
+    );
 }

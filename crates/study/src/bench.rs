@@ -104,8 +104,9 @@ pub struct BenchSummary {
 pub struct BenchReport {
     pub study: String,
     pub objectives: Vec<String>,
-    /// The common reference point, in minimisation form (maximised objectives negated): each
-    /// objective's worst feasible value over every run plus 10 % of its range over them.
+    /// The common reference point, in minimisation form (maximised objectives negated): the
+    /// one given, else each objective's worst feasible value over every run plus 10 % of its
+    /// range over them.
     pub reference: Vec<f64>,
     pub runs: Vec<BenchRun>,
     pub summary: Vec<BenchSummary>,
@@ -126,11 +127,14 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Runs `study` once per setting and seed (the study file's `[search] seed` replaced), each
 /// to completion on its own in-memory store with `opts`; `progress` hears every run's
-/// events and `started(setting, seed)` each run's start.
+/// events and `started(setting, seed)` each run's start. `reference` (minimisation form, one
+/// value per objective) replaces the common reference point derived from the runs, so two
+/// sittings can be compared.
 pub async fn bench_settings(
     study: &Study,
     settings: &[Setting],
     seeds: &[u64],
+    reference: Option<&[f64]>,
     opts: &RunOptions,
     progress: Arc<dyn Progress>,
     started: &(dyn Fn(&str, u64) + Sync),
@@ -170,8 +174,15 @@ pub async fn bench_settings(
         }
     }
     let m = study.objectives.len();
+    if let Some(r) = reference
+        && (r.len() != m || r.iter().any(|v| !v.is_finite()))
+    {
+        return Err(StudyError::NotAvailable(format!(
+            "reference point: must have {m} finite values, one per objective (got {r:?})"
+        )));
+    }
     let all: Vec<&Vec<f64>> = raw.iter().flat_map(|r| r.6.iter()).collect();
-    let reference: Vec<f64> = (0..m)
+    let derived: Vec<f64> = (0..m)
         .map(|j| {
             let hi = all.iter().map(|p| p[j]).fold(f64::NEG_INFINITY, f64::max);
             let lo = all.iter().map(|p| p[j]).fold(f64::INFINITY, f64::min);
@@ -186,6 +197,7 @@ pub async fn bench_settings(
             }
         })
         .collect();
+    let reference = reference.map_or(derived, <[f64]>::to_vec);
     let mut runs = Vec::new();
     for (setting, seed, env_steps, wall_s, trained, inherited, points) in raw {
         let front: Vec<&Vec<f64>> = flyby_evo::non_dominated(&points)
@@ -243,4 +255,40 @@ pub async fn bench_settings(
         runs,
         summary,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_parse_as_written_and_bad_ones_name_the_rule() {
+        let p = |t: &str| Setting::parse(t);
+        assert_eq!(
+            p("none").unwrap(),
+            Setting {
+                inherit: Inheritance::None,
+                inherit_steps: None
+            }
+        );
+        assert_eq!(
+            p("parent:50000").unwrap(),
+            Setting {
+                inherit: Inheritance::Parent,
+                inherit_steps: Some(50_000)
+            }
+        );
+        assert_eq!(p("nearest").unwrap().name(), "nearest");
+        assert_eq!(p("parent:50000").unwrap().name(), "parent:50000");
+        assert!(p("cousin").unwrap_err().contains("none, parent or nearest"));
+        assert!(p("parent:lots").unwrap_err().contains("integer"));
+        assert!(p("none:10").unwrap_err().contains("no inherit budget"));
+    }
+
+    #[test]
+    fn medians_of_odd_and_even_counts() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(vec![4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert!(median(Vec::new()).is_nan());
+    }
 }

@@ -23,6 +23,10 @@ pub struct BenchStudyArgs {
     /// Study seeds (`[search] seed`), one run of every setting each
     #[arg(long, value_delimiter = ',', default_values_t = [1u64, 2, 3])]
     pub seeds: Vec<u64>,
+    /// The hypervolume reference point in minimisation form (maximised objectives negated),
+    /// one value per objective; default: derived from this sitting's runs
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    pub reference: Option<Vec<f64>>,
     /// Candidates trained at once
     #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=64))]
     pub workers: u64,
@@ -67,6 +71,7 @@ pub fn bench(a: BenchStudyArgs) -> anyhow::Result<()> {
         &study,
         &settings,
         &a.seeds,
+        a.reference.as_deref(),
         &opts,
         bars.clone(),
         &move |setting: &str, seed: u64| say.say(&format!("run: {setting}, study seed {seed}")),
