@@ -127,6 +127,12 @@ impl CandidateSpec {
         Ok(Task::from_name(&self.task)?)
     }
 
+    /// Sample budget of each training seed: the inherit budget of a warm start, else the
+    /// training config's `total_steps` (a run uses it in whole updates).
+    pub fn steps_per_seed(&self) -> u64 {
+        self.inherit.as_ref().map_or(self.train.total_steps, |i| i.steps)
+    }
+
     /// The evaluation episodes' time limit, s (the task's episode length unless the job's
     /// environment sets one).
     pub fn time_limit_s(&self, task: &Task) -> f64 {
@@ -292,7 +298,7 @@ fn run_spec<'a>(
     RunSpec {
         start: flyby_rl::Start {
             policy: start,
-            steps: start.and(spec.inherit.as_ref()).map(|i| i.steps),
+            steps: start.map(|_| spec.steps_per_seed()),
         },
         task_name: &spec.task,
         task,

@@ -199,10 +199,7 @@ pub async fn accept_result(
         .map_err(|e| invalid("policy", e.to_string()))?;
     // what the training cost: each seed's steps, within the budget it was given (its
     // inherit budget or the config's, rounded up to whole updates)
-    let budget = spec.train.batch_size() as u64
-        * spec
-            .train
-            .updates_for(spec.inherit.as_ref().map_or(spec.train.total_steps, |i| i.steps)) as u64;
+    let budget = spec.train.batch_size() as u64 * spec.train.updates_for(spec.steps_per_seed()) as u64;
     let mut env_steps = 0u64;
     for (i, o) in r.seeds.iter().enumerate() {
         let steps = o.get("steps").and_then(|v| v.as_u64());

@@ -452,11 +452,7 @@ async fn train<Q: JobQueue>(sh: &Arc<Shared<Q>>, k: usize, ready: &[Begun]) -> V
         .map(|b| Hooks {
             slot: k,
             lease: b.job.lease,
-            budget: b
-                .spec
-                .inherit
-                .as_ref()
-                .map_or(b.spec.train.total_steps, |i| i.steps),
+            budget: b.spec.steps_per_seed(),
             events: sh.events.clone(),
             lost: b.lost.clone(),
             abort: abort.clone(),
