@@ -270,6 +270,15 @@ fn csv_field(s: &str) -> String {
 }
 
 impl ParetoExport {
+    /// The front as `flyby pareto export --format json` writes it (pretty, a final newline):
+    /// the one home of those bytes, which the server's `/v1` route and the dashboard's export
+    /// link serve too.
+    pub fn to_json_text(&self) -> String {
+        let mut s = serde_json::to_string_pretty(self).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
+        s.push('\n');
+        s
+    }
+
     /// The front as CSV: one row per member; columns `candidate`, `generation`, `genome.*`,
     /// `vehicle.*`, `objective.*`, `objective_stderr.*` (empty where not stored), `margin.*`,
     /// `rank`, `policy_id`.

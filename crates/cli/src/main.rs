@@ -60,6 +60,9 @@ enum Command {
     /// Serve the HTTP API over a SQLite database, for workers and remote study commands
     #[command(long_about = cmd::service::SERVE_LONG_ABOUT)]
     Serve(cmd::service::ServeArgs),
+    /// Serve the web dashboard of a local database, read-only (prints the URL and a login token)
+    #[command(long_about = cmd::dashboard::LONG_ABOUT)]
+    Dashboard(cmd::dashboard::DashboardArgs),
     /// Train candidates for a FlyBy server (claims jobs over HTTP)
     #[command(long_about = cmd::service::WORKER_LONG_ABOUT)]
     Worker(cmd::service::WorkerArgs),
@@ -157,6 +160,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(BenchCommand::Study(a)) => cmd::study::bench::bench(a),
         Command::Serve(a) => cmd::service::serve(a),
         Command::Worker(a) => cmd::service::worker(a),
+        Command::Dashboard(a) => cmd::dashboard::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -84,6 +84,20 @@ impl ObjectiveKind {
         }
     }
 
+    /// The unit of its values as axes and tables print it (`""`: a plain number).
+    pub fn unit(self) -> &'static str {
+        match self {
+            ObjectiveKind::SuccessRate | ObjectiveKind::MeanReturn => "",
+            ObjectiveKind::LapTime => "s",
+            ObjectiveKind::HoverPower => "W",
+            ObjectiveKind::HoverEndurance | ObjectiveKind::FlightEndurance => "min",
+            ObjectiveKind::Mass => "kg",
+            ObjectiveKind::Span | ObjectiveKind::PositionRmse => "m",
+            ObjectiveKind::MissionEnergy | ObjectiveKind::EnergyPerLap => "Wh",
+            ObjectiveKind::MaxTilt => "deg",
+        }
+    }
+
     pub fn from_name(name: &str) -> Option<ObjectiveKind> {
         ObjectiveKind::ALL.into_iter().find(|k| k.name() == name)
     }

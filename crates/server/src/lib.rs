@@ -85,6 +85,7 @@
 
 mod auth;
 mod config;
+mod dashboard;
 mod error;
 mod extract;
 mod listen;
@@ -330,9 +331,26 @@ async fn track(State(st): State<Arc<AppState>>, req: Request, next: Next) -> Res
     resp
 }
 
+/// Whether a request is a browser's page load (it accepts HTML): an unknown path then gets the
+/// dashboard's 404 page, an API client the JSON error.
+fn wants_html(headers: &axum::http::HeaderMap) -> bool {
+    headers
+        .get(axum::http::header::ACCEPT)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|a| a.contains("text/html"))
+}
+
 fn router(st: Arc<AppState>) -> Router {
     let doc = Arc::new(openapi());
     let (router, _) = route_table().split_for_parts();
+    let pages = flyby_dashboard::router(
+        st.store.clone(),
+        Arc::new(dashboard::ServerAccess(st.clone())),
+        flyby_dashboard::Options {
+            secure_cookies: st.config.tls.is_some(),
+            ..Default::default()
+        },
+    );
     router
         .route(
             "/openapi.json",
@@ -341,8 +359,15 @@ fn router(st: Arc<AppState>) -> Router {
                 async move { axum::Json((*doc).clone()) }
             }),
         )
+        .merge(pages.with_state::<Arc<AppState>>(()))
         .route_layer(axum::middleware::from_fn_with_state(st.clone(), track))
-        .fallback(|| async { AppError::new(ErrorCode::NotFound, "no such route (see /openapi.json)") })
+        .fallback(|headers: axum::http::HeaderMap| async move {
+            if wants_html(&headers) {
+                flyby_dashboard::not_found("no such page")
+            } else {
+                AppError::new(ErrorCode::NotFound, "no such route (see /openapi.json)").into_response()
+            }
+        })
         .method_not_allowed_fallback(|| async {
             AppError::new(
                 ErrorCode::MethodNotAllowed,

@@ -140,17 +140,7 @@ pub(crate) async fn submit_study(
     RawBody(body): RawBody,
 ) -> Res<Response> {
     let text = study_text(&headers, &body)?;
-    let store = st.store.clone();
-    let owner = user.name.clone();
-    let (id, study) = off_runtime(async move {
-        flyby_study::create_study(&store, &text, "submitted study", &owner, now_ms()).await
-    })
-    .await??;
-    let name = study.file.name.clone();
-    st.remember_study(id, study);
-    st.jobs_ready.notify_waiters();
-    st.touch_study(id);
-    tracing::info!(study = id, name = ?name, owner = %user.name, "study submitted");
+    let (id, name) = create_study(&st, &user, text).await?;
     let mut r = (
         StatusCode::CREATED,
         Json(SubmitResponse {
@@ -164,6 +154,33 @@ pub(crate) async fn submit_study(
         r.headers_mut().insert(LOCATION, v);
     }
     Ok(r)
+}
+
+/// Validates and stores a study file for `user`, queues its first generation and wakes the
+/// waiting claims and the orchestrator: the one way a study is submitted (the API's route and
+/// the dashboard's form). Its id and name.
+pub(crate) async fn create_study(st: &Arc<AppState>, user: &User, text: String) -> Res<(i64, String)> {
+    let store = st.store.clone();
+    let owner = user.name.clone();
+    let (id, study) = off_runtime(async move {
+        flyby_study::create_study(&store, &text, "submitted study", &owner, now_ms()).await
+    })
+    .await??;
+    let name = study.file.name.clone();
+    st.remember_study(id, study);
+    st.jobs_ready.notify_waiters();
+    st.touch_study(id);
+    tracing::info!(study = id, name = ?name, owner = %user.name, "study submitted");
+    Ok((id, name))
+}
+
+/// Cancels study `id` for `user` (`not_found` when not theirs): the API's route and the
+/// dashboard's button. Its status after.
+pub(crate) async fn cancel_for(st: &AppState, user: &User, id: i64) -> Res<String> {
+    visible_study(st, user, id).await?;
+    st.store.cancel_study(id, now_ms()).await?;
+    tracing::info!(study = id, by = %user.name, "study cancelled");
+    Ok(st.store.study(id).await?.status.to_string())
 }
 
 /// Study `id`, if `user` may see it; else `not_found`, as for a study that does not exist (a
@@ -334,10 +351,7 @@ pub(crate) async fn study_pareto(
     Ok(if csv {
         ([(CONTENT_TYPE, "text/csv; charset=utf-8")], p.to_csv()).into_response()
     } else {
-        let mut text = serde_json::to_string_pretty(&p)
-            .map_err(|e| AppError::new(ErrorCode::Internal, e.to_string()))?;
-        text.push('\n');
-        ([(CONTENT_TYPE, "application/json")], text).into_response()
+        ([(CONTENT_TYPE, "application/json")], p.to_json_text()).into_response()
     })
 }
 
@@ -350,14 +364,8 @@ pub(crate) async fn cancel_study(
     UserAuth(user): UserAuth,
     Id(id): Id,
 ) -> Res<Json<CancelResponse>> {
-    visible_study(&st, &user, id).await?;
-    st.store.cancel_study(id, now_ms()).await?;
-    tracing::info!(study = id, by = %user.name, "study cancelled");
-    let row = st.store.study(id).await?;
-    Ok(Json(CancelResponse {
-        id,
-        status: row.status.to_string(),
-    }))
+    let status = cancel_for(&st, &user, id).await?;
+    Ok(Json(CancelResponse { id, status }))
 }
 
 #[utoipa::path(get, path = "/v1/candidates/{id}/policy", tag = "studies", params(("id" = i64, Path)),

@@ -147,6 +147,11 @@ impl AppState {
         Ok(self.worker(id, now).await?.name)
     }
 
+    /// When each worker this process knows made its last request (unix ms), by id.
+    pub(crate) fn workers_last_seen(&self) -> HashMap<i64, i64> {
+        lock(&self.workers).iter().map(|(id, (_, t))| (*id, *t)).collect()
+    }
+
     /// Workers that made a request at or after `since` (unix ms).
     pub(crate) fn workers_seen_since(&self, since: i64) -> usize {
         lock(&self.workers).values().filter(|(_, t)| *t >= since).count()

@@ -109,6 +109,31 @@ impl Store {
         })
     }
 
+    /// A value that changes whenever anything a study page shows changes: the study row, its
+    /// candidates and its jobs (`study`), or every study (`None`). Cheap (aggregates over
+    /// indexed columns): live pages poll it.
+    pub async fn change_stamp(&self, study: Option<i64>) -> Result<String> {
+        let (a, b, c, d): (i64, i64, i64, i64) = match study {
+            Some(id) => sqlx::query_as(
+                "SELECT (SELECT coalesce(max(updated_at), 0) FROM studies WHERE id = ?1), \
+                 (SELECT coalesce(max(updated_at), 0) FROM candidates WHERE study_id = ?1), \
+                 (SELECT coalesce(max(updated_at), 0) FROM jobs WHERE study_id = ?1), \
+                 (SELECT count(*) FROM candidates WHERE study_id = ?1)",
+            )
+            .bind(id),
+            None => sqlx::query_as(
+                "SELECT (SELECT coalesce(max(updated_at), 0) FROM studies), \
+                 (SELECT coalesce(max(updated_at), 0) FROM candidates), \
+                 (SELECT coalesce(max(updated_at), 0) FROM jobs), \
+                 (SELECT count(*) FROM studies)",
+            ),
+        }
+        .fetch_one(&self.pool)
+        .await
+        .map_err(self.e())?;
+        Ok(format!("{a}.{b}.{c}.{d}"))
+    }
+
     /// One study with its progress counts; `NotFound` if there is none.
     pub async fn study(&self, id: i64) -> Result<StudyRow> {
         let row = sqlx::query(

@@ -431,3 +431,22 @@ impl JobRow {
         }
     }
 }
+
+/// A registered worker with what it did and holds (`Store::workers_overview`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct WorkerOverview {
+    pub worker: WorkerRow,
+    /// Stored results it delivered.
+    pub jobs_done: u64,
+    /// Jobs it holds a live lease on now.
+    pub leases: Vec<LeaseInfo>,
+}
+
+/// A live lease: the job, its candidate and study, and when it expires (unix ms).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct LeaseInfo {
+    pub job: i64,
+    pub candidate: i64,
+    pub study: i64,
+    pub expires_at: i64,
+}

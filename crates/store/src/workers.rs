@@ -54,3 +54,56 @@ impl Store {
         .transpose()
     }
 }
+
+impl Store {
+    /// Every registered worker by name, with the results it delivered (`completed_by`) and
+    /// the leases it holds now.
+    pub async fn workers_overview(&self) -> Result<Vec<WorkerOverview>> {
+        let rows = sqlx::query(
+            "SELECT w.id, w.name, w.registered_at, w.last_seen, w.cores, w.gpu, w.backend, w.version, \
+             (SELECT count(*) FROM candidates c WHERE c.completed_by = w.name) AS done \
+             FROM workers w ORDER BY w.name",
+        )
+        .fetch_all(&self.pool)
+        .await
+        .map_err(self.e())?;
+        let leases = sqlx::query(
+            "SELECT id, candidate_id, study_id, lease_owner, lease_expires_at FROM jobs \
+             WHERE state = 'leased' ORDER BY id",
+        )
+        .fetch_all(&self.pool)
+        .await
+        .map_err(self.e())?;
+        let mut held: std::collections::HashMap<String, Vec<LeaseInfo>> = Default::default();
+        for r in &leases {
+            let owner: String = self.get(r, "lease_owner")?;
+            held.entry(owner).or_default().push(LeaseInfo {
+                job: self.get(r, "id")?,
+                candidate: self.get(r, "candidate_id")?,
+                study: self.get(r, "study_id")?,
+                expires_at: self.get(r, "lease_expires_at")?,
+            });
+        }
+        rows.iter()
+            .map(|r| {
+                let name: String = self.get(r, "name")?;
+                Ok(WorkerOverview {
+                    leases: held.remove(&name).unwrap_or_default(),
+                    jobs_done: self.get::<i64>(r, "done")? as u64,
+                    worker: WorkerRow {
+                        id: self.get(r, "id")?,
+                        info: WorkerInfo {
+                            name,
+                            cores: self.get::<Option<i64>>(r, "cores")?.map(|c| c as u32),
+                            gpu: self.get(r, "gpu")?,
+                            backend: self.get(r, "backend")?,
+                            version: self.get(r, "version")?,
+                        },
+                        registered_at: self.get(r, "registered_at")?,
+                        last_seen: self.get(r, "last_seen")?,
+                    },
+                })
+            })
+            .collect()
+    }
+}

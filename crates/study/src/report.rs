@@ -190,6 +190,16 @@ pub async fn candidates_page(
     candidate_list(store, id, rows, next).await
 }
 
+/// One candidate as listed (`NotFound` for an unknown candidate).
+pub async fn candidate(store: &Store, candidate: i64) -> Result<CandidateInfo, StudyError> {
+    let row = store.candidate(candidate).await?;
+    let study = row.study_id;
+    let mut list = candidate_list(store, study, vec![row], None).await?;
+    list.candidates
+        .pop()
+        .ok_or(StudyError::NotAvailable(format!("candidate {candidate}")))
+}
+
 async fn candidate_list(
     store: &Store,
     id: i64,

@@ -1,5 +1,6 @@
 //! One module per subcommand family. Each owns its argument types and a `run`.
 
+pub mod dashboard;
 pub mod db;
 pub mod evo;
 pub mod gpu;

@@ -141,11 +141,7 @@ pub(super) async fn export_text(store: &Store, id: i64, format: &str) -> anyhow:
     let p = report::pareto(store, id).await?;
     Ok(match format {
         "csv" => p.to_csv(),
-        _ => {
-            let mut s = serde_json::to_string_pretty(&p)?;
-            s.push('\n');
-            s
-        }
+        _ => p.to_json_text(),
     })
 }
 
