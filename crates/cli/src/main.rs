@@ -81,6 +81,8 @@ enum BenchCommand {
     /// A study under several training settings (warm starts) and seeds, side by side:
     /// environment steps, wall time and hypervolume against one common reference point
     Study(cmd::study::bench::BenchStudyArgs),
+    /// The dashboard's server time on a generated study (10,000 candidates by default)
+    Dashboard(cmd::dashboard::BenchDashboardArgs),
 }
 
 /// A refused value that came from an environment variable (its flag not given) rendered so
@@ -158,6 +160,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(BenchCommand::Service(a)) => cmd::service::bench(a),
         Command::Bench(BenchCommand::Gpu(a)) => cmd::gpu::bench(a),
         Command::Bench(BenchCommand::Study(a)) => cmd::study::bench::bench(a),
+        Command::Bench(BenchCommand::Dashboard(a)) => cmd::dashboard::bench(a),
         Command::Serve(a) => cmd::service::serve(a),
         Command::Worker(a) => cmd::service::worker(a),
         Command::Dashboard(a) => cmd::dashboard::run(a),

@@ -38,6 +38,9 @@
     stamp = fresh.getAttribute("data-stamp");
     main.setAttribute("data-stamp", stamp);
   }
+  // A big study's page takes a while to render: wait at least twice as long as the last
+  // refresh took before the next one, so a page never spends most of its time refreshing.
+  let pause = 1000;
   async function tick() {
     if (!busy && document.visibilityState !== "hidden") {
       busy = true;
@@ -45,7 +48,11 @@
         const r = await fetch(main.getAttribute("data-live"), { credentials: "same-origin", headers: { "Accept": "application/json" } });
         if (r.ok) {
           const j = await r.json();
-          if (j.stamp !== stamp) { await refresh(); }
+          if (j.stamp !== stamp) {
+            const t0 = performance.now();
+            await refresh();
+            pause = Math.max(1000, 2 * (performance.now() - t0));
+          }
         }
       } catch (_) {
         // the server is away for a moment: try again next tick
@@ -53,7 +60,7 @@
         busy = false;
       }
     }
-    window.setTimeout(tick, 1000);
+    window.setTimeout(tick, pause);
   }
   window.setTimeout(tick, 1000);
 })();

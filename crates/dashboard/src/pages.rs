@@ -261,11 +261,13 @@ pub(crate) struct StudyData {
 }
 
 impl StudyData {
+    /// One read of the study's candidates (`report::study_page`).
     pub(crate) async fn load(store: &Store, id: i64) -> Result<StudyData, StudyError> {
+        let p = flyby_study::report::study_page(store, id).await?;
         Ok(StudyData {
-            show: flyby_study::report::show(store, id).await?,
-            pareto: flyby_study::report::pareto(store, id).await?,
-            candidates: flyby_study::report::candidates(store, id, None).await?.candidates,
+            show: p.show,
+            pareto: p.pareto,
+            candidates: p.candidates,
         })
     }
 
@@ -690,7 +692,8 @@ pub(crate) fn study(ctx: &Ctx, data: &StudyData, view: &StudyView, stamp: &str) 
 
 pub(crate) struct CandidateData {
     pub info: CandidateInfo,
-    pub show: StudyShow,
+    /// The study's id, name and objectives (with their goals).
+    pub study: (i64, String, Vec<flyby_api::ObjectiveInfo>),
     /// Training metric lines (one JSON object per PPO update, each naming its seed).
     pub metrics: Vec<serde_json::Value>,
     /// The job's spec (the vehicle as trained), when it has a job.
@@ -702,7 +705,15 @@ pub(crate) struct CandidateData {
 impl CandidateData {
     pub(crate) async fn load(store: &Store, study: i64, id: i64) -> Result<CandidateData, StudyError> {
         let info = flyby_study::report::candidate(store, id).await?;
-        let show = flyby_study::report::show(store, study).await?;
+        let (study_row, file) = flyby_study::load_study(store, study).await?;
+        let objectives = file
+            .objectives
+            .iter()
+            .map(|(k, d)| flyby_api::ObjectiveInfo {
+                name: k.name().to_string(),
+                direction: d.name().to_string(),
+            })
+            .collect();
         let metrics = store
             .training_metrics(id)
             .await?
@@ -729,7 +740,7 @@ impl CandidateData {
         };
         Ok(CandidateData {
             info,
-            show,
+            study: (study_row.id, study_row.name, objectives),
             metrics,
             spec,
             summary,
@@ -792,7 +803,7 @@ fn curves(metrics: &[serde_json::Value], key: &str) -> Vec<(String, Vec<(f64, f6
 
 pub(crate) fn candidate(ctx: &Ctx, d: &CandidateData, stamp: &str) -> Markup {
     let c = &d.info;
-    let s = &d.show;
+    let (study_id, study_name, objectives) = &d.study;
     let vehicle = c.vehicle.as_object();
     let returns = curves(&d.metrics, "mean_return");
     let success = curves(&d.metrics, "success_rate");
@@ -811,7 +822,7 @@ pub(crate) fn candidate(ctx: &Ctx, d: &CandidateData, stamp: &str) -> Markup {
         .into_iter()
         .collect();
     let body = html! {
-        p .crumbs { a href="/" { "Studies" } " / " a href=(format!("/studies/{}", s.id)) { (s.name) } " / candidate " (c.id) }
+        p .crumbs { a href="/" { "Studies" } " / " a href=(format!("/studies/{study_id}")) { (study_name) } " / candidate " (c.id) }
         h1 { "Candidate " (c.id) }
         section #candidate-summary data-live-region {
             div .facts {
@@ -830,7 +841,7 @@ pub(crate) fn candidate(ctx: &Ctx, d: &CandidateData, stamp: &str) -> Markup {
                     div .scroll { table #objectives {
                         thead { tr { th { "objective" } th { "value" } th { "± stderr" } th { "goal" } } }
                         tbody {
-                            @for o in &s.objectives {
+                            @for o in objectives {
                                 @let v = c.objectives.as_ref().and_then(|m| m.get(&o.name)).copied();
                                 tr {
                                     th { (label(&o.name, unit_of(&o.name))) }
@@ -962,7 +973,7 @@ pub(crate) fn candidate(ctx: &Ctx, d: &CandidateData, stamp: &str) -> Markup {
     layout(
         Some(ctx),
         &format!("Candidate {}", c.id),
-        Some((format!("/live?study={}", s.id), stamp)),
+        Some((format!("/live?study={study_id}"), stamp)),
         body,
     )
 }

@@ -22,7 +22,14 @@ pub(crate) struct Dash {
     pub access: Arc<dyn Access>,
     pub sessions: Sessions,
     pub options: Options,
+    /// Study pages' data by study, with the change stamp it was read at: a page viewed
+    /// again (sorted, paged, other axes, a live refresh, another viewer) before anything
+    /// changed is drawn without reading the study again.
+    studies: std::sync::Mutex<HashMap<i64, (String, Arc<pages::StudyData>)>>,
 }
+
+/// Studies whose page data is kept.
+const CACHED_STUDIES: usize = 8;
 
 type St = State<Arc<Dash>>;
 
@@ -32,6 +39,7 @@ pub(crate) fn router(store: Store, access: Arc<dyn Access>, options: Options) ->
         access,
         sessions: Sessions::new(options.session_ttl),
         options,
+        studies: Default::default(),
     });
     Router::new()
         .route("/", get(studies))
@@ -177,6 +185,30 @@ impl Dash {
             ));
         }
         Ok(ctx)
+    }
+
+    /// Study `id`'s page data as of `stamp` (read again only when the stamp moved).
+    async fn study_data(&self, id: i64, stamp: &str) -> Result<Arc<pages::StudyData>, StudyError> {
+        let lock = || {
+            self.studies
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+        };
+        if let Some((s, data)) = lock().get(&id)
+            && s == stamp
+        {
+            return Ok(data.clone());
+        }
+        let data = Arc::new(pages::StudyData::load(&self.store, id).await?);
+        let mut cache = lock();
+        if cache.len() >= CACHED_STUDIES
+            && !cache.contains_key(&id)
+            && let Some(k) = cache.keys().next().copied()
+        {
+            cache.remove(&k);
+        }
+        cache.insert(id, (stamp.to_string(), data.clone()));
+        Ok(data)
     }
 
     /// Study `id` if the viewer may see it (else not found, as the API answers).
@@ -325,7 +357,12 @@ async fn study(
     if let Err(e) = d.visible_study(&ctx, id).await {
         return failed(&ctx, e);
     }
-    let data = match pages::StudyData::load(&d.store, id).await {
+    // the stamp first: data read after it is at least as new
+    let stamp = match d.store.change_stamp(Some(id)).await {
+        Ok(s) => s,
+        Err(e) => return failed(&ctx, e.into()),
+    };
+    let data = match d.study_data(id, &stamp).await {
         Ok(v) => v,
         Err(e) => return failed(&ctx, e),
     };
@@ -333,7 +370,6 @@ async fn study(
         Ok(v) => v,
         Err(message) => return problem(Some(&ctx), StatusCode::BAD_REQUEST, "Bad query", &message),
     };
-    let stamp = d.store.change_stamp(Some(id)).await.unwrap_or_default();
     html(StatusCode::OK, pages::study(&ctx, &data, &view, &stamp))
 }
 

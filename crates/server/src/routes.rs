@@ -47,30 +47,15 @@ fn octets(bytes: Vec<u8>) -> Response {
 
 // ----- studies (user role) -----
 
-/// The study file's text from a TOML or JSON body. Errors name the key: the file is decoded
-/// key by key first (unknown keys, wrong types), then every rule is checked when the study is
-/// created.
+/// The study file's TOML text from a TOML or JSON body (a JSON body is decoded key by key
+/// here, so its errors name the JSON path; `create_study` decodes the TOML the same way).
 fn study_text(headers: &HeaderMap, body: &[u8]) -> Res<String> {
     let text = std::str::from_utf8(body)
         .map_err(|e| AppError::new(ErrorCode::MalformedBody, format!("the body is not UTF-8: {e}")))?;
     match media_type(headers).as_deref() {
+        // decoded key by key in `create_study`
         Some("application/toml" | "application/x-toml" | "text/toml" | "text/x-toml" | "text/plain") => {
-            let de = toml::Deserializer::new(text);
-            match serde_path_to_error::deserialize::<_, StudyFile>(de) {
-                Ok(_) => Ok(text.to_string()),
-                Err(e) => {
-                    let path = e.path().to_string();
-                    let inner = e.into_inner();
-                    let message = inner.message().to_string();
-                    if inner.span().is_some() && path == "." && !message.contains("field") {
-                        return Err(AppError::new(
-                            ErrorCode::MalformedBody,
-                            format!("the body is not valid TOML: {message}"),
-                        ));
-                    }
-                    Err(AppError(file_error(&path, &message)))
-                }
-            }
+            Ok(text.to_string())
         }
         Some("application/json") => {
             let value: serde_json::Value = serde_json::from_str(text).map_err(|e| {
@@ -104,6 +89,27 @@ fn study_text(headers: &HeaderMap, body: &[u8]) -> Res<String> {
                 other.map_or("none".to_string(), |t| format!("`{t}`"))
             ),
         )),
+    }
+}
+
+/// A study file's TOML decoded key by key, so an unknown key or a wrong type is named (the
+/// rules are checked when the study is created).
+fn decode_study_toml(text: &str) -> Res<()> {
+    let de = toml::Deserializer::new(text);
+    match serde_path_to_error::deserialize::<_, StudyFile>(de) {
+        Ok(_) => Ok(()),
+        Err(e) => {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            let message = inner.message().to_string();
+            if inner.span().is_some() && path == "." && !message.contains("field") {
+                return Err(AppError::new(
+                    ErrorCode::MalformedBody,
+                    format!("the body is not valid TOML: {message}"),
+                ));
+            }
+            Err(AppError(file_error(&path, &message)))
+        }
     }
 }
 
@@ -160,6 +166,7 @@ pub(crate) async fn submit_study(
 /// waiting claims and the orchestrator: the one way a study is submitted (the API's route and
 /// the dashboard's form). Its id and name.
 pub(crate) async fn create_study(st: &Arc<AppState>, user: &User, text: String) -> Res<(i64, String)> {
+    decode_study_toml(&text)?;
     let store = st.store.clone();
     let owner = user.name.clone();
     let (id, study) = off_runtime(async move {

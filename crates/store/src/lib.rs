@@ -73,6 +73,8 @@
 //!   that count against `max_attempts`; `attempt` may now exceed `max_attempts`),
 //!   `last_owner` (the owner of attempt `attempt`, kept after its lease) and `boot_grace`
 //!   (1 only on a live lease the server extended at boot); 0001's `jobs_open` index is gone.
+//! - Schema 7 (migrations/0007_change_stamps.sql) indexes `candidates` and `jobs` by
+//!   `(study_id, updated_at)`, so [`Store::change_stamp`] (polled by live pages) is lookups.
 //!
 //! Every `*_json` column is CHECKed with `json_valid` and holds the text the
 //! caller gave, byte for byte (SQL never re-encodes it), so floats survive

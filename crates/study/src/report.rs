@@ -69,6 +69,20 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
     let (row, study) = load_study(store, id).await?;
     // Counted in SQL; only the evaluated candidates are read (for the best values).
     let summary = store.candidate_summary(id, MAX_FAILURE_REASONS as u32).await?;
+    let cands = store.evaluated_candidates(id).await?;
+    let generations = store.generations(id).await?;
+    Ok(show_of(row, &study, summary, generations, &cands))
+}
+
+/// `show` from what it reads: the study, its counts, generations and evaluated candidates.
+fn show_of(
+    row: flyby_store::StudyRow,
+    study: &flyby_codesign::Study,
+    summary: flyby_store::CandidateSummary,
+    generations: Vec<flyby_store::GenerationRow>,
+    cands: &[CandidateRow],
+) -> StudyShow {
+    let id = row.id;
     let count = |v: Vec<(String, u64)>| -> BTreeMap<String, usize> {
         v.into_iter().map(|(k, n)| (k, n as usize)).collect()
     };
@@ -82,9 +96,8 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
             candidates: n as usize,
         })
         .collect();
-    let cands = store.evaluated_candidates(id).await?;
-    let generation_log = generation_infos(store.generations(id).await?);
-    Ok(StudyShow {
+    let generation_log = generation_infos(generations);
+    StudyShow {
         id,
         name: row.name,
         owner: row.owner,
@@ -96,7 +109,7 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
         generations: row.generations,
         seed: row.seed,
         task: study.file.training.task.clone(),
-        objectives: objectives_of(&study),
+        objectives: objectives_of(study),
         candidates: by_status,
         failure_reasons,
         completed_by,
@@ -104,9 +117,36 @@ pub async fn show(store: &Store, id: i64) -> Result<StudyShow, StudyError> {
         inherit: study.inheritance().name().to_string(),
         inherited: summary.inherited as usize,
         generation_log,
-        best: crate::orchestrator::best_values(&study, &cands),
+        best: crate::orchestrator::best_values(study, cands),
         created_at: row.created_at,
         updated_at: row.updated_at,
+    }
+}
+
+/// What a study's page shows, from one read of its candidates: `show`, `pareto` and every
+/// candidate, exactly as those reports give them.
+pub struct StudyPage {
+    pub show: StudyShow,
+    pub pareto: ParetoExport,
+    pub candidates: Vec<CandidateInfo>,
+}
+
+/// [`StudyPage`] of study `id`.
+pub async fn study_page(store: &Store, id: i64) -> Result<StudyPage, StudyError> {
+    let (row, study) = load_study(store, id).await?;
+    let summary = store.candidate_summary(id, MAX_FAILURE_REASONS as u32).await?;
+    let generations = store.generations(id).await?;
+    let rows = store.candidates(id, None).await?;
+    // `evaluated_candidates` is this filter in SQL (both in id order)
+    let evaluated: Vec<CandidateRow> = rows
+        .iter()
+        .filter(|c| c.status == flyby_store::CandidateStatus::Evaluated)
+        .cloned()
+        .collect();
+    Ok(StudyPage {
+        pareto: pareto_of(row.clone(), &study, &evaluated),
+        show: show_of(row, &study, summary, generations, &evaluated),
+        candidates: infos(&study, rows),
     })
 }
 
@@ -209,47 +249,50 @@ async fn candidate_list(
     let (_, study) = load_study(store, id).await?;
     Ok(CandidateList {
         next_cursor,
-        candidates: rows
-            .into_iter()
-            .map(|c| CandidateInfo {
-                success_rate: stored_success_rate(&c),
-                feasible: is_feasible(&study, &c),
-                id: c.id,
-                generation: c.generation,
-                evo_id: c.evo_id,
-                status: c.status.to_string(),
-                genome: serde_json::from_str(&c.genome_json).unwrap_or(serde_json::Value::Null),
-                vehicle: json_or_null(&c.vehicle_json),
-                objectives: c
-                    .objectives_json
-                    .as_deref()
-                    .and_then(|t| serde_json::from_str(t).ok()),
-                objective_stderr: stored_objective_stderr(&c),
-                margins: json_or_null(&c.margins_json),
-                rank: c.rank,
-                crowding: c.crowding,
-                failure_reason: c.failure_reason,
-                policy_id: c.policy_id,
-                job_id: c.job_id,
-                job_state: c.job_state.map(|s| s.to_string()),
-                attempt: c.attempt,
-                max_attempts: c.max_attempts,
-                charged_attempts: c.charged_attempts,
-                lease_owner: c.lease_owner,
-                lease_expires_at: c.lease_expires_at,
-                last_error: c.last_error,
-                completed_by: c.completed_by,
-                worker_version: c.worker_version,
-                inherited_from: c.inherited_from.zip(c.inherited_policy_sha256).map(
-                    |(candidate, policy_sha256)| flyby_api::InheritedFrom {
-                        candidate,
-                        policy_sha256,
-                    },
-                ),
-                env_steps: c.env_steps,
-            })
-            .collect(),
+        candidates: infos(&study, rows),
     })
+}
+
+fn infos(study: &flyby_codesign::Study, rows: Vec<CandidateRow>) -> Vec<CandidateInfo> {
+    rows.into_iter()
+        .map(|c| CandidateInfo {
+            success_rate: stored_success_rate(&c),
+            feasible: is_feasible(study, &c),
+            id: c.id,
+            generation: c.generation,
+            evo_id: c.evo_id,
+            status: c.status.to_string(),
+            genome: serde_json::from_str(&c.genome_json).unwrap_or(serde_json::Value::Null),
+            vehicle: json_or_null(&c.vehicle_json),
+            objectives: c
+                .objectives_json
+                .as_deref()
+                .and_then(|t| serde_json::from_str(t).ok()),
+            objective_stderr: stored_objective_stderr(&c),
+            margins: json_or_null(&c.margins_json),
+            rank: c.rank,
+            crowding: c.crowding,
+            failure_reason: c.failure_reason,
+            policy_id: c.policy_id,
+            job_id: c.job_id,
+            job_state: c.job_state.map(|s| s.to_string()),
+            attempt: c.attempt,
+            max_attempts: c.max_attempts,
+            charged_attempts: c.charged_attempts,
+            lease_owner: c.lease_owner,
+            lease_expires_at: c.lease_expires_at,
+            last_error: c.last_error,
+            completed_by: c.completed_by,
+            worker_version: c.worker_version,
+            inherited_from: c.inherited_from.zip(c.inherited_policy_sha256).map(
+                |(candidate, policy_sha256)| flyby_api::InheritedFrom {
+                    candidate,
+                    policy_sha256,
+                },
+            ),
+            env_steps: c.env_steps,
+        })
+        .collect()
 }
 
 fn objectives_of(study: &flyby_codesign::Study) -> Vec<ObjectiveInfo> {
@@ -268,7 +311,17 @@ fn objectives_of(study: &flyby_codesign::Study) -> Vec<ObjectiveInfo> {
 pub async fn pareto(store: &Store, id: i64) -> Result<ParetoExport, StudyError> {
     let (row, study) = load_study(store, id).await?;
     let cands = store.evaluated_candidates(id).await?;
-    let points = feasible_points(&study, &cands);
+    Ok(pareto_of(row, &study, &cands))
+}
+
+/// `pareto` over the study's evaluated candidates `cands`.
+fn pareto_of(
+    row: flyby_store::StudyRow,
+    study: &flyby_codesign::Study,
+    cands: &[CandidateRow],
+) -> ParetoExport {
+    let id = row.id;
+    let points = feasible_points(study, cands);
     let vectors: Vec<&Vec<f64>> = points.iter().map(|p| &p.2).collect();
     let keep = flyby_evo::non_dominated(&vectors);
     let by_id: BTreeMap<i64, &CandidateRow> = cands.iter().map(|c| (c.id, c)).collect();
@@ -299,13 +352,13 @@ pub async fn pareto(store: &Store, id: i64) -> Result<ParetoExport, StudyError> 
             .total_cmp(&b.objectives[first])
             .then(a.candidate.cmp(&b.candidate))
     });
-    Ok(ParetoExport {
+    ParetoExport {
         study: id,
         name: row.name,
         status: status(row.status),
-        objectives: objectives_of(&study),
+        objectives: objectives_of(study),
         front,
-    })
+    }
 }
 
 /// The stored policy file of a candidate.

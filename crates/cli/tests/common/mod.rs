@@ -13,6 +13,8 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+pub mod browser;
+
 /// The user and worker tokens the servers of these tests accept.
 pub const USER: &str = "user-token-for-tests-0001";
 pub const WORKER: &str = "worker-token-for-tests-0001";
