@@ -174,6 +174,24 @@ async fn tiny_study_completes_and_the_front_matches_the_database() {
     let hv = report::hypervolume_by_generation(&store, id).await.unwrap();
     assert_eq!(hv.len(), 2);
     assert!(hv[1].1 >= hv[0].1, "{hv:?}");
+    // The dashboard's one-read page gives exactly what the three reports give.
+    let page = report::study_page(&store, id).await.unwrap();
+    let json = |v: Result<serde_json::Value, serde_json::Error>| v.unwrap();
+    let show = report::show(&store, id).await.unwrap();
+    let listed = report::candidates(&store, id, None).await.unwrap().candidates;
+    assert_eq!(
+        json(serde_json::to_value(&page.show)),
+        json(serde_json::to_value(&show))
+    );
+    assert_eq!(
+        json(serde_json::to_value(&page.pareto)),
+        json(serde_json::to_value(&export))
+    );
+    assert_eq!(
+        json(serde_json::to_value(&page.candidates)),
+        json(serde_json::to_value(&listed))
+    );
+    assert!(page.candidates.len() >= page.pareto.front.len() && !page.pareto.front.is_empty());
 }
 
 /// Cancels the run once `after` candidates have finished.
