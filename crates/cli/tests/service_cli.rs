@@ -1154,6 +1154,23 @@ fn over_tls_a_worker_given_the_ca_file_completes_a_study() {
     assert!(trained.iter().all(|c| c["lease_owner"].is_null()), "{list}");
     // The worker warned about nothing: its URL is https.
     assert!(!w.log().contains("plain HTTP"), "{}", w.log());
+    // Over TLS the dashboard's session cookie is `Secure` (and still HttpOnly, SameSite=Strict).
+    let no_redirect = reqwest::blocking::Client::builder()
+        .add_root_certificate(reqwest::Certificate::from_pem(cert.pem().as_bytes()).unwrap())
+        .redirect(reqwest::redirect::Policy::none())
+        .timeout(Duration::from_secs(10))
+        .build()
+        .unwrap();
+    let r = no_redirect
+        .post(format!("{url}/login"))
+        .form(&[("token", file_token)])
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 303, "a user token logs in");
+    let cookie = r.headers()["set-cookie"].to_str().unwrap().to_string();
+    for part in ["flyby_session=", "HttpOnly", "SameSite=Strict", "; Secure"] {
+        assert!(cookie.contains(part), "{part} missing from {cookie}");
+    }
 }
 
 #[test]
