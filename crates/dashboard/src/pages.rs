@@ -474,10 +474,13 @@ pub(crate) fn study(ctx: &Ctx, data: &StudyData, view: &StudyView, stamp: &str) 
     let hv_now = s.generation_log.iter().rev().find_map(|g| g.hypervolume);
 
     // the scatter
-    let mut others = Vec::new();
-    let mut members = Vec::new();
+    let mut points = plots::Points {
+        infeasible: Vec::new(),
+        others: Vec::new(),
+        front: Vec::new(),
+    };
     let feasible: Vec<&CandidateInfo> = data.candidates.iter().filter(|c| c.feasible).collect();
-    for c in &feasible {
+    for c in data.candidates.iter().filter(|c| c.status == "evaluated") {
         let (Some(x), Some(y)) = (objective(c, &view.x), objective(c, &view.y)) else {
             continue;
         };
@@ -487,10 +490,12 @@ pub(crate) fn study(ctx: &Ctx, data: &StudyData, view: &StudyView, stamp: &str) 
             candidate: c.id,
             tip: tip(c, &names),
         };
-        if front.contains(&c.id) {
-            members.push(p);
+        if !c.feasible {
+            points.infeasible.push(p);
+        } else if front.contains(&c.id) {
+            points.front.push(p);
         } else {
-            others.push(p);
+            points.others.push(p);
         }
     }
     let dir_of = |n: &str| {
@@ -615,10 +620,12 @@ pub(crate) fn study(ctx: &Ctx, data: &StudyData, view: &StudyView, stamp: &str) 
                 button type="submit" { "Plot" }
             }
             p .small {
-                (members.len()) " front members (orange), " (others.len()) " other feasible candidates (grey). "
+                (points.front.len()) " front members (orange), " (points.others.len()) " other feasible candidates (grey)"
+                @if !points.infeasible.is_empty() { ", " (points.infeasible.len()) " evaluated but not feasible (hollow)" }
+                ". "
                 "Hover a point to see it, click to open it."
             }
-            (plots::scatter("front", &others, &members, &axis(&view.x), &axis(&view.y), names.len() == 2))
+            (plots::scatter("front", &points, &axis(&view.x), &axis(&view.y), names.len() == 2))
         }
         section #hv-section .card data-live-region {
             h2 { "Hypervolume by generation" }

@@ -110,19 +110,22 @@ pub(crate) struct Point {
     pub tip: String,
 }
 
-/// Other feasible candidates in grey under the front members; each point links to its
-/// candidate and names it on hover.
-/// `join` draws the front as a line through its members in x order (for a study of two
-/// objectives, where the front is that curve).
-pub(crate) fn scatter(
-    id: &str,
-    others: &[Point],
-    front: &[Point],
-    xlabel: &str,
-    ylabel: &str,
-    join: bool,
-) -> Markup {
-    let all = || others.iter().chain(front);
+/// The points of a scatter, by kind.
+pub(crate) struct Points {
+    /// Evaluated but not feasible (over a margin, or not flying the mission): hollow grey.
+    pub infeasible: Vec<Point>,
+    /// Feasible, not on the front: grey.
+    pub others: Vec<Point>,
+    /// The front: orange, on top.
+    pub front: Vec<Point>,
+}
+
+/// Evaluated candidates in grey under the front members; each point links to its candidate
+/// and names it on hover. `join` draws the front as a line through its members in x order
+/// (for a study of two objectives, where the front is that curve).
+pub(crate) fn scatter(id: &str, points: &Points, xlabel: &str, ylabel: &str, join: bool) -> Markup {
+    let (others, front) = (&points.others, &points.front);
+    let all = || points.infeasible.iter().chain(others).chain(front);
     let x = Scale::over(all().map(|p| p.x), LEFT, W - RIGHT);
     let y = Scale::over(all().map(|p| p.y), H - BOTTOM, TOP);
     let mut line: Vec<&Point> = front.iter().collect();
@@ -135,7 +138,14 @@ pub(crate) fn scatter(
     html! {
         svg #(id) .plot viewBox=(format!("0 0 {W} {H}")) role="img" aria-label=(format!("{ylabel} against {xlabel}")) {
             (frame(&x, &y, xlabel, ylabel))
-            @for p in others {
+            @for p in &points.infeasible {
+                a .point.infeasible href=(format!("/candidates/{}", p.candidate)) data-candidate=(p.candidate) {
+                    title { (p.tip) }
+                    circle cx=(format!("{:.1}", x.at(p.x))) cy=(format!("{:.1}", y.at(p.y))) r="3.5" fill="none"
+                        stroke=(OTHER) stroke-width="1.2" {}
+                }
+            }
+            @for p in others.iter() {
                 a .point.other href=(format!("/candidates/{}", p.candidate)) data-candidate=(p.candidate) {
                     title { (p.tip) }
                     circle cx=(format!("{:.1}", x.at(p.x))) cy=(format!("{:.1}", y.at(p.y))) r="3.5" fill=(OTHER) {}
@@ -144,7 +154,7 @@ pub(crate) fn scatter(
             @if join && line.len() > 1 {
                 polyline points=(path) fill="none" stroke=(FRONT) stroke-width="1" stroke-dasharray="4 3" {}
             }
-            @for p in front {
+            @for p in front.iter() {
                 a .point.front href=(format!("/candidates/{}", p.candidate)) data-candidate=(p.candidate) {
                     title { (p.tip) }
                     circle cx=(format!("{:.1}", x.at(p.x))) cy=(format!("{:.1}", y.at(p.y))) r="6" fill=(FRONT)
@@ -292,7 +302,13 @@ mod tests {
             candidate: c,
             tip: format!("c{c}"),
         };
-        let svg = scatter("front", &[p(1), p(2)], &[p(3)], "a", "b", true).into_string();
+        let points = Points {
+            infeasible: vec![p(4)],
+            others: vec![p(1), p(2)],
+            front: vec![p(3)],
+        };
+        let svg = scatter("front", &points, "a", "b", true).into_string();
+        assert_eq!(svg.matches("class=\"point infeasible\"").count(), 1);
         assert_eq!(svg.matches("class=\"point other\"").count(), 2);
         assert_eq!(svg.matches("class=\"point front\"").count(), 1);
         assert!(svg.contains("href=\"/candidates/3\""));
