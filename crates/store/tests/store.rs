@@ -289,11 +289,13 @@ async fn newer_migration_is_refused_before_anything_is_written() {
     store.create_study(&new_study("old", 1)).await.unwrap();
     store.close().await;
 
+    let future = known_schema_version() + 1;
     let mut conn = raw(&path).await;
     sqlx::query(
         "INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time) \
-         VALUES (8, 'from the future', TRUE, x'00', 0)",
+         VALUES (?1, 'from the future', TRUE, x'00', 0)",
     )
+    .bind(future)
     .execute(&mut conn)
     .await
     .unwrap();
@@ -308,20 +310,22 @@ async fn newer_migration_is_refused_before_anything_is_written() {
             known,
         } => {
             assert_eq!(p, &path);
-            assert_eq!((*found, *known), (8, known_schema_version()));
+            assert_eq!((*found, *known), (future, known_schema_version()));
         }
         other => panic!("expected NewerSchema, got {other:?}"),
     }
     let msg = err.to_string();
     assert!(
         msg.contains(&format!(
-            "was written by a newer flyby: schema 8, this build knows up to {}",
+            "was written by a newer flyby: schema {future}, this build knows up to {}",
             known_schema_version()
         )),
         "{msg}"
     );
     assert_eq!(snapshot(dir.path()), before, "the newer database was modified");
-    assert_eq!(migration_rows(&path).await, vec![1, 2, 3, 4, 5, 6, 8]);
+    let mut rows: Vec<i64> = (1..=known_schema_version()).collect();
+    rows.push(future);
+    assert_eq!(migration_rows(&path).await, rows);
 }
 
 #[tokio::test]
@@ -329,7 +333,9 @@ async fn newer_app_meta_version_is_refused() {
     let (dir, path) = tmp();
     Store::open(&path).await.unwrap().close().await;
     let mut conn = raw(&path).await;
-    sqlx::query("UPDATE app_meta SET schema_version = 7")
+    let future = known_schema_version() + 1;
+    sqlx::query("UPDATE app_meta SET schema_version = ?1")
+        .bind(future)
         .execute(&mut conn)
         .await
         .unwrap();
@@ -339,11 +345,8 @@ async fn newer_app_meta_version_is_refused() {
     assert!(
         matches!(
             err,
-            StoreError::NewerSchema {
-                found: 7,
-                known: 6,
-                ..
-            }
+            StoreError::NewerSchema { found, known, .. }
+                if found == future && known == known_schema_version()
         ),
         "{err:?}"
     );
