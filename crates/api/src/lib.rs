@@ -27,6 +27,13 @@ pub use wire::{
 /// screen) and every bidirectional override (which would reorder what follows) written as
 /// `\u{..}`; other text unchanged. Study names, failure reasons and worker names are user
 /// text: front ends print them through this.
+/// Whether a user named `viewer` (`admin`: sees everything) may see a study owned by `owner`
+/// (`None`: a study from before owners were recorded, an admin's only): the one rule of
+/// who sees which study, for the API and the dashboard alike.
+pub fn may_see(viewer: &str, admin: bool, owner: Option<&str>) -> bool {
+    admin || owner == Some(viewer)
+}
+
 pub fn printable(s: &str) -> std::borrow::Cow<'_, str> {
     let hostile = |c: char| c.is_control() || matches!(c, '\u{202a}'..='\u{202e}' | '\u{2066}'..='\u{2069}');
     if !s.chars().any(hostile) {

@@ -243,6 +243,18 @@ fn page_front(b: &Browser) -> BTreeSet<String> {
         .collect()
 }
 
+/// The page's front points are exactly `want` (by candidate, and one point each).
+fn check_front(r: &mut Report, b: &Browser, want: &BTreeSet<String>, source: &str) {
+    let shown = page_front(b);
+    r.check(&shown == want, || {
+        format!("the page's front points {shown:?} are not {source} {want:?}")
+    });
+    let points = b.query_count("svg#front a.point.front");
+    r.check(points == want.len(), || {
+        format!("{points} a.point.front for {source} of {}", want.len())
+    });
+}
+
 fn api_status(s: &Server, id: i64) -> String {
     s.get(&format!("/v1/studies/{id}"))["status"]
         .as_str()
@@ -520,20 +532,7 @@ fn dashboard_drives_a_running_study_in_a_real_browser() {
     while page_front(&b) != api_front && t.elapsed() < Duration::from_secs(20) {
         std::thread::sleep(Duration::from_millis(200));
     }
-    let shown = page_front(&b);
-    r.check(shown == api_front, || {
-        format!("the page's front points {shown:?} are not the API's front {api_front:?}")
-    });
-    r.check(
-        b.query_count("svg#front a.point.front") == api_front.len(),
-        || {
-            format!(
-                "{} a.point.front for a front of {}",
-                b.query_count("svg#front a.point.front"),
-                api_front.len()
-            )
-        },
-    );
+    check_front(&mut r, &b, &api_front, "the API's front");
     let others: BTreeSet<String> = b
         .query_attrs("svg#front a.point.other", "data-candidate")
         .into_iter()
@@ -976,20 +975,7 @@ fn read_only_dashboard_serves_a_local_database() {
     r.console(&mut b, &[]);
 
     b.goto(&format!("{base}/studies/{id}"));
-    let shown = page_front(&b);
-    r.check(shown == want_front, || {
-        format!("the page's front {shown:?} is not `pareto export`'s {want_front:?}")
-    });
-    r.check(
-        b.query_count("svg#front a.point.front") == want_front.len(),
-        || {
-            format!(
-                "{} a.point.front for a front of {}",
-                b.query_count("svg#front a.point.front"),
-                want_front.len()
-            )
-        },
-    );
+    check_front(&mut r, &b, &want_front, "`pareto export`'s front");
     r.check(b.query_count("form#cancel, #cancel-study") == 0, || {
         "the read-only study page has a cancel form".to_string()
     });

@@ -25,9 +25,9 @@ pub struct Viewer {
 
 impl Viewer {
     /// Whether this viewer may see a study owned by `owner` (`None`: a study from before
-    /// owners were recorded, an admin's only). The API's rule (`flyby_server::User::may_see`).
+    /// owners were recorded, an admin's only): [`flyby_api::may_see`].
     pub fn may_see(&self, owner: Option<&str>) -> bool {
-        self.admin || owner == Some(self.name.as_str())
+        flyby_api::may_see(&self.name, self.admin, owner)
     }
 }
 

@@ -713,14 +713,7 @@ impl CandidateData {
     pub(crate) async fn load(store: &Store, study: i64, id: i64) -> Result<CandidateData, StudyError> {
         let info = flyby_study::report::candidate(store, id).await?;
         let (study_row, file) = flyby_study::load_study(store, study).await?;
-        let objectives = file
-            .objectives
-            .iter()
-            .map(|(k, d)| flyby_api::ObjectiveInfo {
-                name: k.name().to_string(),
-                direction: d.name().to_string(),
-            })
-            .collect();
+        let objectives = flyby_study::report::objectives_of(&file);
         let metrics = store
             .training_metrics(id)
             .await?

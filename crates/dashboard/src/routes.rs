@@ -407,17 +407,7 @@ async fn export(d: &Dash, headers: &HeaderMap, raw: &str, csv: bool) -> Response
             } else {
                 (p.to_json_text(), "application/json", "json")
             };
-            let disposition = format!("attachment; filename=\"study-{id}-pareto.{ext}\"");
-            secured(
-                (
-                    [
-                        (CONTENT_TYPE, kind.to_string()),
-                        (CONTENT_DISPOSITION, disposition),
-                    ],
-                    body,
-                )
-                    .into_response(),
-            )
+            download(kind, &format!("study-{id}-pareto.{ext}"), body.into_bytes(), None)
         }
         Err(e) => failed(&ctx, e),
     }
@@ -455,30 +445,30 @@ async fn policy(State(d): St, headers: HeaderMap, Path(raw): Path<String>) -> Re
     }
     match flyby_study::report::policy(&d.store, id).await {
         Ok(bytes) => {
-            let sha = flyby_rl_sha(&bytes);
-            let mut r = (
-                [
-                    (CONTENT_TYPE, "application/octet-stream".to_string()),
-                    (
-                        CONTENT_DISPOSITION,
-                        format!("attachment; filename=\"candidate-{id}-policy.safetensors\""),
-                    ),
-                ],
+            let sha = flyby_rl::file_sha256(&bytes);
+            download(
+                "application/octet-stream",
+                &format!("candidate-{id}-policy.safetensors"),
                 bytes,
+                Some(&sha),
             )
-                .into_response();
-            if let Ok(v) = HeaderValue::from_str(&sha) {
-                r.headers_mut().insert("x-flyby-sha256", v);
-            }
-            secured(r)
         }
         Err(e) => failed(&ctx, e),
     }
 }
 
-fn flyby_rl_sha(bytes: &[u8]) -> String {
-    use sha2::{Digest, Sha256};
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+/// A file to save: its type, name and bytes, and its SHA-256 in `x-flyby-sha256` (as `/v1`
+/// sends a policy).
+fn download(kind: &'static str, filename: &str, body: Vec<u8>, sha256: Option<&str>) -> Response {
+    let mut r = ([(CONTENT_TYPE, kind)], body).into_response();
+    let h = r.headers_mut();
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{filename}\"")) {
+        h.insert(CONTENT_DISPOSITION, v);
+    }
+    if let Some(v) = sha256.and_then(|s| HeaderValue::from_str(s).ok()) {
+        h.insert("x-flyby-sha256", v);
+    }
+    secured(r)
 }
 
 async fn workers(State(d): St, headers: HeaderMap) -> Response {
@@ -506,41 +496,34 @@ async fn workers(State(d): St, headers: HeaderMap) -> Response {
 /// `{"stamp": "..."}`: changes whenever the page it is asked for would (`?study=ID`: that
 /// study's; else any study's). One aggregate query: the live pages poll it each second.
 async fn live(State(d): St, headers: HeaderMap, Query(q): Query<HashMap<String, String>>) -> Response {
-    let json = |status: StatusCode, v: serde_json::Value| secured((status, axum::Json(v)).into_response());
+    use flyby_api::{ApiError, ErrorBody, ErrorCode};
+    let refuse = |e: ApiError| {
+        let status = StatusCode::from_u16(e.code.status()).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
+        secured((status, axum::Json(ErrorBody { error: e })).into_response())
+    };
     let Some(s) = d.sessions.of(&headers) else {
-        return json(
-            StatusCode::UNAUTHORIZED,
-            serde_json::json!({"error": {"code": "unauthorized", "message": "log in first"}}),
-        );
+        return refuse(ApiError::new(ErrorCode::Unauthorized, "log in first"));
     };
     let ctx = d.ctx(s);
-    let study = match q.get("study") {
-        Some(raw) => match id_of(raw) {
-            Some(id) => {
-                if d.visible_study(&ctx, id).await.is_err() {
-                    return json(
-                        StatusCode::NOT_FOUND,
-                        serde_json::json!({"error": {"code": "not_found", "message": format!("no study {id}")}}),
-                    );
-                }
-                Some(id)
-            }
-            None => {
-                return json(
-                    StatusCode::UNPROCESSABLE_ENTITY,
-                    serde_json::json!({"error": {"code": "invalid_value", "field": "study",
-                        "message": "`study`: must be an integer >= 1"}}),
-                );
-            }
-        },
+    let study = match q.get("study").map(|raw| id_of(raw)) {
         None => None,
+        Some(None) => return refuse(ApiError::invalid("study", "must be an integer >= 1")),
+        Some(Some(id)) => {
+            if d.visible_study(&ctx, id).await.is_err() {
+                return refuse(ApiError::new(ErrorCode::NotFound, format!("no study {id}")));
+            }
+            Some(id)
+        }
     };
     match d.store.change_stamp(study).await {
-        Ok(stamp) => json(StatusCode::OK, serde_json::json!({ "stamp": stamp })),
-        Err(e) => json(
-            StatusCode::SERVICE_UNAVAILABLE,
-            serde_json::json!({"error": {"code": "unavailable", "message": e.to_string()}}),
-        ),
+        Ok(stamp) => secured(axum::Json(serde_json::json!({ "stamp": stamp })).into_response()),
+        Err(e) => {
+            tracing::warn!("dashboard: change stamp: {e}");
+            refuse(ApiError::new(
+                ErrorCode::Unavailable,
+                "the database is busy; retry",
+            ))
+        }
     }
 }
 

@@ -36,7 +36,7 @@ impl User {
     /// Whether this user may see (and cancel) a study owned by `owner` (`None`: a study from
     /// before owners were recorded, an admin's only).
     pub fn may_see(&self, owner: Option<&str>) -> bool {
-        self.admin || owner == Some(&*self.name)
+        flyby_api::may_see(&self.name, self.admin, owner)
     }
 }
 

@@ -295,7 +295,8 @@ fn infos(study: &flyby_codesign::Study, rows: Vec<CandidateRow>) -> Vec<Candidat
         .collect()
 }
 
-fn objectives_of(study: &flyby_codesign::Study) -> Vec<ObjectiveInfo> {
+/// The study's objectives and their goals, as reports name them.
+pub fn objectives_of(study: &flyby_codesign::Study) -> Vec<ObjectiveInfo> {
     study
         .objectives
         .iter()
