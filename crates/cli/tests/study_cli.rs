@@ -125,7 +125,8 @@ fn sigkill_mid_generation_then_resume_gives_the_same_front() {
     );
 
     // Every candidate evaluated exactly once: 8 rows, one policy for each evaluated one, and no
-    // completed job claimed more than twice (the killed one: once before, once after).
+    // job claimed more than once per run: the run was killed twice, so a job in training at
+    // both kills was claimed before each kill and once after, three times.
     let rt = tokio::runtime::Runtime::new().unwrap();
     rt.block_on(async {
         let store = flyby_store::Store::open(&d.join("cut.db")).await.unwrap();
@@ -140,7 +141,7 @@ fn sigkill_mid_generation_then_resume_gives_the_same_front() {
                 r.status == flyby_store::CandidateStatus::Evaluated,
                 "{r:?}"
             );
-            assert!(r.attempt.unwrap_or(0) <= 2, "{r:?}");
+            assert!(r.attempt.unwrap_or(0) <= 3, "{r:?}");
         }
     });
 
