@@ -62,6 +62,9 @@ pub enum EvoError {
         "result for candidate {id}: never asked in the current generation (rule: tell only ids returned by ask and not yet told)"
     )]
     UnknownCandidate { id: u64 },
+    /// A result's fidelity outside (0, 1].
+    #[error("result for candidate {id}: fidelity {value} (rule: in (0, 1], 1 for a complete evaluation)")]
+    Fidelity { id: u64, value: f64 },
     /// `tell` got two results for one candidate (in one call or across calls).
     #[error("result for candidate {id}: told twice (rule: one result per candidate)")]
     DuplicateResult { id: u64 },

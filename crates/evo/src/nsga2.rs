@@ -11,8 +11,8 @@
 use std::collections::HashSet;
 use std::hash::{BuildHasherDefault, Hasher};
 
-use rand::Rng;
 use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::EvoError;
@@ -234,6 +234,20 @@ pub enum Outcome {
 pub struct EvalResult {
     pub id: u64,
     pub outcome: Outcome,
+    /// How fully the candidate was evaluated, in (0, 1]: 1 for a complete evaluation, less for
+    /// one stopped early (a candidate raced out at a lower rung, [`Nsga2::race`]). Selection
+    /// compares candidates at equal fidelity by Pareto dominance and ranks a feasible one of
+    /// higher fidelity before every feasible one of lower fidelity.
+    #[serde(default = "full_fidelity", skip_serializing_if = "is_full_fidelity")]
+    pub fidelity: f64,
+}
+
+fn full_fidelity() -> f64 {
+    1.0
+}
+
+fn is_full_fidelity(f: &f64) -> bool {
+    *f == 1.0
 }
 
 impl EvalResult {
@@ -245,6 +259,7 @@ impl EvalResult {
                 objectives,
                 constraints: Vec::new(),
             },
+            fidelity: 1.0,
         }
     }
 
@@ -256,6 +271,7 @@ impl EvalResult {
                 objectives,
                 constraints,
             },
+            fidelity: 1.0,
         }
     }
 
@@ -266,7 +282,14 @@ impl EvalResult {
             outcome: Outcome::Failed {
                 reason: reason.into(),
             },
+            fidelity: 1.0,
         }
+    }
+
+    /// The same result at evaluation fidelity `fidelity` (in (0, 1]; see [`EvalResult::fidelity`]).
+    pub fn with_fidelity(mut self, fidelity: f64) -> Self {
+        self.fidelity = fidelity;
+        self
     }
 }
 
@@ -288,6 +311,9 @@ pub struct Individual {
     pub rank: usize,
     /// Crowding distance within its front ([`BOUNDARY_CROWDING`] at the extremes, 0 if infeasible).
     pub crowding: f64,
+    /// Evaluation fidelity as told ([`EvalResult::fidelity`]; 1 for a complete evaluation).
+    #[serde(default = "full_fidelity", skip_serializing_if = "is_full_fidelity")]
+    pub fidelity: f64,
 }
 
 impl Individual {
@@ -513,6 +539,7 @@ impl Nsga2 {
                 failure: None,
                 rank: 0,
                 crowding: 0.0,
+                fidelity: r.fidelity,
             };
             match r.outcome {
                 Outcome::Evaluated {
@@ -544,6 +571,12 @@ impl Nsga2 {
 
     fn check_outcome(&self, r: &EvalResult) -> Result<(), EvoError> {
         let id = r.id;
+        if !(r.fidelity > 0.0 && r.fidelity <= 1.0) {
+            return Err(EvoError::Fidelity {
+                id,
+                value: r.fidelity,
+            });
+        }
         if let Outcome::Evaluated {
             objectives,
             constraints,
@@ -575,22 +608,8 @@ impl Nsga2 {
         Ok(())
     }
 
-    /// Objective vectors of `inds` in minimisation form (maximised objectives negated), flat,
-    /// one row of `n_objectives` per individual (zeros for a failure).
     fn min_forms(&self, inds: &[Individual]) -> Vec<f64> {
-        let senses = &self.s.spec.objectives;
-        let mut out = Vec::with_capacity(inds.len() * senses.len());
-        for ind in inds {
-            match &ind.objectives {
-                Some(f) => out.extend(
-                    f.iter()
-                        .zip(senses)
-                        .map(|(&v, s)| if *s == Sense::Maximize { -v } else { v }),
-                ),
-                None => out.extend(std::iter::repeat_n(0.0, senses.len())),
-            }
-        }
-        out
+        min_forms(&self.s.spec.objectives, inds)
     }
 
     /// Selection over population + batch, then breed the next batch.
@@ -609,57 +628,66 @@ impl Nsga2 {
     /// non-dominated rank, the split front by crowding distance (ties broken at random); remaining
     /// places go to infeasible candidates by increasing total violation, failures last.
     fn survive(&mut self, merged: Vec<Individual>, n_survive: usize) -> Vec<Individual> {
-        let (mut feasible, mut infeasible): (Vec<Individual>, Vec<Individual>) =
-            merged.into_iter().partition(Individual::is_feasible);
-        let mut survivors = Vec::with_capacity(n_survive);
-        let flat = self.min_forms(&feasible);
-        let refs: Vec<&[f64]> = flat.chunks_exact(self.s.spec.objectives.len()).collect();
-        let fronts = non_dominated_sort(&refs, n_survive);
-        let n_fronts = fronts.len();
-        let mut take: Vec<(usize, usize, f64)> = Vec::with_capacity(n_survive); // (index, rank, crowding)
-        for (k, front) in fronts.iter().enumerate() {
-            if take.len() >= n_survive {
-                break;
+        survive(&self.s.spec.objectives, merged, n_survive, &mut self.s.rng.0)
+    }
+
+    /// Multi-objective racing within the current batch: of `results` (handed-out candidates of
+    /// this batch, each told at the same rung), the ids of the `keep` best by the selection
+    /// NSGA-II itself uses ([`Nsga2::tell`]'s environmental selection: feasible first by
+    /// non-dominated rank and crowding, then infeasible by violation, failures last), best
+    /// first. Ties in crowding are broken by a random stream drawn from the study's seed, the
+    /// generation and `salt` (the rung), not the optimizer's own, so racing changes nothing
+    /// NSGA-II draws later and the same inputs give the same answer after a restart. Nothing
+    /// is told: the results are told later, once, at the fidelity each candidate reached.
+    pub fn race(&self, results: &[EvalResult], keep: usize, salt: u64) -> Result<Vec<u64>, EvoError> {
+        let first_id = self.s.batch.first().map_or(self.s.next_id, |c| c.id);
+        let mut seen = FxSet::default();
+        let mut inds = Vec::with_capacity(results.len());
+        for r in results {
+            let slot =
+                r.id.checked_sub(first_id)
+                    .map(|d| d as usize)
+                    .filter(|&d| d < self.s.handed_out)
+                    .ok_or(EvoError::UnknownCandidate { id: r.id })?;
+            if !seen.insert(r.id) {
+                return Err(EvoError::DuplicateResult { id: r.id });
             }
-            let pts: Vec<&[f64]> = front.iter().map(|&i| refs[i]).collect();
-            let cd = crowding_distance(&pts);
-            let room = n_survive - take.len();
-            if front.len() <= room {
-                take.extend(front.iter().zip(&cd).map(|(&i, &c)| (i, k, c)));
-            } else {
-                let mut order: Vec<usize> = (0..front.len()).collect();
-                order.shuffle(&mut self.s.rng.0);
-                order.sort_by(|&a, &b| cd[b].total_cmp(&cd[a]));
-                take.extend(order[..room].iter().map(|&j| (front[j], k, cd[j])));
-            }
-        }
-        let mut slots: Vec<Option<Individual>> = feasible.drain(..).map(Some).collect();
-        for (i, rank, cd) in take {
-            let mut ind = slots[i].take().expect("each index once");
-            ind.rank = rank;
-            ind.crowding = if cd.is_finite() { cd } else { BOUNDARY_CROWDING };
-            survivors.push(ind);
-        }
-        if survivors.len() < n_survive {
-            infeasible.sort_by(|a, b| {
-                let (fa, va) = a.infeasibility();
-                let (fb, vb) = b.infeasibility();
-                fa.cmp(&fb).then(va.total_cmp(&vb))
-            });
-            let mut rank = n_fronts;
-            let mut last: Option<(bool, f64)> = None;
-            for mut ind in infeasible.into_iter().take(n_survive - survivors.len()) {
-                let key = ind.infeasibility();
-                if last.is_some_and(|l| l != key) {
-                    rank += 1;
+            self.check_outcome(r)?;
+            let cand = &self.s.batch[slot];
+            let mut ind = Individual {
+                id: cand.id,
+                generation: cand.generation,
+                x: cand.x.clone(),
+                objectives: None,
+                constraints: Vec::new(),
+                violation: 0.0,
+                failure: None,
+                rank: 0,
+                crowding: 0.0,
+                // one rung: every result compares at the same fidelity
+                fidelity: 1.0,
+            };
+            match &r.outcome {
+                Outcome::Evaluated {
+                    objectives,
+                    constraints,
+                } => {
+                    ind.violation = constraints.iter().map(|g| g.max(0.0)).sum();
+                    ind.objectives = Some(objectives.clone());
+                    ind.constraints = constraints.clone();
                 }
-                last = Some(key);
-                ind.rank = rank;
-                ind.crowding = 0.0;
-                survivors.push(ind);
+                Outcome::Failed { reason } => ind.failure = Some(reason.clone()),
             }
+            inds.push(ind);
         }
-        survivors
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+            self.s.seed ^ self.s.generation.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ salt.rotate_left(32),
+        );
+        let keep = keep.min(inds.len());
+        Ok(survive(&self.s.spec.objectives, inds, keep, &mut rng)
+            .into_iter()
+            .map(|i| i.id)
+            .collect())
     }
 
     fn install_batch(&mut self, xs: Vec<(Vec<f64>, Vec<u64>)>) {
@@ -741,6 +769,9 @@ impl Nsga2 {
             } else {
                 coin(&mut self.s.rng)
             };
+        }
+        if ia.fidelity != ib.fidelity {
+            return if ia.fidelity > ib.fidelity { a } else { b };
         }
         match dominance(f[a], f[b]) {
             Dominance::Dominates => return a,
@@ -878,6 +909,12 @@ impl Nsga2 {
                     ind.id
                 )));
             }
+            if !(ind.fidelity > 0.0 && ind.fidelity <= 1.0) {
+                return Err(EvoError::CorruptState(format!(
+                    "individual {}: fidelity {} (rule: in (0, 1])",
+                    ind.id, ind.fidelity
+                )));
+            }
             if ind.crowding.is_nan() || ind.crowding < 0.0 || ind.id >= s.next_id {
                 return Err(EvoError::CorruptState(format!(
                     "individual {}: crowding {} or id out of range (rule: crowding >= 0, id < next_id)",
@@ -918,4 +955,102 @@ impl Nsga2 {
         }
         Ok(())
     }
+}
+
+/// Elitist environmental selection with Deb's feasibility rules: feasible candidates by
+/// fidelity (a higher one first, [`EvalResult::fidelity`]), then by non-dominated rank within
+/// their fidelity, the split front by crowding distance (ties broken at random from `rng`);
+/// remaining places go to infeasible candidates by increasing total violation, failures last.
+/// Ranks count on across fidelities: a feasible candidate of lower fidelity ranks after every
+/// feasible one of higher fidelity.
+fn survive(
+    senses: &[Sense],
+    merged: Vec<Individual>,
+    n_survive: usize,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Vec<Individual> {
+    let (feasible, mut infeasible): (Vec<Individual>, Vec<Individual>) =
+        merged.into_iter().partition(Individual::is_feasible);
+    let mut survivors = Vec::with_capacity(n_survive);
+    // fidelity tiers, highest first (a stable sort keeps the given order within a tier)
+    let mut feasible = feasible;
+    feasible.sort_by(|a, b| b.fidelity.total_cmp(&a.fidelity));
+    let mut rank_base = 0;
+    let mut start = 0;
+    while start < feasible.len() && survivors.len() < n_survive {
+        let tier_fid = feasible[start].fidelity;
+        let end = start
+            + feasible[start..]
+                .iter()
+                .take_while(|i| i.fidelity == tier_fid)
+                .count();
+        let tier: Vec<Individual> = feasible[start..end].to_vec();
+        start = end;
+        let flat = min_forms(senses, &tier);
+        let refs: Vec<&[f64]> = flat.chunks_exact(senses.len()).collect();
+        let room_total = n_survive - survivors.len();
+        let fronts = non_dominated_sort(&refs, room_total);
+        let mut take: Vec<(usize, usize, f64)> = Vec::with_capacity(room_total); // (index, rank, crowding)
+        for (k, front) in fronts.iter().enumerate() {
+            if take.len() >= room_total {
+                break;
+            }
+            let pts: Vec<&[f64]> = front.iter().map(|&i| refs[i]).collect();
+            let cd = crowding_distance(&pts);
+            let room = room_total - take.len();
+            if front.len() <= room {
+                take.extend(front.iter().zip(&cd).map(|(&i, &c)| (i, rank_base + k, c)));
+            } else {
+                let mut order: Vec<usize> = (0..front.len()).collect();
+                order.shuffle(rng);
+                order.sort_by(|&a, &b| cd[b].total_cmp(&cd[a]));
+                take.extend(order[..room].iter().map(|&j| (front[j], rank_base + k, cd[j])));
+            }
+        }
+        rank_base += fronts.len();
+        let mut slots: Vec<Option<Individual>> = tier.into_iter().map(Some).collect();
+        for (i, rank, cd) in take {
+            let mut ind = slots[i].take().expect("each index once");
+            ind.rank = rank;
+            ind.crowding = if cd.is_finite() { cd } else { BOUNDARY_CROWDING };
+            survivors.push(ind);
+        }
+    }
+    if survivors.len() < n_survive {
+        infeasible.sort_by(|a, b| {
+            let (fa, va) = a.infeasibility();
+            let (fb, vb) = b.infeasibility();
+            fa.cmp(&fb).then(va.total_cmp(&vb))
+        });
+        let mut rank = rank_base;
+        let mut last: Option<(bool, f64)> = None;
+        for mut ind in infeasible.into_iter().take(n_survive - survivors.len()) {
+            let key = ind.infeasibility();
+            if last.is_some_and(|l| l != key) {
+                rank += 1;
+            }
+            last = Some(key);
+            ind.rank = rank;
+            ind.crowding = 0.0;
+            survivors.push(ind);
+        }
+    }
+    survivors
+}
+
+/// Objective vectors of `inds` in minimisation form (maximised objectives negated), flat,
+/// one row of `senses.len()` per individual (zeros for a failure).
+fn min_forms(senses: &[Sense], inds: &[Individual]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(inds.len() * senses.len());
+    for ind in inds {
+        match &ind.objectives {
+            Some(f) => out.extend(
+                f.iter()
+                    .zip(senses)
+                    .map(|(&v, s)| if *s == Sense::Maximize { -v } else { v }),
+            ),
+            None => out.extend(std::iter::repeat_n(0.0, senses.len())),
+        }
+    }
+    out
 }

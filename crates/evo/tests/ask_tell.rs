@@ -522,3 +522,114 @@ fn children_name_the_population_members_they_were_bred_from() {
             .all(|c| c.parents.len() == 2 && c.parents.iter().all(|i| ids.contains(i)))
     );
 }
+
+/// Racing within a batch: the kept candidates are the batch's best by NSGA-II's own
+/// selection, checked against the indicators' independent non-dominated filter on a
+/// constrained problem (BNH), feasible first.
+#[test]
+fn racing_keeps_the_non_dominated_feasible_candidates_and_changes_nothing() {
+    let p = problems::by_name("bnh").unwrap();
+    let mut opt = Nsga2::new(p.spec(), small(), 7).unwrap();
+    step(&mut opt, p.as_ref(), 2);
+    let batch = opt.ask(usize::MAX);
+    let results: Vec<EvalResult> = batch.iter().map(|c| evaluate(p.as_ref(), c)).collect();
+    let before = json(&opt);
+    // the independent answer: the non-dominated set among the feasible results
+    let feasible: Vec<(u64, Vec<f64>)> = results
+        .iter()
+        .filter_map(|r| match &r.outcome {
+            Outcome::Evaluated {
+                objectives,
+                constraints,
+            } if constraints.iter().all(|g| *g <= 0.0) => Some((r.id, objectives.clone())),
+            _ => None,
+        })
+        .collect();
+    let points: Vec<Vec<f64>> = feasible.iter().map(|f| f.1.clone()).collect();
+    let front = flyby_evo::non_dominated(&points);
+    let front_ids: std::collections::BTreeSet<u64> = front.iter().map(|&i| feasible[i].0).collect();
+    assert!(!front_ids.is_empty() && front_ids.len() < results.len());
+    let k = front_ids.len();
+    let kept = opt.race(&results, k, 0).unwrap();
+    assert_eq!(
+        kept.iter().copied().collect::<std::collections::BTreeSet<u64>>(),
+        front_ids
+    );
+    // one more place goes to a feasible candidate before any infeasible one
+    let infeasible: Vec<u64> = results
+        .iter()
+        .filter(|r| !feasible.iter().any(|f| f.0 == r.id))
+        .map(|r| r.id)
+        .collect();
+    if feasible.len() > k {
+        let more = opt.race(&results, k + 1, 0).unwrap();
+        assert!(!infeasible.contains(more.last().unwrap()));
+    }
+    // a pure function of the state and its inputs; the optimizer is untouched
+    assert_eq!(opt.race(&results, k, 0).unwrap(), kept);
+    assert_eq!(json(&opt), before);
+    // only this batch's handed-out candidates, each once
+    let mut twice = results.clone();
+    twice.push(results[0].clone());
+    assert!(matches!(
+        opt.race(&twice, 2, 0),
+        Err(EvoError::DuplicateResult { .. })
+    ));
+    let stranger = EvalResult::objectives(opt.pending()[0].id + 10_000, vec![0.0, 0.0]);
+    assert!(matches!(
+        opt.race(&[stranger], 1, 0),
+        Err(EvoError::UnknownCandidate { .. })
+    ));
+}
+
+/// Mixed fidelities: candidates told at a lower fidelity rank after every feasible candidate
+/// told at full fidelity, even when their objectives dominate; at equal fidelity Pareto
+/// dominance decides. Fidelity outside (0, 1] is refused, and an unraced study's state names
+/// no fidelity at all.
+#[test]
+fn lower_fidelity_ranks_after_full_fidelity_and_bad_fidelity_is_refused() {
+    let p = zdt1();
+    let cfg = Nsga2Config {
+        population: 12,
+        ..Default::default()
+    };
+    let mut opt = Nsga2::new(p.spec(), cfg.clone(), 3).unwrap();
+    step(&mut opt, p.as_ref(), 1);
+    assert!(
+        !json(&opt).contains("fidelity"),
+        "a study without racing stores no fidelity"
+    );
+    let batch = opt.ask(usize::MAX);
+    let bad = EvalResult::objectives(batch[0].id, vec![0.5, 0.5]).with_fidelity(0.0);
+    assert!(matches!(opt.tell(vec![bad]), Err(EvoError::Fidelity { .. })));
+    // half the batch at fidelity 0.25 with objectives better than anything (near the origin)
+    let results: Vec<EvalResult> = batch
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            if i % 2 == 0 {
+                EvalResult::objectives(c.id, vec![0.001 * i as f64, 0.001 * (20 - i) as f64])
+                    .with_fidelity(0.25)
+            } else {
+                evaluate(p.as_ref(), c)
+            }
+        })
+        .collect();
+    opt.tell(results).unwrap();
+    let pop = opt.population();
+    let worst_full = pop
+        .iter()
+        .filter(|i| i.fidelity == 1.0)
+        .map(|i| i.rank)
+        .max()
+        .unwrap();
+    let low: Vec<_> = pop.iter().filter(|i| i.fidelity < 1.0).collect();
+    // 12 full-fidelity (the last population) + 6 new: the low-fidelity ones do not survive
+    // ahead of any full-fidelity one
+    assert!(low.iter().all(|i| i.rank > worst_full));
+    assert_eq!(pop.iter().filter(|i| i.fidelity == 1.0).count(), 12);
+    // the state round-trips with the fidelities it holds
+    let saved = json(&opt);
+    let back: Nsga2 = serde_json::from_str(&saved).unwrap();
+    assert_eq!(json(&back), saved);
+}
