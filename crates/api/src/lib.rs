@@ -13,7 +13,7 @@ mod wire;
 pub use error::{ApiError, ErrorBody, ErrorCode};
 pub use report::{
     CandidateInfo, CandidateList, FailureCount, FrontMember, GenerationInfo, GenerationList, InheritedFrom,
-    ObjectiveInfo, ParetoExport, StudyLine, StudyList, StudyShow, StudyStatus,
+    ObjectiveInfo, ParetoExport, RacingInfo, StudyLine, StudyList, StudyShow, StudyStatus,
 };
 pub use wire::{
     Backend, CancelResponse, ClaimRequest, CompleteRequest, CompleteResponse, DEFAULT_PAGE_LIMIT,

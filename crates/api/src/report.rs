@@ -112,11 +112,23 @@ pub struct StudyShow {
     /// Candidates whose training starts from a relative's policy.
     #[serde(default)]
     pub inherited: usize,
+    /// The study's race within each generation (`[training] racing`): the budget shares of
+    /// its rungs, the last (1) the full budget, and the share kept at each; null: no race.
+    #[serde(default)]
+    pub racing: Option<RacingInfo>,
     pub generation_log: Vec<GenerationInfo>,
     /// Best value of each objective over the feasible results so far.
     pub best: BTreeMap<String, f64>,
     pub created_at: i64,
     pub updated_at: i64,
+}
+
+/// `[training] racing` as reports give it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RacingInfo {
+    /// Budget shares of the rungs, strictly increasing, the last 1.
+    pub rungs: Vec<f64>,
+    pub keep: f64,
 }
 
 /// One reason candidates failed, and how many gave it.
@@ -185,10 +197,19 @@ pub struct CandidateInfo {
     /// its generation was bred); null: trained from scratch.
     #[serde(default)]
     pub inherited_from: Option<InheritedFrom>,
-    /// Environment steps its training used, over all its training seeds; null before a
-    /// result.
+    /// Environment steps its training used, over all its training seeds and rungs; null
+    /// before a result.
     #[serde(default)]
     pub env_steps: Option<u64>,
+    /// Share of its training budget the stored result was measured at: 1 for a whole
+    /// budget, less for a candidate raced out at an earlier rung (`[training] racing`); null
+    /// before a result.
+    #[serde(default)]
+    pub fidelity: Option<f64>,
+    /// The race rung of the stored result (0 = first), or, while queued or training, of the
+    /// job; null when the study does not race.
+    #[serde(default)]
+    pub rung: Option<u32>,
     /// The trained controller's success rate on the held-out episodes (mean over its training
     /// seeds); null when not trained.
     #[serde(default)]

@@ -657,3 +657,93 @@ fn a_remote_gpu_worker_trains_each_generation_as_one_cohort_like_the_local_run()
         );
     }
 }
+
+/// Racing with warm starts on the GPU: each rung of a generation trains as one cohort (fresh
+/// and warm-started agents with their own budgets side by side), rung by rung; checked
+/// against the CPU path on the same study: generation 0 (the same genomes on both) trains
+/// the same rung-0 budgets, the same number of candidates trains on, and every kept
+/// candidate's cost is its two rungs'.
+#[test]
+fn a_raced_study_with_warm_starts_trains_rung_by_rung_as_cohorts_on_the_gpu() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let study = TinyStudy {
+        generations: 2,
+        steps: 2048,
+        training_seeds: Some(1),
+        eval_every: None,
+        episodes: 8,
+        inherit: Some("parent"),
+        racing: Some("{ rungs = [0.5], keep = 0.5 }"),
+        ..TinyStudy::new("tiny-gpu-race")
+    }
+    .toml();
+    std::fs::write(d.join("race.toml"), study).unwrap();
+    let run = |db: &str, gpu: bool| {
+        let mut args = vec!["study", "run", "race.toml", "--db", db, "--json"];
+        if gpu {
+            args.extend(["--backend", "gpu", "--gpu-adapter", "lavapipe"]);
+        }
+        let out = command(d, &args)
+            .env("FLYBY_LOG", "flyby_worker=info")
+            .output()
+            .unwrap();
+        let done = ok_json("flyby study run (race)", &out);
+        assert_eq!(done["status"], "completed", "{done}");
+        text(&out.stderr)
+    };
+    let log = run("gpu.db", true);
+    run("cpu.db", false);
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (gpu, cpu) = rt.block_on(async {
+        let mut out = Vec::new();
+        for db in ["gpu.db", "cpu.db"] {
+            let store = flyby_store::Store::open(&d.join(db)).await.unwrap();
+            let mut rows = Vec::new();
+            for r in store.candidates(1, None).await.unwrap() {
+                let rungs = store.rung_results(r.id).await.unwrap();
+                rows.push((r, rungs));
+            }
+            out.push(rows);
+        }
+        (out.remove(0), out.remove(0))
+    });
+    let gen0 =
+        |rows: &[(flyby_store::CandidateRow, Vec<flyby_store::RungResultRow>)]| -> Vec<(u64, Option<u64>)> {
+            rows.iter()
+                .filter(|(r, _)| r.generation == 0)
+                .map(|(r, rungs)| (r.evo_id, rungs.first().and_then(|x| x.env_steps)))
+                .collect()
+        };
+    assert_eq!(gen0(&gpu), gen0(&cpu));
+    for rows in [&gpu, &cpu] {
+        let trained: Vec<_> = rows
+            .iter()
+            .filter(|(r, _)| r.generation == 0 && !r.status.as_str().eq("infeasible"))
+            .collect();
+        let kept = trained.iter().filter(|(_, rungs)| rungs.len() == 2).count();
+        assert_eq!(kept, trained.len().div_ceil(2));
+        for (r, rungs) in rows.iter() {
+            if r.status.as_str() == "evaluated" {
+                assert_eq!(
+                    r.env_steps,
+                    Some(rungs.iter().map(|x| x.env_steps.unwrap()).sum()),
+                    "{r:?}"
+                );
+                assert_eq!(
+                    r.fidelity,
+                    Some(if rungs.len() == 2 { 1.0 } else { 0.5 }),
+                    "{r:?}"
+                );
+            }
+        }
+    }
+    // every rung of every generation as one cohort: one cohort line per rung at least
+    let cohorts = log.matches("as one cohort on the GPU").count();
+    assert!(cohorts >= 4, "{cohorts} cohorts:\n{log}");
+    assert!(
+        gpu.iter().any(|(r, _)| r.inherited_from.is_some()),
+        "no warm start on the GPU"
+    );
+}

@@ -37,13 +37,15 @@ use common::{
 use serde_json::{Value, json};
 
 /// The tiny study of these tests: 6 candidates a generation, narrower genes; children start
-/// from their nearer parent's policy.
+/// from their nearer parent's policy, and each generation races (half the budget, then the
+/// better half trains on), so every test here also checks a race through the server.
 fn tiny() -> TinyStudy {
     TinyStudy {
         population: 6,
         arm_length_m: (0.22, 0.32),
         battery: Some((0, 2)),
         inherit: Some("parent"),
+        racing: Some("{ rungs = [0.5], keep = 0.5 }"),
         ..TinyStudy::new("tiny-service")
     }
 }
@@ -84,12 +86,14 @@ fn local_reference() -> &'static (Value, Vec<String>) {
                     None => "-".to_string(),
                 };
                 format!(
-                    "{} {} {} {objectives} from {:?} {:?}",
+                    "{} {} {} {objectives} from {:?} {:?} at {:?} rung {:?}",
                     r.evo_id,
                     serde_json::to_string(&genome).unwrap(),
                     r.status,
                     r.inherited_from,
-                    r.env_steps
+                    r.env_steps,
+                    r.fidelity,
+                    r.rung.map(u64::from)
                 )
             })
             .collect();
@@ -111,13 +115,15 @@ fn candidate_keys(list: &Value) -> Vec<String> {
                 serde_json::to_string(&c["objectives"]).unwrap()
             };
             format!(
-                "{} {} {} {} from {:?} {:?}",
+                "{} {} {} {} from {:?} {:?} at {:?} rung {:?}",
                 c["evo_id"],
                 serde_json::to_string(&c["genome"]).unwrap(),
                 c["status"].as_str().unwrap(),
                 objectives,
                 c["inherited_from"]["candidate"].as_i64(),
-                c["env_steps"].as_u64()
+                c["env_steps"].as_u64(),
+                c["fidelity"].as_f64(),
+                c["rung"].as_u64()
             )
         })
         .collect()
@@ -128,7 +134,8 @@ fn local_candidate_keys() -> Vec<String> {
 }
 
 /// Every candidate has a final state; each evaluated one exactly one accepted result (a done
-/// job, a policy); no job was claimed more than `max_attempt` times.
+/// job, a policy); no job was claimed more than `max_attempt` times at any rung (a race
+/// moving on bumps the attempt once).
 fn assert_complete_once(s: &Server, id: i64, max_attempt: u64) -> Value {
     let list = s.get(&format!("/v1/studies/{id}/candidates"));
     for c in list["candidates"].as_array().unwrap() {
@@ -136,7 +143,11 @@ fn assert_complete_once(s: &Server, id: i64, max_attempt: u64) -> Value {
             "evaluated" => {
                 assert_eq!(c["job_state"], "done", "{c}");
                 assert!(c["policy_id"].as_i64().is_some(), "{c}");
-                assert!(c["attempt"].as_u64().unwrap() <= max_attempt, "{c}");
+                let rung = c["rung"].as_u64().unwrap_or(0);
+                assert!(
+                    c["attempt"].as_u64().unwrap() <= max_attempt + rung * (max_attempt + 1),
+                    "{c}"
+                );
             }
             "infeasible" => assert!(c["job_state"].is_null(), "{c}"),
             other => panic!("candidate left {other}: {c}"),
@@ -344,7 +355,9 @@ fn a_killed_worker_loses_its_job_and_its_late_result_is_refused() {
         .unwrap()
         .clone();
     assert_eq!(taken["status"], "evaluated", "{taken}");
-    assert_eq!(taken["attempt"], 2, "{taken}");
+    // two claims at rung 0; a candidate kept in the race moves on (+1) and is claimed once more
+    let rung = taken["rung"].as_u64().unwrap();
+    assert_eq!(taken["attempt"].as_u64(), Some(2 + 2 * rung), "{taken}");
     assert_eq!(taken["completed_by"], "survivor", "{taken}");
     assert!(
         taken["last_error"]
@@ -591,16 +604,18 @@ fn a_result_finished_while_the_server_was_down_is_accepted_at_attempt_1() {
         .iter()
         .find(|c| c["id"] == cand)
         .unwrap();
+    let rung = c["rung"].as_u64().unwrap();
     assert_eq!(
-        (&c["status"], &c["attempt"], &c["charged_attempts"]),
-        (&json!("evaluated"), &json!(1), &json!(0)),
+        (&c["status"], c["attempt"].as_u64(), &c["charged_attempts"]),
+        (&json!("evaluated"), Some(1 + 2 * rung), &json!(0)),
         "{c}"
     );
-    // Nothing was trained twice.
+    // Nothing was trained twice: each rung of each candidate once.
     let log = w.log();
     for c in list["candidates"].as_array().unwrap() {
         let started = format!("job started: candidate {} ", c["id"]);
-        assert_eq!(log.matches(&started).count(), 1, "{started}:\n{log}");
+        let rungs = c["rung"].as_u64().map_or(0, |r| r + 1);
+        assert_eq!(log.matches(&started).count() as u64, rungs, "{started}:\n{log}");
     }
     assert!(
         !log.contains("lease lost") && !log.contains("result dropped"),
@@ -692,8 +707,10 @@ fn a_full_database_answers_unavailable_and_workers_deliver_once_there_is_room() 
     let list = assert_complete_once(&roomy, id, 1);
     let log = w.log();
     for c in list["candidates"].as_array().unwrap() {
+        // each rung of each candidate once
         let started = format!("job started: candidate {} ", c["id"]);
-        assert_eq!(log.matches(&started).count(), 1, "{started}:\n{log}");
+        let rungs = c["rung"].as_u64().map_or(0, |r| r + 1);
+        assert_eq!(log.matches(&started).count() as u64, rungs, "{started}:\n{log}");
         assert_eq!(c["completed_by"], "w", "{c}");
     }
     assert!(!log.contains("result dropped"), "{log}");

@@ -14,6 +14,234 @@ fn flyby(args: &[&str], dir: &Path) -> std::process::Output {
     common::flyby(dir, args)
 }
 
+/// Runs `flyby study run|resume` on `db` until `when` holds for `study show --json`, then
+/// kills it with SIGKILL; the show that held.
+fn kill_when(
+    d: &Path,
+    args: &[&str],
+    db: &str,
+    what: &str,
+    when: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let mut full: Vec<&str> = args.to_vec();
+    full.extend(["--db", db]);
+    let mut child = common::command(d, &full)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let mut seen = None;
+    while start.elapsed() < Duration::from_secs(300) {
+        std::thread::sleep(Duration::from_millis(30));
+        if !d.join(db).exists() {
+            continue;
+        }
+        let out = flyby(&["study", "candidates", "1", "--db", db, "--json"], d);
+        if !out.status.success() {
+            continue;
+        }
+        let list: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        if when(&list) {
+            seen = Some(list);
+            break;
+        }
+    }
+    child.kill().unwrap(); // SIGKILL (also on a timeout, so no process is left behind)
+    child.wait().unwrap();
+    seen.unwrap_or_else(|| panic!("the run never reached: {what}"))
+}
+
+/// Racing within a generation (with warm starts): killed once while generation 0's race is
+/// at its second rung and again while generation 1's inheriting children race, the resumed
+/// study gives the uninterrupted run's front, candidate for candidate (fidelity, rung, cost,
+/// objectives), with each rung's result stored once; the kept candidates are the rung's
+/// non-dominated ones.
+#[test]
+fn sigkill_mid_race_then_resume_gives_the_same_front_with_each_rung_trained_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    TinyStudy {
+        inherit: Some("parent"),
+        racing: Some("{ rungs = [0.5], keep = 0.5 }"),
+        steps: 8192,
+        ..TinyStudy::new("tiny-race")
+    }
+    .write(d, "race.toml");
+    let done = ok(&flyby(
+        &["study", "run", "race.toml", "--db", "ref.db", "--json"],
+        d,
+    ));
+    assert_eq!(done["status"], "completed");
+    assert_eq!(done["racing"]["rungs"], serde_json::json!([0.5, 1.0]));
+    let reference = ok(&flyby(
+        &["pareto", "export", "1", "--db", "ref.db", "--format", "json"],
+        d,
+    ));
+    assert!(!reference["front"].as_array().unwrap().is_empty());
+
+    let training = |c: &serde_json::Value| {
+        c["generation"] == 0
+            && c["rung"] == 1
+            && ["queued", "running"].contains(&c["status"].as_str().unwrap())
+    };
+    let at = kill_when(
+        d,
+        &["study", "run", "race.toml"],
+        "cut.db",
+        "generation 0 at rung 1",
+        |l| l["candidates"].as_array().unwrap().iter().any(training),
+    );
+    assert!(
+        at["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|c| c["generation"] == 0),
+        "{at}"
+    );
+    let again = kill_when(
+        d,
+        &["study", "resume", "1"],
+        "cut.db",
+        "generation 1 racing",
+        |l| {
+            l["candidates"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|c| c["generation"] == 1 && c["status"] == "evaluated")
+        },
+    );
+    assert!(
+        again["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c["generation"] == 1 && c["status"] != "evaluated" && c["status"] != "infeasible"),
+        "killed too late: {again}"
+    );
+    let resumed = ok(&flyby(&["study", "resume", "1", "--db", "cut.db", "--json"], d));
+    assert_eq!(resumed["status"], "completed");
+    let after = ok(&flyby(
+        &["pareto", "export", "1", "--db", "cut.db", "--format", "json"],
+        d,
+    ));
+    assert_eq!(front_key(&after), front_key(&reference));
+    let per = |db: &str| -> Vec<String> {
+        let l = ok(&flyby(&["study", "candidates", "1", "--db", db, "--json"], d));
+        l["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| {
+                format!(
+                    "{} {} {} {} {} {} {}",
+                    c["evo_id"],
+                    c["status"],
+                    c["objectives"],
+                    c["fidelity"],
+                    c["rung"],
+                    c["env_steps"],
+                    c["inherited_from"]["candidate"]
+                )
+            })
+            .collect()
+    };
+    assert_eq!(per("ref.db"), per("cut.db"));
+    let shown = |db: &str| ok(&flyby(&["study", "show", "1", "--db", db, "--json"], d));
+    assert_eq!(
+        shown("ref.db")["env_steps_total"],
+        shown("cut.db")["env_steps_total"]
+    );
+
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    rt.block_on(async {
+        let a = flyby_store::Store::open(&d.join("ref.db")).await.unwrap();
+        let b = flyby_store::Store::open(&d.join("cut.db")).await.unwrap();
+        let rows = b.candidates(1, None).await.unwrap();
+        let mut full_any = false;
+        for g in 0..2 {
+            let trained: Vec<_> = rows
+                .iter()
+                .filter(|r| r.generation == g && r.status == flyby_store::CandidateStatus::Evaluated)
+                .collect();
+            assert!(!trained.is_empty());
+            let mut kept = Vec::new();
+            let mut out = Vec::new();
+            for r in &trained {
+                let rungs = b.rung_results(r.id).await.unwrap();
+                // each rung once, in order, the same as the uninterrupted run's
+                let strip = |v: Vec<flyby_store::RungResultRow>| -> Vec<_> {
+                    v.into_iter()
+                        .map(|x| {
+                            (
+                                x.rung,
+                                x.fidelity,
+                                x.objectives_json,
+                                x.env_steps,
+                                x.policy_sha256,
+                            )
+                        })
+                        .collect()
+                };
+                let ref_row = a
+                    .candidates(1, Some(g))
+                    .await
+                    .unwrap()
+                    .into_iter()
+                    .find(|x| x.evo_id == r.evo_id)
+                    .unwrap();
+                assert_eq!(
+                    strip(rungs.clone()),
+                    strip(a.rung_results(ref_row.id).await.unwrap())
+                );
+                assert_eq!(
+                    rungs.iter().map(|x| x.rung).collect::<Vec<_>>(),
+                    (0..rungs.len() as u32).collect::<Vec<_>>()
+                );
+                // the candidate's cost is its rungs' cost; its result is its last rung's
+                assert_eq!(
+                    r.env_steps,
+                    Some(rungs.iter().map(|x| x.env_steps.unwrap()).sum())
+                );
+                assert_eq!(
+                    r.objectives_json.as_deref(),
+                    Some(rungs.last().unwrap().objectives_json.as_str())
+                );
+                let first: serde_json::Value = serde_json::from_str(&rungs[0].objectives_json).unwrap();
+                match rungs.len() {
+                    2 => {
+                        assert_eq!(r.fidelity, Some(1.0));
+                        kept.push(first);
+                    }
+                    1 => {
+                        assert_eq!(r.fidelity, Some(0.5));
+                        out.push(first);
+                    }
+                    n => panic!("{n} rungs: {r:?}"),
+                }
+            }
+            // ceil(keep * n) train on
+            assert_eq!(kept.len(), trained.len().div_ceil(2), "generation {g}");
+            full_any |= !kept.is_empty();
+            // no candidate raced out at rung 0 dominates a kept one there (both maximised)
+            let dominates = |x: &serde_json::Value, y: &serde_json::Value| {
+                let k = ["mean_return", "hover_endurance_min"];
+                k.iter().all(|k| x[k].as_f64() >= y[k].as_f64())
+                    && k.iter().any(|k| x[k].as_f64() > y[k].as_f64())
+            };
+            for o in &out {
+                assert!(
+                    !kept.iter().any(|k| dominates(o, k)),
+                    "{o} dominates a kept candidate"
+                );
+            }
+        }
+        assert!(full_any);
+    });
+}
+
 #[test]
 fn sigkill_mid_generation_then_resume_gives_the_same_front() {
     let dir = tempfile::tempdir().unwrap();

@@ -38,6 +38,10 @@ pub struct CandidateSpec {
     /// budget; `None`: from scratch.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub inherit: Option<Inherit>,
+    /// The job's rung in its generation's race (`[training] racing`); `None`: the whole
+    /// budget in one job.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rung: Option<crate::Rung>,
 }
 
 /// A candidate's warm start: the trained policy of a relative (chosen when its generation was
@@ -127,10 +131,20 @@ impl CandidateSpec {
         Ok(Task::from_name(&self.task)?)
     }
 
-    /// Sample budget of each training seed: the inherit budget of a warm start, else the
-    /// training config's `total_steps` (a run uses it in whole updates).
+    /// Sample budget of each training seed: a raced job's rung, else the inherit budget of a
+    /// warm start, else the training config's `total_steps` (a run uses it in whole updates).
     pub fn steps_per_seed(&self) -> u64 {
-        self.inherit.as_ref().map_or(self.train.total_steps, |i| i.steps)
+        match (&self.rung, &self.inherit) {
+            (Some(r), _) => r.steps,
+            (None, Some(i)) => i.steps,
+            (None, None) => self.train.total_steps,
+        }
+    }
+
+    /// Share of the candidate's budget its result is measured at: a raced job's rung
+    /// fidelity, else 1.
+    pub fn fidelity(&self) -> f64 {
+        self.rung.as_ref().map_or(1.0, |r| r.fidelity)
     }
 
     /// The evaluation episodes' time limit, s (the task's episode length unless the job's
@@ -298,7 +312,7 @@ fn run_spec<'a>(
     RunSpec {
         start: flyby_rl::Start {
             policy: start,
-            steps: start.map(|_| spec.steps_per_seed()),
+            steps: (start.is_some() || spec.rung.is_some()).then(|| spec.steps_per_seed()),
         },
         task_name: &spec.task,
         task,

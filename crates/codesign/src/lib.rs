@@ -23,7 +23,8 @@
 //! (a `base` preset or an inline `spec`: the fixed parts), `[training]` (a built-in task, an
 //! optional bundled `config`, `steps` per seed, `envs`, `seeds` per candidate, `eval_every`,
 //! `stop_at`, the warm-start rule `inherit` = `none` | `parent` | `nearest` and its budget
-//! `inherit_steps`: [`Inheritance`]), `[evaluation]` (held-out episodes and seed, `success_min`), `[[genome]]` (name, lower,
+//! `inherit_steps`: [`Inheritance`], and racing within a generation `racing = { rungs, keep }`:
+//! [`RacingSection`]), `[evaluation]` (held-out episodes and seed, `success_min`), `[[genome]]` (name, lower,
 //! upper), `[[objective]]` (name, direction, optional hypervolume `reference`),
 //! `[constraints]` (`thrust_to_weight_min` 1.5, `rotor_clearance_min` 0.05 diameters,
 //! `tip_mach_max` 0.7 by default). The limits (population, generations, seeds, evaluation
@@ -100,6 +101,7 @@ mod genome;
 mod inherit;
 mod objective;
 mod prepare;
+mod race;
 mod recipe;
 mod study;
 mod training;
@@ -117,6 +119,7 @@ pub use genome::{ARM_LENGTH_M, Gene};
 pub use inherit::{DEFAULT_INHERIT_FRACTION, Inheritance, Relative};
 pub use objective::{Direction, ObjectiveKind};
 pub use prepare::{Margins, Prepared, VehicleSummary, describe_violations, mission_success_rate};
+pub use race::{MAX_RUNGS, RacingSection, Rung};
 pub use recipe::{BUNDLED_CONFIGS, Recipe, bundled_config};
 pub use study::{
     DEFAULT_SUCCESS_MIN, EvaluationSection, GeneSection, MAX_EVAL_EPISODES, MAX_GENERATIONS,

@@ -153,6 +153,7 @@ impl Study {
                 .filter(|k| k.needs_training())
                 .collect(),
             inherit: None,
+            rung: None,
         });
         Prepared {
             genome,

@@ -71,6 +71,10 @@ pub struct TrainingSection {
     /// of `steps` ([`crate::DEFAULT_INHERIT_FRACTION`]). In `1..=steps`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub inherit_steps: Option<u64>,
+    /// Racing within a generation ([`crate::RacingSection`]); absent: every candidate trains
+    /// its whole budget.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub racing: Option<crate::RacingSection>,
 }
 
 fn is_default<T: Default + PartialEq>(v: &T) -> bool {
@@ -374,6 +378,9 @@ impl Study {
                     ),
                 ));
             }
+        }
+        if let Some(race) = &t.racing {
+            race.check().map_err(|(k, rule)| bad(&k, rule))?;
         }
         let periodic_eval = PeriodicEval {
             every: t.eval_every.unwrap_or(recipe.eval.every),

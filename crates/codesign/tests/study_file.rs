@@ -170,6 +170,57 @@ fn bad_input_names_the_key_and_the_rule() {
             BASE.replace("steps = 4096", "steps = 4096\ninherit_steps = 1024"),
             &["training.inherit_steps", "training.inherit"],
         ),
+        // races that cannot work
+        (
+            BASE.replace(
+                "steps = 4096",
+                "steps = 4096\nracing = { rungs = [0.5, 0.25], keep = 0.5 }",
+            ),
+            &["training.racing.rungs[1]", "strictly increasing"],
+        ),
+        (
+            BASE.replace(
+                "steps = 4096",
+                "steps = 4096\nracing = { rungs = [0.25, 1.0], keep = 0.5 }",
+            ),
+            &[
+                "training.racing.rungs[1]",
+                "(0, 1)",
+                "full budget is the last rung",
+            ],
+        ),
+        (
+            BASE.replace(
+                "steps = 4096",
+                "steps = 4096\nracing = { rungs = [], keep = 0.5 }",
+            ),
+            &["training.racing.rungs", "at least one"],
+        ),
+        (
+            BASE.replace(
+                "steps = 4096",
+                "steps = 4096\nracing = { rungs = [0.25], keep = 1.0 }",
+            ),
+            &["training.racing.keep", "(0, 1)", "1"],
+        ),
+        (
+            BASE.replace(
+                "steps = 4096",
+                "steps = 4096\nracing = { rungs = [0.25], keep = 0 }",
+            ),
+            &["training.racing.keep", "(0, 1)"],
+        ),
+        (
+            BASE.replace("steps = 4096", "steps = 4096\nracing = { rungs = [0.25] }"),
+            &["training.racing", "keep"],
+        ),
+        (
+            BASE.replace(
+                "steps = 4096",
+                "steps = 4096\nracing = { rungs = [0.25], keep = 0.5, prune = true }",
+            ),
+            &["training.racing", "prune"],
+        ),
         (
             format!("{BASE}[constraints]\nthrust_to_weight_min = 0.5\n"),
             &["thrust_to_weight_min", ">= 1"],
@@ -551,4 +602,56 @@ fn a_child_inherits_from_its_nearer_usable_parent_or_the_nearest_relative() {
         nearest.genome_vector(&prepared.genome).unwrap(),
         vec![0.25, 0.115, 2.0]
     );
+}
+
+/// A race splits a candidate's budget into rungs at the file's shares: each rung trains on
+/// from where the one before stopped, the rungs add up to the whole budget, the last is full
+/// fidelity; the next rung's job continues from the candidate's own policy with that rung's
+/// samples. A warm-started child races over its own (inherit) budget.
+#[test]
+fn a_race_splits_the_budget_into_rungs_that_add_up_to_it() {
+    let text = BASE.replace(
+        "steps = 4096",
+        "steps = 400000\nracing = { rungs = [0.1, 0.35], keep = 0.5 }",
+    );
+    let study = Study::from_toml_str(&text, "race.toml").unwrap();
+    let race = study.racing().unwrap();
+    assert_eq!(race.len(), 3);
+    assert_eq!((race.kept(4), race.kept(5), race.kept(1)), (2, 3, 1));
+    for budget in [400_000u64, 100_000, 7, 3] {
+        let rungs: Vec<_> = (0..3).map(|i| study.rung(budget, i).unwrap()).collect();
+        assert!(study.rung(budget, 3).is_none());
+        assert_eq!(rungs.iter().map(|r| r.steps).sum::<u64>(), budget, "{rungs:?}");
+        let mut before = 0;
+        for r in &rungs {
+            assert_eq!(r.before, before);
+            assert!(r.steps >= 1);
+            before += r.steps;
+        }
+        assert_eq!(
+            rungs.iter().map(|r| r.fidelity).collect::<Vec<_>>(),
+            [0.1, 0.35, 1.0]
+        );
+        assert!(rungs[2].is_last() && !rungs[1].is_last());
+    }
+    assert_eq!(study.rung(400_000, 0).unwrap().steps, 40_000);
+    assert_eq!(study.rung(400_000, 1).unwrap().steps, 100_000);
+    // a job enters at rung 0 and moves on from its own policy
+    let p = study.prepare(&[0.25, 0.115, 3.0]);
+    let mut job = p.job.expect("a feasible genome trains");
+    study.start_race(&mut job);
+    assert_eq!(job.steps_per_seed(), 40_000);
+    assert_eq!(job.fidelity(), 0.1);
+    let next = study.next_rung(&job, 17, &"ab".repeat(32)).unwrap();
+    assert_eq!(next.steps_per_seed(), 100_000);
+    assert_eq!(next.rung.as_ref().unwrap().before, 40_000);
+    let from = next.inherit.as_ref().unwrap();
+    assert_eq!((from.candidate, from.steps), (17, 100_000));
+    let last = study.next_rung(&next, 17, &"cd".repeat(32)).unwrap();
+    assert_eq!(last.fidelity(), 1.0);
+    assert!(study.next_rung(&last, 17, &"cd".repeat(32)).is_err());
+    // the job survives the wire
+    let back: flyby_codesign::CandidateSpec =
+        serde_json::from_str(&serde_json::to_string(&last).unwrap()).unwrap();
+    assert_eq!(back, last);
 }

@@ -599,6 +599,9 @@ pub(crate) fn study(ctx: &Ctx, data: &StudyData, view: &StudyView, stamp: &str) 
                     "Hypervolume now " strong { (hv_now.map_or("—".to_string(), num)) }
                     " · environment steps " (s.env_steps_total)
                     " · warm starts: " (s.inherit) " (" (s.inherited) " inherited)"
+                    @if let Some(r) = &s.racing {
+                        " · racing at " (r.rungs.iter().map(|v| format!("{:.0} %", v * 100.0)).collect::<Vec<_>>().join(", ")) " of the budget, keeping " (format!("{:.0} %", r.keep * 100.0))
+                    }
                 }
             }
             div .actions {
@@ -916,6 +919,12 @@ pub(crate) fn candidate(ctx: &Ctx, d: &CandidateData, stamp: &str) -> Markup {
                         tr { th { "backend" } td { (d.backend.as_deref().unwrap_or(if c.completed_by.as_deref() == Some("local") { "local runner" } else { "—" })) } }
                         tr { th { "job" } td { (c.job_state.as_deref().unwrap_or("—")) @if let (Some(a), Some(m)) = (c.attempt, c.max_attempts) { " · attempt " (a) " of " (m) } } }
                         tr { th { "environment steps" } td { (c.env_steps.map_or("—".to_string(), |v| v.to_string())) } }
+                        @if let Some(r) = c.rung {
+                            tr #race { th { "race" } td {
+                                "rung " (r + 1)
+                                @if let Some(f) = c.fidelity { " · result at " (format!("{:.0}", f * 100.0)) " % of the budget" @if f < 1.0 { " (raced out)" } }
+                            } }
+                        }
                         tr { th { "warm start" } td {
                             @if let Some(i) = &c.inherited_from {
                                 "from " a href=(format!("/candidates/{}", i.candidate)) { "candidate " (i.candidate) }

@@ -209,7 +209,18 @@ async fn advance(st: &AppState, id: i64, started: &mut HashSet<i64>) -> Result<(
             return Ok(());
         }
     };
-    if let Some(done) = finished {
+    if let flyby_study::Advance::Raced(step) = &finished {
+        tracing::info!(
+            study = id,
+            generation = step.generation,
+            rung = step.rung,
+            kept = step.kept,
+            of = step.of,
+            "race moved on"
+        );
+        st.jobs_ready.notify_waiters();
+    }
+    if let flyby_study::Advance::Finished(done) = finished {
         st.metrics.generations_finished.inc();
         tracing::info!(
             study = id,

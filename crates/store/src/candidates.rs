@@ -9,7 +9,7 @@ const SELECT_CANDIDATE: &str = "SELECT c.id, c.study_id, c.generation, c.evo_id,
      c.vehicle_json, c.objectives_json, c.objective_stderr_json, c.margins_json, c.metrics_summary_json, c.rank, \
      c.crowding, c.status, c.failure_reason, c.policy_id, c.created_at, c.updated_at, \
      c.completed_by, c.worker_version, c.inherited_from, c.inherited_policy_sha256, c.env_steps, \
-     j.id AS job_id, j.state AS job_state, j.attempt, j.max_attempts, j.charged, j.lease_owner, \
+     c.rung, c.fidelity, j.rung AS job_rung, j.id AS job_id, j.state AS job_state, j.attempt, j.max_attempts, j.charged, j.lease_owner, \
      j.lease_expires_at, j.last_error \
      FROM candidates c LEFT JOIN jobs j ON j.candidate_id = c.id";
 
@@ -47,6 +47,9 @@ impl Store {
             inherited_from: self.get(row, "inherited_from")?,
             inherited_policy_sha256: self.get(row, "inherited_policy_sha256")?,
             env_steps: self.get::<Option<i64>>(row, "env_steps")?.map(u64_from_db),
+            rung: self.get_opt_u32(row, "rung")?,
+            fidelity: self.get(row, "fidelity")?,
+            job_rung: self.get_opt_u32(row, "job_rung")?,
         })
     }
 

@@ -254,13 +254,13 @@ impl Store {
     ) -> Result<Completion> {
         let mut tx = self.begin().await?;
         // The fence and the state change in one statement; only a refusal looks further.
-        let candidate: Option<i64> = sqlx::query_scalar(
+        let done: Option<(i64, i64)> = sqlx::query_as(
             "UPDATE jobs SET state = 'done', lease_owner = NULL, lease_expires_at = NULL, \
              boot_grace = 0, updated_at = ?2 WHERE id = ?1 AND attempt = ?3 \
              AND (?5 IS NULL OR lease_token_sha256 = ?5) \
              AND ((state = 'leased' AND (?4 IS NULL OR lease_owner = ?4)) \
                OR (state = 'queued' AND (?4 IS NULL OR last_owner = ?4))) \
-             RETURNING candidate_id",
+             RETURNING candidate_id, rung",
         )
         .bind(job)
         .bind(now)
@@ -270,7 +270,7 @@ impl Store {
         .fetch_optional(&mut *tx)
         .await
         .map_err(self.e())?;
-        let candidate = match candidate {
+        let (candidate, rung) = match done {
             Some(c) => c,
             None => {
                 // This attempt's result stored before: answered again, nothing written (the
@@ -300,9 +300,13 @@ impl Store {
         };
         let policy_id = match &r.policy {
             Some(bytes) => {
+                // a raced candidate's later rung replaces the policy of the rung before (its
+                // digest stays in that rung's result)
                 let id: i64 = sqlx::query_scalar(
                     "INSERT INTO policies (candidate_id, sha256, bytes, created_at) \
-                     VALUES (?1, ?2, ?3, ?4) RETURNING id",
+                     VALUES (?1, ?2, ?3, ?4) ON CONFLICT (candidate_id) DO UPDATE SET \
+                     sha256 = excluded.sha256, bytes = excluded.bytes, created_at = excluded.created_at \
+                     RETURNING id",
                 )
                 .bind(candidate)
                 .bind(sha256_hex(bytes))
@@ -319,7 +323,9 @@ impl Store {
             "UPDATE candidates SET status = 'evaluated', objectives_json = ?2, \
              vehicle_json = COALESCE(?3, vehicle_json), margins_json = COALESCE(?4, margins_json), \
              metrics_summary_json = ?5, policy_id = ?6, failure_reason = NULL, updated_at = ?7, \
-             objective_stderr_json = ?8, completed_by = ?9, worker_version = ?10, env_steps = ?11 \
+             objective_stderr_json = ?8, completed_by = ?9, worker_version = ?10, \
+             env_steps = CASE WHEN ?12 > 0 THEN COALESCE(env_steps, 0) + ?11 ELSE ?11 END, \
+             rung = CASE WHEN ?13 IS NULL THEN NULL ELSE ?12 END, fidelity = ?13 \
              WHERE id = ?1",
         )
         .bind(candidate)
@@ -333,11 +339,42 @@ impl Store {
         .bind(&r.completed_by)
         .bind(&r.worker_version)
         .bind(r.env_steps.map(crate::u64_to_db))
+        .bind(rung)
+        .bind(r.fidelity)
         .execute(&mut *tx)
         .await
         .map_err(self.e())?;
-        // No lines are stored for the candidate yet: they are written only here, and a job
-        // reaches `done` once. Many lines per statement (a real training curve has hundreds).
+        if let Some(fidelity) = r.fidelity {
+            // once per rung: a second result of the same rung breaks the primary key and the
+            // whole completion rolls back
+            sqlx::query(
+                "INSERT INTO rung_results (candidate_id, rung, fidelity, objectives_json, \
+                 objective_stderr_json, metrics_summary_json, env_steps, policy_sha256, completed_by, created_at) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+            )
+            .bind(candidate)
+            .bind(rung)
+            .bind(fidelity)
+            .bind(&r.objectives_json)
+            .bind(&r.objective_stderr_json)
+            .bind(&r.metrics_summary_json)
+            .bind(r.env_steps.map(crate::u64_to_db))
+            .bind(r.policy.as_ref().map(|b| sha256_hex(b)))
+            .bind(&r.completed_by)
+            .bind(now)
+            .execute(&mut *tx)
+            .await
+            .map_err(self.e())?;
+        }
+        // A job reaches `done` once per rung: the lines of a later rung follow the earlier
+        // ones. Many lines per statement (a real training curve has hundreds).
+        let first_seq: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(MAX(seq) + 1, 0) FROM training_metrics WHERE candidate_id = ?1",
+        )
+        .bind(candidate)
+        .fetch_one(&mut *tx)
+        .await
+        .map_err(self.e())?;
         const ROWS: usize = 500;
         for (chunk_index, chunk) in r.metrics.chunks(ROWS).enumerate() {
             let mut sql = String::from("INSERT INTO training_metrics (candidate_id, seq, json) VALUES ");
@@ -349,7 +386,10 @@ impl Store {
             }
             let mut q = sqlx::query(&sql);
             for (i, line) in chunk.iter().enumerate() {
-                q = q.bind(candidate).bind((chunk_index * ROWS + i) as i64).bind(line);
+                q = q
+                    .bind(candidate)
+                    .bind(first_seq + (chunk_index * ROWS + i) as i64)
+                    .bind(line);
             }
             q.execute(&mut *tx).await.map_err(self.e())?;
         }

@@ -75,6 +75,12 @@
 //!   (1 only on a live lease the server extended at boot); 0001's `jobs_open` index is gone.
 //! - Schema 7 (migrations/0007_change_stamps.sql) indexes `candidates` and `jobs` by
 //!   `(study_id, updated_at)`, so [`Store::change_stamp`] (polled by live pages) is lookups.
+//! - Schema 8 (migrations/0008_racing.sql): racing within a generation. `jobs.rung` (the
+//!   rung the job's payload trains; one job per candidate runs once per rung),
+//!   `candidates.rung` and `fidelity` (of the stored result; NULL unless raced), and
+//!   `rung_results` (PK `candidate_id, rung`: each rung's result, written once in the
+//!   completion's transaction). A later rung's policy replaces the rung before's (its digest
+//!   stays in that rung's row); training lines of later rungs follow the earlier ones.
 //!
 //! Every `*_json` column is CHECKed with `json_valid` and holds the text the
 //! caller gave, byte for byte (SQL never re-encodes it), so floats survive
@@ -122,6 +128,9 @@
 //!   never dropped for a late delivery), and is idempotent per (job, attempt): the same
 //!   attempt completing again answers [`Completion::AlreadyStored`] and changes nothing. A
 //!   heartbeat is not revived that way: once the lease ended it is `LeaseLost`.
+//! - **Races.** [`Store::advance_race`] moves a generation's kept candidates to the next
+//!   rung in one transaction, only when none of its candidates is queued or running, and
+//!   bumps each job's attempt so no delivery of the rung before completes the next one.
 //! - **Generations.** At most one generation per study is running;
 //!   generation indices only grow; a generation completes only when none of
 //!   its candidates is queued or running; the study completes in the same
@@ -140,6 +149,7 @@ mod jobs;
 mod lock;
 mod open;
 mod ops;
+mod races;
 mod studies;
 mod types;
 mod workers;

@@ -275,6 +275,10 @@ pub struct JobOutcome {
     pub worker_version: Option<String>,
     /// Environment steps the training used, over all its seeds.
     pub env_steps: Option<u64>,
+    /// A raced job's rung result: its share of the candidate's budget (the job's rung is the
+    /// store's); stored in `rung_results` too, and the candidate's steps add up over rungs.
+    /// `None`: the whole budget in one job.
+    pub fidelity: Option<f64>,
 }
 
 /// [`crate::Store::candidate_summary`]: counts, each list sorted as documented there.
@@ -342,8 +346,30 @@ pub struct CandidateRow {
     /// before schema 6), and that policy's SHA-256.
     pub inherited_from: Option<i64>,
     pub inherited_policy_sha256: Option<String>,
-    /// Environment steps its training used, over all its seeds (`None` before a result).
+    /// Environment steps its training used, over all its seeds and rungs (`None` before a
+    /// result).
     pub env_steps: Option<u64>,
+    /// A raced candidate's stored result: its rung and that rung's share of the budget
+    /// (`None`: the whole budget in one job, or no result yet; before schema 8).
+    pub rung: Option<u32>,
+    pub fidelity: Option<f64>,
+    /// The rung its job trains (0 unless raced; `None` without a job).
+    pub job_rung: Option<u32>,
+}
+
+/// One rung's result of a raced candidate ([`crate::Store::rung_results`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RungResultRow {
+    pub candidate_id: i64,
+    pub rung: u32,
+    pub fidelity: f64,
+    pub objectives_json: String,
+    pub objective_stderr_json: Option<String>,
+    pub metrics_summary_json: Option<String>,
+    pub env_steps: Option<u64>,
+    pub policy_sha256: Option<String>,
+    pub completed_by: Option<String>,
+    pub created_at: i64,
 }
 
 /// Connection settings and schema, as the database reports them.

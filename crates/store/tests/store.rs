@@ -77,6 +77,7 @@ fn outcome(tag: u32, policy: Option<Vec<u8>>) -> JobOutcome {
         completed_by: Some(format!("worker-{tag}")),
         worker_version: Some("0.0.0-test".to_string()),
         env_steps: Some(1000 + u64::from(tag)),
+        fidelity: None,
     }
 }
 
@@ -2437,4 +2438,142 @@ async fn a_warm_start_and_the_steps_a_result_cost_are_stored_with_the_candidate(
     );
     assert!(store.generations(other).await.unwrap().is_empty());
     assert!(store.candidates(other, None).await.unwrap().is_empty());
+}
+
+/// A race in the store: a generation moves on to its next rung once, only when drained; the
+/// kept job's attempt moves on so no delivery of the rung before completes the next; each
+/// rung's result is stored once, the candidate's cost adds up over its rungs, its policy and
+/// result are the last rung's, and its training lines follow on.
+#[tokio::test]
+async fn a_race_moves_on_once_and_each_rung_is_stored_once() {
+    let (_d, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = store.create_study(&new_study("race", 1)).await.unwrap();
+    store
+        .start_generation(study, 0, "{}", &[queued(1), queued(2)], 3, 2_000)
+        .await
+        .unwrap();
+    let rung0 = |tag| JobOutcome {
+        fidelity: Some(0.25),
+        ..outcome(tag, Some(vec![tag as u8; 64]))
+    };
+    let a = store
+        .claim_job("w", None, Some(study), 2_100, 60_000)
+        .await
+        .unwrap()
+        .unwrap();
+    // not drained: the race cannot move on
+    let cands = store.candidates(study, Some(0)).await.unwrap();
+    let (ca, cb) = (cands[0].id, cands[1].id);
+    let early = store
+        .advance_race(study, 0, 1, &[(ca, "{\"rung\":1}".into())], 2_150)
+        .await;
+    assert!(matches!(early, Err(StoreError::InvalidState { .. })), "{early:?}");
+    assert_eq!(
+        store
+            .complete_job(a.job_id, a.attempt, None, None, &rung0(1), 2_200)
+            .await
+            .unwrap(),
+        Completion::Stored
+    );
+    let b = store
+        .claim_job("w", None, Some(study), 2_300, 60_000)
+        .await
+        .unwrap()
+        .unwrap();
+    store
+        .complete_job(b.job_id, b.attempt, None, None, &rung0(2), 2_400)
+        .await
+        .unwrap();
+    assert_eq!(store.generation_rung(study, 0).await.unwrap(), 0);
+    // only a candidate with a rung-0 result may move on, and only to rung 1
+    assert!(
+        store
+            .advance_race(study, 0, 2, &[(ca, "{}".into())], 2_450)
+            .await
+            .is_err()
+    );
+    assert!(store.advance_race(study, 0, 1, &[], 2_450).await.is_err());
+    assert!(
+        store
+            .advance_race(study, 0, 1, &[(999, "{}".into())], 2_450)
+            .await
+            .is_err()
+    );
+    assert_eq!(
+        store.generation_rung(study, 0).await.unwrap(),
+        0,
+        "a refused move changes nothing"
+    );
+    assert!(
+        store
+            .advance_race(study, 0, 1, &[(ca, "{\"rung\":1}".into())], 2_500)
+            .await
+            .unwrap()
+    );
+    // a second orchestrator's move is a no-op
+    assert!(
+        !store
+            .advance_race(study, 0, 1, &[(ca, "{\"rung\":1}".into())], 2_510)
+            .await
+            .unwrap()
+    );
+    assert_eq!(store.generation_rung(study, 0).await.unwrap(), 1);
+    let row = store.candidate(ca).await.unwrap();
+    assert_eq!(
+        (row.status, row.job_rung, row.rung, row.fidelity),
+        (CandidateStatus::Queued, Some(1), Some(0), Some(0.25))
+    );
+    // the rung-0 attempt delivering again (a retry after a lost answer) is refused now
+    let late = store
+        .complete_job(a.job_id, a.attempt, None, None, &rung0(7), 2_550)
+        .await;
+    assert!(matches!(late, Err(StoreError::LeaseLost { .. })), "{late:?}");
+    assert_eq!(store.rung_results(ca).await.unwrap().len(), 1);
+    // rung 1: claimed with its new payload, completed at full fidelity
+    let a1 = store
+        .claim_job("w", None, Some(study), 2_600, 60_000)
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!((a1.candidate_id, a1.payload_json.as_str()), (ca, "{\"rung\":1}"));
+    assert!(a1.attempt > a.attempt + 1);
+    let full = JobOutcome {
+        fidelity: Some(1.0),
+        ..outcome(3, Some(vec![9u8; 80]))
+    };
+    store
+        .complete_job(a1.job_id, a1.attempt, None, None, &full, 2_700)
+        .await
+        .unwrap();
+    let rungs = store.rung_results(ca).await.unwrap();
+    assert_eq!(
+        rungs.iter().map(|r| (r.rung, r.fidelity)).collect::<Vec<_>>(),
+        [(0, 0.25), (1, 1.0)]
+    );
+    assert_eq!(rungs[0].objectives_json, outcome(1, None).objectives_json);
+    let row = store.candidate(ca).await.unwrap();
+    assert_eq!(
+        (row.status, row.rung, row.fidelity),
+        (CandidateStatus::Evaluated, Some(1), Some(1.0))
+    );
+    assert_eq!(row.env_steps, Some(1001 + 1003));
+    assert_eq!(
+        row.objectives_json.as_deref(),
+        Some(outcome(3, None).objectives_json.as_str())
+    );
+    let (_, sha, bytes) = store.policy_bytes(ca).await.unwrap();
+    assert_eq!(bytes, vec![9u8; 80]);
+    assert_eq!(rungs[1].policy_sha256.as_deref(), Some(sha.as_str()));
+    assert_ne!(rungs[0].policy_sha256, rungs[1].policy_sha256);
+    // the raced-out candidate keeps its rung-0 result
+    let row = store.candidate(cb).await.unwrap();
+    assert_eq!(
+        (row.status, row.rung, row.fidelity),
+        (CandidateStatus::Evaluated, Some(0), Some(0.25))
+    );
+    assert_eq!(store.rung_results(cb).await.unwrap().len(), 1);
+    // both rungs' training lines, in order
+    let lines = store.training_metrics(ca).await.unwrap();
+    assert_eq!(lines.len(), 4);
 }

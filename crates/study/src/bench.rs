@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use flyby_codesign::{Inheritance, Study};
+use flyby_codesign::{Inheritance, RacingSection, Study};
 use flyby_sim::TableCache;
 use flyby_store::Store;
 use serde::Serialize;
@@ -25,12 +25,22 @@ pub struct Setting {
     pub inherit: Inheritance,
     /// `[training] inherit_steps` (absent: the study's default).
     pub inherit_steps: Option<u64>,
+    /// `[training] racing` (absent: no race).
+    pub racing: Option<RacingSection>,
 }
 
 impl Setting {
-    /// `none`, `parent`, `nearest`, with `:STEPS` for the inherit budget (`parent:100000`).
+    /// `none`, `parent`, `nearest`, with `:STEPS` for the inherit budget (`parent:100000`),
+    /// then optionally `+race:SHARES:KEEP` for a race with rungs at the `/`-separated budget
+    /// shares (`parent+race:0.25:0.5`, `none+race:0.25/0.5:0.5`; `race:...` alone is
+    /// `none+race:...`).
     pub fn parse(text: &str) -> Result<Setting, String> {
-        let (rule, steps) = match text.split_once(':') {
+        let (warm, race) = match text.split_once("race:") {
+            Some((w, r)) => (w.strip_suffix('+').unwrap_or(w), Some(r)),
+            None => (text, None),
+        };
+        let warm = if warm.is_empty() { "none" } else { warm };
+        let (rule, steps) = match warm.split_once(':') {
             Some((r, s)) => (
                 r,
                 Some(
@@ -38,7 +48,7 @@ impl Setting {
                         .map_err(|_| format!("`{text}`: the inherit budget after `:` must be an integer"))?,
                 ),
             ),
-            None => (text, None),
+            None => (warm, None),
         };
         let inherit = match rule {
             "none" => Inheritance::None,
@@ -46,24 +56,49 @@ impl Setting {
             "nearest" => Inheritance::Nearest,
             _ => {
                 return Err(format!(
-                    "`{text}`: must be none, parent or nearest, optionally with :STEPS"
+                    "`{text}`: must be none, parent or nearest, optionally with :STEPS, then optionally +race:SHARES:KEEP"
                 ));
             }
         };
         if inherit == Inheritance::None && steps.is_some() {
             return Err(format!("`{text}`: none has no inherit budget"));
         }
+        let racing = match race {
+            None => None,
+            Some(r) => {
+                let (shares, keep) = r
+                    .rsplit_once(':')
+                    .ok_or_else(|| format!("`{text}`: a race is race:SHARES:KEEP, e.g. race:0.25:0.5"))?;
+                let rungs = shares
+                    .split('/')
+                    .map(|v| v.parse::<f64>())
+                    .collect::<Result<Vec<f64>, _>>()
+                    .map_err(|_| format!("`{text}`: race shares must be numbers separated by /"))?;
+                let keep = keep
+                    .parse::<f64>()
+                    .map_err(|_| format!("`{text}`: the race's keep share must be a number"))?;
+                Some(RacingSection { rungs, keep })
+            }
+        };
         Ok(Setting {
             inherit,
             inherit_steps: steps,
+            racing,
         })
     }
 
     /// Its name as [`Setting::parse`] reads it.
     pub fn name(&self) -> String {
-        match self.inherit_steps {
+        let warm = match self.inherit_steps {
             Some(s) => format!("{}:{s}", self.inherit.name()),
             None => self.inherit.name().to_string(),
+        };
+        match &self.racing {
+            None => warm,
+            Some(r) => {
+                let shares: Vec<String> = r.rungs.iter().map(|v| v.to_string()).collect();
+                format!("{warm}+race:{}:{}", shares.join("/"), r.keep)
+            }
         }
     }
 }
@@ -146,6 +181,7 @@ pub async fn bench_settings(
             file.search.seed = seed;
             file.training.inherit = s.inherit;
             file.training.inherit_steps = s.inherit_steps;
+            file.training.racing = s.racing.clone();
             let text = file.to_toml_string()?;
             started(&s.name(), seed);
             let store = Store::open_memory().await?;
@@ -268,16 +304,31 @@ mod tests {
             p("none").unwrap(),
             Setting {
                 inherit: Inheritance::None,
-                inherit_steps: None
+                inherit_steps: None,
+                racing: None,
             }
         );
         assert_eq!(
             p("parent:50000").unwrap(),
             Setting {
                 inherit: Inheritance::Parent,
-                inherit_steps: Some(50_000)
+                inherit_steps: Some(50_000),
+                racing: None,
             }
         );
+        let raced = p("parent+race:0.25/0.5:0.4").unwrap();
+        assert_eq!(
+            raced.racing,
+            Some(RacingSection {
+                rungs: vec![0.25, 0.5],
+                keep: 0.4
+            })
+        );
+        assert_eq!(Setting::parse(&raced.name()).unwrap(), raced);
+        assert_eq!(p("race:0.25:0.5").unwrap().inherit, Inheritance::None);
+        assert_eq!(p("race:0.25:0.5").unwrap().name(), "none+race:0.25:0.5");
+        assert!(p("race:0.25").unwrap_err().contains("race:SHARES:KEEP"));
+        assert!(p("race:a:0.5").unwrap_err().contains("numbers"));
         assert_eq!(p("nearest").unwrap().name(), "nearest");
         assert_eq!(p("parent:50000").unwrap().name(), "parent:50000");
         assert!(p("cousin").unwrap_err().contains("none, parent or nearest"));

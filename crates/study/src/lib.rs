@@ -13,9 +13,10 @@ mod runner;
 
 pub use error::StudyError;
 pub use orchestrator::{
-    GenerationDone, MAX_ATTEMPTS, best_values, create_study, feasible_points, finish_generation, is_feasible,
-    load_study, minimization_vector, now_ms, reference_point, running_generation, start_first_generation,
-    stored_margins, stored_objectives, stored_success_rate, stored_vehicle,
+    Advance, GenerationDone, MAX_ATTEMPTS, RaceStep, best_values, create_study, feasible_points,
+    finish_generation, is_feasible, load_study, minimization_vector, now_ms, reference_point,
+    running_generation, start_first_generation, stored_margins, stored_objectives, stored_success_rate,
+    stored_vehicle,
 };
 pub use result::{Accepted, Delivery, TrainedResult, accept_result};
 pub use runner::{MAX_LOCAL_WORKERS, NoProgress, Progress, RunOptions, StoreQueue, run_study};

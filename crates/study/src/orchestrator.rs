@@ -8,7 +8,15 @@
 //!   optimizer's candidate id (`evo_id`);
 //! - finishing a generation re-derives the batch from that state (`ask` is deterministic),
 //!   reads each candidate's stored result, tells them all (NSGA-II's `tell` does not depend on
-//!   the order), and stores the next state and generation in one transaction.
+//!   the order), and stores the next state and generation in one transaction;
+//! - under `[training] racing`, a generation whose rung is drained and is not the race's last
+//!   moves on instead: the rung's candidates are ranked by `Nsga2::race` (a pure function of
+//!   the stored state and results) and the kept ones requeued with their next rung in one
+//!   transaction (`Store::advance_race`), so a resumed race makes the same choice and
+//!   retrains no finished rung. A candidate raced out keeps its rung's result and fidelity;
+//!   NSGA-II is told every candidate at the fidelity it reached (`EvalResult::fidelity`: at
+//!   equal fidelity Pareto dominance decides, a feasible candidate of higher fidelity ranks
+//!   before every feasible one of lower fidelity).
 
 use std::collections::{BTreeMap, HashMap};
 
@@ -88,10 +96,15 @@ fn batch_candidates(
     let mut inherited = Vec::with_capacity(batch.len());
     for (c, p) in batch.iter().zip(&mut prepared) {
         let from = match &mut p.job {
-            Some(job) => study.choose_relative(&c.x, &c.parents, relatives).map(|r| {
-                study.inherit_into(job, r);
-                (r.candidate, r.policy_sha256.clone())
-            }),
+            Some(job) => {
+                let from = study.choose_relative(&c.x, &c.parents, relatives).map(|r| {
+                    study.inherit_into(job, r);
+                    (r.candidate, r.policy_sha256.clone())
+                });
+                // the race is over the candidate's own budget, warm start or not
+                study.start_race(job);
+                from
+            }
             None => None,
         };
         inherited.push(from);
@@ -192,13 +205,15 @@ fn stored_result(study: &Study, row: &CandidateRow) -> EvalResult {
         CandidateStatus::Evaluated => {
             let objectives = stored_objectives(row);
             match objectives {
-                Some(o) => study.eval_result(
-                    row.evo_id,
-                    Some(&o),
-                    stored_success_rate(row),
-                    margins.as_ref(),
-                    None,
-                ),
+                Some(o) => study
+                    .eval_result(
+                        row.evo_id,
+                        Some(&o),
+                        stored_success_rate(row),
+                        margins.as_ref(),
+                        None,
+                    )
+                    .with_fidelity(row.fidelity.unwrap_or(1.0)),
                 None => EvalResult::failed(row.evo_id, "stored objectives unreadable"),
             }
         }
@@ -333,26 +348,52 @@ pub struct GenerationDone {
     pub study_completed: bool,
 }
 
+/// A race moving on ([`finish_generation`] under `[training] racing`).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RaceStep {
+    pub generation: u32,
+    /// The rung now being trained (1 or later).
+    pub rung: u32,
+    /// Rungs in the race.
+    pub rungs: u32,
+    /// Candidates that train on, of those that finished the rung before.
+    pub kept: usize,
+    pub of: usize,
+}
+
+/// What [`finish_generation`] did.
+#[derive(Clone, Debug)]
+pub enum Advance {
+    /// Some candidate of the generation is still queued or running: nothing.
+    Pending,
+    /// The generation's race moved on to its next rung (its kept candidates are queued).
+    Raced(RaceStep),
+    /// The generation was finished and stored (and the next one queued, or the study
+    /// completed).
+    Finished(GenerationDone),
+}
+
 /// Finishes generation `idx` once every candidate of it has a result: tells NSGA-II, stores
 /// ranks, crowding, hypervolume and the next state, and queues the next generation (or
-/// completes the study), in one transaction. `Ok(None)` when some candidate is still queued
-/// or running.
+/// completes the study), in one transaction. Under `[training] racing` a drained rung that is
+/// not the race's last moves the race on instead ([`Advance::Raced`]). [`Advance::Pending`]
+/// when some candidate is still queued or running.
 pub async fn finish_generation(
     store: &Store,
     id: i64,
     study: &Study,
     idx: u32,
     now: i64,
-) -> Result<Option<GenerationDone>, StudyError> {
+) -> Result<Advance, StudyError> {
     // The cheap check first: the orchestrator asks after every result.
     if store.unfinished_candidates(id, idx).await? > 0 {
-        return Ok(None);
+        return Ok(Advance::Pending);
     }
     let row = store.study(id).await?;
     let all = store.candidates(id, None).await?;
     let this: Vec<&CandidateRow> = all.iter().filter(|c| c.generation == idx).collect();
     if this.iter().any(|c| !c.status.is_finished()) {
-        return Ok(None);
+        return Ok(Advance::Pending);
     }
     let mut opt: Nsga2 =
         serde_json::from_str(&row.optimizer_state_json).map_err(|e| StudyError::Corrupt {
@@ -370,6 +411,9 @@ pub async fn finish_generation(
                 batch.len()
             ),
         });
+    }
+    if let Some(step) = race_step(store, id, study, idx, &opt, &this, now).await? {
+        return Ok(Advance::Raced(step));
     }
     let mut results = Vec::with_capacity(batch.len());
     for c in &batch {
@@ -436,13 +480,81 @@ pub async fn finish_generation(
         )
         .await?;
     let best = best_values(study, &with_this);
-    Ok(Some(GenerationDone {
+    Ok(Advance::Finished(GenerationDone {
         generation: idx,
         hypervolume,
         front_size: front.len(),
         best,
         study_completed: completed,
     }))
+}
+
+/// The race step of a drained generation (`opt` has handed out the batch): `None` when the
+/// study does not race, the race is at its last rung, or no candidate finished the rung
+/// (then the generation finishes).
+async fn race_step(
+    store: &Store,
+    id: i64,
+    study: &Study,
+    idx: u32,
+    opt: &Nsga2,
+    this: &[&CandidateRow],
+    now: i64,
+) -> Result<Option<RaceStep>, StudyError> {
+    let Some(race) = study.racing() else {
+        return Ok(None);
+    };
+    let rung = store.generation_rung(id, idx).await?;
+    if rung as usize + 1 >= race.len() {
+        return Ok(None);
+    }
+    let pool: Vec<&CandidateRow> = this
+        .iter()
+        .copied()
+        .filter(|c| c.status == CandidateStatus::Evaluated && c.rung == Some(rung))
+        .collect();
+    if pool.is_empty() {
+        return Ok(None);
+    }
+    let results: Vec<EvalResult> = pool.iter().map(|r| stored_result(study, r)).collect();
+    let keep = race.kept(pool.len());
+    let kept = opt.race(&results, keep, u64::from(rung))?;
+    let by_evo: HashMap<u64, &CandidateRow> = pool.iter().map(|c| (c.evo_id, *c)).collect();
+    let digests: HashMap<i64, String> = store.policy_digests(id).await?.into_iter().collect();
+    let mut moved = Vec::with_capacity(kept.len());
+    for evo in kept {
+        let row = by_evo[&evo];
+        let corrupt = |detail: String| StudyError::Corrupt { study: id, detail };
+        let job_id = row
+            .job_id
+            .ok_or_else(|| corrupt(format!("raced candidate {} has no job", row.id)))?;
+        let job = store.job(job_id).await?;
+        let spec: flyby_codesign::CandidateSpec = serde_json::from_str(&job.payload_json)
+            .map_err(|e| corrupt(format!("job {job_id} payload: {e}")))?;
+        let sha = digests
+            .get(&row.id)
+            .ok_or_else(|| corrupt(format!("raced candidate {} has no stored policy", row.id)))?;
+        let next = study.next_rung(&spec, row.id, sha)?;
+        moved.push((row.id, json(&next)?));
+    }
+    let step = RaceStep {
+        generation: idx,
+        rung: rung + 1,
+        rungs: race.len() as u32,
+        kept: moved.len(),
+        of: pool.len(),
+    };
+    if store.advance_race(id, idx, rung + 1, &moved, now).await? {
+        tracing::info!(
+            study = id,
+            generation = idx,
+            rung = rung + 1,
+            kept = step.kept,
+            of = step.of,
+            "race: the better candidates train on"
+        );
+    }
+    Ok(Some(step))
 }
 
 /// Best value of each objective (in its own sense) over the feasible evaluated candidates.

@@ -116,6 +116,10 @@ fn show_of(
         env_steps_total: summary.env_steps_total,
         inherit: study.inheritance().name().to_string(),
         inherited: summary.inherited as usize,
+        racing: study.racing().map(|r| flyby_api::RacingInfo {
+            rungs: r.rungs.iter().copied().chain([1.0]).collect(),
+            keep: r.keep,
+        }),
         generation_log,
         best: crate::orchestrator::best_values(study, cands),
         created_at: row.created_at,
@@ -254,6 +258,7 @@ async fn candidate_list(
 }
 
 fn infos(study: &flyby_codesign::Study, rows: Vec<CandidateRow>) -> Vec<CandidateInfo> {
+    let racing = study.racing().is_some();
     rows.into_iter()
         .map(|c| CandidateInfo {
             success_rate: stored_success_rate(&c),
@@ -291,6 +296,15 @@ fn infos(study: &flyby_codesign::Study, rows: Vec<CandidateRow>) -> Vec<Candidat
                 },
             ),
             env_steps: c.env_steps,
+            fidelity: match c.status {
+                flyby_store::CandidateStatus::Evaluated => Some(c.fidelity.unwrap_or(1.0)),
+                _ => None,
+            },
+            rung: match c.status {
+                _ if !racing => None,
+                flyby_store::CandidateStatus::Queued | flyby_store::CandidateStatus::Running => c.job_rung,
+                _ => c.rung,
+            },
         })
         .collect()
 }

@@ -226,9 +226,21 @@ pub async fn accept_result(
             ));
         }
     }
+    let mut metrics = Vec::with_capacity(r.metrics.len());
     for (i, line) in r.metrics.iter().enumerate() {
         match serde_json::from_str::<serde_json::Value>(line) {
-            Ok(v) if v.is_object() => {}
+            Ok(serde_json::Value::Object(mut o)) => match &spec.rung {
+                // a raced job's lines say their rung, and a later rung's steps count on from
+                // the samples trained before it, so the curve reads as one run
+                Some(rung) => {
+                    o.insert("rung".into(), rung.index.into());
+                    if let Some(steps) = o.get("steps").and_then(|v| v.as_u64()) {
+                        o.insert("steps".into(), (steps + rung.before).into());
+                    }
+                    metrics.push(serde_json::Value::Object(o).to_string());
+                }
+                None => metrics.push(line.clone()),
+            },
             _ => return Err(invalid(format!("metrics[{i}]"), "must be a JSON object")),
         }
     }
@@ -264,10 +276,11 @@ pub async fn accept_result(
         margins_json: None,
         metrics_summary_json: Some(summary.to_string()),
         policy: Some(r.policy.clone()),
-        metrics: r.metrics.clone(),
+        metrics,
         completed_by: Some(who.by.to_string()),
         worker_version: Some(who.version.to_string()),
         env_steps: Some(env_steps),
+        fidelity: spec.rung.as_ref().map(|r| r.fidelity),
     };
     match store
         .complete_job(job, attempt, who.owner, who.token_sha256, &outcome, now)

@@ -15,7 +15,8 @@ use flyby_worker::{ClaimedJob, Completed, Events, FailKind, JobQueue, Lease, Que
 
 use crate::error::StudyError;
 use crate::orchestrator::{
-    GenerationDone, finish_generation, load_study, now_ms, running_generation, start_first_generation,
+    Advance, GenerationDone, RaceStep, finish_generation, load_study, now_ms, running_generation,
+    start_first_generation,
 };
 use crate::result::{Delivery, TrainedResult, accept_result};
 
@@ -55,6 +56,8 @@ pub trait Progress: Events {
     fn generation_started(&self, _generation: u32, _generations: u32, _candidates: usize, _finished: usize) {}
     /// A generation was finished and stored.
     fn generation_done(&self, _done: &GenerationDone) {}
+    /// A generation's race moved on: its kept candidates are queued for the next rung.
+    fn race_moved_on(&self, _step: &RaceStep) {}
 }
 
 /// Progress that reports nothing.
@@ -296,8 +299,9 @@ pub async fn run_study(
             return Err(StudyError::Interrupted { study: id });
         }
         match finish_generation(store, id, &study, g, now_ms()).await? {
-            Some(done) => progress.generation_done(&done),
-            None => {
+            Advance::Finished(done) => progress.generation_done(&done),
+            Advance::Raced(step) => progress.race_moved_on(&step),
+            Advance::Pending => {
                 // Jobs still leased elsewhere or queued for a retry: wait, hand back expired
                 // leases, try again.
                 tokio::time::sleep(Duration::from_millis(200)).await;

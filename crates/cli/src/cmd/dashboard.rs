@@ -165,6 +165,7 @@ async fn generated_study(
                 completed_by: Some("bench".into()),
                 worker_version: Some(env!("CARGO_PKG_VERSION").into()),
                 env_steps: Some(1000),
+                fidelity: None,
             };
             store
                 .complete_job(job.job_id, job.attempt, Some("bench"), None, &outcome, now())

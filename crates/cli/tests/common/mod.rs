@@ -379,6 +379,8 @@ pub struct TinyStudy {
     pub battery: Option<(u32, u32)>,
     /// `training.inherit` (absent: the study's default, from scratch).
     pub inherit: Option<&'static str>,
+    /// `training.racing`, as TOML (`{ rungs = [0.5], keep = 0.5 }`; absent: no race).
+    pub racing: Option<&'static str>,
 }
 
 impl TinyStudy {
@@ -395,6 +397,7 @@ impl TinyStudy {
             arm_length_m: (0.17, 0.32),
             battery: Some((0, 3)),
             inherit: None,
+            racing: None,
         }
     }
 
@@ -413,6 +416,9 @@ impl TinyStudy {
         }
         if let Some(rule) = self.inherit {
             s.push_str(&format!("inherit = \"{rule}\"\n"));
+        }
+        if let Some(race) = self.racing {
+            s.push_str(&format!("racing = {race}\n"));
         }
         // tiny budgets do not learn to fly: the mission constraint is off
         s.push_str(&format!(

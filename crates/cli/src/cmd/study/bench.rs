@@ -17,7 +17,9 @@ pub struct BenchStudyArgs {
     /// The study file
     pub study: PathBuf,
     /// Training settings to compare: none, parent, nearest, each optionally with `:STEPS`
-    /// (its inherit budget per training seed); the first is the baseline of the ratios
+    /// (its inherit budget per training seed), then optionally `+race:SHARES:KEEP` (a race
+    /// with rungs at the `/`-separated budget shares: `parent+race:0.25:0.5`; `race:0.25:0.5`
+    /// alone races from scratch); the first is the baseline of the ratios
     #[arg(long, value_delimiter = ',', default_values_t = ["none".to_string(), "parent".to_string(), "nearest".to_string()])]
     pub settings: Vec<String>,
     /// Study seeds (`[search] seed`), one run of every setting each

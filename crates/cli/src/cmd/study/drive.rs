@@ -130,6 +130,16 @@ impl Events for Bars {
 }
 
 impl Progress for Bars {
+    fn race_moved_on(&self, r: &flyby_study::RaceStep) {
+        self.say(&format!(
+            "generation {}: race rung {}/{}: the better {} of {} train on",
+            r.generation + 1,
+            r.rung + 1,
+            r.rungs,
+            r.kept,
+            r.of
+        ));
+    }
     fn generation_started(&self, generation: u32, generations: u32, candidates: usize, finished: usize) {
         self.generation
             .set_prefix(format!("generation {}/{}", generation + 1, generations));

@@ -38,6 +38,14 @@ pub(super) fn print_show(s: &flyby_api::StudyShow) {
             format!(" ({} candidates start from a relative's policy)", s.inherited)
         }
     );
+    if let Some(r) = &s.racing {
+        let rungs: Vec<String> = r.rungs.iter().map(|v| format!("{v}")).collect();
+        println!(
+            "  racing: rungs at {} of the budget, the better {} of each rung trains on",
+            rungs.join(", "),
+            r.keep
+        );
+    }
     for f in &s.failure_reasons {
         println!(
             "  {} x failed or infeasible: {}",
@@ -66,12 +74,12 @@ pub(super) fn print_show(s: &flyby_api::StudyShow) {
 
 pub(super) fn print_candidates(list: &flyby_api::CandidateList) {
     println!(
-        "{:>6} {:>4} {:<11} {:>10} {:>12}  objectives",
-        "id", "gen", "status", "from", "env steps"
+        "{:>6} {:>4} {:<11} {:>10} {:>12} {:>8}  objectives",
+        "id", "gen", "status", "from", "env steps", "fidelity"
     );
     for c in &list.candidates {
         println!(
-            "{:>6} {:>4} {:<11} {:>10} {:>12}  {}",
+            "{:>6} {:>4} {:<11} {:>10} {:>12} {:>8}  {}",
             c.id,
             c.generation,
             c.status,
@@ -81,6 +89,7 @@ pub(super) fn print_candidates(list: &flyby_api::CandidateList) {
                 (None, None) => "-".to_string(),
             },
             c.env_steps.map_or("-".into(), |s| s.to_string()),
+            c.fidelity.map_or("-".into(), |f| format!("{f}")),
             c.objectives.as_ref().map_or_else(
                 || c.failure_reason
                     .as_deref()
