@@ -149,7 +149,7 @@ async fn open_creates_reopen_keeps_data_and_migrates_once() {
         migration_rows(&path).await,
         (1..=known_schema_version()).collect::<Vec<_>>()
     );
-    assert_eq!(known_schema_version(), 7);
+    assert_eq!(known_schema_version(), 8);
 }
 
 #[tokio::test]
