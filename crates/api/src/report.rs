@@ -257,6 +257,11 @@ pub struct FrontMember {
     /// the population.
     pub rank: Option<u32>,
     pub policy_id: Option<i64>,
+    /// Share of its training budget the member's objectives were measured at, in a study
+    /// that races (`[training] racing`: less than 1 for a member raced out at an earlier
+    /// rung); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fidelity: Option<f64>,
 }
 
 /// `flyby pareto export --format json`.

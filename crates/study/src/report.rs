@@ -358,6 +358,7 @@ fn pareto_of(
                     .unwrap_or_default(),
                 rank: c.rank,
                 policy_id: c.policy_id,
+                fidelity: study.racing().map(|_| c.fidelity.unwrap_or(1.0)),
             }
         })
         .collect();
