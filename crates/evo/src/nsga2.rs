@@ -317,6 +317,29 @@ pub struct Individual {
 }
 
 impl Individual {
+    /// Candidate `cand` as told `outcome` at `fidelity` (rank and crowding unset).
+    fn told(cand: &Candidate, outcome: Outcome, fidelity: f64) -> Individual {
+        let (objectives, constraints, failure) = match outcome {
+            Outcome::Evaluated {
+                objectives,
+                constraints,
+            } => (Some(objectives), constraints, None),
+            Outcome::Failed { reason } => (None, Vec::new(), Some(reason)),
+        };
+        Individual {
+            id: cand.id,
+            generation: cand.generation,
+            x: cand.x.clone(),
+            violation: constraints.iter().map(|g| g.max(0.0)).sum(),
+            objectives,
+            constraints,
+            failure,
+            rank: 0,
+            crowding: 0.0,
+            fidelity,
+        }
+    }
+
     /// Evaluated with zero total violation.
     pub fn is_feasible(&self) -> bool {
         self.failure.is_none() && self.violation == 0.0
@@ -529,33 +552,11 @@ impl Nsga2 {
         for r in results {
             let slot = (r.id - first_id) as usize;
             let cand = &self.s.batch[slot];
-            let mut ind = Individual {
-                id: cand.id,
-                generation: cand.generation,
-                x: cand.x.clone(),
-                objectives: None,
-                constraints: Vec::new(),
-                violation: 0.0,
-                failure: None,
-                rank: 0,
-                crowding: 0.0,
-                fidelity: r.fidelity,
-            };
-            match r.outcome {
-                Outcome::Evaluated {
-                    objectives,
-                    constraints,
-                } => {
-                    ind.violation = constraints.iter().map(|g| g.max(0.0)).sum();
-                    ind.objectives = Some(objectives);
-                    ind.constraints = constraints;
-                }
-                Outcome::Failed { reason } => {
-                    tracing::debug!(id = ind.id, %reason, "evaluation failed; kept as infeasible");
-                    ind.failure = Some(reason);
-                    self.s.failures += 1;
-                }
+            if let Outcome::Failed { reason } = &r.outcome {
+                tracing::debug!(id = cand.id, %reason, "evaluation failed; kept as infeasible");
+                self.s.failures += 1;
             }
+            let ind = Individual::told(cand, r.outcome, r.fidelity);
             self.s.results[slot] = Some(ind);
             self.s.evaluations += 1;
         }
@@ -654,30 +655,8 @@ impl Nsga2 {
             }
             self.check_outcome(r)?;
             let cand = &self.s.batch[slot];
-            let mut ind = Individual {
-                id: cand.id,
-                generation: cand.generation,
-                x: cand.x.clone(),
-                objectives: None,
-                constraints: Vec::new(),
-                violation: 0.0,
-                failure: None,
-                rank: 0,
-                crowding: 0.0,
-                // one rung: every result compares at the same fidelity
-                fidelity: 1.0,
-            };
-            match &r.outcome {
-                Outcome::Evaluated {
-                    objectives,
-                    constraints,
-                } => {
-                    ind.violation = constraints.iter().map(|g| g.max(0.0)).sum();
-                    ind.objectives = Some(objectives.clone());
-                    ind.constraints = constraints.clone();
-                }
-                Outcome::Failed { reason } => ind.failure = Some(reason.clone()),
-            }
+            // one rung: every result compares at the same fidelity
+            let ind = Individual::told(cand, r.outcome.clone(), 1.0);
             inds.push(ind);
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
