@@ -428,7 +428,9 @@ impl Store {
     }
 
     /// Ends a job's lease: back to the queue (`retry`: candidate queued again, `reason` kept
-    /// as the job's `last_error`) or failed for good (candidate failed with `reason`);
+    /// as the job's `last_error`) or failed for good (candidate failed with `reason`, except
+    /// a raced job past its first rung: its candidate keeps the stored result of the rung
+    /// before, evaluated, and the job keeps `reason`);
     /// `charge`: the ended attempt counts against `max_attempts`.
     #[allow(clippy::too_many_arguments)]
     async fn end_job(
@@ -454,8 +456,17 @@ impl Store {
         .execute(&mut *conn)
         .await
         .map_err(self.e())?;
+        // A raced job that fails for good at a later rung leaves its candidate with the result
+        // of the rung before (stored, with its policy and fidelity): nothing it earned is lost.
+        let rung: i64 = sqlx::query_scalar("SELECT rung FROM jobs WHERE id = ?1")
+            .bind(job)
+            .fetch_one(&mut *conn)
+            .await
+            .map_err(self.e())?;
         let (status, failure) = if retry {
             (CandidateStatus::Queued, None)
+        } else if rung > 0 {
+            (CandidateStatus::Evaluated, None)
         } else {
             (CandidateStatus::Failed, Some(reason))
         };

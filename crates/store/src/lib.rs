@@ -131,6 +131,9 @@
 //! - **Races.** [`Store::advance_race`] moves a generation's kept candidates to the next
 //!   rung in one transaction, only when none of its candidates is queued or running, and
 //!   bumps each job's attempt so no delivery of the rung before completes the next one.
+//!   A raced job that fails for good past its first rung leaves its candidate evaluated
+//!   with the stored result, policy and fidelity of the rung before (the job is failed,
+//!   its `last_error` the reason).
 //! - **Generations.** At most one generation per study is running;
 //!   generation indices only grow; a generation completes only when none of
 //!   its candidates is queued or running; the study completes in the same

@@ -2577,3 +2577,68 @@ async fn a_race_moves_on_once_and_each_rung_is_stored_once() {
     let lines = store.training_metrics(ca).await.unwrap();
     assert_eq!(lines.len(), 4);
 }
+
+/// A kept candidate whose next rung fails for good loses nothing: it stays evaluated with the
+/// result, policy and fidelity of the rung it finished; the job is failed with the reason.
+#[tokio::test]
+async fn a_later_rung_that_fails_for_good_leaves_the_rung_before() {
+    let (_d, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = store.create_study(&new_study("race-fail", 1)).await.unwrap();
+    store
+        .start_generation(study, 0, "{}", &[queued(1)], 2, 2_000)
+        .await
+        .unwrap();
+    let j = store
+        .claim_job("w", None, Some(study), 2_100, 60_000)
+        .await
+        .unwrap()
+        .unwrap();
+    let rung0 = JobOutcome {
+        fidelity: Some(0.5),
+        ..outcome(1, Some(vec![5u8; 64]))
+    };
+    store
+        .complete_job(j.job_id, j.attempt, None, None, &rung0, 2_200)
+        .await
+        .unwrap();
+    let c = j.candidate_id;
+    assert!(
+        store
+            .advance_race(study, 0, 1, &[(c, "{\"rung\":1}".into())], 2_300)
+            .await
+            .unwrap()
+    );
+    let j1 = store
+        .claim_job("w", None, Some(study), 2_400, 60_000)
+        .await
+        .unwrap()
+        .unwrap();
+    let requeued = store
+        .fail_job(
+            j1.job_id,
+            j1.attempt,
+            None,
+            None,
+            "diverged at rung 1",
+            Requeue::No,
+            2_500,
+        )
+        .await
+        .unwrap();
+    assert!(!requeued);
+    let row = store.candidate(c).await.unwrap();
+    assert_eq!(row.status, CandidateStatus::Evaluated, "{row:?}");
+    assert_eq!(
+        (row.rung, row.fidelity, row.failure_reason.as_deref()),
+        (Some(0), Some(0.5), None)
+    );
+    assert_eq!(
+        row.objectives_json.as_deref(),
+        Some(outcome(1, None).objectives_json.as_str())
+    );
+    assert_eq!(row.job_state, Some(JobState::Failed));
+    assert_eq!(row.last_error.as_deref(), Some("diverged at rung 1"));
+    assert_eq!(store.policy_bytes(c).await.unwrap().2, vec![5u8; 64]);
+    assert_eq!(store.unfinished_candidates(study, 0).await.unwrap(), 0);
+}
