@@ -110,13 +110,6 @@ pub struct Rung {
     pub fidelity: f64,
 }
 
-impl Rung {
-    /// Whether this is the full-budget rung.
-    pub fn is_last(&self) -> bool {
-        self.index + 1 >= self.of
-    }
-}
-
 impl Study {
     /// The study's race, if it races.
     pub fn racing(&self) -> Option<&RacingSection> {

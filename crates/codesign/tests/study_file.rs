@@ -632,7 +632,7 @@ fn a_race_splits_the_budget_into_rungs_that_add_up_to_it() {
             rungs.iter().map(|r| r.fidelity).collect::<Vec<_>>(),
             [0.1, 0.35, 1.0]
         );
-        assert!(rungs[2].is_last() && !rungs[1].is_last());
+        assert_eq!(rungs[2].index + 1, rungs[2].of);
     }
     assert_eq!(study.rung(400_000, 0).unwrap().steps, 40_000);
     assert_eq!(study.rung(400_000, 1).unwrap().steps, 100_000);

@@ -1,26 +1,12 @@
-//! Racing within a generation: the rung a generation is at, moving its kept candidates on to
-//! the next rung in one transaction, and each rung's stored results.
+//! Racing within a generation: moving a generation's kept candidates on to the next rung in
+//! one transaction (a generation races at its jobs' highest rung), and each rung's stored
+//! results.
 
 use crate::error::{Result, invalid};
 use crate::types::*;
 use crate::{Store, u64_from_db};
 
 impl Store {
-    /// The rung generation `generation` of `study` is racing at: the highest rung of its
-    /// jobs (0 for a study that does not race, and for a generation without jobs).
-    pub async fn generation_rung(&self, study: i64, generation: u32) -> Result<u32> {
-        let rung: i64 = sqlx::query_scalar(
-            "SELECT COALESCE(MAX(j.rung), 0) FROM jobs j JOIN candidates c ON c.id = j.candidate_id \
-             WHERE c.study_id = ?1 AND c.generation = ?2",
-        )
-        .bind(study)
-        .bind(i64::from(generation))
-        .fetch_one(&self.pool)
-        .await
-        .map_err(self.e())?;
-        u32::try_from(rung).map_err(|_| self.corrupt("jobs.rung", format!("{rung} is not a u32")))
-    }
-
     /// One transaction: generation `generation` of `study` moves on to rung `to`: each of
     /// `kept` (candidate id, the job's payload for rung `to`) goes back to the queue with that
     /// payload, its rung set, its attempt counter bumped (so no delivery of the rung before

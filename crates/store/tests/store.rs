@@ -2485,7 +2485,8 @@ async fn a_race_moves_on_once_and_each_rung_is_stored_once() {
         .complete_job(b.job_id, b.attempt, None, None, &rung0(2), 2_400)
         .await
         .unwrap();
-    assert_eq!(store.generation_rung(study, 0).await.unwrap(), 0);
+    let rung_of = |rows: Vec<CandidateRow>| rows.iter().filter_map(|r| r.job_rung).max();
+    assert_eq!(rung_of(store.candidates(study, Some(0)).await.unwrap()), Some(0));
     // only a candidate with a rung-0 result may move on, and only to rung 1
     assert!(
         store
@@ -2501,7 +2502,7 @@ async fn a_race_moves_on_once_and_each_rung_is_stored_once() {
             .is_err()
     );
     assert_eq!(
-        store.generation_rung(study, 0).await.unwrap(),
+        rung_of(store.candidates(study, Some(0)).await.unwrap()).unwrap(),
         0,
         "a refused move changes nothing"
     );
@@ -2518,7 +2519,10 @@ async fn a_race_moves_on_once_and_each_rung_is_stored_once() {
             .await
             .unwrap()
     );
-    assert_eq!(store.generation_rung(study, 0).await.unwrap(), 1);
+    assert_eq!(
+        rung_of(store.candidates(study, Some(0)).await.unwrap()).unwrap(),
+        1
+    );
     let row = store.candidate(ca).await.unwrap();
     assert_eq!(
         (row.status, row.job_rung, row.rung, row.fidelity),

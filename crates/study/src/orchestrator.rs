@@ -504,7 +504,8 @@ async fn race_step(
     let Some(race) = study.racing() else {
         return Ok(None);
     };
-    let rung = store.generation_rung(id, idx).await?;
+    // the rung the generation races at: its jobs' highest (the rule `Store::advance_race` checks)
+    let rung = this.iter().filter_map(|c| c.job_rung).max().unwrap_or(0);
     if rung as usize + 1 >= race.len() {
         return Ok(None);
     }
