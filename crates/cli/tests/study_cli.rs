@@ -666,3 +666,110 @@ fn no_output_overwrites_an_input_and_reading_commands_never_write() {
         );
     }
 }
+
+/// `flyby bench study` in two sittings (one study seed each, written with `--out`) joined by
+/// `--combine` gives the one-sitting report of both seeds run by run: the same steps, fronts
+/// and hypervolumes, against the same derived reference point; reports that would count a run
+/// twice, or are of another study, are refused by name.
+#[test]
+fn bench_sittings_combined_match_one_sitting_of_both_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    TinyStudy::new("tiny-bench").write(d, "s.toml");
+    let bench = |seeds: &str, out: &str| {
+        ok(&flyby(
+            &[
+                "bench",
+                "study",
+                "s.toml",
+                "--settings",
+                "none,parent",
+                "--seeds",
+                seeds,
+                "--backend",
+                "cpu",
+                "--workers",
+                "1",
+                "--out",
+                out,
+                "--json",
+            ],
+            d,
+        ))
+    };
+    bench("1", "a.json");
+    bench("2", "b.json");
+    let all = bench("1,2", "all.json");
+    let joined = ok(&flyby(
+        &["bench", "study", "s.toml", "--combine", "a.json,b.json", "--json"],
+        d,
+    ));
+    let key = |r: &serde_json::Value| {
+        let mut runs: Vec<String> = r["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| {
+                format!(
+                    "{} {} {} {} {} {} {}",
+                    x["setting"],
+                    x["seed"],
+                    x["env_steps"],
+                    x["trained"],
+                    x["front_size"],
+                    x["hypervolume"],
+                    x["feasible"]
+                )
+            })
+            .collect();
+        runs.sort();
+        runs
+    };
+    assert_eq!(all["runs"].as_array().unwrap().len(), 4);
+    assert!(
+        all["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|r| r["hypervolume"].as_f64().unwrap() > 0.0)
+    );
+    assert_eq!(joined["reference"], all["reference"]);
+    assert_eq!(key(&joined), key(&all));
+    let names = |r: &serde_json::Value| -> Vec<String> {
+        r["summary"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["setting"].to_string())
+            .collect()
+    };
+    assert_eq!(names(&joined), names(&all));
+    assert_eq!(
+        joined["summary"][1]["median_hypervolume"],
+        all["summary"][1]["median_hypervolume"]
+    );
+
+    let refused = |args: &[&str], says: &str| {
+        let out = flyby(args, d);
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(!out.status.success() && err.contains(says), "{args:?}: {err}");
+    };
+    refused(
+        &["bench", "study", "s.toml", "--combine", "a.json,all.json"],
+        "`none` with study seed 1 is in two reports",
+    );
+    refused(
+        &["bench", "study", "s.toml", "--combine", "a.json", "--seeds", "3"],
+        "cannot be used with",
+    );
+    TinyStudy::new("another").write(d, "other.toml");
+    refused(
+        &["bench", "study", "other.toml", "--combine", "a.json"],
+        "is a report of study `tiny-bench`",
+    );
+    std::fs::write(d.join("junk.json"), "{}").unwrap();
+    refused(
+        &["bench", "study", "s.toml", "--combine", "junk.json"],
+        "is not a `flyby bench study --out` report",
+    );
+}

@@ -4,7 +4,6 @@
 //! Each run is a real local study on its own in-memory store, through the same runner as
 //! `flyby study run`.
 
-use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -12,7 +11,7 @@ use std::time::Instant;
 use flyby_codesign::{Inheritance, RacingSection, Study};
 use flyby_sim::TableCache;
 use flyby_store::Store;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::StudyError;
 use crate::orchestrator::{create_study, feasible_points};
@@ -104,7 +103,7 @@ impl Setting {
 }
 
 /// One study run.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BenchRun {
     pub setting: String,
     pub seed: u64,
@@ -118,10 +117,16 @@ pub struct BenchRun {
     pub hypervolume: f64,
     /// `hypervolume` per million environment steps.
     pub hypervolume_per_msteps: f64,
+    /// Every feasible evaluated candidate's objectives, in minimisation form (maximised
+    /// objectives negated): what the front and the derived reference point are taken from,
+    /// kept so runs of separate sittings can be measured again against one point
+    /// ([`combine`]).
+    #[serde(default)]
+    pub feasible: Vec<Vec<f64>>,
 }
 
 /// Medians of one setting over the seeds, and their ratios to the first setting's.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BenchSummary {
     pub setting: String,
     pub median_env_steps: f64,
@@ -135,7 +140,7 @@ pub struct BenchSummary {
 }
 
 /// Every run and each setting's summary.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BenchReport {
     pub study: String,
     pub objectives: Vec<String>,
@@ -174,7 +179,7 @@ pub async fn bench_settings(
     progress: Arc<dyn Progress>,
     started: &(dyn Fn(&str, u64) + Sync),
 ) -> Result<BenchReport, StudyError> {
-    let mut raw = Vec::new();
+    let mut runs = Vec::new();
     for s in settings {
         for &seed in seeds {
             let mut file = study.file.clone();
@@ -202,14 +207,86 @@ pub async fn bench_settings(
                 .into_iter()
                 .map(|p| p.2)
                 .collect();
-            let trained = rows.iter().filter(|r| r.job_id.is_some()).count();
-            let inherited = rows.iter().filter(|r| r.inherited_from.is_some()).count();
-            let env_steps = rows.iter().filter_map(|r| r.env_steps).sum();
-            raw.push((s.name(), seed, env_steps, wall_s, trained, inherited, points));
+            runs.push(BenchRun {
+                setting: s.name(),
+                seed,
+                env_steps: rows.iter().filter_map(|r| r.env_steps).sum(),
+                wall_s,
+                trained: rows.iter().filter(|r| r.job_id.is_some()).count(),
+                inherited: rows.iter().filter(|r| r.inherited_from.is_some()).count(),
+                front_size: 0,
+                hypervolume: 0.0,
+                hypervolume_per_msteps: 0.0,
+                feasible: points,
+            });
             store.close().await;
         }
     }
-    let m = study.objectives.len();
+    measure(
+        study.file.name.clone(),
+        study.objective_names().iter().map(|s| s.to_string()).collect(),
+        runs,
+        reference,
+    )
+}
+
+/// Joins the runs of earlier reports (each written by [`bench_settings`], in the order given)
+/// into one report, every front measured again against one reference point: `reference`, else
+/// the one derived from all of their runs, as one sitting would. The reports must be of one study with the same
+/// objectives, and no setting and seed may be in two of them. Settings are summarised in the
+/// order they first appear; the first is the baseline.
+pub fn combine(reports: Vec<BenchReport>, reference: Option<&[f64]>) -> Result<BenchReport, StudyError> {
+    let bad = |why: String| {
+        Err(StudyError::NotAvailable(format!(
+            "combining bench reports: {why}"
+        )))
+    };
+    let Some(first) = reports.first() else {
+        return bad("give at least one report".into());
+    };
+    let (study, objectives) = (first.study.clone(), first.objectives.clone());
+    let mut runs: Vec<BenchRun> = Vec::new();
+    for r in reports {
+        if r.study != study || r.objectives != objectives {
+            return bad(format!(
+                "report of study `{}` ({}) does not match `{study}` ({})",
+                r.study,
+                r.objectives.join(", "),
+                objectives.join(", ")
+            ));
+        }
+        for run in r.runs {
+            if runs
+                .iter()
+                .any(|o| o.setting == run.setting && o.seed == run.seed)
+            {
+                return bad(format!(
+                    "setting `{}` with study seed {} is in two reports",
+                    run.setting, run.seed
+                ));
+            }
+            if run.front_size > 0 && run.feasible.is_empty() {
+                return bad(format!(
+                    "setting `{}` seed {}: the report holds no objectives (written before they were kept)",
+                    run.setting, run.seed
+                ));
+            }
+            runs.push(run);
+        }
+    }
+    measure(study, objectives, runs, reference)
+}
+
+/// Each run's front and hypervolume against `reference` (or the point derived from every
+/// run's feasible candidates),
+/// and each setting's medians, in the order the settings first appear.
+fn measure(
+    study: String,
+    objectives: Vec<String>,
+    mut runs: Vec<BenchRun>,
+    reference: Option<&[f64]>,
+) -> Result<BenchReport, StudyError> {
+    let m = objectives.len();
     if let Some(r) = reference
         && (r.len() != m || r.iter().any(|v| !v.is_finite()))
     {
@@ -217,7 +294,17 @@ pub async fn bench_settings(
             "reference point: must have {m} finite values, one per objective (got {r:?})"
         )));
     }
-    let all: Vec<&Vec<f64>> = raw.iter().flat_map(|r| r.6.iter()).collect();
+    if let Some(run) = runs.iter().find(|r| {
+        r.feasible
+            .iter()
+            .any(|p| p.len() != m || p.iter().any(|v| !v.is_finite()))
+    }) {
+        return Err(StudyError::NotAvailable(format!(
+            "setting `{}` seed {}: a candidate's objectives are not {m} finite values",
+            run.setting, run.seed
+        )));
+    }
+    let all: Vec<&Vec<f64>> = runs.iter().flat_map(|r| r.feasible.iter()).collect();
     let derived: Vec<f64> = (0..m)
         .map(|j| {
             let hi = all.iter().map(|p| p[j]).fold(f64::NEG_INFINITY, f64::max);
@@ -234,36 +321,28 @@ pub async fn bench_settings(
         })
         .collect();
     let reference = reference.map_or(derived, <[f64]>::to_vec);
-    let mut runs = Vec::new();
-    for (setting, seed, env_steps, wall_s, trained, inherited, points) in raw {
-        let front: Vec<&Vec<f64>> = flyby_evo::non_dominated(&points)
+    for run in &mut runs {
+        let front: Vec<&Vec<f64>> = flyby_evo::non_dominated(&run.feasible)
             .into_iter()
-            .map(|i| &points[i])
+            .map(|i| &run.feasible[i])
             .collect();
-        let hypervolume = if front.is_empty() {
+        run.front_size = front.len();
+        run.hypervolume = if front.is_empty() {
             0.0
         } else {
             flyby_evo::hypervolume(&front, &reference)?
         };
-        runs.push(BenchRun {
-            setting,
-            seed,
-            env_steps,
-            wall_s,
-            trained,
-            inherited,
-            front_size: front.len(),
-            hypervolume,
-            hypervolume_per_msteps: hypervolume / (env_steps.max(1) as f64 / 1e6),
-        });
+        run.hypervolume_per_msteps = run.hypervolume / (run.env_steps.max(1) as f64 / 1e6);
     }
-    let mut by: BTreeMap<usize, Vec<&BenchRun>> = BTreeMap::new();
+    let mut order: Vec<String> = Vec::new();
     for r in &runs {
-        let k = settings.iter().position(|s| s.name() == r.setting).unwrap_or(0);
-        by.entry(k).or_default().push(r);
+        if !order.contains(&r.setting) {
+            order.push(r.setting.clone());
+        }
     }
     let mut summary: Vec<BenchSummary> = Vec::new();
-    for (k, rs) in by {
+    for setting in order {
+        let rs: Vec<&BenchRun> = runs.iter().filter(|r| r.setting == setting).collect();
         let hv: Vec<f64> = rs.iter().map(|r| r.hypervolume).collect();
         let steps = median(rs.iter().map(|r| r.env_steps as f64).collect());
         let hv_med = median(hv.clone());
@@ -271,7 +350,7 @@ pub async fn bench_settings(
             .first()
             .map_or((steps, hv_med), |f| (f.median_env_steps, f.median_hypervolume));
         summary.push(BenchSummary {
-            setting: settings[k].name(),
+            setting,
             median_env_steps: steps,
             median_wall_s: median(rs.iter().map(|r| r.wall_s).collect()),
             median_hypervolume: hv_med,
@@ -285,8 +364,8 @@ pub async fn bench_settings(
         });
     }
     Ok(BenchReport {
-        study: study.file.name.clone(),
-        objectives: study.objective_names().iter().map(|s| s.to_string()).collect(),
+        study,
+        objectives,
         reference,
         runs,
         summary,
@@ -341,5 +420,102 @@ mod tests {
         assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(vec![4.0, 1.0, 3.0, 2.0]), 2.5);
         assert!(median(Vec::new()).is_nan());
+    }
+
+    fn run(setting: &str, seed: u64, env_steps: u64, feasible: Vec<Vec<f64>>) -> BenchRun {
+        BenchRun {
+            setting: setting.into(),
+            seed,
+            env_steps,
+            wall_s: 1.0,
+            trained: feasible.len(),
+            inherited: 0,
+            front_size: 0,
+            hypervolume: 0.0,
+            hypervolume_per_msteps: 0.0,
+            feasible,
+        }
+    }
+
+    fn report(runs: Vec<BenchRun>) -> BenchReport {
+        BenchReport {
+            study: "s".into(),
+            objectives: vec!["a".into(), "b".into()],
+            reference: vec![9.0, 9.0],
+            runs,
+            summary: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn sittings_combine_into_one_report_measured_against_one_point() {
+        // Two sittings, written and read back as JSON; the areas are worked by hand.
+        let a = report(vec![
+            // front {(1,2), (2,1)}, (2.5,2.5) dominated: area against (3,3) = 2*1 + 1*1 = 3
+            run(
+                "none",
+                1,
+                4_000_000,
+                vec![vec![1.0, 2.0], vec![2.0, 1.0], vec![2.5, 2.5]],
+            ),
+            run("none", 2, 2_000_000, vec![vec![2.0, 2.0]]), // area 1
+        ]);
+        let b = report(vec![
+            run("parent", 1, 1_000_000, vec![vec![1.5, 1.5]]), // area 2.25
+            run("none", 3, 3_000_000, vec![]),                 // nothing feasible: 0
+        ]);
+        let back = |r: &BenchReport| -> BenchReport {
+            serde_json::from_str(&serde_json::to_string(r).unwrap()).unwrap()
+        };
+        let c = combine(vec![back(&a), back(&b)], Some(&[3.0, 3.0])).unwrap();
+        assert_eq!(c.reference, vec![3.0, 3.0]);
+        let hv: Vec<(String, u64, f64, usize)> = c
+            .runs
+            .iter()
+            .map(|r| (r.setting.clone(), r.seed, r.hypervolume, r.front_size))
+            .collect();
+        let close = |x: f64, y: f64| (x - y).abs() < 1e-12;
+        assert_eq!(hv.len(), 4);
+        assert!(close(hv[0].2, 3.0) && hv[0].3 == 2, "{hv:?}");
+        assert!(
+            close(hv[1].2, 1.0) && close(hv[2].2, 2.25) && hv[3].2 == 0.0,
+            "{hv:?}"
+        );
+        assert!(close(c.runs[2].hypervolume_per_msteps, 2.25));
+        // settings in the order they first appear; the first is the baseline
+        let names: Vec<&str> = c.summary.iter().map(|s| s.setting.as_str()).collect();
+        assert_eq!(names, ["none", "parent"]);
+        assert!(close(c.summary[0].median_hypervolume, 1.0));
+        assert_eq!(c.summary[0].hypervolume_range, (0.0, 3.0));
+        assert!(close(c.summary[1].hypervolume_vs_first, 2.25));
+        assert!(close(c.summary[1].env_steps_vs_first, 1.0 / 3.0));
+        // without a reference: the worst feasible value of every run plus 10 % of the range
+        let d = combine(vec![a.clone(), b.clone()], None).unwrap();
+        assert!(
+            close(d.reference[0], 2.5 + 0.15) && close(d.reference[1], 2.5 + 0.15),
+            "{:?}",
+            d.reference
+        );
+    }
+
+    #[test]
+    fn combining_refuses_what_would_count_twice_or_not_compare() {
+        let a = report(vec![run("none", 1, 10, vec![vec![1.0, 1.0]])]);
+        let e = combine(vec![a.clone(), a.clone()], None).unwrap_err().to_string();
+        assert!(e.contains("`none` with study seed 1 is in two reports"), "{e}");
+        let mut other = report(vec![run("none", 2, 10, vec![vec![1.0, 1.0]])]);
+        other.objectives = vec!["a".into(), "c".into()];
+        let e = combine(vec![a.clone(), other], None).unwrap_err().to_string();
+        assert!(e.contains("does not match"), "{e}");
+        let e = combine(vec![a.clone()], Some(&[1.0])).unwrap_err().to_string();
+        assert!(e.contains("2 finite values"), "{e}");
+        let bad = report(vec![run("none", 3, 10, vec![vec![1.0]])]);
+        let e = combine(vec![bad], None).unwrap_err().to_string();
+        assert!(e.contains("not 2 finite values"), "{e}");
+        let mut old = report(vec![run("none", 4, 10, vec![])]);
+        old.runs[0].front_size = 2;
+        let e = combine(vec![old], None).unwrap_err().to_string();
+        assert!(e.contains("holds no objectives"), "{e}");
+        assert!(combine(Vec::new(), None).is_err());
     }
 }

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use flyby_study::RunOptions;
-use flyby_study::bench::{BenchReport, Setting, bench_settings};
+use flyby_study::bench::{BenchReport, Setting, bench_settings, combine};
 
 use super::drive::Bars;
 use crate::args::BackendArgs;
@@ -34,6 +34,11 @@ pub struct BenchStudyArgs {
     pub workers: u64,
     #[command(flatten)]
     pub backend: BackendArgs,
+    /// Run nothing: join the runs of reports written earlier with `--out` (sittings of one
+    /// study, each setting and seed in one of them) into one report, every front measured
+    /// against one reference point (`--reference`, else derived from all of their runs)
+    #[arg(long, value_delimiter = ',', conflicts_with_all = ["settings", "seeds", "workers"])]
+    pub combine: Vec<PathBuf>,
     /// Also write the report as JSON to this file
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -44,6 +49,46 @@ pub struct BenchStudyArgs {
 
 pub fn bench(a: BenchStudyArgs) -> anyhow::Result<()> {
     let study = flyby_codesign::Study::from_path(&a.study)?;
+    let report = if a.combine.is_empty() {
+        run(&a, &study)?
+    } else {
+        let mut reports = Vec::new();
+        for p in &a.combine {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("--combine: reading {}", p.display()))?;
+            let r: BenchReport = serde_json::from_str(&text).with_context(|| {
+                format!(
+                    "--combine: {} is not a `flyby bench study --out` report",
+                    p.display()
+                )
+            })?;
+            if r.study != study.file.name {
+                anyhow::bail!(
+                    "--combine: {} is a report of study `{}`, not of {} (`{}`)",
+                    p.display(),
+                    r.study,
+                    a.study.display(),
+                    study.file.name
+                );
+            }
+            reports.push(r);
+        }
+        combine(reports, a.reference.as_deref())?
+    };
+    if let Some(p) = &a.out {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print_report(&report);
+    }
+    Ok(())
+}
+
+/// Runs every setting for every seed.
+fn run(a: &BenchStudyArgs, study: &flyby_codesign::Study) -> anyhow::Result<BenchReport> {
     let settings: Vec<Setting> = a
         .settings
         .iter()
@@ -70,7 +115,7 @@ pub fn bench(a: BenchStudyArgs) -> anyhow::Result<()> {
         .build()
         .context("starting the async runtime")?;
     let report = rt.block_on(bench_settings(
-        &study,
+        study,
         &settings,
         &a.seeds,
         a.reference.as_deref(),
@@ -79,16 +124,7 @@ pub fn bench(a: BenchStudyArgs) -> anyhow::Result<()> {
         &move |setting: &str, seed: u64| say.say(&format!("run: {setting}, study seed {seed}")),
     ))?;
     bars.finish();
-    if let Some(p) = &a.out {
-        std::fs::write(p, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", p.display()))?;
-    }
-    if a.json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
-        print_report(&report);
-    }
-    Ok(())
+    Ok(report)
 }
 
 fn print_report(r: &BenchReport) {
