@@ -100,7 +100,9 @@
 //! - **Job lifecycle.** queued -> leased (claim: `attempt += 1`, lease set,
 //!   `last_owner` set, candidate running) -> done (candidate evaluated) | failed (candidate
 //!   failed, reason kept) | queued again (retry, hand-back or expired lease) | cancelled
-//!   (study cancelled or failed; candidate cancelled).
+//!   (study cancelled or failed; candidate cancelled). A raced job past its first rung that
+//!   fails for good or is cancelled leaves its candidate evaluated with the rung before's
+//!   result.
 //!   A claim is one `UPDATE ... WHERE id = COALESCE(lowest queued, lowest expired)
 //!   RETURNING` that bumps the attempt: the lowest queued job id of a running study, else
 //!   the lowest leased job whose lease has expired (`lease_expires_at < now`) and that has

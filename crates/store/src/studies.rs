@@ -201,7 +201,8 @@ impl Store {
     /// Moves a running study to `status` (same status again: no change).
     /// A terminal study accepts no change. Completing requires that no job is
     /// queued or leased; failing or cancelling cancels those jobs (and their
-    /// candidates) in the same transaction. `reason` is stored as
+    /// candidates, but a raced candidate past its first rung stays evaluated with the
+    /// rung before's result) in the same transaction. `reason` is stored as
     /// `failure_reason`.
     pub async fn set_study_status(
         &self,
@@ -239,8 +240,12 @@ impl Store {
                 }
             }
             StudyStatus::Failed | StudyStatus::Cancelled => {
+                // A raced candidate between rungs keeps the result of the rung it finished
+                // (stored, with its policy and fidelity): evaluated, not cancelled.
                 sqlx::query(
-                    "UPDATE candidates SET status = 'cancelled', updated_at = ?2 WHERE id IN \
+                    "UPDATE candidates SET status = CASE WHEN EXISTS (SELECT 1 FROM jobs j \
+                     WHERE j.candidate_id = candidates.id AND j.rung > 0) THEN 'evaluated' ELSE 'cancelled' END, \
+                     updated_at = ?2 WHERE id IN \
                      (SELECT candidate_id FROM jobs WHERE study_id = ?1 AND state IN ('queued', 'leased'))",
                 )
                 .bind(id)

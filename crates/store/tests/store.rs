@@ -2646,3 +2646,77 @@ async fn a_later_rung_that_fails_for_good_leaves_the_rung_before() {
     assert_eq!(store.policy_bytes(c).await.unwrap().2, vec![5u8; 64]);
     assert_eq!(store.unfinished_candidates(study, 0).await.unwrap(), 0);
 }
+
+/// Cancelling a study mid-race loses nothing a candidate earned: a kept candidate waiting for
+/// (or training) its next rung stays evaluated with the rung before's result and policy, its
+/// job cancelled; the raced-out candidate is untouched. (A candidate that finished no rung
+/// is cancelled, as in any study: `cancel_study_cancels_open_jobs_in_one_go`.)
+#[tokio::test]
+async fn a_study_cancelled_mid_race_keeps_the_finished_rungs() {
+    let (_d, path) = tmp();
+    let store = Store::open(&path).await.unwrap();
+    let study = store.create_study(&new_study("race-cancel", 1)).await.unwrap();
+    store
+        .start_generation(study, 0, "{}", &[queued(1), queued(2), queued(3)], 2, 2_000)
+        .await
+        .unwrap();
+    let mut done = Vec::new();
+    for k in 0..3u8 {
+        let j = store
+            .claim_job("w", None, Some(study), 2_100, 60_000)
+            .await
+            .unwrap()
+            .unwrap();
+        let rung0 = JobOutcome {
+            fidelity: Some(0.5),
+            ..outcome(u32::from(k) + 1, Some(vec![k + 1; 64]))
+        };
+        store
+            .complete_job(j.job_id, j.attempt, None, None, &rung0, 2_200)
+            .await
+            .unwrap();
+        done.push(j.candidate_id);
+    }
+    let kept = [
+        (done[0], "{\"rung\":1}".to_string()),
+        (done[1], "{\"rung\":1}".to_string()),
+    ];
+    assert!(store.advance_race(study, 0, 1, &kept, 2_300).await.unwrap());
+    // one kept candidate is training its next rung, the other waits in the queue
+    let leased = store
+        .claim_job("w", None, Some(study), 2_400, 60_000)
+        .await
+        .unwrap()
+        .unwrap();
+    store.cancel_study(study, 2_500).await.unwrap();
+    for (k, &c) in done.iter().enumerate() {
+        let row = store.candidate(c).await.unwrap();
+        assert_eq!(row.status, CandidateStatus::Evaluated, "{row:?}");
+        assert_eq!((row.rung, row.fidelity), (Some(0), Some(0.5)), "{row:?}");
+        assert_eq!(store.policy_bytes(c).await.unwrap().2, vec![k as u8 + 1; 64]);
+        let ended = if k < 2 {
+            JobState::Cancelled
+        } else {
+            JobState::Done
+        };
+        assert_eq!(row.job_state, Some(ended), "{row:?}");
+    }
+    assert!(done[..2].contains(&leased.candidate_id));
+    // the late delivery of the cancelled rung is refused and changes nothing
+    let late = store
+        .complete_job(
+            leased.job_id,
+            leased.attempt,
+            None,
+            None,
+            &outcome(9, None),
+            2_600,
+        )
+        .await;
+    assert!(late.is_err(), "{late:?}");
+    let row = store.candidate(leased.candidate_id).await.unwrap();
+    assert_eq!(
+        (row.status, row.fidelity),
+        (CandidateStatus::Evaluated, Some(0.5))
+    );
+}
