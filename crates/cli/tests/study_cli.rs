@@ -14,12 +14,13 @@ fn flyby(args: &[&str], dir: &Path) -> std::process::Output {
     common::flyby(dir, args)
 }
 
-/// Runs `flyby study run|resume` on `db` until `when` holds for `study show --json`, then
-/// kills it with SIGKILL; the show that held.
+/// Runs `flyby study run|resume` on `db` until `when` holds for `study <report> 1 --json`
+/// (`show` or `candidates`), then kills it with SIGKILL; the report that held.
 fn kill_when(
     d: &Path,
     args: &[&str],
     db: &str,
+    report: &str,
     what: &str,
     when: impl Fn(&serde_json::Value) -> bool,
 ) -> serde_json::Value {
@@ -37,9 +38,9 @@ fn kill_when(
         if !d.join(db).exists() {
             continue;
         }
-        let out = flyby(&["study", "candidates", "1", "--db", db, "--json"], d);
+        let out = flyby(&["study", report, "1", "--db", db, "--json"], d);
         if !out.status.success() {
-            continue;
+            continue; // not created yet
         }
         let list: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         if when(&list) {
@@ -89,6 +90,7 @@ fn sigkill_mid_race_then_resume_gives_the_same_front_with_each_rung_trained_once
         d,
         &["study", "run", "race.toml"],
         "cut.db",
+        "candidates",
         "generation 0 at rung 1",
         |l| l["candidates"].as_array().unwrap().iter().any(training),
     );
@@ -104,6 +106,7 @@ fn sigkill_mid_race_then_resume_gives_the_same_front_with_each_rung_trained_once
         d,
         &["study", "resume", "1"],
         "cut.db",
+        "candidates",
         "generation 1 racing",
         |l| {
             l["candidates"]
@@ -118,7 +121,9 @@ fn sigkill_mid_race_then_resume_gives_the_same_front_with_each_rung_trained_once
             .as_array()
             .unwrap()
             .iter()
-            .any(|c| c["generation"] == 1 && c["status"] != "evaluated" && c["status"] != "infeasible"),
+            // the race had not finished: no child holds its last rung's result yet (both
+            // children's first rung may have ended, the race not yet moved on)
+            .all(|c| !(c["generation"] == 1 && c["rung"] == 1 && c["status"] == "evaluated")),
         "killed too late: {again}"
     );
     let resumed = ok(&flyby(&["study", "resume", "1", "--db", "cut.db", "--json"], d));
@@ -264,58 +269,26 @@ fn sigkill_mid_generation_then_resume_gives_the_same_front() {
     assert!(!reference["front"].as_array().unwrap().is_empty());
 
     // The same study, killed with SIGKILL once a candidate of the first generation is stored.
-    let mut child = common::command(d, &["study", "run", "tiny.toml", "--db", "cut.db"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    let mut killed_at = None;
-    while start.elapsed() < Duration::from_secs(300) {
-        std::thread::sleep(Duration::from_millis(100));
-        if !d.join("cut.db").exists() {
-            continue;
-        }
-        let out = flyby(&["study", "show", "1", "--db", "cut.db", "--json"], d);
-        if !out.status.success() {
-            continue; // not created yet
-        }
-        let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        if s["candidates"]["evaluated"].as_u64().unwrap_or(0) >= 1 {
-            killed_at = Some(s);
-            break;
-        }
-    }
-    child.kill().unwrap(); // SIGKILL (also on a timeout, so no process is left behind)
-    child.wait().unwrap();
-    let at = killed_at.expect("the run never stored a candidate");
+    let at = kill_when(
+        d,
+        &["study", "run", "tiny.toml"],
+        "cut.db",
+        "show",
+        "a candidate stored",
+        |s| s["candidates"]["evaluated"].as_u64().unwrap_or(0) >= 1,
+    );
     assert_eq!(at["status"], "running", "killed too late: {at}");
     assert!(at["generations_completed"].as_u64().unwrap() < 2);
 
     // Resumed, and killed again while generation 1 (the inheriting children) trains.
-    let mut child = common::command(d, &["study", "resume", "1", "--db", "cut.db"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    let mut killed_again = None;
-    while start.elapsed() < Duration::from_secs(300) {
-        std::thread::sleep(Duration::from_millis(50));
-        let out = flyby(&["study", "show", "1", "--db", "cut.db", "--json"], d);
-        if !out.status.success() {
-            continue;
-        }
-        let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        // generation 1 is bred: its inheriting children are queued or training
-        if s["generations_completed"].as_u64() >= Some(1) {
-            killed_again = Some(s);
-            break;
-        }
-    }
-    child.kill().unwrap();
-    child.wait().unwrap();
-    let again = killed_again.expect("the resumed run never bred generation 1");
+    let again = kill_when(
+        d,
+        &["study", "resume", "1"],
+        "cut.db",
+        "show",
+        "generation 1 bred",
+        |s| s["generations_completed"].as_u64() >= Some(1),
+    );
     assert_eq!(again["status"], "running", "killed too late: {again}");
     assert!(again["inherited"].as_u64().unwrap() > 0, "{again}");
 
