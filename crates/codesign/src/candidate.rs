@@ -378,6 +378,55 @@ pub fn train_candidate(
     scores.finish(spec, &task, started)
 }
 
+/// A trained policy scored again on other held-out episodes: its training objectives and
+/// success rate there.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Rescored {
+    /// The job's training-based objectives, by name.
+    pub objectives: BTreeMap<String, f64>,
+    /// Success rate on those episodes (what the mission constraint reads).
+    pub success_rate: f64,
+}
+
+/// Scores `policy` (a candidate's stored policy) as [`train_candidate`] scores a trained seed,
+/// on `spec.eval_episodes` held-out episodes of `eval_seed` at the task's hardest level,
+/// instead of the study's own `spec.eval_seed`: how the front holds on flights its selection
+/// never saw. One policy, so a job of several training seeds is scored by its kept seed alone.
+pub fn rescore(
+    spec: &CandidateSpec,
+    policy: &Policy,
+    eval_seed: u64,
+    tables: &TableCache,
+) -> Result<Rescored, CodesignError> {
+    let vehicle = spec.vehicle(tables)?;
+    let task = spec.task()?;
+    let eval = crate::training::evaluate_policy(
+        policy,
+        &vehicle,
+        &task,
+        &spec.env,
+        spec.eval_episodes,
+        eval_seed,
+        task.num_levels() - 1,
+    )?;
+    let time_limit_s = spec.time_limit_s(&task);
+    let mut objectives = BTreeMap::new();
+    for kind in &spec.objectives {
+        let (v, _) = kind.from_eval(&eval, spec.env.dt, time_limit_s).ok_or_else(|| {
+            CodesignError::invalid(
+                "candidate",
+                "objectives",
+                format!("{} does not come from evaluation episodes", kind.name()),
+            )
+        })?;
+        objectives.insert(kind.name().to_string(), v);
+    }
+    Ok(Rescored {
+        objectives,
+        success_rate: eval.success_rate,
+    })
+}
+
 /// Trains and scores several candidates on `backend`. On the CPU each is [`train_candidate`]
 /// in turn; on a GPU every seed of every candidate is one agent of one cohort (candidates
 /// whose task, env settings or training config differ form cohorts of their own), so a

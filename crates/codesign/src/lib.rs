@@ -10,6 +10,9 @@
 //! - [`Study::prepare`]: genome -> [`Prepared`] (vehicle summary, [`Margins`], the training job).
 //! - [`train_candidate`]: a [`CandidateSpec`] (the job, self-contained and serialisable) ->
 //!   [`CandidateResult`] (training objectives, the best seed's policy, the training curve).
+//! - [`rescore`]: a stored policy scored again on held-out episodes of another seed (how a
+//!   front selected on its own episodes holds on fresh ones: `flyby bench study`'s fresh
+//!   hypervolume).
 //! - [`train`]: one PPO run with periodic evaluation, stop rule, divergence stop and checkpoint
 //!   hooks: what `flyby train` runs.
 //! - [`Recipe::for_task`]: each task's recommended training configuration and stop rule.
@@ -107,8 +110,8 @@ mod study;
 mod training;
 
 pub use candidate::{
-    CandidateHooks, CandidateResult, CandidateSpec, Inherit, NoiseReport, ObjectiveSpread, SeedOutcome,
-    objective_noise, train_candidate, train_candidates,
+    CandidateHooks, CandidateResult, CandidateSpec, Inherit, NoiseReport, ObjectiveSpread, Rescored,
+    SeedOutcome, objective_noise, rescore, train_candidate, train_candidates,
 };
 pub use compare::{BaselineComparison, MemberVsBaseline, compare_baseline};
 pub use error::{CodesignError, DivergedRun};

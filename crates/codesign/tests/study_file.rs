@@ -655,3 +655,35 @@ fn a_race_splits_the_budget_into_rungs_that_add_up_to_it() {
         serde_json::from_str(&serde_json::to_string(&last).unwrap()).unwrap();
     assert_eq!(back, last);
 }
+
+/// A stored policy scored again (`rescore`) on the study's own evaluation episodes gives the
+/// objectives and success rate training reported (a second path to the same numbers), and on
+/// another seed's episodes other values of the same kinds.
+#[test]
+fn a_policy_scored_again_on_its_own_episodes_gives_what_training_reported() {
+    struct Quiet;
+    impl flyby_codesign::CandidateHooks for Quiet {}
+    let text = BASE.replace(
+        "name = \"success_rate\"\ndirection = \"maximize\"",
+        "name = \"position_rmse_m\"\ndirection = \"minimize\"\n[[objective]]\nname = \"success_rate\"\ndirection = \"maximize\"",
+    );
+    let study = Study::from_toml_str(&text, "t.toml").unwrap();
+    let spec = study
+        .prepare(&study.center_genome())
+        .job
+        .expect("the centre genome is trained");
+    let tables = flyby_sim::TableCache::default();
+    let trained = flyby_codesign::train_candidate(&spec, None, &tables, &mut Quiet).unwrap();
+    let same = flyby_codesign::rescore(&spec, &trained.policy, spec.eval_seed, &tables).unwrap();
+    assert_eq!(same.objectives, trained.objectives);
+    assert_eq!(same.success_rate, trained.seeds[0].eval.success_rate);
+    let fresh = flyby_codesign::rescore(&spec, &trained.policy, spec.eval_seed + 1, &tables).unwrap();
+    assert_eq!(
+        fresh.objectives.keys().collect::<Vec<_>>(),
+        ["position_rmse_m", "success_rate"]
+    );
+    assert_ne!(
+        fresh.objectives["position_rmse_m"],
+        same.objectives["position_rmse_m"]
+    );
+}

@@ -117,12 +117,22 @@ pub struct BenchRun {
     pub hypervolume: f64,
     /// `hypervolume` per million environment steps.
     pub hypervolume_per_msteps: f64,
+    /// The hypervolume of the same front members scored again on held-out episodes the study
+    /// never flew (its evaluation seed plus one): members whose fresh success rate misses the
+    /// mission constraint drop out. A front selected on noisy scores looks better on the
+    /// episodes it was selected on than on fresh ones; this is the figure to compare.
+    #[serde(default)]
+    pub fresh_hypervolume: f64,
     /// Every feasible evaluated candidate's objectives, in minimisation form (maximised
     /// objectives negated): what the front and the derived reference point are taken from,
     /// kept so runs of separate sittings can be measured again against one point
     /// ([`combine`]).
     #[serde(default)]
     pub feasible: Vec<Vec<f64>>,
+    /// The front members' objectives on the fresh episodes (minimisation form), those that
+    /// still fly the mission there.
+    #[serde(default)]
+    pub fresh_front: Vec<Vec<f64>>,
 }
 
 /// Medians of one setting over the seeds, and their ratios to the first setting's.
@@ -137,6 +147,13 @@ pub struct BenchSummary {
     pub median_hypervolume_per_msteps: f64,
     pub env_steps_vs_first: f64,
     pub hypervolume_vs_first: f64,
+    /// Median and range of [`BenchRun::fresh_hypervolume`], and its ratio to the first's.
+    #[serde(default)]
+    pub median_fresh_hypervolume: f64,
+    #[serde(default)]
+    pub fresh_hypervolume_range: (f64, f64),
+    #[serde(default)]
+    pub fresh_hypervolume_vs_first: f64,
 }
 
 /// Every run and each setting's summary.
@@ -149,6 +166,9 @@ pub struct BenchReport {
     /// range over them.
     pub reference: Vec<f64>,
     pub runs: Vec<BenchRun>,
+    /// Derived from `runs` (a ratio to a baseline of 0 is NaN, written as null): not read
+    /// back by [`combine`].
+    #[serde(default, skip_deserializing)]
     pub summary: Vec<BenchSummary>,
 }
 
@@ -179,6 +199,7 @@ pub async fn bench_settings(
     progress: Arc<dyn Progress>,
     started: &(dyn Fn(&str, u64) + Sync),
 ) -> Result<BenchReport, StudyError> {
+    let tables = TableCache::default();
     let mut runs = Vec::new();
     for s in settings {
         for &seed in seeds {
@@ -196,17 +217,21 @@ pub async fn bench_settings(
                 &store,
                 id,
                 opts,
-                TableCache::default(),
+                tables.clone(),
                 progress.clone(),
                 Arc::new(AtomicBool::new(false)),
             )
             .await?;
             let wall_s = begun.elapsed().as_secs_f64();
             let rows = store.candidates(id, None).await?;
-            let points: Vec<Vec<f64>> = feasible_points(&variant, &rows)
-                .into_iter()
-                .map(|p| p.2)
-                .collect();
+            let feasible = feasible_points(&variant, &rows);
+            let points: Vec<Vec<f64>> = feasible.iter().map(|p| p.2.clone()).collect();
+            let mut fresh_front = Vec::new();
+            for i in flyby_evo::non_dominated(&points) {
+                if let Some(p) = fresh_score(&store, &variant, &rows, feasible[i].0, &tables).await? {
+                    fresh_front.push(p);
+                }
+            }
             runs.push(BenchRun {
                 setting: s.name(),
                 seed,
@@ -217,7 +242,9 @@ pub async fn bench_settings(
                 front_size: 0,
                 hypervolume: 0.0,
                 hypervolume_per_msteps: 0.0,
+                fresh_hypervolume: 0.0,
                 feasible: points,
+                fresh_front,
             });
             store.close().await;
         }
@@ -228,6 +255,39 @@ pub async fn bench_settings(
         runs,
         reference,
     )
+}
+
+/// Candidate `id`'s stored policy scored on fresh held-out episodes
+/// ([`flyby_codesign::rescore`] with the study's evaluation seed plus one), its training
+/// objectives replaced in the stored set: its minimisation vector, or `None` when it misses
+/// the mission constraint there.
+async fn fresh_score(
+    store: &Store,
+    study: &Study,
+    rows: &[flyby_store::CandidateRow],
+    id: i64,
+    tables: &TableCache,
+) -> Result<Option<Vec<f64>>, StudyError> {
+    let row = rows.iter().find(|r| r.id == id).expect("a feasible point's row");
+    let (Some(job), Some(mut objectives)) = (row.job_id, crate::orchestrator::stored_objectives(row)) else {
+        return Ok(None);
+    };
+    let spec: flyby_codesign::CandidateSpec = serde_json::from_str(&store.job(job).await?.payload_json)
+        .map_err(|e| StudyError::NotAvailable(format!("candidate {id}'s job: {e}")))?;
+    let (_, _, bytes) = store.policy_bytes(id).await?;
+    let label = format!("policy of candidate {id}");
+    let policy = flyby_rl::Policy::from_bytes(&bytes, std::path::Path::new(&label))
+        .map_err(|e| StudyError::NotAvailable(format!("{label}: {e}")))?;
+    let seed = spec.eval_seed.wrapping_add(1);
+    let (spec, tables) = (spec.clone(), tables.clone());
+    let fresh = tokio::task::spawn_blocking(move || flyby_codesign::rescore(&spec, &policy, seed, &tables))
+        .await
+        .map_err(|e| StudyError::NotAvailable(format!("rescoring candidate {id}: {e}")))??;
+    if !study.flies_mission(fresh.success_rate) {
+        return Ok(None);
+    }
+    objectives.extend(fresh.objectives);
+    Ok(crate::orchestrator::minimization_vector(study, &objectives))
 }
 
 /// Joins the runs of earlier reports (each written by [`bench_settings`], in the order given)
@@ -333,6 +393,15 @@ fn measure(
             flyby_evo::hypervolume(&front, &reference)?
         };
         run.hypervolume_per_msteps = run.hypervolume / (run.env_steps.max(1) as f64 / 1e6);
+        let fresh: Vec<&Vec<f64>> = flyby_evo::non_dominated(&run.fresh_front)
+            .into_iter()
+            .map(|i| &run.fresh_front[i])
+            .collect();
+        run.fresh_hypervolume = if fresh.is_empty() {
+            0.0
+        } else {
+            flyby_evo::hypervolume(&fresh, &reference)?
+        };
     }
     let mut order: Vec<String> = Vec::new();
     for r in &runs {
@@ -346,9 +415,15 @@ fn measure(
         let hv: Vec<f64> = rs.iter().map(|r| r.hypervolume).collect();
         let steps = median(rs.iter().map(|r| r.env_steps as f64).collect());
         let hv_med = median(hv.clone());
-        let (first_steps, first_hv) = summary
-            .first()
-            .map_or((steps, hv_med), |f| (f.median_env_steps, f.median_hypervolume));
+        let fresh: Vec<f64> = rs.iter().map(|r| r.fresh_hypervolume).collect();
+        let fresh_med = median(fresh.clone());
+        let (first_steps, first_hv, first_fresh) = summary.first().map_or((steps, hv_med, fresh_med), |f| {
+            (
+                f.median_env_steps,
+                f.median_hypervolume,
+                f.median_fresh_hypervolume,
+            )
+        });
         summary.push(BenchSummary {
             setting,
             median_env_steps: steps,
@@ -361,6 +436,12 @@ fn measure(
             median_hypervolume_per_msteps: median(rs.iter().map(|r| r.hypervolume_per_msteps).collect()),
             env_steps_vs_first: steps / first_steps,
             hypervolume_vs_first: hv_med / first_hv,
+            median_fresh_hypervolume: fresh_med,
+            fresh_hypervolume_range: (
+                fresh.iter().copied().fold(f64::INFINITY, f64::min),
+                fresh.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            ),
+            fresh_hypervolume_vs_first: fresh_med / first_fresh,
         });
     }
     Ok(BenchReport {
@@ -433,7 +514,9 @@ mod tests {
             front_size: 0,
             hypervolume: 0.0,
             hypervolume_per_msteps: 0.0,
+            fresh_hypervolume: 0.0,
             feasible,
+            fresh_front: Vec::new(),
         }
     }
 
@@ -461,8 +544,12 @@ mod tests {
             run("none", 2, 2_000_000, vec![vec![2.0, 2.0]]), // area 1
         ]);
         let b = report(vec![
-            run("parent", 1, 1_000_000, vec![vec![1.5, 1.5]]), // area 2.25
-            run("none", 3, 3_000_000, vec![]),                 // nothing feasible: 0
+            BenchRun {
+                // fresh episodes: (1.5, 2) still flies, area 1.5 * 1
+                fresh_front: vec![vec![1.5, 2.0]],
+                ..run("parent", 1, 1_000_000, vec![vec![1.5, 1.5]]) // area 2.25
+            },
+            run("none", 3, 3_000_000, vec![]), // nothing feasible: 0
         ]);
         let back = |r: &BenchReport| -> BenchReport {
             serde_json::from_str(&serde_json::to_string(r).unwrap()).unwrap()
@@ -482,6 +569,8 @@ mod tests {
             "{hv:?}"
         );
         assert!(close(c.runs[2].hypervolume_per_msteps, 2.25));
+        assert!(close(c.runs[2].fresh_hypervolume, 1.5) && c.runs[0].fresh_hypervolume == 0.0);
+        assert!(close(c.summary[1].median_fresh_hypervolume, 1.5));
         // settings in the order they first appear; the first is the baseline
         let names: Vec<&str> = c.summary.iter().map(|s| s.setting.as_str()).collect();
         assert_eq!(names, ["none", "parent"]);

@@ -131,12 +131,12 @@ fn print_report(r: &BenchReport) {
     println!("study `{}`, objectives {}", r.study, r.objectives.join(", "));
     println!("common reference point (minimisation form): {:?}", r.reference);
     println!(
-        "{:<16} {:>5} {:>12} {:>8} {:>8} {:>6} {:>10} {:>12}",
-        "setting", "seed", "env steps", "wall s", "trained", "front", "HV", "HV/M steps"
+        "{:<16} {:>5} {:>12} {:>8} {:>8} {:>6} {:>10} {:>12} {:>10}",
+        "setting", "seed", "env steps", "wall s", "trained", "front", "HV", "HV/M steps", "fresh HV"
     );
     for run in &r.runs {
         println!(
-            "{:<16} {:>5} {:>12} {:>8.1} {:>5}/{:<2} {:>6} {:>10.5} {:>12.5}",
+            "{:<16} {:>5} {:>12} {:>8.1} {:>5}/{:<2} {:>6} {:>10.5} {:>12.5} {:>10.5}",
             run.setting,
             run.seed,
             run.env_steps,
@@ -145,16 +145,26 @@ fn print_report(r: &BenchReport) {
             run.trained,
             run.front_size,
             run.hypervolume,
-            run.hypervolume_per_msteps
+            run.hypervolume_per_msteps,
+            run.fresh_hypervolume
         );
     }
     println!(
-        "{:<16} {:>14} {:>9} {:>12} {:>22} {:>12} {:>8} {:>8}",
-        "median", "env steps", "wall s", "HV", "HV range", "HV/M steps", "steps x", "HV x"
+        "{:<16} {:>14} {:>9} {:>12} {:>22} {:>12} {:>8} {:>8} {:>12} {:>8}",
+        "median",
+        "env steps",
+        "wall s",
+        "HV",
+        "HV range",
+        "HV/M steps",
+        "steps x",
+        "HV x",
+        "fresh HV",
+        "fresh x"
     );
     for s in &r.summary {
         println!(
-            "{:<16} {:>14.0} {:>9.1} {:>12.5} {:>10.5}..{:<10.5} {:>12.5} {:>8.3} {:>8.3}",
+            "{:<16} {:>14.0} {:>9.1} {:>12.5} {:>10.5}..{:<10.5} {:>12.5} {:>8.3} {:>8.3} {:>12.5} {:>8.3}",
             s.setting,
             s.median_env_steps,
             s.median_wall_s,
@@ -163,7 +173,13 @@ fn print_report(r: &BenchReport) {
             s.hypervolume_range.1,
             s.median_hypervolume_per_msteps,
             s.env_steps_vs_first,
-            s.hypervolume_vs_first
+            s.hypervolume_vs_first,
+            s.median_fresh_hypervolume,
+            s.fresh_hypervolume_vs_first
         );
     }
+    println!(
+        "fresh HV: the same front members scored on held-out episodes the study never flew \
+         (evaluation seed + 1)"
+    );
 }
