@@ -130,13 +130,21 @@ fn run(a: &BenchStudyArgs, study: &flyby_codesign::Study) -> anyhow::Result<Benc
 fn print_report(r: &BenchReport) {
     println!("study `{}`, objectives {}", r.study, r.objectives.join(", "));
     println!("common reference point (minimisation form): {:?}", r.reference);
+    // the setting column as wide as its longest name (`parent:200000+race:0.25/0.5:0.5`)
+    let w = r
+        .runs
+        .iter()
+        .map(|run| run.setting.len())
+        .chain([7])
+        .max()
+        .unwrap_or(7);
     println!(
-        "{:<16} {:>5} {:>12} {:>8} {:>8} {:>6} {:>10} {:>12} {:>10}",
+        "{:<w$} {:>5} {:>12} {:>8} {:>8} {:>6} {:>10} {:>12} {:>10}",
         "setting", "seed", "env steps", "wall s", "trained", "front", "HV", "HV/M steps", "fresh HV"
     );
     for run in &r.runs {
         println!(
-            "{:<16} {:>5} {:>12} {:>8.1} {:>5}/{:<2} {:>6} {:>10.5} {:>12.5} {:>10.5}",
+            "{:<w$} {:>5} {:>12} {:>8.1} {:>5}/{:<2} {:>6} {:>10.5} {:>12.5} {:>10.5}",
             run.setting,
             run.seed,
             run.env_steps,
@@ -150,7 +158,7 @@ fn print_report(r: &BenchReport) {
         );
     }
     println!(
-        "{:<16} {:>14} {:>9} {:>12} {:>22} {:>12} {:>8} {:>8} {:>12} {:>8}",
+        "{:<w$} {:>14} {:>9} {:>12} {:>22} {:>12} {:>8} {:>8} {:>12} {:>8}",
         "median",
         "env steps",
         "wall s",
@@ -164,7 +172,7 @@ fn print_report(r: &BenchReport) {
     );
     for s in &r.summary {
         println!(
-            "{:<16} {:>14.0} {:>9.1} {:>12.5} {:>10.5}..{:<10.5} {:>12.5} {:>8.3} {:>8.3} {:>12.5} {:>8.3}",
+            "{:<w$} {:>14.0} {:>9.1} {:>12.5} {:>10.5}..{:<10.5} {:>12.5} {:>8.3} {:>8.3} {:>12.5} {:>8.3}",
             s.setting,
             s.median_env_steps,
             s.median_wall_s,
