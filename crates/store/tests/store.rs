@@ -81,6 +81,25 @@ fn outcome(tag: u32, policy: Option<Vec<u8>>) -> JobOutcome {
     }
 }
 
+/// Claims the next job of `study` and completes it as a first rung (fidelity 0.5) with
+/// `outcome(tag, policy)`: the candidate's id.
+async fn finish_first_rung(store: &Store, study: i64, tag: u32, policy: Vec<u8>) -> i64 {
+    let j = store
+        .claim_job("w", None, Some(study), 2_100, 60_000)
+        .await
+        .unwrap()
+        .unwrap();
+    let rung0 = JobOutcome {
+        fidelity: Some(0.5),
+        ..outcome(tag, Some(policy))
+    };
+    store
+        .complete_job(j.job_id, j.attempt, None, None, &rung0, 2_200)
+        .await
+        .unwrap();
+    j.candidate_id
+}
+
 async fn raw(path: &Path) -> SqliteConnection {
     SqliteConnection::connect_with(&SqliteConnectOptions::new().filename(path))
         .await
@@ -2593,20 +2612,7 @@ async fn a_later_rung_that_fails_for_good_leaves_the_rung_before() {
         .start_generation(study, 0, "{}", &[queued(1)], 2, 2_000)
         .await
         .unwrap();
-    let j = store
-        .claim_job("w", None, Some(study), 2_100, 60_000)
-        .await
-        .unwrap()
-        .unwrap();
-    let rung0 = JobOutcome {
-        fidelity: Some(0.5),
-        ..outcome(1, Some(vec![5u8; 64]))
-    };
-    store
-        .complete_job(j.job_id, j.attempt, None, None, &rung0, 2_200)
-        .await
-        .unwrap();
-    let c = j.candidate_id;
+    let c = finish_first_rung(&store, study, 1, vec![5u8; 64]).await;
     assert!(
         store
             .advance_race(study, 0, 1, &[(c, "{\"rung\":1}".into())], 2_300)
@@ -2662,20 +2668,7 @@ async fn a_study_cancelled_mid_race_keeps_the_finished_rungs() {
         .unwrap();
     let mut done = Vec::new();
     for k in 0..3u8 {
-        let j = store
-            .claim_job("w", None, Some(study), 2_100, 60_000)
-            .await
-            .unwrap()
-            .unwrap();
-        let rung0 = JobOutcome {
-            fidelity: Some(0.5),
-            ..outcome(u32::from(k) + 1, Some(vec![k + 1; 64]))
-        };
-        store
-            .complete_job(j.job_id, j.attempt, None, None, &rung0, 2_200)
-            .await
-            .unwrap();
-        done.push(j.candidate_id);
+        done.push(finish_first_rung(&store, study, u32::from(k) + 1, vec![k + 1; 64]).await);
     }
     let kept = [
         (done[0], "{\"rung\":1}".to_string()),
