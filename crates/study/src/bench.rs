@@ -273,13 +273,13 @@ async fn fresh_score(
         return Ok(None);
     };
     let spec: flyby_codesign::CandidateSpec = serde_json::from_str(&store.job(job).await?.payload_json)
-        .map_err(|e| StudyError::NotAvailable(format!("candidate {id}'s job: {e}")))?;
-    let (_, _, bytes) = store.policy_bytes(id).await?;
-    let label = format!("policy of candidate {id}");
-    let policy = flyby_rl::Policy::from_bytes(&bytes, std::path::Path::new(&label))
-        .map_err(|e| StudyError::NotAvailable(format!("{label}: {e}")))?;
-    let seed = spec.eval_seed.wrapping_add(1);
-    let (spec, tables) = (spec.clone(), tables.clone());
+        .map_err(|e| StudyError::Corrupt {
+            study: row.study_id,
+            detail: format!("job {job} payload: {e}"),
+        })?;
+    let bytes = store.policy_bytes(id).await?.2;
+    let policy = flyby_rl::Policy::from_bytes(&bytes, std::path::Path::new(&format!("candidate {id}")))?;
+    let (seed, tables) = (spec.eval_seed.wrapping_add(1), tables.clone());
     let fresh = tokio::task::spawn_blocking(move || flyby_codesign::rescore(&spec, &policy, seed, &tables))
         .await
         .map_err(|e| StudyError::NotAvailable(format!("rescoring candidate {id}: {e}")))??;
